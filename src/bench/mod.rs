@@ -1,0 +1,1 @@
+//! `aorta-ssm bench`: workloads that print one JSON object per line (SPEC 4).

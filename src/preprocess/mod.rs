@@ -1,0 +1,1 @@
+//! The preprocessing pipeline of SPEC 1.2: raw mesh to aligned, parametrized, fitted B-spline surface.

@@ -1,0 +1,1 @@
+//! Correspondence optimization and the statistical shape model (SPEC 1.3).

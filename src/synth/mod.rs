@@ -1,0 +1,1 @@
+//! Synthetic raw aortas for tests and benchmarks (SPEC 5).
