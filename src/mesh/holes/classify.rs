@@ -1,0 +1,308 @@
+//! Which type a hole is (paper 3.1.1), by the protrusion rule: grow geodesic fronts from the
+//! loop and measure how far they travel before the surface opens out onto the main wall.
+//!
+//! The rule. Let `r = sqrt(|A| / pi)` be the loop's radius, `A` its vector area, and `P(d)` the
+//! length of the iso-line at geodesic distance `d` from the loop. On a wall around a hole the front
+//! opens out at once (`P(d) ~ 2 pi (r + d)`); along a protruding tube it keeps the tube's girth
+//! until it reaches the wall the tube stands on. The *rejoin distance* `h` is the first `d` with
+//! `P(d) >= beta * min(2 pi r, min_{d' < d} P(d'))` (the front has widened by `beta` over its
+//! narrowest point, or over the loop's own girth). The hole is type 2 (a stump or attached branch) when `h / r >= tau`, otherwise type 1.
+//! On a plane `h / r ~ beta - 1` (0.5 with the default `beta = 1.5`); a tube of length `s` gives
+//! `h / r ~ s / r + beta - 1`, so the default `tau = 1` calls a tube a stump once it protrudes
+//! by half its radius. The measure is intrinsic (geodesic lengths only), so a cylinder's wall
+//! behaves exactly like a plane. For a stump, `h` is also where it is cut off (see `stump.rs`).
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use crate::mesh::topology::Topology;
+use crate::mesh::vec3::{add, cross, dist, norm, scale, sub};
+use crate::mesh::{Face, Point3};
+
+/// Type 1 (direct filling) or type 2 (stump removal, then filling), paper 3.1.1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HoleKind {
+    /// Type 1: small hole with mild curvature around it; triangulate, refine, fair.
+    Direct,
+    /// Type 2: the loop ends a protruding tube (cut-off artery, branch stub or whole branch);
+    /// remove the tube down to where it meets the wall, then fill the larger hole.
+    Stump,
+}
+
+/// The measured quantity of the protrusion rule for one loop, with its thresholds.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Protrusion {
+    /// Loop radius `r = sqrt(|vector area| / pi)`, mm.
+    pub radius: f64,
+    /// Loop length, mm.
+    pub loop_length: f64,
+    /// Rejoin distance `h`, mm: geodesic distance from the loop at which the front has widened
+    /// by `beta` over its narrowest point.
+    pub rejoin_distance: f64,
+    /// Narrowest front length `min P(d)`, mm (about the girth of a stump's tube).
+    pub narrowest_front: f64,
+    /// `h / r`, the measured quantity compared with `tau`.
+    pub ratio: f64,
+    /// Whether the front widened within the searched distance; if not, `h` is that distance.
+    pub rejoined: bool,
+    /// Thresholds used: widening factor `beta` and stump threshold `tau` on `h / r`.
+    pub beta: f64,
+    pub tau: f64,
+    pub kind: HoleKind,
+}
+
+/// Parameters of the rule (defaults `beta = 1.5`, `tau = 1.0`, search to 60 loop radii).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ProtrusionRule {
+    pub beta: f64,
+    pub tau: f64,
+    /// How far to follow the front, in loop radii (a whole attached branch can be long).
+    pub max_radii: f64,
+}
+
+impl Default for ProtrusionRule {
+    fn default() -> Self {
+        Self {
+            beta: 1.5,
+            tau: 1.0,
+            max_radii: 60.0,
+        }
+    }
+}
+
+/// Front levels per loop radius: fine enough to see a short stump, cheap enough for any mesh.
+const LEVELS_PER_RADIUS: f64 = 16.0;
+
+/// Measures the protrusion of `loop_vertices` (an ordered boundary loop) and classifies it.
+/// Also returns the geodesic distance (mm) of every vertex from the loop (infinity where the
+/// surface does not reach), which `stump.rs` uses to cut.
+pub fn classify_loop(
+    vertices: &[Point3],
+    topo: &Topology,
+    loop_vertices: &[usize],
+    rule: &ProtrusionRule,
+) -> (Protrusion, Vec<f64>) {
+    let phi = geodesic_distance(vertices, topo, loop_vertices);
+    let pts: Vec<Point3> = loop_vertices.iter().map(|&v| vertices[v]).collect();
+    let radius = (norm(vector_area(&pts)) / std::f64::consts::PI).sqrt();
+    let loop_length: f64 = (0..pts.len())
+        .map(|k| dist(pts[k], pts[(k + 1) % pts.len()]))
+        .sum();
+    // A degenerate (flat, zero-area) loop still has a size: fall back to its length.
+    let radius = radius.max(loop_length / (2.0 * std::f64::consts::PI) * 1e-3);
+    let step = radius / LEVELS_PER_RADIUS;
+    let n_levels = (rule.max_radii * LEVELS_PER_RADIUS).ceil() as usize;
+    let perimeter = front_lengths(vertices, topo.faces(), &phi, step, n_levels);
+    let mut narrowest = f64::INFINITY;
+    let mut rejoin = None;
+    for k in 1..=n_levels {
+        let p = perimeter[k];
+        if p <= 0.0 {
+            // The surface ended before the front widened (a tube with nothing beyond).
+            break;
+        }
+        // The widening is measured against the narrowest front, floored by the loop's own
+        // girth 2 pi r: a jagged loop (a hole cut through triangles) starts with a long front
+        // that shortens as it smooths out, which would otherwise hide the wall's widening.
+        let reference = narrowest.min(std::f64::consts::TAU * radius);
+        if p >= rule.beta * reference {
+            // Interpolate between the last two levels for a distance finer than the step.
+            let prev = perimeter[k - 1];
+            let target = rule.beta * reference;
+            let t = if p > prev {
+                ((target - prev) / (p - prev)).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            rejoin = Some(((k - 1) as f64 + t) * step);
+            break;
+        }
+        narrowest = narrowest.min(p);
+    }
+    let reached = perimeter
+        .iter()
+        .rposition(|&p| p > 0.0)
+        .map_or(0.0, |k| k as f64 * step);
+    let (h, rejoined) = match rejoin {
+        Some(h) => (h, true),
+        None => (reached, false),
+    };
+    let ratio = h / radius;
+    let kind = if ratio >= rule.tau {
+        HoleKind::Stump
+    } else {
+        HoleKind::Direct
+    };
+    (
+        Protrusion {
+            radius,
+            loop_length,
+            rejoin_distance: h,
+            narrowest_front: if narrowest.is_finite() {
+                narrowest
+            } else {
+                0.0
+            },
+            ratio,
+            rejoined,
+            beta: rule.beta,
+            tau: rule.tau,
+            kind,
+        },
+        phi,
+    )
+}
+
+/// Vector area of a closed polygon, mm^2 (its length is the area of a planar polygon).
+pub fn vector_area(pts: &[Point3]) -> Point3 {
+    let n = pts.len();
+    let c = scale(pts.iter().fold([0.0; 3], |a, &p| add(a, p)), 1.0 / n as f64);
+    let mut a = [0.0; 3];
+    for k in 0..n {
+        a = add(a, cross(sub(pts[k], c), sub(pts[(k + 1) % n], c)));
+    }
+    scale(a, 0.5)
+}
+
+/// Length of the iso-line `phi = k * step` for k = 0..=n_levels, mm, with `phi` linear on
+/// each face.
+fn front_lengths(
+    vertices: &[Point3],
+    faces: &[Face],
+    phi: &[f64],
+    step: f64,
+    n_levels: usize,
+) -> Vec<f64> {
+    let mut out = vec![0.0; n_levels + 1];
+    for f in faces {
+        let d = f.map(|v| phi[v]);
+        if !d.iter().all(|x| x.is_finite()) {
+            continue;
+        }
+        let lo = d.iter().cloned().fold(f64::INFINITY, f64::min);
+        let hi = d.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let k0 = (lo / step).floor() as usize + 1;
+        let k1 = ((hi / step).ceil() as usize).min(n_levels + 1);
+        for (k, slot) in out.iter_mut().enumerate().take(k1).skip(k0) {
+            let level = k as f64 * step;
+            if level <= lo || level >= hi {
+                continue;
+            }
+            // The level crosses exactly two edges of the face.
+            let mut pts = [[0.0; 3]; 2];
+            let mut n = 0;
+            for e in 0..3 {
+                let (a, b) = (e, (e + 1) % 3);
+                if (d[a] < level) != (d[b] < level) && n < 2 {
+                    let t = (level - d[a]) / (d[b] - d[a]);
+                    let pa = vertices[f[a]];
+                    pts[n] = add(pa, scale(sub(vertices[f[b]], pa), t));
+                    n += 1;
+                }
+            }
+            if n == 2 {
+                *slot += dist(pts[0], pts[1]);
+            }
+        }
+    }
+    out
+}
+
+#[derive(PartialEq)]
+struct Item(f64, usize);
+impl Eq for Item {}
+impl PartialOrd for Item {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Item {
+    fn cmp(&self, o: &Self) -> Ordering {
+        // Reversed: BinaryHeap is a max-heap, Dijkstra wants the nearest first.
+        o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
+    }
+}
+
+/// Shortest edge-path distance (mm) from any of `sources` to every vertex (Dijkstra); infinity
+/// where unreachable. Edge paths overestimate true geodesics by a few percent on irregular
+/// meshes, which shifts `h` and `r`-relative thresholds alike and is harmless here.
+pub fn geodesic_distance(vertices: &[Point3], topo: &Topology, sources: &[usize]) -> Vec<f64> {
+    let mut d = vec![f64::INFINITY; vertices.len()];
+    let mut heap = BinaryHeap::new();
+    for &s in sources {
+        d[s] = 0.0;
+        heap.push(Item(0.0, s));
+    }
+    while let Some(Item(ds, v)) = heap.pop() {
+        if ds > d[v] {
+            continue;
+        }
+        for w in topo.neighbors(v) {
+            let nd = ds + dist(vertices[v], vertices[w]);
+            if nd < d[w] {
+                d[w] = nd;
+                heap.push(Item(nd, w));
+            }
+        }
+    }
+    d
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::holes::testmesh;
+
+    #[test]
+    fn plane_hole_is_direct_and_matches_the_formula() {
+        let (m, _) = testmesh::plane_with_hole(40, 1.0, 5.0);
+        let topo = Topology::build(&m);
+        let loops = topo.boundary_loops();
+        let hole = loops.iter().min_by_key(|l| l.len()).unwrap();
+        let (p, phi) = classify_loop(m.vertices(), &topo, hole, &ProtrusionRule::default());
+        assert_eq!(p.kind, HoleKind::Direct, "{p:?}");
+        assert!(p.rejoined);
+        assert!((p.radius - 5.0).abs() < 0.6, "{p:?}");
+        // On a plane h / r is about beta - 1, plus the front's start and edge-path excess.
+        assert!(p.ratio > 0.3 && p.ratio < 0.8, "{p:?}");
+        assert!(hole.iter().all(|&v| phi[v] == 0.0));
+    }
+
+    #[test]
+    fn side_tube_is_a_stump_and_plain_side_hole_is_not() {
+        let r_branch = 3.0;
+        let length = 8.0;
+        let (m, info) = testmesh::cylinder_with_side_tube(10.0, 60.0, r_branch, length);
+        let topo = Topology::build(&m);
+        let stump = &info.stump_loop;
+        let (p, _) = classify_loop(m.vertices(), &topo, stump, &ProtrusionRule::default());
+        assert_eq!(p.kind, HoleKind::Stump, "{p:?}");
+        assert!(p.rejoined);
+        // It rejoins after about the tube's length (from the wall) plus (beta - 1) r.
+        assert!(
+            p.rejoin_distance > length && p.rejoin_distance < length + 3.0 * r_branch,
+            "{p:?}"
+        );
+        assert!(
+            (p.narrowest_front - std::f64::consts::TAU * r_branch).abs() < 2.0,
+            "{p:?}"
+        );
+
+        let (m, hole) = testmesh::cylinder_with_side_hole(10.0, 60.0, 3.0);
+        let topo = Topology::build(&m);
+        let (p, _) = classify_loop(m.vertices(), &topo, &hole, &ProtrusionRule::default());
+        assert_eq!(p.kind, HoleKind::Direct, "{p:?}");
+    }
+
+    #[test]
+    fn geodesic_distance_on_a_line_is_exact() {
+        let (m, _) = testmesh::plane_with_hole(10, 1.0, 0.0);
+        let topo = Topology::build(&m);
+        let d = geodesic_distance(m.vertices(), &topo, &[0]);
+        // Along the grid's first row distances are exact.
+        for i in 0..10 {
+            assert!((d[i] - i as f64).abs() < 1e-12);
+        }
+    }
+}

@@ -1,0 +1,158 @@
+//! Known-answer tests of the whole hole-filling stage: side holes and stumps on a cylinder, a
+//! hole on a sphere, and the error cases.
+
+use super::*;
+use crate::mesh::holes::testmesh;
+use crate::mesh::vec3::norm;
+
+/// Every interior edge's two faces agree in orientation (normals less than 90 degrees apart
+/// and each edge used once in each direction): no flipped faces, no folds.
+fn check_oriented(m: &Mesh, max_angle_deg: f64) {
+    let t = Topology::build(m);
+    assert!(t.non_manifold_edges().is_empty());
+    assert!(t.non_manifold_vertices().is_empty());
+    let v = m.vertices();
+    let normal = |f: Face| triangle_normal(v[f[0]], v[f[1]], v[f[2]]);
+    let cos_max = max_angle_deg.to_radians().cos();
+    for e in t.edges() {
+        if e.faces.len() != 2 {
+            continue;
+        }
+        let (f, g) = (m.faces()[e.faces[0]], m.faces()[e.faces[1]]);
+        let (nf, ng) = (normal(f), normal(g));
+        let c = dot(nf, ng) / (norm(nf) * norm(ng));
+        assert!(c > cos_max, "edge {:?}: normals {c} apart", e.v);
+        let dir = |f: Face| (0..3).any(|k| f[k] == e.v[0] && f[(k + 1) % 3] == e.v[1]);
+        assert_ne!(dir(f), dir(g), "edge {:?} used twice in one direction", e.v);
+    }
+}
+
+/// Largest distance of the faces' vertices that are not in `original` from the surface
+/// `distance(p)`; every vertex is checked when `original` is 0.
+fn max_deviation(m: &Mesh, first_new: usize, distance: impl Fn(Point3) -> f64) -> f64 {
+    m.vertices()[first_new..]
+        .iter()
+        .map(|&p| distance(p).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn side_hole_in_a_cylinder_is_filled_onto_the_cylinder() {
+    let r = 10.0;
+    let (m, hole) = testmesh::cylinder_with_side_hole(r, 40.0, 3.0);
+    let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
+    assert_eq!(rep.holes.len(), 1);
+    let h = &rep.holes[0];
+    assert_eq!(h.kind, HoleKind::Direct, "{:?}", h.protrusion);
+    assert_eq!(h.loop_vertices.len(), hole.len());
+    assert_eq!(h.faces_removed, 0);
+    assert!(
+        h.vertices_added > 5,
+        "refined to the surrounding density: {h:?}"
+    );
+    assert!(h.fairing_residual < 1e-8, "{h:?}");
+    assert_eq!(h.flipped_faces, 0);
+    assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+    assert_eq!(rep.faces_out, out.n_faces());
+    assert_eq!(out.n_faces(), m.n_faces() + h.faces_added);
+    let dev = max_deviation(&out, m.n_vertices(), |p| p[0].hypot(p[1]) - r);
+    assert!(dev < 0.05, "patch within 0.05 mm of the cylinder: {dev}");
+    check_oriented(&out, 30.0);
+}
+
+#[test]
+fn hole_in_a_sphere_is_filled_onto_the_sphere() {
+    // Two polar openings are the "ends"; a small hole on the equator is filled.
+    let r = 10.0;
+    let (v, f) = testmesh::sphere(r, 4);
+    let m = testmesh::punch(&v, &f, |c| {
+        c[2].abs() > 0.8 * r || crate::mesh::vec3::dist(c, [r, 0.0, 0.0]) < 2.5
+    });
+    let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
+    assert_eq!(rep.holes.len(), 1);
+    assert_eq!(rep.holes[0].kind, HoleKind::Direct);
+    assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+    let dev = max_deviation(&out, m.n_vertices(), |p| norm(p) - r);
+    assert!(dev < 0.05, "patch within 0.05 mm of the sphere: {dev}");
+    check_oriented(&out, 30.0);
+}
+
+#[test]
+fn side_tube_is_cut_off_and_the_cylinder_restored() {
+    let r = 10.0;
+    let (m, tube) = testmesh::cylinder_with_side_tube(r, 60.0, 3.0, 8.0);
+    let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
+    assert_eq!(rep.holes.len(), 1);
+    let h = &rep.holes[0];
+    assert_eq!(h.loop_vertices.len(), tube.stump_loop.len());
+    assert_eq!(h.kind, HoleKind::Stump, "{:?}", h.protrusion);
+    assert!(h.protrusion.ratio >= h.protrusion.tau);
+    assert!(h.faces_removed > 0 && h.faces_added > 0);
+    assert_eq!(h.flipped_faces, 0);
+    assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+    // The whole result lies on the plain cylinder: the tube is gone, the patch is faired.
+    let dev = max_deviation(&out, 0, |p| p[0].hypot(p[1]) - r);
+    assert!(dev < 0.25, "result within 0.25 mm of the cylinder: {dev}");
+    check_oriented(&out, 30.0);
+}
+
+#[test]
+fn a_stump_and_a_small_hole_are_told_apart() {
+    let r = 10.0;
+    let (m, _) = testmesh::cylinder_with_side_tube(r, 60.0, 3.0, 8.0);
+    // Punch a small hole on the far side as well.
+    let (v, f) = m.into_parts();
+    let m = testmesh::punch(&v, &f, |c| {
+        crate::mesh::vec3::dist(c, [-r, 0.0, 15.0]) < 2.5
+    });
+    let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
+    let kinds: Vec<HoleKind> = rep.holes.iter().map(|h| h.kind).collect();
+    assert_eq!(
+        kinds.iter().filter(|&&k| k == HoleKind::Stump).count(),
+        1,
+        "{kinds:?}"
+    );
+    assert_eq!(
+        kinds.iter().filter(|&&k| k == HoleKind::Direct).count(),
+        1,
+        "{kinds:?}"
+    );
+    assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+    check_oriented(&out, 30.0);
+}
+
+#[test]
+fn surfaces_that_are_not_a_holed_tube_are_refused() {
+    let (v, f) = testmesh::sphere(10.0, 2);
+    let closed = Mesh::new(v.clone(), f.clone()).unwrap();
+    assert_eq!(
+        fill_holes(&closed, &HoleOptions::default()).unwrap_err(),
+        HoleError::TooFewLoops { found: 0 }
+    );
+    let one_hole = testmesh::punch(&v, &f, |c| c[2] > 9.0);
+    assert_eq!(
+        fill_holes(&one_hole, &HoleOptions::default()).unwrap_err(),
+        HoleError::TooFewLoops { found: 1 }
+    );
+    // Two disjoint copies: two components.
+    let (cv, cf) = testmesh::cylinder(5.0, 10.0);
+    let mut v2 = cv.clone();
+    v2.extend(cv.iter().map(|p| [p[0] + 20.0, p[1], p[2]]));
+    let mut f2 = cf.clone();
+    f2.extend(cf.iter().map(|t| t.map(|k| k + cv.len())));
+    let two = Mesh::new(v2, f2).unwrap();
+    assert_eq!(
+        fill_holes(&two, &HoleOptions::default()).unwrap_err(),
+        HoleError::NotOneComponent { components: 2 }
+    );
+    // A fin: a third face on an inner edge (the diagonal of the first quad).
+    let (mut fv, mut ff) = testmesh::cylinder(5.0, 10.0);
+    fv.push([0.0, 0.0, 5.0]);
+    let e = ff[0];
+    ff.push([e[1], e[2], fv.len() - 1]);
+    let fin = Mesh::new(fv, ff).unwrap();
+    assert!(matches!(
+        fill_holes(&fin, &HoleOptions::default()),
+        Err(HoleError::NonManifold { .. })
+    ));
+}
