@@ -398,3 +398,21 @@ pub(crate) mod tests {
         }
     }
 }
+#[cfg(test)]
+mod timing {
+    /// Guards the speed the upload path relies on: a 70,000-face tube measured in well under a
+    /// second even in the test profile (about 25 ms at opt-level 1; release is faster).
+    #[test]
+    fn large_tube_is_measured_quickly_and_correctly() {
+        let m = super::tests::frustum(350, 101, 10.0, 12.0, 100.0);
+        let t = std::time::Instant::now();
+        let r = super::measure(&m);
+        let seconds = t.elapsed().as_secs_f64();
+        eprintln!("measure on {} faces: {:.1} ms", r.faces, seconds * 1e3);
+        assert_eq!((r.vertices, r.faces, r.components), (35_350, 70_000, 1));
+        assert_eq!(r.boundary_loops.len(), 2);
+        assert!(r.boundary_loops.iter().all(|l| l.vertices == 350));
+        assert_eq!((r.non_manifold_edges, r.non_manifold_vertices), (0, 0));
+        assert!(seconds < 1.0, "measure took {seconds} s");
+    }
+}

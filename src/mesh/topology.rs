@@ -11,6 +11,9 @@ pub struct Edge {
     pub faces: Vec<usize>,
 }
 
+/// Marks a face side without an edge (its two vertices are one index).
+const NO_EDGE: usize = usize::MAX;
+
 /// Adjacency built once from a mesh; indices refer to that mesh's vertices and faces.
 ///
 /// Degenerate faces that repeat a vertex contribute only their distinct edges.
@@ -19,6 +22,8 @@ pub struct Topology {
     n_vertices: usize,
     faces: Vec<Face>,
     edges: Vec<Edge>,
+    /// Per face, the edge of each side (`NO_EDGE` where the side repeats a vertex).
+    face_edges: Vec<[usize; 3]>,
     /// CSR: faces around each vertex.
     vf_start: Vec<usize>,
     vf: Vec<usize>,
@@ -34,29 +39,58 @@ impl Topology {
 
     /// Same as `build`, for a face list whose indices are all below `n_vertices`.
     pub fn from_faces(n_vertices: usize, faces: &[Face]) -> Self {
-        // Sort-based edge construction: (lo, hi, face) triples grouped by (lo, hi).
-        let mut triples: Vec<(usize, usize, usize)> = Vec::with_capacity(faces.len() * 3);
-        for (fi, f) in faces.iter().enumerate() {
+        // Bucket every face side by its smaller vertex (a counting sort), then sort each small
+        // bucket by (larger vertex, face, side). Linear in the face count and cache-friendly,
+        // where one global sort of all sides cost most of the build on 70,000 faces.
+        let side = |f: &Face, k: usize| (f[k], f[(k + 1) % 3]);
+        let mut start = vec![0usize; n_vertices + 1];
+        for f in faces {
             for k in 0..3 {
-                let (a, b) = (f[k], f[(k + 1) % 3]);
+                let (a, b) = side(f, k);
                 if a != b {
-                    triples.push((a.min(b), a.max(b), fi));
+                    start[a.min(b) + 1] += 1;
                 }
             }
         }
-        triples.sort_unstable();
-        let mut edges: Vec<Edge> = Vec::with_capacity(triples.len() / 2 + 1);
-        for (lo, hi, fi) in triples {
-            match edges.last_mut() {
-                Some(e) if e.v == [lo, hi] => {
-                    if e.faces.last() != Some(&fi) {
-                        e.faces.push(fi);
-                    }
+        for i in 0..n_vertices {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        // (larger vertex, face, side) per smaller vertex.
+        let mut bucket = vec![(0usize, 0usize, 0usize); start[n_vertices]];
+        for (fi, f) in faces.iter().enumerate() {
+            for k in 0..3 {
+                let (a, b) = side(f, k);
+                if a != b {
+                    let lo = a.min(b);
+                    bucket[fill[lo]] = (a.max(b), fi, k);
+                    fill[lo] += 1;
                 }
-                _ => edges.push(Edge {
+            }
+        }
+        let mut edges: Vec<Edge> = Vec::with_capacity(bucket.len() / 2 + 1);
+        let mut face_edges = vec![[NO_EDGE; 3]; faces.len()];
+        for lo in 0..n_vertices {
+            let sides = &mut bucket[start[lo]..start[lo + 1]];
+            sides.sort_unstable();
+            let mut i = 0;
+            while i < sides.len() {
+                let hi = sides[i].0;
+                let ei = edges.len();
+                let mut efaces = Vec::with_capacity(2);
+                while i < sides.len() && sides[i].0 == hi {
+                    let (_, fi, k) = sides[i];
+                    // A face repeating a vertex may use one edge twice: list it once.
+                    if efaces.last() != Some(&fi) {
+                        efaces.push(fi);
+                    }
+                    face_edges[fi][k] = ei;
+                    i += 1;
+                }
+                edges.push(Edge {
                     v: [lo, hi],
-                    faces: vec![fi],
-                }),
+                    faces: efaces,
+                });
             }
         }
         let (vf_start, vf) = csr(
@@ -79,11 +113,18 @@ impl Topology {
             n_vertices,
             faces: faces.to_vec(),
             edges,
+            face_edges,
             vf_start,
             vf,
             ve_start,
             ve,
         }
+    }
+
+    /// The edges of face `f`'s three sides: side `k` joins `f[k]` and `f[(k + 1) % 3]`; `None`
+    /// for a side whose two vertices are the same index.
+    pub fn face_edges(&self, f: usize) -> [Option<usize>; 3] {
+        self.face_edges[f].map(|e| (e != NO_EDGE).then_some(e))
     }
 
     pub fn n_vertices(&self) -> usize {
@@ -146,46 +187,56 @@ impl Topology {
     /// Vertices whose incident faces do not form a single fan (bow-tie vertices), or that lie on a
     /// non-manifold edge. Isolated vertices (no faces) are not counted.
     pub fn non_manifold_vertices(&self) -> Vec<usize> {
-        let mut out = Vec::new();
-        for v in 0..self.n_vertices {
-            let vfaces = self.vertex_faces(v);
-            if vfaces.is_empty() {
-                continue;
+        (0..self.n_vertices)
+            .filter(|&v| self.vertex_fans(v).is_some_and(|fans| fans.len() > 1))
+            .collect()
+    }
+
+    /// The faces around `v` grouped into fans (faces joined through manifold edges at `v`),
+    /// each fan in ascending face order and the fans ordered by their first face. `None` when `v`
+    /// has no faces. Faces are never joined across a non-manifold edge, so a vertex on one always
+    /// has several fans.
+    pub fn vertex_fans(&self, v: usize) -> Option<Vec<Vec<usize>>> {
+        let vfaces = self.vertex_faces(v);
+        if vfaces.is_empty() {
+            return None;
+        }
+        // Union-find over the positions in `vfaces`, joined across each manifold edge at v.
+        let mut parent: Vec<usize> = (0..vfaces.len()).collect();
+        fn root(parent: &mut [usize], mut i: usize) -> usize {
+            while parent[i] != i {
+                parent[i] = parent[parent[i]];
+                i = parent[i];
             }
-            if self
-                .vertex_edges(v)
-                .iter()
-                .any(|&e| self.edges[e].faces.len() > 2)
-            {
-                out.push(v);
-                continue;
-            }
-            // Flood the faces around v through edges incident to v; one fan means one group.
-            let mut seen = vec![false; vfaces.len()];
-            let mut stack = vec![0usize];
-            seen[0] = true;
-            let mut reached = 1;
-            while let Some(i) = stack.pop() {
-                let f = self.faces[vfaces[i]];
-                for &w in f.iter().filter(|&&w| w != v) {
-                    if let Some(e) = self.find_edge(v, w) {
-                        for &g in &self.edges[e].faces {
-                            if let Some(j) = vfaces.iter().position(|&x| x == g) {
-                                if !seen[j] {
-                                    seen[j] = true;
-                                    reached += 1;
-                                    stack.push(j);
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            if reached != vfaces.len() {
-                out.push(v);
+            i
+        }
+        for &e in self.vertex_edges(v) {
+            if let [f, g] = self.edges[e].faces[..] {
+                let i = vfaces
+                    .iter()
+                    .position(|&x| x == f)
+                    .expect("edge face is at v");
+                let j = vfaces
+                    .iter()
+                    .position(|&x| x == g)
+                    .expect("edge face is at v");
+                let (ri, rj) = (root(&mut parent, i), root(&mut parent, j));
+                parent[ri.max(rj)] = ri.min(rj);
             }
         }
-        out
+        let mut fans: Vec<Vec<usize>> = Vec::new();
+        let mut fan_of_root = vec![usize::MAX; vfaces.len()];
+        let mut order: Vec<usize> = (0..vfaces.len()).collect();
+        order.sort_unstable_by_key(|&i| vfaces[i]);
+        for i in order {
+            let r = root(&mut parent, i);
+            if fan_of_root[r] == usize::MAX {
+                fan_of_root[r] = fans.len();
+                fans.push(Vec::new());
+            }
+            fans[fan_of_root[r]].push(vfaces[i]);
+        }
+        Some(fans)
     }
 
     /// Connected components over faces (faces sharing an edge): a label per face and the count.
@@ -201,18 +252,14 @@ impl Topology {
             label[seed] = count;
             stack.push(seed);
             while let Some(f) = stack.pop() {
-                let face = self.faces[f];
-                for k in 0..3 {
-                    let (a, b) = (face[k], face[(k + 1) % 3]);
-                    if a == b {
+                for e in self.face_edges[f] {
+                    if e == NO_EDGE {
                         continue;
                     }
-                    if let Some(e) = self.find_edge(a, b) {
-                        for &g in &self.edges[e].faces {
-                            if label[g] == usize::MAX {
-                                label[g] = count;
-                                stack.push(g);
-                            }
+                    for &g in &self.edges[e].faces {
+                        if label[g] == usize::MAX {
+                            label[g] = count;
+                            stack.push(g);
                         }
                     }
                 }
@@ -368,5 +415,24 @@ mod tests {
         let t = Topology::build(&m);
         assert_eq!(t.non_manifold_edges().len(), 1);
         assert!(t.non_manifold_vertices().contains(&0));
+    }
+
+    #[test]
+    fn face_edges_and_fans_agree_with_the_edge_list() {
+        let t = Topology::build(&square());
+        for f in 0..2 {
+            let face = t.faces()[f];
+            for (k, e) in t.face_edges(f).iter().enumerate() {
+                let e = e.expect("no repeated vertex");
+                let (a, b) = (face[k], face[(k + 1) % 3]);
+                assert_eq!(t.edges()[e].v, [a.min(b), a.max(b)]);
+                assert!(t.edges()[e].faces.contains(&f));
+            }
+        }
+        assert_eq!(t.vertex_fans(0), Some(vec![vec![0, 1]]));
+        let d = Topology::from_faces(3, &[[0, 0, 1], [0, 1, 2]]);
+        assert_eq!(d.face_edges(0)[0], None);
+        assert_eq!(d.face_edges(0)[1], d.face_edges(0)[2]);
+        assert_eq!(d.edges()[d.face_edges(0)[1].unwrap()].faces, vec![0, 1]);
     }
 }
