@@ -2,6 +2,7 @@
 //! topology, report, file formats and repair operations.
 
 pub mod io;
+pub mod repair;
 pub mod report;
 pub mod topology;
 
