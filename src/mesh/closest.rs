@@ -237,12 +237,12 @@ fn build(
 
 /// Squared distance from `p` to the node's box (0 inside).
 fn box_dist2(p: Point3, node: &Node) -> f64 {
-    let mut d2 = 0.0;
-    for k in 0..3 {
-        let d = (node.min[k] - p[k]).max(p[k] - node.max[k]).max(0.0);
-        d2 += d * d;
-    }
-    d2
+    (0..3)
+        .map(|k| {
+            let d = (node.min[k] - p[k]).max(p[k] - node.max[k]).max(0.0);
+            d * d
+        })
+        .sum()
 }
 
 /// The point of triangle (a, b, c) nearest to `p`, with its barycentric coordinates
@@ -257,7 +257,7 @@ pub fn closest_point_on_triangle(p: Point3, a: Point3, b: Point3, c: Point3) -> 
     let ac = sub(c, a);
     let n = cross(ab, ac);
     let (lab, lac) = (dot(ab, ab), dot(ac, ac));
-    if !(dot(n, n) > 1e-12 * lab * lac) {
+    if dot(n, n) <= 1e-12 * lab * lac {
         return closest_on_edges(p, a, b, c);
     }
     let ap = sub(p, a);
