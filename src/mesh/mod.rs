@@ -2,6 +2,7 @@
 //! topology, report, file formats and repair operations.
 
 pub mod closest;
+pub mod decimate;
 pub mod io;
 pub mod report;
 pub mod topology;

@@ -1,0 +1,1122 @@
+//! Decimation (SPEC 1.2 stage 5, paper 3.1.3): quadric-error edge collapse (Garland-Heckbert)
+//! down to a target face count, keeping boundary loops fixed and the surface manifold.
+//!
+//! Choices, and why:
+//! - **Boundary vertices are locked**: they never move and are never removed, so every boundary
+//!   loop (the tube's trimmed ends) comes out as the same single loop through the same points.
+//!   An interior vertex may collapse *onto* a locked one. Boundary quadrics would let the ends
+//!   coarsen too, but would move their vertices, which the later stages (generatrix end points,
+//!   arc-length boundary parametrization) should not have to care about.
+//! - Vertices on non-manifold edges or at bow-tie fans are locked as well, so a slightly
+//!   defective input decimates everywhere else and is never made worse.
+//! - Quadrics are area-weighted plane quadrics, so the cost does not depend on how finely a
+//!   region happened to be meshed; the report also gives the cost as an RMS plane distance (mm).
+//! - The new position solves the 3x3 quadric system; when that system is ill-conditioned (flat
+//!   or cylindrical patches make it rank 1 or 2) or its solution leaves the edge's neighbourhood,
+//!   the best point of the edge segment is taken instead (the minimum of the quadric along the
+//!   segment, compared with its endpoints and midpoint).
+//! - A collapse is refused if it breaks the link condition, leaves an interior vertex with fewer
+//!   than three neighbours, turns any surviving adjacent face's normal by more than
+//!   `max_normal_change_deg`, or makes a face degenerate or a sliver worse than `min_quality`.
+//! - The priority queue is a binary heap with lazy invalidation: an entry carries the versions of
+//!   its two vertices and is dropped on pop if either has changed since.
+//!
+//! Hand-written rather than taken from a crate: none in Cargo.toml decimates, and the stage needs
+//! the locking and report above.
+
+use super::vec3::{add, cross, dot, norm, scale, sub};
+use super::{Mesh, MeshError, Point3};
+use std::collections::BinaryHeap;
+
+/// Settings for `decimate`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecimateOptions {
+    /// Number of faces to reach (at most; see `DecimateStatus::ParityOneBelow`). Default 10,000,
+    /// the paper's decimated size.
+    pub target_faces: usize,
+    /// Largest allowed change of an adjacent face's normal in one collapse, degrees, in (0, 180].
+    /// Default 45. Also what keeps faces from flipping.
+    pub max_normal_change_deg: f64,
+    /// Triangle quality `4 sqrt(3) area / (sum of squared edge lengths)` (1 for equilateral, 0
+    /// for degenerate) below which a collapse may not push a face, in [0, 1). Faces already
+    /// worse than this may still improve. Default 0.1.
+    pub min_quality: f64,
+}
+
+impl Default for DecimateOptions {
+    fn default() -> Self {
+        Self {
+            target_faces: 10_000,
+            max_normal_change_deg: 45.0,
+            min_quality: 0.1,
+        }
+    }
+}
+
+/// How decimation ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DecimateStatus {
+    /// The output has exactly `target_faces` faces.
+    Reached,
+    /// Every collapse removes two faces and the locked boundary fixes the parity of the face
+    /// count, so the exact target was unreachable: the output has `target_faces - 1`.
+    ParityOneBelow,
+    /// The input had no more than `target_faces` faces; only unreferenced vertices were dropped.
+    AlreadyAtTarget,
+    /// No remaining collapse passes the manifold, normal and sliver tests; the output has more
+    /// faces than the target. Relax `max_normal_change_deg` or `min_quality` to go further.
+    NoValidCollapse,
+}
+
+/// What decimation did.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DecimateReport {
+    pub input_vertices: usize,
+    pub input_faces: usize,
+    pub output_vertices: usize,
+    pub output_faces: usize,
+    pub target_faces: usize,
+    /// Edge collapses performed.
+    pub collapses: usize,
+    /// Collapses popped from the queue but refused (link condition, valence, normal, sliver).
+    pub rejected_collapses: usize,
+    /// Vertices that could not move: boundary, non-manifold edge or bow-tie vertices.
+    pub locked_vertices: usize,
+    /// Largest quadric cost of a performed collapse (area-weighted squared plane distance,
+    /// mm^2 * mm^2).
+    pub max_quadric_error: f64,
+    /// Largest RMS distance (mm) of a collapse's new position to the planes of the faces its
+    /// quadric summarizes (the cost divided by their total area, square-rooted).
+    pub max_error_mm: f64,
+    pub status: DecimateStatus,
+}
+
+/// Why `decimate` refused its input.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecimateError {
+    #[error("target_faces must be at least 1")]
+    ZeroTarget,
+    #[error("max_normal_change_deg is {value}; use a value in (0, 180]")]
+    BadNormalThreshold { value: f64 },
+    #[error("min_quality is {value}; use a value in [0, 1)")]
+    BadMinQuality { value: f64 },
+    #[error("face {face} repeats a vertex; run repair (drop degenerate faces) before decimating")]
+    RepeatedVertex { face: usize },
+    #[error("the mesh has {n_vertices} vertices; decimation supports at most 2^32 - 1")]
+    TooManyVertices { n_vertices: usize },
+    #[error("the decimated mesh is invalid: {0}")]
+    Output(#[from] MeshError),
+}
+
+/// Quadric-error edge collapse of `mesh` to `options.target_faces` faces.
+///
+/// Returns a compact mesh (no unreferenced vertices; surviving vertices keep their relative
+/// order, faces their order and winding) and a report. Locked vertices (see module docs) keep
+/// their exact coordinates.
+pub fn decimate(
+    mesh: &Mesh,
+    options: &DecimateOptions,
+) -> Result<(Mesh, DecimateReport), DecimateError> {
+    if options.target_faces == 0 {
+        return Err(DecimateError::ZeroTarget);
+    }
+    let deg = options.max_normal_change_deg;
+    if !(deg > 0.0 && deg <= 180.0) {
+        return Err(DecimateError::BadNormalThreshold { value: deg });
+    }
+    let q = options.min_quality;
+    if !(0.0..1.0).contains(&q) {
+        return Err(DecimateError::BadMinQuality { value: q });
+    }
+    if mesh.n_vertices() >= u32::MAX as usize {
+        return Err(DecimateError::TooManyVertices {
+            n_vertices: mesh.n_vertices(),
+        });
+    }
+    if let Some(face) = mesh
+        .faces()
+        .iter()
+        .position(|f| f[0] == f[1] || f[1] == f[2] || f[2] == f[0])
+    {
+        return Err(DecimateError::RepeatedVertex { face });
+    }
+
+    let mut state = State::new(mesh, options);
+    let (collapses, rejected, max_cost, max_rms2) = state.run(options.target_faces);
+    let n_faces = state.n_faces;
+    let status = if mesh.n_faces() <= options.target_faces {
+        DecimateStatus::AlreadyAtTarget
+    } else if n_faces == options.target_faces {
+        DecimateStatus::Reached
+    } else if n_faces + 1 == options.target_faces {
+        DecimateStatus::ParityOneBelow
+    } else {
+        DecimateStatus::NoValidCollapse
+    };
+    let locked_vertices = state.locked.iter().filter(|&&l| l).count();
+    let out = state.into_mesh()?;
+    let report = DecimateReport {
+        input_vertices: mesh.n_vertices(),
+        input_faces: mesh.n_faces(),
+        output_vertices: out.n_vertices(),
+        output_faces: out.n_faces(),
+        target_faces: options.target_faces,
+        collapses,
+        rejected_collapses: rejected,
+        locked_vertices,
+        max_quadric_error: max_cost,
+        max_error_mm: max_rms2.sqrt(),
+        status,
+    };
+    Ok((out, report))
+}
+
+/// Symmetric 4x4 plane quadric `sum_f area_f (n_f . x + d_f)^2` in 10 coefficients
+/// (xx xy xz yy yz zz xd yd zd dd), plus the total area it sums.
+#[derive(Debug, Clone, Copy, Default)]
+struct Quadric {
+    a: [f64; 10],
+    area: f64,
+}
+
+impl Quadric {
+    /// Plane through `p` with unit normal `n`, weighted by `w`.
+    fn plane(n: Point3, p: Point3, w: f64) -> Self {
+        let d = -dot(n, p);
+        let [x, y, z] = n;
+        Self {
+            a: [
+                x * x,
+                x * y,
+                x * z,
+                y * y,
+                y * z,
+                z * z,
+                x * d,
+                y * d,
+                z * d,
+                d * d,
+            ]
+            .map(|c| c * w),
+            area: w,
+        }
+    }
+
+    fn add(&self, o: &Self) -> Self {
+        Self {
+            a: std::array::from_fn(|k| self.a[k] + o.a[k]),
+            area: self.area + o.area,
+        }
+    }
+
+    /// `A p` (the 3x3 block times p).
+    fn a_times(&self, p: Point3) -> Point3 {
+        let a = &self.a;
+        [
+            a[0] * p[0] + a[1] * p[1] + a[2] * p[2],
+            a[1] * p[0] + a[3] * p[1] + a[4] * p[2],
+            a[2] * p[0] + a[4] * p[1] + a[5] * p[2],
+        ]
+    }
+
+    fn b(&self) -> Point3 {
+        [self.a[6], self.a[7], self.a[8]]
+    }
+
+    /// `p^T A p + 2 b.p + c`.
+    fn eval(&self, p: Point3) -> f64 {
+        dot(p, self.a_times(p)) + 2.0 * dot(self.b(), p) + self.a[9]
+    }
+
+    /// The minimizer `A^{-1} (-b)`, if A is well-conditioned: `det A / (tr A / 3)^3` (the
+    /// product of the eigenvalues over the cube of their mean, in [0, 1] for a positive
+    /// semi-definite A) must exceed 1e-3, so flat and cylindrical patches fall back.
+    fn optimum(&self) -> Option<Point3> {
+        let a = &self.a;
+        let (xx, xy, xz, yy, yz, zz) = (a[0], a[1], a[2], a[3], a[4], a[5]);
+        let c00 = yy * zz - yz * yz;
+        let c01 = xz * yz - xy * zz;
+        let c02 = xy * yz - xz * yy;
+        let det = xx * c00 + xy * c01 + xz * c02;
+        let mean = (xx + yy + zz) / 3.0;
+        if !(mean > 0.0 && det > 1e-3 * mean * mean * mean) {
+            return None;
+        }
+        let c11 = xx * zz - xz * xz;
+        let c12 = xy * xz - xx * yz;
+        let c22 = xx * yy - xy * xy;
+        let r = scale(self.b(), -1.0 / det);
+        Some([
+            c00 * r[0] + c01 * r[1] + c02 * r[2],
+            c01 * r[0] + c11 * r[1] + c12 * r[2],
+            c02 * r[0] + c12 * r[1] + c22 * r[2],
+        ])
+    }
+
+    /// Where to put the merged vertex of edge (p, q): the optimum if it is sound and within one
+    /// edge length of the midpoint, else the best of the segment's midpoint, endpoints and its
+    /// own minimum along the segment.
+    fn placement(&self, p: Point3, q: Point3) -> Point3 {
+        let e = sub(q, p);
+        let mid = add(p, scale(e, 0.5));
+        if let Some(x) = self.optimum() {
+            let off = sub(x, mid);
+            if dot(off, off) <= dot(e, e) {
+                return x;
+            }
+        }
+        // f(t) = Q(p + t e) = Q(p) + 2 t (A p + b).e + t^2 e.A e
+        let slope = dot(add(self.a_times(p), self.b()), e);
+        let curv = dot(e, self.a_times(e));
+        let mut best = (mid, self.eval(mid));
+        let mut consider = |t: f64| {
+            let x = add(p, scale(e, t));
+            let c = self.eval(x);
+            if c < best.1 {
+                best = (x, c);
+            }
+        };
+        consider(0.0);
+        consider(1.0);
+        if curv > 0.0 {
+            consider((-slope / curv).clamp(0.0, 1.0));
+        }
+        best.0
+    }
+}
+
+/// A queued collapse: `remove` merges into `keep`, which moves to `p`.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    cost: f64,
+    keep: u32,
+    remove: u32,
+    v_keep: u32,
+    v_remove: u32,
+    p: Point3,
+    /// Area summed by the merged quadric (mm^2), for the report's mm figure.
+    area: f64,
+}
+
+impl PartialEq for Candidate {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == std::cmp::Ordering::Equal
+    }
+}
+impl Eq for Candidate {}
+impl PartialOrd for Candidate {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Candidate {
+    /// Reversed, so the max-heap pops the cheapest; ties broken by indices for determinism.
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other
+            .cost
+            .total_cmp(&self.cost)
+            .then_with(|| other.keep.cmp(&self.keep))
+            .then_with(|| other.remove.cmp(&self.remove))
+    }
+}
+
+/// The mesh being decimated: positions in input coordinates, quadrics in coordinates centred
+/// on the bounding box (so their constant terms do not swamp small costs far from the origin).
+struct State {
+    pos: Vec<Point3>,
+    quad: Vec<Quadric>,
+    center: Point3,
+    locked: Vec<bool>,
+    boundary: Vec<bool>,
+    alive: Vec<bool>,
+    version: Vec<u32>,
+    faces: Vec<[u32; 3]>,
+    face_alive: Vec<bool>,
+    /// Live faces around each vertex.
+    vf: Vec<Vec<u32>>,
+    n_faces: usize,
+    /// Scratch marks for neighbour tests, compared against `stamp`.
+    mark: Vec<u32>,
+    stamp: u32,
+    heap: BinaryHeap<Candidate>,
+    cos_max: f64,
+    min_quality: f64,
+}
+
+/// Quality below which a face counts as degenerate whatever `min_quality` says.
+const DEGENERATE_QUALITY: f64 = 1e-6;
+
+impl State {
+    fn new(mesh: &Mesh, options: &DecimateOptions) -> Self {
+        let n = mesh.n_vertices();
+        let pos = mesh.vertices().to_vec();
+        let faces: Vec<[u32; 3]> = mesh.faces().iter().map(|f| f.map(|v| v as u32)).collect();
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in &pos {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let center = if n > 0 {
+            std::array::from_fn(|k| 0.5 * (lo[k] + hi[k]))
+        } else {
+            [0.0; 3]
+        };
+
+        let mut vf: Vec<Vec<u32>> = vec![Vec::new(); n];
+        let mut quad = vec![Quadric::default(); n];
+        for (fi, f) in faces.iter().enumerate() {
+            let [a, b, c] = f.map(|v| sub(pos[v as usize], center));
+            let nrm = cross(sub(b, a), sub(c, a));
+            let len = norm(nrm);
+            if len > 0.0 {
+                let qf = Quadric::plane(scale(nrm, 1.0 / len), a, 0.5 * len);
+                for &v in f {
+                    quad[v as usize] = quad[v as usize].add(&qf);
+                }
+            }
+            for &v in f {
+                vf[v as usize].push(fi as u32);
+            }
+        }
+
+        // Undirected edges with their number of faces: 1 boundary, 2 interior, more non-manifold.
+        let mut keys: Vec<u64> = Vec::with_capacity(faces.len() * 3);
+        for f in &faces {
+            for k in 0..3 {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                keys.push(((a.min(b) as u64) << 32) | a.max(b) as u64);
+            }
+        }
+        keys.sort_unstable();
+        let mut boundary = vec![false; n];
+        let mut locked = vec![false; n];
+        let mut edges: Vec<(u32, u32)> = Vec::with_capacity(keys.len() / 2 + 1);
+        let mut i = 0;
+        while i < keys.len() {
+            let mut j = i + 1;
+            while j < keys.len() && keys[j] == keys[i] {
+                j += 1;
+            }
+            let (a, b) = ((keys[i] >> 32) as u32, keys[i] as u32);
+            match j - i {
+                1 => {
+                    for v in [a, b] {
+                        boundary[v as usize] = true;
+                        locked[v as usize] = true;
+                    }
+                }
+                2 => {}
+                _ => {
+                    locked[a as usize] = true;
+                    locked[b as usize] = true;
+                }
+            }
+            edges.push((a, b));
+            i = j;
+        }
+        for v in 0..n {
+            if !locked[v] && fan_count(v as u32, &faces, &vf[v]) > 1 {
+                locked[v] = true;
+            }
+        }
+
+        let mut state = Self {
+            pos,
+            quad,
+            center,
+            locked,
+            boundary,
+            alive: vec![true; n],
+            version: vec![0; n],
+            n_faces: faces.len(),
+            face_alive: vec![true; faces.len()],
+            faces,
+            vf,
+            mark: vec![0; n],
+            stamp: 0,
+            heap: BinaryHeap::new(),
+            cos_max: options.max_normal_change_deg.to_radians().cos(),
+            min_quality: options.min_quality,
+        };
+        let initial: Vec<Candidate> = edges
+            .iter()
+            .filter_map(|&(a, b)| state.candidate(a, b))
+            .collect();
+        state.heap = BinaryHeap::from(initial);
+        state
+    }
+
+    /// The collapse of edge (a, b), or `None` if both ends are locked.
+    fn candidate(&self, a: u32, b: u32) -> Option<Candidate> {
+        let (la, lb) = (self.locked[a as usize], self.locked[b as usize]);
+        if la && lb {
+            return None;
+        }
+        let q = self.quad[a as usize].add(&self.quad[b as usize]);
+        let (keep, remove, p) = if la {
+            (a, b, self.pos[a as usize])
+        } else if lb {
+            (b, a, self.pos[b as usize])
+        } else {
+            let pa = sub(self.pos[a as usize], self.center);
+            let pb = sub(self.pos[b as usize], self.center);
+            (a, b, add(q.placement(pa, pb), self.center))
+        };
+        Some(Candidate {
+            cost: q.eval(sub(p, self.center)).max(0.0),
+            keep,
+            remove,
+            v_keep: self.version[keep as usize],
+            v_remove: self.version[remove as usize],
+            p,
+            area: q.area,
+        })
+    }
+
+    /// Collapses cheapest-first until at most `target` faces remain or the queue runs dry.
+    /// Returns (collapses, rejected, max cost, max cost / area).
+    fn run(&mut self, target: usize) -> (usize, usize, f64, f64) {
+        let (mut collapses, mut rejected) = (0, 0);
+        let (mut max_cost, mut max_rms2) = (0.0f64, 0.0f64);
+        while self.n_faces > target {
+            let Some(c) = self.heap.pop() else { break };
+            let (k, r) = (c.keep as usize, c.remove as usize);
+            if !self.alive[k]
+                || !self.alive[r]
+                || self.version[k] != c.v_keep
+                || self.version[r] != c.v_remove
+            {
+                continue;
+            }
+            if !self.can_collapse(c.keep, c.remove, c.p) {
+                rejected += 1;
+                continue;
+            }
+            self.collapse(c.keep, c.remove, c.p);
+            collapses += 1;
+            max_cost = max_cost.max(c.cost);
+            if c.area > 0.0 {
+                max_rms2 = max_rms2.max(c.cost / c.area);
+            }
+        }
+        (collapses, rejected, max_cost, max_rms2)
+    }
+
+    fn next_stamp(&mut self) -> u32 {
+        self.stamp = self.stamp.wrapping_add(1);
+        if self.stamp == 0 {
+            self.mark.fill(0);
+            self.stamp = 1;
+        }
+        self.stamp
+    }
+
+    /// Link condition, valence, and geometry tests for merging `r` into `k` at `p`.
+    fn can_collapse(&mut self, k: u32, r: u32, p: Point3) -> bool {
+        // The faces on edge (k, r) and their third vertices.
+        let mut opposite = [u32::MAX; 2];
+        let mut n_shared = 0;
+        for &f in &self.vf[r as usize] {
+            let face = self.faces[f as usize];
+            if face.contains(&k) {
+                if n_shared == 2 {
+                    return false;
+                }
+                opposite[n_shared] = face.iter().copied().find(|&v| v != k && v != r).unwrap();
+                n_shared += 1;
+            }
+        }
+        if n_shared != 2 || opposite[0] == opposite[1] {
+            return false;
+        }
+        // Link condition: the only common neighbours of k and r are the two opposite vertices.
+        let s = self.next_stamp();
+        for &f in &self.vf[k as usize] {
+            for v in self.faces[f as usize] {
+                self.mark[v as usize] = s;
+            }
+        }
+        for &f in &self.vf[r as usize] {
+            for v in self.faces[f as usize] {
+                if v != k && v != r && !opposite.contains(&v) && self.mark[v as usize] == s {
+                    return false;
+                }
+            }
+        }
+        // An interior vertex with three neighbours would be left with two (a folded pair).
+        for o in opposite {
+            if !self.boundary[o as usize] && self.vf[o as usize].len() <= 3 {
+                return false;
+            }
+        }
+        // Geometry of every face that survives and moves.
+        for &v in &[k, r] {
+            for &f in &self.vf[v as usize] {
+                let face = self.faces[f as usize];
+                if face.contains(&k) && face.contains(&r) {
+                    continue;
+                }
+                let old = face.map(|w| self.pos[w as usize]);
+                let new = face.map(|w| if w == v { p } else { self.pos[w as usize] });
+                let (n0, q0) = normal_and_quality(old);
+                let (n1, q1) = normal_and_quality(new);
+                if q1 < DEGENERATE_QUALITY.max(self.min_quality) && q1 < q0 {
+                    return false;
+                }
+                let (l0, l1) = (norm(n0), norm(n1));
+                if l0 > 0.0 && l1 > 0.0 && dot(n0, n1) < self.cos_max * l0 * l1 {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// Merges `r` into `k`, moves `k` to `p`, and queues the new edges around `k`.
+    fn collapse(&mut self, k: u32, r: u32, p: Point3) {
+        let (ku, ru) = (k as usize, r as usize);
+        let r_faces = std::mem::take(&mut self.vf[ru]);
+        for f in r_faces {
+            let fu = f as usize;
+            let face = self.faces[fu];
+            if face.contains(&k) {
+                self.face_alive[fu] = false;
+                self.n_faces -= 1;
+                for w in face {
+                    if w != r {
+                        let list = &mut self.vf[w as usize];
+                        if let Some(i) = list.iter().position(|&g| g == f) {
+                            list.swap_remove(i);
+                        }
+                    }
+                }
+            } else {
+                for w in self.faces[fu].iter_mut() {
+                    if *w == r {
+                        *w = k;
+                    }
+                }
+                self.vf[ku].push(f);
+            }
+        }
+        self.alive[ru] = false;
+        self.pos[ku] = p;
+        self.quad[ku] = self.quad[ku].add(&self.quad[ru]);
+        self.version[ku] = self.version[ku].wrapping_add(1);
+
+        let s = self.next_stamp();
+        self.mark[ku] = s;
+        let mut ring = Vec::with_capacity(12);
+        for &f in &self.vf[ku] {
+            for w in self.faces[f as usize] {
+                if self.mark[w as usize] != s {
+                    self.mark[w as usize] = s;
+                    ring.push(w);
+                }
+            }
+        }
+        for w in ring {
+            if let Some(c) = self.candidate(k, w) {
+                self.heap.push(c);
+            }
+        }
+    }
+
+    /// The live faces over the referenced vertices, renumbered in their original order.
+    fn into_mesh(self) -> Result<Mesh, MeshError> {
+        let mut new_index = vec![u32::MAX; self.pos.len()];
+        for (f, face) in self.faces.iter().enumerate() {
+            if self.face_alive[f] {
+                for &v in face {
+                    new_index[v as usize] = 0;
+                }
+            }
+        }
+        let mut vertices = Vec::new();
+        for (v, slot) in new_index.iter_mut().enumerate() {
+            if *slot == 0 {
+                *slot = vertices.len() as u32;
+                vertices.push(self.pos[v]);
+            }
+        }
+        let faces = self
+            .faces
+            .iter()
+            .zip(&self.face_alive)
+            .filter(|(_, alive)| **alive)
+            .map(|(face, _)| face.map(|v| new_index[v as usize] as usize))
+            .collect();
+        Mesh::new(vertices, faces)
+    }
+}
+
+/// Twice-area normal and quality `4 sqrt(3) area / sum of squared edge lengths` of a triangle.
+fn normal_and_quality([a, b, c]: [Point3; 3]) -> (Point3, f64) {
+    let (ab, bc, ca) = (sub(b, a), sub(c, b), sub(a, c));
+    let n = cross(ab, sub(c, a));
+    let l2 = dot(ab, ab) + dot(bc, bc) + dot(ca, ca);
+    let q = if l2 > 0.0 {
+        2.0 * 3f64.sqrt() * norm(n) / l2
+    } else {
+        0.0
+    };
+    (n, q)
+}
+
+/// Number of fans around `v`: groups of its faces connected through shared edges at `v`
+/// (1 for a manifold vertex, more for a bow-tie).
+fn fan_count(v: u32, faces: &[[u32; 3]], vf: &[u32]) -> usize {
+    if vf.len() <= 1 {
+        return vf.len();
+    }
+    // Union-find over the spoke vertices; each face joins its two spokes.
+    let mut spokes: Vec<u32> = Vec::with_capacity(2 * vf.len());
+    let mut parent: Vec<usize> = Vec::with_capacity(2 * vf.len());
+    fn find(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    for &f in vf {
+        let face = faces[f as usize];
+        let at = face.iter().position(|&w| w == v).unwrap();
+        let ends = [face[(at + 1) % 3], face[(at + 2) % 3]].map(|w| {
+            spokes.iter().position(|&s| s == w).unwrap_or_else(|| {
+                spokes.push(w);
+                parent.push(parent.len());
+                parent.len() - 1
+            })
+        });
+        let (x, y) = (find(&mut parent, ends[0]), find(&mut parent, ends[1]));
+        parent[x] = y;
+    }
+    (0..parent.len())
+        .filter(|&i| find(&mut parent, i) == i)
+        .count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::Topology;
+    use crate::mesh::closest::{MeshLocator, distance_stats};
+    use crate::mesh::vec3::normalize;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use std::f64::consts::PI;
+
+    /// Open cylinder along z, `n_around` x `n_along` vertices, rings staggered by half a step,
+    /// outward-facing, with optional radial noise (mm).
+    fn cylinder(n_around: usize, n_along: usize, radius: f64, length: f64, noise: f64) -> Mesh {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut vertices = Vec::new();
+        for j in 0..n_along {
+            for i in 0..n_around {
+                let t = 2.0 * PI * (i as f64 + 0.5 * (j % 2) as f64) / n_around as f64;
+                let r = radius
+                    + if noise > 0.0 {
+                        rng.random_range(-noise..noise)
+                    } else {
+                        0.0
+                    };
+                let z = length * j as f64 / (n_along - 1) as f64;
+                vertices.push([r * t.cos(), r * t.sin(), z]);
+            }
+        }
+        let mut faces = Vec::new();
+        for j in 0..n_along - 1 {
+            for i in 0..n_around {
+                let a = j * n_around + i;
+                let b = j * n_around + (i + 1) % n_around;
+                let c = (j + 1) * n_around + (i + 1) % n_around;
+                let d = (j + 1) * n_around + i;
+                if j % 2 == 0 {
+                    faces.push([a, b, d]);
+                    faces.push([b, c, d]);
+                } else {
+                    faces.push([a, b, c]);
+                    faces.push([a, c, d]);
+                }
+            }
+        }
+        Mesh::new(vertices, faces).unwrap()
+    }
+
+    /// UV sphere (closed) of radius `r`.
+    fn sphere(n_lat: usize, n_lon: usize, r: f64) -> Mesh {
+        let mut vertices = vec![[0.0, 0.0, r]];
+        for i in 1..n_lat {
+            let th = PI * i as f64 / n_lat as f64;
+            for j in 0..n_lon {
+                let ph = 2.0 * PI * j as f64 / n_lon as f64;
+                vertices.push([
+                    r * th.sin() * ph.cos(),
+                    r * th.sin() * ph.sin(),
+                    r * th.cos(),
+                ]);
+            }
+        }
+        vertices.push([0.0, 0.0, -r]);
+        let south = vertices.len() - 1;
+        let at = |i: usize, j: usize| 1 + (i - 1) * n_lon + j % n_lon;
+        let mut faces = Vec::new();
+        for j in 0..n_lon {
+            faces.push([0, at(1, j), at(1, j + 1)]);
+            faces.push([south, at(n_lat - 1, j + 1), at(n_lat - 1, j)]);
+        }
+        for i in 1..n_lat - 1 {
+            for j in 0..n_lon {
+                faces.push([at(i, j), at(i + 1, j), at(i + 1, j + 1)]);
+                faces.push([at(i, j), at(i + 1, j + 1), at(i, j + 1)]);
+            }
+        }
+        Mesh::new(vertices, faces).unwrap()
+    }
+
+    /// Points spread over a mesh: vertices, face centroids and edge midpoints.
+    fn surface_samples(m: &Mesh) -> Vec<Point3> {
+        let v = m.vertices();
+        let mut out = v.to_vec();
+        for f in m.faces() {
+            let [a, b, c] = f.map(|i| v[i]);
+            out.push(scale(add(add(a, b), c), 1.0 / 3.0));
+            out.push(scale(add(a, b), 0.5));
+            out.push(scale(add(b, c), 0.5));
+            out.push(scale(add(c, a), 0.5));
+        }
+        out
+    }
+
+    /// Two-way Hausdorff distance, sampled.
+    fn hausdorff(a: &Mesh, b: &Mesh) -> f64 {
+        let (la, lb) = (MeshLocator::new(a), MeshLocator::new(b));
+        let ab = distance_stats(&surface_samples(a), &lb).max;
+        let ba = distance_stats(&surface_samples(b), &la).max;
+        ab.max(ba)
+    }
+
+    /// Boundary loops as cycles of positions, each rotated to start at its smallest point.
+    fn loop_positions(m: &Mesh) -> Vec<Vec<Point3>> {
+        let mut loops: Vec<Vec<Point3>> = Topology::build(m)
+            .boundary_loops()
+            .into_iter()
+            .map(|l| {
+                let pts: Vec<Point3> = l.iter().map(|&v| m.vertices()[v]).collect();
+                let start = (0..pts.len())
+                    .min_by(|&i, &j| pts[i].partial_cmp(&pts[j]).unwrap())
+                    .unwrap();
+                let mut rotated = pts[start..].to_vec();
+                rotated.extend_from_slice(&pts[..start]);
+                rotated
+            })
+            .collect();
+        loops.sort_by(|a, b| a[0].partial_cmp(&b[0]).unwrap());
+        loops
+    }
+
+    /// The smallest cosine between an output face's normal and the input's normal at the
+    /// nearest point to the face's centroid.
+    fn worst_normal_agreement(input: &Mesh, output: &Mesh) -> f64 {
+        let loc = MeshLocator::new(input);
+        let (vi, vo) = (input.vertices(), output.vertices());
+        output
+            .faces()
+            .iter()
+            .map(|f| {
+                let [a, b, c] = f.map(|i| vo[i]);
+                let n = normalize(cross(sub(b, a), sub(c, a)));
+                let g = loc.closest(scale(add(add(a, b), c), 1.0 / 3.0));
+                let [x, y, z] = input.faces()[g.face].map(|i| vi[i]);
+                dot(n, normalize(cross(sub(y, x), sub(z, x))))
+            })
+            .fold(1.0, f64::min)
+    }
+
+    /// Everything decimation promises, checked on one input; returns the report and the
+    /// Hausdorff distance.
+    fn check(input: &Mesh, options: &DecimateOptions) -> (Mesh, DecimateReport, f64) {
+        let (out, report) = decimate(input, options).unwrap();
+        assert_eq!(report.output_faces, out.n_faces());
+        assert_eq!(report.output_vertices, out.n_vertices());
+        let topo = Topology::build(&out);
+        assert!(topo.non_manifold_edges().is_empty(), "non-manifold edges");
+        assert!(
+            topo.non_manifold_vertices().is_empty(),
+            "non-manifold vertices"
+        );
+        let used: std::collections::HashSet<usize> =
+            out.faces().iter().flatten().copied().collect();
+        assert_eq!(used.len(), out.n_vertices(), "unreferenced vertices");
+        assert_eq!(
+            loop_positions(input),
+            loop_positions(&out),
+            "boundary loops changed"
+        );
+        let cos = worst_normal_agreement(input, &out);
+        assert!(
+            cos > 0.5,
+            "a face turned {:.0} deg from the input",
+            cos.acos().to_degrees()
+        );
+        let h = hausdorff(input, &out);
+        println!(
+            "{report:?}: Hausdorff {h:.3} mm, worst normal turn {:.1} deg",
+            cos.acos().to_degrees()
+        );
+        (out, report, h)
+    }
+
+    #[test]
+    fn cylinder_to_ten_percent_keeps_shape_loops_and_normals() {
+        let input = cylinder(96, 60, 10.0, 40.0, 0.0);
+        let target = input.n_faces() / 10 / 2 * 2;
+        let options = DecimateOptions {
+            target_faces: target,
+            ..Default::default()
+        };
+        let (out, report, h) = check(&input, &options);
+        assert_eq!(report.status, DecimateStatus::Reached, "{report:?}");
+        assert_eq!(out.n_faces(), target);
+        assert_eq!(report.locked_vertices, 2 * 96);
+        // Chord sag of a 10 mm circle with ~16 segments is 0.19 mm; allow for uneven spacing.
+        assert!(h < 0.3, "Hausdorff {h} mm, {report:?}");
+        assert!(
+            report.max_error_mm < 0.3 && report.max_error_mm > 0.0,
+            "{report:?}"
+        );
+    }
+
+    #[test]
+    fn noisy_cylinder_stays_within_noise_and_sag() {
+        let input = cylinder(80, 50, 10.0, 35.0, 0.05);
+        let target = input.n_faces() / 10 / 2 * 2;
+        let options = DecimateOptions {
+            target_faces: target,
+            ..Default::default()
+        };
+        let (out, report, h) = check(&input, &options);
+        assert_eq!(out.n_faces(), target, "{report:?}");
+        assert!(h < 0.4, "Hausdorff {h} mm, {report:?}");
+    }
+
+    #[test]
+    fn closed_sphere_keeps_its_topology() {
+        let input = sphere(40, 80, 5.0);
+        let options = DecimateOptions {
+            target_faces: 600,
+            ..Default::default()
+        };
+        let (out, report, h) = check(&input, &options);
+        assert_eq!(report.status, DecimateStatus::Reached);
+        assert_eq!(report.locked_vertices, 0);
+        let topo = Topology::build(&out);
+        let euler = out.n_vertices() as i64 - topo.edges().len() as i64 + out.n_faces() as i64;
+        assert_eq!(euler, 2);
+        assert!(h < 0.25, "Hausdorff {h} mm");
+    }
+
+    #[test]
+    fn odd_target_on_even_parity_ends_one_below() {
+        let input = cylinder(40, 20, 10.0, 20.0, 0.0);
+        let options = DecimateOptions {
+            target_faces: 501,
+            ..Default::default()
+        };
+        let (out, report) = decimate(&input, &options).unwrap();
+        assert_eq!(report.status, DecimateStatus::ParityOneBelow);
+        assert_eq!(out.n_faces(), 500);
+    }
+
+    #[test]
+    fn small_input_is_returned_compacted() {
+        let input = cylinder(12, 4, 1.0, 1.0, 0.0);
+        let (mut v, f) = input.clone().into_parts();
+        v.push([9.0, 9.0, 9.0]); // unreferenced
+        let padded = Mesh::new(v, f).unwrap();
+        let (out, report) = decimate(&padded, &DecimateOptions::default()).unwrap();
+        assert_eq!(report.status, DecimateStatus::AlreadyAtTarget);
+        assert_eq!(out, input);
+    }
+
+    #[test]
+    fn strict_thresholds_stop_early_and_say_so() {
+        let input = sphere(12, 24, 5.0);
+        let options = DecimateOptions {
+            target_faces: 8,
+            max_normal_change_deg: 1.0,
+            ..Default::default()
+        };
+        let (out, report) = decimate(&input, &options).unwrap();
+        assert_eq!(report.status, DecimateStatus::NoValidCollapse);
+        assert!(out.n_faces() > 8);
+        assert!(report.rejected_collapses > 0);
+    }
+
+    #[test]
+    fn bad_options_and_input_are_errors() {
+        let input = cylinder(12, 4, 1.0, 1.0, 0.0);
+        let with = |o: DecimateOptions| decimate(&input, &o).unwrap_err();
+        let d = DecimateOptions::default;
+        assert_eq!(
+            with(DecimateOptions {
+                target_faces: 0,
+                ..d()
+            }),
+            DecimateError::ZeroTarget
+        );
+        assert!(matches!(
+            with(DecimateOptions {
+                max_normal_change_deg: 0.0,
+                ..d()
+            }),
+            DecimateError::BadNormalThreshold { .. }
+        ));
+        assert!(matches!(
+            with(DecimateOptions {
+                max_normal_change_deg: f64::NAN,
+                ..d()
+            }),
+            DecimateError::BadNormalThreshold { .. }
+        ));
+        assert!(matches!(
+            with(DecimateOptions {
+                min_quality: 1.0,
+                ..d()
+            }),
+            DecimateError::BadMinQuality { .. }
+        ));
+        let bad = Mesh::new(vec![[0.0; 3], [1.0, 0.0, 0.0]], vec![[0, 1, 1]]).unwrap();
+        assert_eq!(
+            decimate(&bad, &d()).unwrap_err(),
+            DecimateError::RepeatedVertex { face: 0 }
+        );
+    }
+
+    #[test]
+    fn non_manifold_parts_are_locked_not_broken() {
+        // A cylinder with a fin: one extra triangle on an interior edge (3 faces on that edge).
+        let input = cylinder(30, 20, 5.0, 10.0, 0.0);
+        let (mut v, mut f) = input.into_parts();
+        let e = f[300];
+        v.push([0.0, 0.0, 5.0]);
+        f.push([e[0], e[1], v.len() - 1]);
+        let finned = Mesh::new(v, f).unwrap();
+        let (out, report) = decimate(
+            &finned,
+            &DecimateOptions {
+                target_faces: 200,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert!(report.locked_vertices >= 2 * 30 + 3);
+        let topo = Topology::build(&out);
+        assert_eq!(
+            topo.non_manifold_edges().len(),
+            1,
+            "the fin edge stays, nothing else"
+        );
+        assert!(out.vertices().contains(&[0.0, 0.0, 5.0]));
+    }
+
+    #[test]
+    fn fan_count_detects_bow_ties() {
+        // Two triangles sharing only vertex 0.
+        let faces = [[0, 1, 2], [0, 3, 4]];
+        assert_eq!(fan_count(0, &faces, &[0, 1]), 2);
+        let faces = [[0, 1, 2], [0, 2, 3]];
+        assert_eq!(fan_count(0, &faces, &[0, 1]), 1);
+    }
+
+    #[test]
+    fn quadric_optimum_and_placement() {
+        // Three orthogonal planes through (1, 2, 3): the optimum is their intersection.
+        let p = [1.0, 2.0, 3.0];
+        let q = Quadric::plane([1.0, 0.0, 0.0], p, 1.0)
+            .add(&Quadric::plane([0.0, 1.0, 0.0], p, 2.0))
+            .add(&Quadric::plane([0.0, 0.0, 1.0], p, 0.5));
+        let x = q.optimum().unwrap();
+        assert!(crate::mesh::vec3::dist(x, p) < 1e-12);
+        assert!(q.eval(x).abs() < 1e-12);
+        assert!((q.eval([2.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
+        // One plane (z = 0): singular, so placement keeps to the segment and its midpoint.
+        let flat = Quadric::plane([0.0, 0.0, 1.0], [0.0; 3], 1.0);
+        assert!(flat.optimum().is_none());
+        assert_eq!(flat.placement([0.0; 3], [2.0, 0.0, 0.0]), [1.0, 0.0, 0.0]);
+        // Segment crossing the plane: the best point is where it crosses.
+        let x = flat.placement([0.0, 0.0, -1.0], [0.0, 0.0, 3.0]);
+        assert!(x[2].abs() < 1e-12, "{x:?}");
+    }
+
+    /// Minimal binary STL reader for the real-mesh test (exact-duplicate positions merged), so
+    /// the test does not depend on the io module's progress.
+    fn read_binary_stl(bytes: &[u8]) -> Mesh {
+        let n = u32::from_le_bytes(bytes[80..84].try_into().unwrap()) as usize;
+        let mut index = std::collections::HashMap::new();
+        let mut vertices = Vec::new();
+        let mut faces = Vec::with_capacity(n);
+        for t in 0..n {
+            let base = 84 + 50 * t + 12;
+            let f: [usize; 3] = std::array::from_fn(|k| {
+                let p: [f32; 3] = std::array::from_fn(|c| {
+                    let o = base + 12 * k + 4 * c;
+                    f32::from_le_bytes(bytes[o..o + 4].try_into().unwrap())
+                });
+                *index.entry(p.map(f32::to_bits)).or_insert_with(|| {
+                    vertices.push(p.map(f64::from));
+                    vertices.len() - 1
+                })
+            });
+            faces.push(f);
+        }
+        Mesh::new(vertices, faces).unwrap()
+    }
+
+    #[test]
+    fn real_aorta_to_ten_thousand_faces() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/aorta/aorta_lib/V2_aorta.stl");
+        let Ok(bytes) = std::fs::read(&path) else {
+            println!("skipped: {} not found", path.display());
+            return;
+        };
+        let input = read_binary_stl(&bytes);
+        let (out, report, h) = check(&input, &DecimateOptions::default());
+        println!("{report:?}, Hausdorff {h:.3} mm");
+        // 39,789 faces and 217 boundary edges: the parity is odd, so 9,999.
+        assert_eq!(report.status, DecimateStatus::ParityOneBelow);
+        assert_eq!(out.n_faces(), 9_999);
+        assert_eq!(Topology::build(&out).boundary_loops().len(), 5);
+        assert!(h < 0.6, "Hausdorff {h} mm (mean edge of the input 1.31 mm)");
+    }
+
+    /// Speed on the paper's raw size: 70,000 faces to 10,000. Run in an optimized build:
+    /// `CARGO_PROFILE_DEV_OPT_LEVEL=3 cargo test --lib decimate::tests::timing -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn timing_70k_to_10k() {
+        let input = cylinder(250, 141, 12.0, 80.0, 0.05);
+        assert_eq!(input.n_faces(), 70_000);
+        let t = std::time::Instant::now();
+        let (out, report) = decimate(&input, &DecimateOptions::default()).unwrap();
+        let secs = t.elapsed().as_secs_f64();
+        println!(
+            "decimate 70000 -> {} faces: {secs:.4} s, {report:?}",
+            out.n_faces()
+        );
+        let loc = MeshLocator::new(&input);
+        let t = std::time::Instant::now();
+        let s = distance_stats(&surface_samples(&out), &loc);
+        println!(
+            "distance_stats over {} points: {:.4} s, {s:?}",
+            s.n_points,
+            t.elapsed().as_secs_f64()
+        );
+    }
+}
