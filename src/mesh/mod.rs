@@ -1,7 +1,10 @@
 //! Triangle meshes: the validated `Mesh` type every stage consumes and produces, plus its
 //! topology, report, file formats and repair operations.
 
+pub mod closest;
+pub mod decimate;
 pub mod io;
+pub mod repair;
 pub mod report;
 pub mod topology;
 
