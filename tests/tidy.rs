@@ -4,7 +4,16 @@
 use std::path::{Path, PathBuf};
 
 /// Folders of the pure domain core, below `service` in the floor order.
-const CORE: &[&str] = &["mesh", "linalg", "spline", "param", "preprocess", "ssm", "synth", "export"];
+const CORE: &[&str] = &[
+    "mesh",
+    "linalg",
+    "spline",
+    "param",
+    "preprocess",
+    "ssm",
+    "synth",
+    "export",
+];
 
 /// What a core file may not mention.
 const FORBIDDEN: &[&str] = &[
@@ -21,7 +30,9 @@ const FORBIDDEN: &[&str] = &[
 ];
 
 fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
     for entry in entries.flatten() {
         let path = entry.path();
         if path.is_dir() {
@@ -55,17 +66,33 @@ fn domain_core_does_not_import_service_or_io() {
             }
         }
     }
-    assert!(violations.is_empty(), "the domain core crosses a layer:\n{}", violations.join("\n"));
+    assert!(
+        violations.is_empty(),
+        "the domain core crosses a layer:\n{}",
+        violations.join("\n")
+    );
 }
 
 #[test]
 fn every_source_file_starts_with_a_module_doc() {
     let mut files = Vec::new();
-    rust_files(&Path::new(env!("CARGO_MANIFEST_DIR")).join("src"), &mut files);
+    rust_files(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("src"),
+        &mut files,
+    );
     let missing: Vec<_> = files
         .iter()
-        .filter(|f| !std::fs::read_to_string(f).unwrap().trim_start().starts_with("//!"))
+        .filter(|f| {
+            !std::fs::read_to_string(f)
+                .unwrap()
+                .trim_start()
+                .starts_with("//!")
+        })
         .map(|f| f.display().to_string())
         .collect();
-    assert!(missing.is_empty(), "files without a `//!` header:\n{}", missing.join("\n"));
+    assert!(
+        missing.is_empty(),
+        "files without a `//!` header:\n{}",
+        missing.join("\n")
+    );
 }
