@@ -2,6 +2,7 @@
 //! topology, report, file formats and repair operations.
 
 pub mod align;
+pub mod centerline;
 pub mod closest;
 pub mod decimate;
 pub mod io;
