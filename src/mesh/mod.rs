@@ -9,6 +9,7 @@ pub mod io;
 pub mod repair;
 pub mod report;
 pub mod topology;
+pub mod trim;
 
 pub use topology::Topology;
 
