@@ -2,9 +2,20 @@
 //! little-endian) and VTK legacy POLYDATA, with format detection from a name, a Content-Type or
 //! the bytes themselves.
 //!
-//! CONTRACT (skeleton; the io work fills the bodies and may add private modules
-//! `obj.rs`, `stl.rs`, `ply.rs`, `vtk.rs`, `detect.rs`; the public items below keep their
-//! signatures because the service codes against them).
+//! The public items below are the contract the service codes against; each format lives in its
+//! own private module, sharing the allocation-free text helpers and the binary scalar cursor.
+
+mod detect;
+mod merge;
+mod obj;
+mod ply;
+mod scalar;
+mod stl;
+mod text;
+mod vtk;
+
+#[cfg(test)]
+mod tests;
 
 use super::{Mesh, MeshError};
 
@@ -173,19 +184,29 @@ impl ParseError {
 
 /// Recognises the format from the first bytes (magic words, keywords, STL size arithmetic).
 pub fn detect(bytes: &[u8]) -> Option<Format> {
-    let _ = bytes;
-    None // filled by the io work
+    detect::detect(bytes)
 }
 
 /// Parses `bytes` as `format`. STL vertices are merged where positions are exactly equal, so the
 /// vertex count is the number of distinct positions.
+///
+/// Errors name the 1-based line (text) or 0-based byte offset (binary) of the problem; limits
+/// are checked before anything is reserved for what a header announces, and reservations are
+/// capped by what the remaining bytes can hold.
 pub fn read(bytes: &[u8], format: Format, limits: &ReadLimits) -> Result<Mesh, ParseError> {
-    let _ = (bytes, limits);
-    Err(ParseError {
-        format: Some(format),
-        kind: ParseErrorKind::Unsupported("reader not implemented yet".into()),
-        location: Location::Whole,
-    })
+    if bytes.iter().all(|b| b.is_ascii_whitespace()) {
+        return Err(ParseError {
+            format: Some(format),
+            kind: ParseErrorKind::Empty,
+            location: Location::Whole,
+        });
+    }
+    match format {
+        Format::Obj => obj::read(bytes, limits),
+        Format::Stl => stl::read(bytes, limits),
+        Format::Ply => ply::read(bytes, limits),
+        Format::Vtk => vtk::read(bytes, limits),
+    }
 }
 
 /// Detects the format (explicit > content type > bytes) and parses.
@@ -214,7 +235,17 @@ pub fn read_any(
 }
 
 /// Serialises a mesh; `encoding` applies to STL and PLY.
+///
+/// OBJ, VTK and the ASCII encodings write coordinates as the shortest text that parses back to
+/// the same `f64`, so they round-trip exactly; binary PLY stores doubles (exact); binary STL
+/// stores f32, the format's only precision.
 pub fn write(mesh: &Mesh, format: Format, encoding: Encoding) -> Vec<u8> {
-    let _ = (mesh, format, encoding);
-    Vec::new() // filled by the io work
+    match (format, encoding) {
+        (Format::Obj, _) => obj::write(mesh),
+        (Format::Vtk, _) => vtk::write(mesh),
+        (Format::Stl, Encoding::Binary) => stl::write_binary(mesh),
+        (Format::Stl, Encoding::Ascii) => stl::write_ascii(mesh),
+        (Format::Ply, Encoding::Binary) => ply::write_binary(mesh),
+        (Format::Ply, Encoding::Ascii) => ply::write_ascii(mesh),
+    }
 }
