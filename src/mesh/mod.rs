@@ -4,6 +4,7 @@
 pub mod io;
 pub mod repair;
 pub mod report;
+pub mod smooth;
 pub mod topology;
 
 pub use topology::Topology;

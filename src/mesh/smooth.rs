@@ -1,0 +1,556 @@
+//! Non-shrinking mesh smoothing (SPEC 1.2 stage 4): Taubin's lambda/mu filter on the umbrella
+//! Laplacian, boundary fixed by default, reporting displacement, radius and volume change.
+//!
+//! A plain Laplacian step `p += lambda L(p)` damps every frequency, the tube's own curvature
+//! included, so a tube shrinks toward its axis. Taubin alternates a shrinking step (lambda > 0)
+//! with an inflating one (mu < -lambda): frequencies below the pass band k_PB = 1/lambda + 1/mu
+//! pass almost unchanged, noise above it is damped (Taubin 1995, "A signal processing approach
+//! to fair surface design").
+
+use nalgebra::{Matrix3, SymmetricEigen};
+
+use super::report::{self, loop_length};
+use super::{Mesh, MeshError, Point3, Topology, vec3};
+
+/// Taubin smoothing parameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct SmoothOptions {
+    /// Shrinking factor of the first half-step, in (0, 1]. Default 0.5.
+    pub lambda: f64,
+    /// Inflating factor of the second half-step, below -lambda. Default -0.53, which gives a
+    /// pass band k_PB = 1/lambda + 1/mu = 0.113 (Taubin's recommended 0.01..0.1 range, at its
+    /// upper end so that the tube's curvature, k about 0.006 for 48 vertices around, passes).
+    pub mu: f64,
+    /// Number of lambda/mu pairs. Default 20: enough to remove vertex-scale noise (wavelengths
+    /// of one to three edges, k > 0.3, damped by more than 10^3), while features spanning ten
+    /// or more edges keep most of their amplitude.
+    pub iterations: usize,
+    /// Keep boundary vertices where they are, so planar trimmed ends stay planar. When false,
+    /// a boundary vertex moves by the Laplacian along its loop only (so a planar loop stays in
+    /// its plane but is smoothed within it).
+    pub fix_boundary: bool,
+}
+
+impl Default for SmoothOptions {
+    fn default() -> Self {
+        Self {
+            lambda: 0.5,
+            mu: -0.53,
+            iterations: 20,
+            fix_boundary: true,
+        }
+    }
+}
+
+/// Most iterations accepted: well past any useful setting, small enough to bound a job's time.
+pub const MAX_ITERATIONS: usize = 10_000;
+
+/// Change of the enclosed volume (mm^3).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct VolumeChange {
+    pub before: f64,
+    pub after: f64,
+    /// `after / before - 1`.
+    pub relative_change: f64,
+    /// True when the mesh is open and its boundary loops were capped by fans to their centroids
+    /// ([`report::capped_volume`]); with the boundary fixed the caps do not move, so the change
+    /// is the tube's own.
+    pub capped: bool,
+}
+
+/// What smoothing did.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SmoothReport {
+    /// Lambda/mu pairs applied.
+    pub iterations: usize,
+    /// Pass-band frequency 1/lambda + 1/mu of the filter.
+    pub pass_band: f64,
+    /// Vertices held in place (boundary vertices when fixed, and vertices with no neighbour).
+    pub fixed_vertices: usize,
+    /// Mean and largest distance (mm) each vertex moved.
+    pub mean_displacement: f64,
+    pub max_displacement: f64,
+    /// Mean distance (mm) of the vertices to the input's principal axis, before and after; the
+    /// same axis is used for both so the numbers compare.
+    pub mean_radius_before: f64,
+    pub mean_radius_after: f64,
+    /// `mean_radius_after / mean_radius_before - 1`.
+    pub radius_change: f64,
+    /// `None` when a boundary is not made of closed loops, so no volume is defined.
+    pub volume: Option<VolumeChange>,
+}
+
+/// Why the options cannot be used.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SmoothError {
+    #[error("lambda must be in (0, 1] (got {value}); the default is 0.5")]
+    InvalidLambda { value: f64 },
+    #[error(
+        "mu must be finite and below -lambda = {} (got {mu}), so that the pass band \
+         1/lambda + 1/mu is positive; the default is -0.53",
+        -.lambda
+    )]
+    InvalidMu { lambda: f64, mu: f64 },
+    #[error("iterations must be at most {max} (got {value})")]
+    TooManyIterations { value: usize, max: usize },
+    #[error("internal: smoothing produced no valid mesh: {0}")]
+    Mesh(#[from] MeshError),
+}
+
+/// Taubin lambda/mu smoothing with the umbrella (uniform) Laplacian
+/// `L(p_i) = (1/|N(i)|) sum_{j in N(i)} (p_j - p_i)`: per iteration `p += lambda L(p)`, then
+/// `p += mu L(p)`, each half-step computed from the positions of the previous one (Jacobi), so
+/// the result does not depend on vertex order. Connectivity is unchanged.
+///
+/// Uniform weights, not cotangent ones, because they also even out the vertex spacing the later
+/// stages (decimation, parametrization) prefer, and they stay bounded on the slivers raw
+/// segmentations contain.
+pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothReport), SmoothError> {
+    let SmoothOptions {
+        lambda,
+        mu,
+        iterations,
+        fix_boundary,
+    } = *options;
+    if !(lambda > 0.0 && lambda <= 1.0) {
+        return Err(SmoothError::InvalidLambda { value: lambda });
+    }
+    if !(mu.is_finite() && mu < -lambda) {
+        return Err(SmoothError::InvalidMu { lambda, mu });
+    }
+    if iterations > MAX_ITERATIONS {
+        return Err(SmoothError::TooManyIterations {
+            value: iterations,
+            max: MAX_ITERATIONS,
+        });
+    }
+    let topo = Topology::build(mesh);
+    let stencil = Stencil::new(&topo, fix_boundary);
+
+    let before = mesh.vertices();
+    let mut p = before.to_vec();
+    let mut scratch = p.clone();
+    for _ in 0..iterations {
+        stencil.step(&p, &mut scratch, lambda);
+        stencil.step(&scratch, &mut p, mu);
+    }
+
+    let n = p.len().max(1) as f64;
+    let moved: Vec<f64> = before
+        .iter()
+        .zip(&p)
+        .map(|(a, b)| vec3::dist(*a, *b))
+        .collect();
+    let axis = principal_axis(before);
+    let (r0, r1) = (mean_radius(before, &axis), mean_radius(&p, &axis));
+    let out = mesh.with_vertices(p)?;
+    let report = SmoothReport {
+        iterations,
+        pass_band: 1.0 / lambda + 1.0 / mu,
+        fixed_vertices: stencil.fixed,
+        mean_displacement: moved.iter().sum::<f64>() / n,
+        max_displacement: moved.iter().copied().fold(0.0, f64::max),
+        mean_radius_before: r0,
+        mean_radius_after: r1,
+        radius_change: if r0 > 0.0 { r1 / r0 - 1.0 } else { 0.0 },
+        volume: volume_change(mesh, &out, &topo),
+    };
+    Ok((out, report))
+}
+
+/// Neighbour lists in compressed rows; a row is empty for a vertex that does not move.
+struct Stencil {
+    start: Vec<usize>,
+    neighbors: Vec<usize>,
+    fixed: usize,
+}
+
+impl Stencil {
+    fn new(topo: &Topology, fix_boundary: bool) -> Self {
+        let n = topo.n_vertices();
+        let mut start = Vec::with_capacity(n + 1);
+        let mut neighbors = Vec::new();
+        let mut fixed = 0;
+        start.push(0);
+        for v in 0..n {
+            let row_start = neighbors.len();
+            if topo.is_boundary_vertex(v) {
+                if !fix_boundary {
+                    // Along the boundary only, so the loop is smoothed as a curve.
+                    for &e in topo.vertex_edges(v) {
+                        if topo.is_boundary_edge(e) {
+                            let [a, b] = topo.edges()[e].v;
+                            neighbors.push(if a == v { b } else { a });
+                        }
+                    }
+                }
+            } else {
+                neighbors.extend(topo.neighbors(v));
+            }
+            if neighbors.len() == row_start {
+                fixed += 1;
+            }
+            start.push(neighbors.len());
+        }
+        Self {
+            start,
+            neighbors,
+            fixed,
+        }
+    }
+
+    /// `to = from + factor L(from)`.
+    fn step(&self, from: &[Point3], to: &mut [Point3], factor: f64) {
+        for (v, out) in to.iter_mut().enumerate() {
+            let row = &self.neighbors[self.start[v]..self.start[v + 1]];
+            let p = from[v];
+            if row.is_empty() {
+                *out = p;
+                continue;
+            }
+            let mut sum = [0.0; 3];
+            for &w in row {
+                sum = vec3::add(sum, from[w]);
+            }
+            let lap = vec3::sub(vec3::scale(sum, 1.0 / row.len() as f64), p);
+            *out = vec3::add(p, vec3::scale(lap, factor));
+        }
+    }
+}
+
+/// A line through `point` along the unit vector `direction`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Axis {
+    pub point: Point3,
+    pub direction: Point3,
+}
+
+/// The principal axis of a point set: through the centroid, along the eigenvector of the largest
+/// eigenvalue of the 3 x 3 covariance (for a tube longer than wide, its length direction).
+pub fn principal_axis(points: &[Point3]) -> Axis {
+    let n = points.len().max(1) as f64;
+    let c = points
+        .iter()
+        .fold([0.0; 3], |s, &p| vec3::add(s, vec3::scale(p, 1.0 / n)));
+    let mut cov = Matrix3::<f64>::zeros();
+    for p in points {
+        let d = vec3::sub(*p, c);
+        for i in 0..3 {
+            for j in 0..3 {
+                cov[(i, j)] += d[i] * d[j] / n;
+            }
+        }
+    }
+    let eig = SymmetricEigen::new(cov);
+    let k = eig.eigenvalues.imax();
+    let e = eig.eigenvectors.column(k);
+    Axis {
+        point: c,
+        direction: vec3::normalize([e[0], e[1], e[2]]),
+    }
+}
+
+/// Mean distance (mm) of the points to the axis line.
+pub fn mean_radius(points: &[Point3], axis: &Axis) -> f64 {
+    let n = points.len().max(1) as f64;
+    points
+        .iter()
+        .map(|&p| {
+            let d = vec3::sub(p, axis.point);
+            let along = vec3::dot(d, axis.direction);
+            vec3::norm(vec3::sub(d, vec3::scale(axis.direction, along)))
+        })
+        .sum::<f64>()
+        / n
+}
+
+/// Volume before and after: enclosed for a closed mesh, capped at its loops for an open one;
+/// `None` when a boundary is not a set of closed loops.
+fn volume_change(before: &Mesh, after: &Mesh, topo: &Topology) -> Option<VolumeChange> {
+    let loops = topo.boundary_loops();
+    let n_boundary = topo.edges().iter().filter(|e| e.faces.len() == 1).count();
+    let mut loop_edges = 0;
+    for cycle in &loops {
+        for i in 0..cycle.len() {
+            let e = topo.find_edge(cycle[i], cycle[(i + 1) % cycle.len()])?;
+            if !topo.is_boundary_edge(e) {
+                return None; // an open chain: the loop walk broke off
+            }
+            loop_edges += 1;
+        }
+        // A degenerate loop (fewer than three vertices) encloses nothing well defined.
+        if cycle.len() < 3 || loop_length(before.vertices(), cycle) == 0.0 {
+            return None;
+        }
+    }
+    if loop_edges != n_boundary {
+        return None;
+    }
+    let v0 = report::capped_volume(before, &loops);
+    let v1 = report::capped_volume(after, &loops);
+    Some(VolumeChange {
+        before: v0,
+        after: v1,
+        relative_change: if v0 != 0.0 { v1 / v0 - 1.0 } else { 0.0 },
+        capped: !loops.is_empty(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::report::tests::frustum;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use std::f64::consts::PI;
+
+    /// Moves every non-boundary vertex radially (from the z axis) by a uniform random amount in
+    /// [-amplitude, amplitude].
+    fn roughen(mesh: &Mesh, amplitude: f64, seed: u64) -> Mesh {
+        let topo = Topology::build(mesh);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let v = mesh
+            .vertices()
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| {
+                if topo.is_boundary_vertex(i) {
+                    return p;
+                }
+                let r = (p[0] * p[0] + p[1] * p[1]).sqrt();
+                let s = 1.0 + rng.random_range(-amplitude..=amplitude) / r;
+                [p[0] * s, p[1] * s, p[2]]
+            })
+            .collect();
+        mesh.with_vertices(v).unwrap()
+    }
+
+    /// Mean angle (rad) between the normals of faces sharing an edge.
+    fn normal_variation(mesh: &Mesh) -> f64 {
+        let topo = Topology::build(mesh);
+        let v = mesh.vertices();
+        let normal = |f: usize| {
+            let [a, b, c] = mesh.faces()[f].map(|i| v[i]);
+            vec3::normalize(vec3::triangle_normal(a, b, c))
+        };
+        let angles: Vec<f64> = topo
+            .edges()
+            .iter()
+            .filter(|e| e.faces.len() == 2)
+            .map(|e| {
+                vec3::dot(normal(e.faces[0]), normal(e.faces[1]))
+                    .clamp(-1.0, 1.0)
+                    .acos()
+            })
+            .collect();
+        angles.iter().sum::<f64>() / angles.len() as f64
+    }
+
+    /// Plain Laplacian smoothing with the same stencil: `steps` steps of `lambda`.
+    fn laplacian(mesh: &Mesh, lambda: f64, steps: usize) -> Mesh {
+        let stencil = Stencil::new(&Topology::build(mesh), true);
+        let mut p = mesh.vertices().to_vec();
+        let mut q = p.clone();
+        for _ in 0..steps {
+            stencil.step(&p, &mut q, lambda);
+            std::mem::swap(&mut p, &mut q);
+        }
+        mesh.with_vertices(p).unwrap()
+    }
+
+    /// A closed UV sphere of radius `r` with outward faces.
+    fn sphere(n_lat: usize, n_lon: usize, r: f64) -> Mesh {
+        let mut v = vec![[0.0, 0.0, r]];
+        for i in 1..n_lat {
+            let th = PI * i as f64 / n_lat as f64;
+            for j in 0..n_lon {
+                let ph = 2.0 * PI * j as f64 / n_lon as f64;
+                v.push([
+                    r * th.sin() * ph.cos(),
+                    r * th.sin() * ph.sin(),
+                    r * th.cos(),
+                ]);
+            }
+        }
+        let south = v.len();
+        v.push([0.0, 0.0, -r]);
+        let at = |i: usize, j: usize| 1 + (i - 1) * n_lon + j % n_lon;
+        let mut f = Vec::new();
+        for j in 0..n_lon {
+            f.push([0, at(1, j), at(1, j + 1)]);
+            f.push([south, at(n_lat - 1, j + 1), at(n_lat - 1, j)]);
+        }
+        for i in 1..n_lat - 1 {
+            for j in 0..n_lon {
+                let (a, b, c, d) = (at(i, j), at(i, j + 1), at(i + 1, j), at(i + 1, j + 1));
+                f.push([a, c, d]);
+                f.push([a, d, b]);
+            }
+        }
+        Mesh::new(v, f).unwrap()
+    }
+
+    #[test]
+    fn noisy_cylinder_gets_smoother_without_shrinking_where_laplacian_shrinks() {
+        let clean = frustum(48, 40, 10.0, 10.0, 60.0);
+        let noisy = roughen(&clean, 0.3, 7);
+        let (out, r) = smooth(&noisy, &SmoothOptions::default()).unwrap();
+        let (nv_clean, nv_noisy, nv_out) = (
+            normal_variation(&clean),
+            normal_variation(&noisy),
+            normal_variation(&out),
+        );
+        eprintln!(
+            "normal variation clean {nv_clean:.4} noisy {nv_noisy:.4} taubin {nv_out:.4}; \
+             radius change {:.4} %",
+            100.0 * r.radius_change
+        );
+        assert!(nv_out < 0.6 * nv_noisy, "{nv_out} vs {nv_noisy}");
+        assert!(r.radius_change.abs() < 0.01, "{}", r.radius_change);
+        assert!((r.mean_radius_after - 10.0).abs() < 0.1);
+        assert_eq!(r.iterations, 20);
+        assert!(r.mean_displacement > 0.05 && r.mean_displacement < 0.3);
+        let vol = r
+            .volume
+            .expect("open tube with closed loops has a capped volume");
+        assert!(vol.capped);
+        assert!(vol.relative_change.abs() < 0.02, "{vol:?}");
+
+        // The same number of plain Laplacian steps shrinks the tube clearly.
+        let lap = laplacian(&noisy, 0.5, 40);
+        let axis = principal_axis(noisy.vertices());
+        let shrink = mean_radius(lap.vertices(), &axis) / r.mean_radius_before - 1.0;
+        eprintln!("laplacian radius change {:.2} %", 100.0 * shrink);
+        assert!(shrink < -0.03, "{shrink}");
+    }
+
+    #[test]
+    fn fixed_boundary_keeps_planar_ends_exactly() {
+        let noisy = roughen(&frustum(24, 12, 5.0, 4.0, 20.0), 0.2, 3);
+        let (out, r) = smooth(&noisy, &SmoothOptions::default()).unwrap();
+        let topo = Topology::build(&noisy);
+        let boundary: Vec<usize> = (0..noisy.n_vertices())
+            .filter(|&v| topo.is_boundary_vertex(v))
+            .collect();
+        assert_eq!(r.fixed_vertices, boundary.len());
+        for &v in &boundary {
+            assert_eq!(out.vertices()[v], noisy.vertices()[v]);
+        }
+        assert!(r.max_displacement > 0.0);
+    }
+
+    #[test]
+    fn free_boundary_moves_within_its_plane() {
+        let base = frustum(24, 12, 5.0, 4.0, 20.0);
+        // Make the ends wavy within their planes.
+        let v: Vec<Point3> = base
+            .vertices()
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| {
+                let s = if i % 2 == 0 { 1.05 } else { 0.95 };
+                [p[0] * s, p[1] * s, p[2]]
+            })
+            .collect();
+        let wavy = base.with_vertices(v).unwrap();
+        let opts = SmoothOptions {
+            fix_boundary: false,
+            ..Default::default()
+        };
+        let (out, r) = smooth(&wavy, &opts).unwrap();
+        assert_eq!(r.fixed_vertices, 0);
+        let topo = Topology::build(&wavy);
+        let mut moved = 0;
+        for v in (0..wavy.n_vertices()).filter(|&v| topo.is_boundary_vertex(v)) {
+            let (a, b) = (wavy.vertices()[v], out.vertices()[v]);
+            assert!((a[2] - b[2]).abs() < 1e-12, "vertex {v} left its end plane");
+            if vec3::dist(a, b) > 1e-3 {
+                moved += 1;
+            }
+        }
+        assert_eq!(moved, 48);
+    }
+
+    #[test]
+    fn closed_sphere_keeps_its_volume_under_taubin_not_under_laplacian() {
+        let s = sphere(24, 48, 10.0);
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let noisy = s
+            .with_vertices(
+                s.vertices()
+                    .iter()
+                    .map(|&p| vec3::scale(p, 1.0 + rng.random_range(-0.02..=0.02)))
+                    .collect(),
+            )
+            .unwrap();
+        let (out, r) = smooth(&noisy, &SmoothOptions::default()).unwrap();
+        let vol = r.volume.expect("closed mesh");
+        assert!(!vol.capped);
+        assert!(vol.before > 0.9 * 4.0 / 3.0 * PI * 1000.0);
+        assert!(vol.relative_change.abs() < 0.02, "{vol:?}");
+        assert!(normal_variation(&out) < normal_variation(&noisy));
+        let lap = laplacian(&noisy, 0.5, 40);
+        let v_lap = report::capped_volume(&lap, &[]);
+        assert!(v_lap / vol.before - 1.0 < -0.05, "{}", v_lap / vol.before);
+    }
+
+    #[test]
+    fn clean_plane_is_a_fixed_point() {
+        // A flat grid: every interior Laplacian is tangential and zero at a regular vertex.
+        let n = 6;
+        let v: Vec<Point3> = (0..n * n)
+            .map(|i| [(i % n) as f64, (i / n) as f64, 0.0])
+            .collect();
+        let mut f = Vec::new();
+        for y in 0..n - 1 {
+            for x in 0..n - 1 {
+                let a = y * n + x;
+                f.push([a, a + 1, a + n + 1]);
+                f.push([a, a + n + 1, a + n]);
+            }
+        }
+        let m = Mesh::new(v, f).unwrap();
+        let (out, r) = smooth(&m, &SmoothOptions::default()).unwrap();
+        assert!(r.max_displacement < 1e-12, "{}", r.max_displacement);
+        assert_eq!(out.faces(), m.faces());
+    }
+
+    #[test]
+    fn bad_options_are_refused() {
+        let m = frustum(8, 3, 1.0, 1.0, 1.0);
+        let with = |lambda, mu, iterations| SmoothOptions {
+            lambda,
+            mu,
+            iterations,
+            fix_boundary: true,
+        };
+        for lambda in [0.0, -0.1, 1.5, f64::NAN] {
+            assert!(matches!(
+                smooth(&m, &with(lambda, -0.53, 10)),
+                Err(SmoothError::InvalidLambda { .. })
+            ));
+        }
+        for mu in [-0.4, 0.1, f64::NEG_INFINITY, f64::NAN] {
+            assert!(matches!(
+                smooth(&m, &with(0.5, mu, 10)),
+                Err(SmoothError::InvalidMu { .. })
+            ));
+        }
+        assert!(matches!(
+            smooth(&m, &with(0.5, -0.53, MAX_ITERATIONS + 1)),
+            Err(SmoothError::TooManyIterations { .. })
+        ));
+        let (out, r) = smooth(&m, &with(0.5, -0.53, 0)).unwrap();
+        assert_eq!((out, r.mean_displacement), (m, 0.0));
+    }
+
+    #[test]
+    fn principal_axis_of_a_tube_is_its_length() {
+        let tube = frustum(16, 10, 2.0, 2.0, 30.0);
+        let axis = principal_axis(tube.vertices());
+        assert!(axis.direction[2].abs() > 1.0 - 1e-12);
+        assert!((axis.point[2] - 15.0).abs() < 1e-9);
+        assert!((mean_radius(tube.vertices(), &axis) - 2.0).abs() < 1e-9);
+    }
+}
