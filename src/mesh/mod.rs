@@ -8,6 +8,7 @@ pub mod decimate;
 pub mod io;
 pub mod repair;
 pub mod report;
+pub mod smooth;
 pub mod topology;
 pub mod trim;
 
