@@ -1,1 +1,68 @@
 //! Tensor-product B-splines: clamped knot vectors, basis functions and derivatives, surface evaluation and least-squares fitting.
+//!
+//! Shared by preprocessing (surface fitting, SPEC 1.2 step 10) and the correspondence optimization
+//! (SPEC 1.3: the surfaces S_i and the reparameterizations D_i are both tensor B-splines).
+
+pub mod basis;
+pub mod fit;
+pub mod knots;
+pub mod project;
+pub mod surface;
+
+pub use fit::{FitOptions, FitReport, fit_grid, fit_uniform_grid};
+pub use knots::KnotVector;
+pub use project::{ClosestPoint, ProjectOptions, Projector};
+pub use surface::{BSplineSurface, SurfaceDerivs};
+
+/// Highest polynomial degree supported. Basis evaluation works in fixed-size stack arrays so
+/// that the hot loops (landmark evaluation in the optimizer) never allocate; degree 7 is far
+/// above anything the pipeline uses (2) and keeps those arrays small.
+pub const MAX_DEGREE: usize = 7;
+
+/// Why a B-spline could not be built, evaluated or fitted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SplineError {
+    #[error("degree {degree} is above the supported maximum {max}; use a lower degree")]
+    DegreeTooHigh { degree: usize, max: usize },
+    #[error(
+        "{n} control points are too few for degree {degree}; use at least degree + 1 = {}",
+        degree + 1
+    )]
+    TooFewControlPoints { n: usize, degree: usize },
+    #[error(
+        "a knot vector for {n} control points of degree {degree} needs {expected} knots, got {got}"
+    )]
+    KnotCount {
+        n: usize,
+        degree: usize,
+        expected: usize,
+        got: usize,
+    },
+    #[error("knot {index} is smaller than the knot before it; knots must be non-decreasing")]
+    KnotsDecreasing { index: usize },
+    #[error("knot {index} has multiplicity above degree + 1; remove repeated knots")]
+    KnotMultiplicity { index: usize },
+    #[error("the knot vector spans an empty domain; the first and last active knots must differ")]
+    EmptyDomain,
+    #[error("a value is NaN or infinite ({what}); check the input")]
+    NonFinite { what: &'static str },
+    #[error("expected {expected} {what}, got {got}")]
+    WrongLength {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error(
+        "the least-squares system along {direction} is singular (too few samples for the control \
+         points in some knot span); use more samples, fewer control points, or smoothing > 0"
+    )]
+    SingularFit { direction: &'static str },
+    #[error(
+        "parameter {value} lies outside the domain [{lo}, {hi}]; rescale the sample parameters"
+    )]
+    ParameterOutsideDomain { value: f64, lo: f64, hi: f64 },
+    #[error("smoothing must be finite and >= 0, got {value}")]
+    BadSmoothing { value: f64 },
+    #[error("a sample grid needs at least 2 x 2 points, got {m} x {n}")]
+    GridTooSmall { m: usize, n: usize },
+}

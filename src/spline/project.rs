@@ -1,0 +1,324 @@
+//! Closest-point projection of 3D points onto a B-spline surface: a k-d tree over a dense sample
+//! grid gives the start, then a bound-constrained Newton iteration on `|S(u, v) - p|^2`.
+//! Used for surface-to-mesh distances (SPEC 1.2 step 10) and model fitting.
+
+use std::num::NonZero;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
+
+use super::SplineError;
+use super::surface::BSplineSurface;
+use crate::mesh::Point3;
+use crate::mesh::vec3::{dot, sub};
+
+/// Settings of the projection.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct ProjectOptions {
+    /// Sample grid `[m, n]` for the start points; denser than the control net so that the
+    /// nearest sample lies in the basin of the true closest point (default 4 x the net, at
+    /// least 16).
+    pub samples: Option<[usize; 2]>,
+    /// How many nearest samples start a Newton run; the best result wins (default 2).
+    pub starts: usize,
+    /// Newton iterations per start (default 30).
+    pub max_iterations: usize,
+    /// Stop when a step moves the parameters by less than this (default 1e-12).
+    pub tolerance: f64,
+}
+
+impl Default for ProjectOptions {
+    fn default() -> Self {
+        Self {
+            samples: None,
+            starts: 2,
+            max_iterations: 30,
+            tolerance: 1e-12,
+        }
+    }
+}
+
+/// The result for one query point.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ClosestPoint {
+    /// Parameters of the closest point found.
+    pub u: f64,
+    pub v: f64,
+    /// `S(u, v)` (mm).
+    pub point: Point3,
+    /// `|S(u, v) - p|` (mm).
+    pub distance: f64,
+    /// Newton iterations of the winning start.
+    pub iterations: usize,
+    /// Whether the winning start met the tolerance (or a stationarity test) before the cap.
+    pub converged: bool,
+}
+
+/// A surface prepared for many projections (the sample tree is built once).
+pub struct Projector<'a> {
+    surface: &'a BSplineSurface,
+    params: Vec<(f64, f64)>,
+    tree: ImmutableKdTree<f64, 3>,
+    opts: ProjectOptions,
+}
+
+impl<'a> Projector<'a> {
+    /// Samples the surface and builds the start-point tree.
+    pub fn new(surface: &'a BSplineSurface, opts: ProjectOptions) -> Result<Self, SplineError> {
+        let [nu, nv] = surface.size();
+        let [m, n] = opts.samples.unwrap_or([(4 * nu).max(16), (4 * nv).max(16)]);
+        if m < 2 || n < 2 {
+            return Err(SplineError::GridTooSmall { m, n });
+        }
+        if !(opts.tolerance.is_finite() && opts.tolerance > 0.0) {
+            return Err(SplineError::NonFinite {
+                what: "projection tolerance (must be > 0)",
+            });
+        }
+        let us = surface.knots_u().uniform_parameters(m);
+        let vs = surface.knots_v().uniform_parameters(n);
+        let pts = surface.eval_grid(&us, &vs);
+        let params = us
+            .iter()
+            .flat_map(|&u| vs.iter().map(move |&v| (u, v)))
+            .collect();
+        // Construction fails only for an empty slice, which m, n >= 2 rule out.
+        let tree = ImmutableKdTree::new_from_slice(&pts)
+            .map_err(|_| SplineError::GridTooSmall { m, n })?;
+        Ok(Self {
+            surface,
+            params,
+            tree,
+            opts,
+        })
+    }
+
+    /// The closest point of the surface to `p` (mm).
+    pub fn project(&self, p: Point3) -> ClosestPoint {
+        let k = NonZero::new(self.opts.starts.max(1)).unwrap_or(NonZero::<usize>::MIN);
+        let starts = self
+            .tree
+            .query(&p)
+            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .execute();
+        let mut best: Option<ClosestPoint> = None;
+        for s in starts {
+            let (u0, v0) = self.params[s.item as usize];
+            let c = newton(self.surface, p, u0, v0, &self.opts);
+            if best.is_none_or(|b| c.distance < b.distance) {
+                best = Some(c);
+            }
+        }
+        best.unwrap_or_else(|| newton(self.surface, p, 0.5, 0.5, &self.opts))
+    }
+
+    /// Projects many points in parallel (deterministic: each point is independent).
+    pub fn project_all(&self, points: &[Point3]) -> Vec<ClosestPoint> {
+        points.par_iter().map(|&p| self.project(p)).collect()
+    }
+}
+
+/// Bound-constrained Newton on `f(u, v) = |S(u, v) - p|^2 / 2` from `(u0, v0)`. Falls back to
+/// Gauss-Newton where the full Hessian is not positive definite (far from the surface, on the
+/// concave side of a tight bend), and backtracks so `f` never increases.
+fn newton(s: &BSplineSurface, p: Point3, u0: f64, v0: f64, opts: &ProjectOptions) -> ClosestPoint {
+    let (ulo, uhi) = s.knots_u().domain();
+    let (vlo, vhi) = s.knots_v().domain();
+    let (mut u, mut v) = (u0, v0);
+    let mut d = s.derivs(u, v);
+    let mut r = sub(d.s, p);
+    let mut f = 0.5 * dot(r, r);
+    let mut iterations = 0;
+    let mut converged = false;
+    while iterations < opts.max_iterations {
+        iterations += 1;
+        let g = [dot(r, d.su), dot(r, d.sv)];
+        let gn = [
+            [dot(d.su, d.su), dot(d.su, d.sv)],
+            [dot(d.su, d.sv), dot(d.sv, d.sv)],
+        ];
+        let full = [
+            [gn[0][0] + dot(r, d.suu), gn[0][1] + dot(r, d.suv)],
+            [gn[1][0] + dot(r, d.suv), gn[1][1] + dot(r, d.svv)],
+        ];
+        // Coordinates held at a bound that the descent direction pushes against.
+        let fix_u = (u <= ulo && g[0] > 0.0) || (u >= uhi && g[0] < 0.0);
+        let fix_v = (v <= vlo && g[1] > 0.0) || (v >= vhi && g[1] < 0.0);
+        let gscale = (gn[0][0] + gn[1][1]).max(f64::MIN_POSITIVE);
+        let pg = [
+            if fix_u { 0.0 } else { g[0] },
+            if fix_v { 0.0 } else { g[1] },
+        ];
+        // Stationary (in the projected sense) to rounding: nothing left to gain.
+        if (pg[0].abs() + pg[1].abs()) <= 1e-15 * gscale.sqrt() * (1.0 + f.sqrt()) {
+            converged = true;
+            break;
+        }
+        let step = solve_step(&full, &gn, pg, fix_u, fix_v);
+        // Backtracking on the clamped step.
+        let mut t = 1.0;
+        let mut accepted = false;
+        for _ in 0..40 {
+            let un = (u - t * step[0]).clamp(ulo, uhi);
+            let vn = (v - t * step[1]).clamp(vlo, vhi);
+            let dn = s.derivs(un, vn);
+            let rn = sub(dn.s, p);
+            let fn_ = 0.5 * dot(rn, rn);
+            // Near the minimum the gain drops below the rounding of f; accept such steps so
+            // the iteration can still reach the parameter tolerance.
+            if fn_ <= f * (1.0 + 8.0 * f64::EPSILON) {
+                let moved = (un - u).abs() + (vn - v).abs();
+                u = un;
+                v = vn;
+                d = dn;
+                r = rn;
+                f = fn_;
+                accepted = true;
+                if moved < opts.tolerance {
+                    converged = true;
+                }
+                break;
+            }
+            t *= 0.5;
+        }
+        if !accepted {
+            // No decrease along the Newton direction: at a minimum to rounding.
+            converged = true;
+        }
+        if converged {
+            break;
+        }
+    }
+    ClosestPoint {
+        u,
+        v,
+        point: d.s,
+        distance: (2.0 * f).sqrt(),
+        iterations,
+        converged,
+    }
+}
+
+/// Newton step `H^{-1} g` on the free coordinates; Gauss-Newton (plus a tiny ridge) when the
+/// full Hessian is not positive definite.
+fn solve_step(
+    full: &[[f64; 2]; 2],
+    gn: &[[f64; 2]; 2],
+    g: [f64; 2],
+    fix_u: bool,
+    fix_v: bool,
+) -> [f64; 2] {
+    let pd = |h: &[[f64; 2]; 2]| {
+        let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
+        match (fix_u, fix_v) {
+            (false, false) => h[0][0] > 0.0 && det > 0.0,
+            (true, false) => h[1][1] > 0.0,
+            (false, true) => h[0][0] > 0.0,
+            (true, true) => true,
+        }
+    };
+    let mut h = if pd(full) { *full } else { *gn };
+    let ridge = 1e-12 * (gn[0][0] + gn[1][1]).max(f64::MIN_POSITIVE);
+    h[0][0] += ridge;
+    h[1][1] += ridge;
+    match (fix_u, fix_v) {
+        (true, true) => [0.0, 0.0],
+        (true, false) => [0.0, g[1] / h[1][1]],
+        (false, true) => [g[0] / h[0][0], 0.0],
+        (false, false) => {
+            let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
+            [
+                (h[1][1] * g[0] - h[0][1] * g[1]) / det,
+                (h[0][0] * g[1] - h[1][0] * g[0]) / det,
+            ]
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::vec3;
+    use crate::spline::fit::{FitOptions, fit_uniform_grid};
+    use crate::spline::surface::tests::wavy;
+    use std::f64::consts::PI;
+
+    fn tube() -> BSplineSurface {
+        let mut pts = Vec::new();
+        for k in 0..51 {
+            for l in 0..51 {
+                let a = 2.0 * PI * k as f64 / 50.0;
+                pts.push([12.0 * a.cos(), 12.0 * a.sin(), 60.0 * l as f64 / 50.0]);
+            }
+        }
+        fit_uniform_grid(&pts, 51, 51, &FitOptions::default())
+            .unwrap()
+            .0
+    }
+
+    #[test]
+    fn points_on_the_surface_project_to_themselves() {
+        let s = wavy([2, 2], [12, 12]);
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        for &(u, v) in &[(0.137, 0.52), (0.9, 0.1), (0.0, 0.3), (1.0, 1.0)] {
+            let c = pr.project(s.point(u, v));
+            assert!(c.distance < 1e-9, "({u},{v}) -> {c:?}");
+            assert!(c.converged);
+        }
+    }
+
+    #[test]
+    fn offsets_along_the_normal_are_recovered() {
+        // Points pushed off the tube by a known distance along the normal, inside and outside.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        for (i, &(u, v)) in [(0.1, 0.5), (0.37, 0.2), (0.81, 0.93), (0.55, 0.61)]
+            .iter()
+            .enumerate()
+        {
+            let off = if i % 2 == 0 { 2.5 } else { -3.0 };
+            let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
+            let c = pr.project(q);
+            assert!((c.distance - off.abs()).abs() < 1e-8, "{c:?}");
+            assert!((c.u - u).abs() < 1e-7 && (c.v - v).abs() < 1e-7, "{c:?}");
+        }
+    }
+
+    #[test]
+    fn result_is_stationary_and_beats_dense_sampling() {
+        let s = wavy([2, 2], [10, 10]);
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        let dense = s.sample_grid(301, 301);
+        for q in [[3.0, 4.0, 2.5], [7.2, 1.1, -1.0], [5.0, 5.0, 0.7]] {
+            let c = pr.project(q);
+            let brute = dense
+                .iter()
+                .map(|&x| vec3::dist(x, q))
+                .fold(f64::INFINITY, f64::min);
+            assert!(c.distance <= brute + 1e-9, "{} vs {brute}", c.distance);
+            if c.u > 0.0 && c.u < 1.0 && c.v > 0.0 && c.v < 1.0 {
+                let d = s.derivs(c.u, c.v);
+                let r = vec3::sub(c.point, q);
+                let scale = vec3::norm(r) * (vec3::norm(d.su) + vec3::norm(d.sv));
+                assert!(vec3::dot(r, d.su).abs() < 1e-10 * scale, "{c:?}");
+                assert!(vec3::dot(r, d.sv).abs() < 1e-10 * scale, "{c:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn points_beyond_the_boundary_project_onto_it() {
+        // Beyond the v = 1 end of the tube along its axis: the closest point is on the top rim.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        let c = pr.project([12.0, 0.5, 70.0]);
+        assert_eq!(c.v, 1.0);
+        let rim = s.point(c.u, 1.0);
+        assert!(vec3::dist(rim, c.point) < 1e-12);
+        assert!((c.distance - vec3::dist(rim, [12.0, 0.5, 70.0])).abs() < 1e-12);
+        let all = pr.project_all(&[[0.0, 0.0, 30.0], [12.0, 0.0, 30.0]]);
+        assert!((all[0].distance - 12.0).abs() < 1e-2);
+        assert!(all[1].distance < 1e-2);
+    }
+}
