@@ -1,6 +1,7 @@
 //! Triangle meshes: the validated `Mesh` type every stage consumes and produces, plus its
 //! topology, report, file formats and repair operations.
 
+pub mod geodesic;
 pub mod io;
 pub mod report;
 pub mod topology;
