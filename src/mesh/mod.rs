@@ -5,6 +5,7 @@ pub mod align;
 pub mod centerline;
 pub mod closest;
 pub mod decimate;
+pub mod geodesic;
 pub mod io;
 pub mod repair;
 pub mod report;
