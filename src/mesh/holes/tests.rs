@@ -156,3 +156,86 @@ fn surfaces_that_are_not_a_holed_tube_are_refused() {
         Err(HoleError::NonManifold { .. })
     ));
 }
+
+/// Reads a real mesh from `../shared/data/aorta/` (or the folder in `AORTA_SSM_DATA`, for a
+/// checkout elsewhere), repaired; `None` (with the reason printed) where it is absent.
+fn real_mesh(rel: &str) -> Option<Mesh> {
+    let dir = std::env::var_os("AORTA_SSM_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/aorta")
+        });
+    let path = dir.join(rel);
+    let Ok(bytes) = std::fs::read(&path) else {
+        eprintln!("skipped: {} not found", path.display());
+        return None;
+    };
+    let m = crate::mesh::io::read(
+        &bytes,
+        crate::mesh::io::Format::Stl,
+        &crate::mesh::io::ReadLimits::default(),
+    )
+    .unwrap();
+    let (m, _) = crate::mesh::repair::repair(&m, &Default::default()).unwrap();
+    Some(m)
+}
+
+fn print_report(name: &str, rep: &HoleReport) {
+    eprintln!(
+        "{name}: {} -> {} vertices, {} -> {} faces; ends of {} and {} vertices",
+        rep.vertices_in,
+        rep.vertices_out,
+        rep.faces_in,
+        rep.faces_out,
+        rep.end_loops[0].len(),
+        rep.end_loops[1].len()
+    );
+    for h in &rep.holes {
+        let p = &h.protrusion;
+        eprintln!(
+            "  loop of {} vertices: {:?}, r = {:.2} mm, h = {:.2} mm, h/r = {:.2} (tau {}), \
+             removed {}, added {}, fairing residual {:.1e}, flipped {}, absorbed by {:?}",
+            h.loop_vertices.len(),
+            h.kind,
+            p.radius,
+            p.rejoin_distance,
+            p.ratio,
+            p.tau,
+            h.faces_removed,
+            h.faces_added,
+            h.fairing_residual,
+            h.flipped_faces,
+            h.absorbed_by
+        );
+    }
+}
+
+/// V2_aorta: root inlet and descending outlet are the ends; the three arch-branch stubs are
+/// type 2 and are cut off.
+#[test]
+fn real_v2_aorta_arch_branches_are_stumps() {
+    let Some(m) = real_mesh("aorta_lib/V2_aorta.stl") else {
+        return;
+    };
+    let t0 = std::time::Instant::now();
+    let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
+    eprintln!("V2_aorta filled in {:.2} s", t0.elapsed().as_secs_f64());
+    print_report("V2_aorta", &rep);
+    assert_eq!(rep.holes.len(), 3);
+    assert!(rep.holes.iter().all(|h| h.kind == HoleKind::Stump));
+    assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+}
+
+/// VMTK aorta with two iliacs: the aorta and the longer iliac end are the ends; the other
+/// iliac is a whole attached branch (type 2), cut near the bifurcation.
+#[test]
+fn real_vmtk_iliac_is_a_branch() {
+    let Some(m) = real_mesh("vmtk/aorta-surface-open-ends.stl") else {
+        return;
+    };
+    let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
+    print_report("vmtk", &rep);
+    assert_eq!(rep.holes.len(), 1);
+    assert_eq!(rep.holes[0].kind, HoleKind::Stump);
+    assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+}
