@@ -3,12 +3,11 @@
 //! then a harmonic field that is 0 on one end and 1 on the other, whose level-set centroids are the
 //! centerline.
 
-use super::Topology;
 use super::vec3::{add, cross, dist, dot, norm, normalize, scale, sub};
 use super::{Mesh, Point3};
+use super::{Topology, geodesic};
 use crate::linalg::sparse::{SolveError, Triplets};
 use std::cmp::Ordering;
-use std::collections::BinaryHeap;
 
 /// How the two ends were found.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -228,39 +227,9 @@ fn nearest_vertex(mesh: &Mesh, p: Point3) -> usize {
 }
 
 /// Geodesic (edge-graph) distances from a set of source vertices; unreachable vertices are inf.
-pub fn dijkstra(mesh: &Mesh, topo: &Topology, sources: &[usize]) -> Vec<f64> {
-    #[derive(PartialEq)]
-    struct Item(f64, usize);
-    impl Eq for Item {}
-    impl PartialOrd for Item {
-        fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-            Some(self.cmp(o))
-        }
-    }
-    impl Ord for Item {
-        fn cmp(&self, o: &Self) -> Ordering {
-            o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
-        }
-    }
-    let mut d = vec![f64::INFINITY; mesh.n_vertices()];
-    let mut heap = BinaryHeap::new();
-    for &s in sources {
-        d[s] = 0.0;
-        heap.push(Item(0.0, s));
-    }
-    while let Some(Item(dv, v)) = heap.pop() {
-        if dv > d[v] {
-            continue;
-        }
-        for w in topo.neighbors(v) {
-            let nd = dv + dist(mesh.vertices()[v], mesh.vertices()[w]);
-            if nd < d[w] {
-                d[w] = nd;
-                heap.push(Item(nd, w));
-            }
-        }
-    }
-    d
+fn dijkstra(mesh: &Mesh, topo: &Topology, sources: &[usize]) -> Vec<f64> {
+    let roles = vec![geodesic::Role::Free; mesh.n_vertices()];
+    geodesic::dijkstra(mesh, topo, sources, &roles).dist
 }
 
 /// The two ends of the longest geodesic found by a double sweep from `start`.
