@@ -1,1 +1,381 @@
-//! Parametrization of an open tube onto the unit square: cut along a generatrix, convex-combination embedding, stretch minimization, regular sampling.
+//! Parametrization of an open tube onto the unit square: cut along a generatrix, convex-combination
+//! embedding, stretch minimization, regular sampling (SPEC 1.2 stages 7-9, paper 3.2.2-3.2.4).
+
+pub mod cut;
+pub mod embed;
+pub mod sample;
+pub mod stretch;
+
+#[cfg(test)]
+mod fixtures;
+
+pub use cut::{CutDisk, CutError};
+pub use embed::{EmbedError, WeightKind};
+pub use sample::{SampleError, grid_params, sample_grid};
+pub use stretch::{StretchOptions, StretchReport, StretchStatus};
+
+use crate::mesh::geodesic::{Generatrix, GeodesicError, generatrix};
+use crate::mesh::{Mesh, Point3, Topology, vec3};
+
+/// Which boundary loop is the bottom (v = 0); the other is the top (v = 1).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BottomLoop {
+    /// The loop whose centroid is lowest along `axis` (default: lowest z, since the data's +z is
+    /// superior and the aortic root is the bottom of an ascending aorta).
+    Lowest { axis: [f64; 3] },
+    /// The loop containing this vertex (or, when no loop does, nearest to it).
+    Containing { vertex: usize },
+    /// The loop nearest to this point, mm.
+    Nearest { point: Point3 },
+}
+
+impl Default for BottomLoop {
+    fn default() -> Self {
+        Self::Lowest {
+            axis: [0.0, 0.0, 1.0],
+        }
+    }
+}
+
+/// Where the generatrix passes: its seed vertex A.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SeedRule {
+    /// This vertex of the input mesh.
+    Vertex { vertex: usize },
+    /// The vertex nearest to this point, mm (a client's pick, or a point transferred from a
+    /// reference mesh after alignment).
+    Point { point: Point3 },
+    /// Halfway up the tube on the side facing `side`: among the vertices within 5% of the tube's
+    /// length of the mid-plane (between the two loop centroids), the one whose direction from the
+    /// axis is closest to `side` projected perpendicular to the axis. The default side is -y,
+    /// posterior in the RAS frame of the test data; pass another for other frames.
+    MidSide { side: [f64; 3] },
+}
+
+impl Default for SeedRule {
+    fn default() -> Self {
+        Self::MidSide {
+            side: [0.0, -1.0, 0.0],
+        }
+    }
+}
+
+/// Options of stages 7-8 (all defaulted).
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct ParamOptions {
+    pub bottom: BottomLoop,
+    pub seed: SeedRule,
+    /// Weights of the initial embedding (eq. 15); stretch minimization starts from them.
+    pub weights: WeightKind,
+    pub stretch: StretchOptions,
+    /// Return a parametrization that has flipped triangles instead of failing with
+    /// `ParamError::Flipped` (the report still counts them).
+    pub allow_flipped: bool,
+}
+
+/// Why a mesh could not be parametrized.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ParamError {
+    #[error(
+        "the mesh has {loops} boundary loops; parametrization needs an open tube with exactly two \
+         (fill holes and trim the ends first)"
+    )]
+    NotTwoLoops { loops: usize },
+    #[error("the mesh has {components} connected components; keep the largest (repair)")]
+    Components { components: usize },
+    #[error(
+        "the mesh has {edges} non-manifold edges and {vertices} non-manifold vertices; repair it"
+    )]
+    NonManifold { edges: usize, vertices: usize },
+    #[error(
+        "faces on both sides of edge ({a}, {b}) run it the same way; orient the faces \
+         consistently (repair)"
+    )]
+    NotOriented { a: usize, b: usize },
+    #[error(
+        "the mesh has Euler characteristic {euler}, not 0: it is not a tube (a handle or a \
+         tunnel?)"
+    )]
+    NotATube { euler: i64 },
+    #[error("vertex {vertex} is out of range: the mesh has {n_vertices} vertices")]
+    VertexOutOfRange { vertex: usize, n_vertices: usize },
+    #[error("bottom-loop axis or seed side must be a non-zero vector")]
+    ZeroDirection,
+    #[error("generatrix: {0}")]
+    Generatrix(#[from] GeodesicError),
+    #[error("cut: {0}")]
+    Cut(#[from] CutError),
+    #[error("embedding: {0}")]
+    Embed(#[from] EmbedError),
+    #[error(
+        "{count} parameter triangles are flipped or degenerate; the mesh has nearly degenerate \
+         faces (repair, or set allow_flipped to inspect the result)"
+    )]
+    Flipped { count: usize },
+}
+
+/// A tube cut open and mapped onto the unit square.
+#[derive(Debug, Clone)]
+pub struct Parametrization {
+    /// The cut mesh (a disk), mm: the input's vertices, then copies of the generatrix vertices for
+    /// the u = 1 side, then midpoints of split edges (see `cut::CutDisk`).
+    pub mesh: Mesh,
+    /// (u, v) in [0, 1]^2 per vertex of `mesh`.
+    pub uv: Vec<[f64; 2]>,
+    /// Per vertex of `mesh`: the input vertex it copies, `None` for an inserted midpoint.
+    pub source: Vec<Option<usize>>,
+    /// The cut, in input vertex indices: bottom loop (B) to top loop (C) through the seed (A).
+    pub generatrix: Generatrix,
+    /// The input's bottom loop, starting at B, in the faces' winding (u increasing).
+    pub bottom_loop: Vec<usize>,
+    /// The input's top loop, starting at C, in the faces' winding (u decreasing).
+    pub top_loop: Vec<usize>,
+}
+
+/// What `parametrize` did, for the surface report.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ParamReport {
+    pub seed_vertex: usize,
+    /// Generatrix vertices and length along the mesh, mm.
+    pub generatrix_vertices: usize,
+    pub generatrix_length_mm: f64,
+    pub bottom_loop_vertices: usize,
+    pub top_loop_vertices: usize,
+    /// Cut-mesh vertices and faces.
+    pub vertices: usize,
+    pub faces: usize,
+    /// Edges split so that no interior edge joins two vertices of one side of the square.
+    pub split_edges: usize,
+    pub weights: WeightKind,
+    /// Stretch per iteration, iterations, status, final stretch and flipped count.
+    pub stretch: StretchReport,
+    /// Flipped or degenerate parameter triangles of the result (0 unless `allow_flipped`).
+    pub flipped_triangles: usize,
+}
+
+/// Stages 7-8: checks that `mesh` is an oriented two-loop tube, traces the generatrix, cuts the
+/// tube open, embeds it in the unit square and minimizes stretch (paper 3.2.2-3.2.3).
+pub fn parametrize(
+    mesh: &Mesh,
+    opts: &ParamOptions,
+) -> Result<(Parametrization, ParamReport), ParamError> {
+    let topo = Topology::build(mesh);
+    let [bottom, top] = tube_loops(mesh, &topo, &opts.bottom)?;
+    let seed = seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?;
+    let cut_line = generatrix(mesh, &topo, &bottom, &top, seed)?;
+    let disk = cut::cut_open(mesh, &topo, &bottom, &top, &cut_line)?;
+    let disk_topo = Topology::build(&disk.mesh);
+    let mut rows = embed::WeightRows::build(&disk.mesh, &disk_topo, opts.weights)?;
+    let uv0 = embed::embed(&rows, &disk.boundary_uv)?;
+    let (uv, stretch_report) = stretch::minimize_stretch(
+        &disk.mesh,
+        &disk_topo,
+        &mut rows,
+        &disk.boundary_uv,
+        uv0,
+        &opts.stretch,
+    )?;
+    let flipped = stretch_report.flipped_triangles;
+    if flipped > 0 && !opts.allow_flipped {
+        return Err(ParamError::Flipped { count: flipped });
+    }
+    let rotate = |lp: &[usize], start: usize| {
+        let k = lp.iter().position(|&v| v == start).unwrap_or(0);
+        lp[k..].iter().chain(&lp[..k]).copied().collect::<Vec<_>>()
+    };
+    let report = ParamReport {
+        seed_vertex: seed,
+        generatrix_vertices: cut_line.path.len(),
+        generatrix_length_mm: cut_line.length,
+        bottom_loop_vertices: bottom.len(),
+        top_loop_vertices: top.len(),
+        vertices: disk.mesh.n_vertices(),
+        faces: disk.mesh.n_faces(),
+        split_edges: disk.split_edges,
+        weights: opts.weights,
+        stretch: stretch_report,
+        flipped_triangles: flipped,
+    };
+    let param = Parametrization {
+        bottom_loop: rotate(&bottom, cut_line.bottom()),
+        top_loop: rotate(&top, cut_line.top()),
+        mesh: disk.mesh,
+        uv,
+        source: disk.source,
+        generatrix: cut_line,
+    };
+    Ok((param, report))
+}
+
+/// Checks the tube preconditions and returns [bottom, top] loops in the faces' winding.
+fn tube_loops(
+    mesh: &Mesh,
+    topo: &Topology,
+    rule: &BottomLoop,
+) -> Result<[Vec<usize>; 2], ParamError> {
+    let (edges, vertices) = (
+        topo.non_manifold_edges().len(),
+        topo.non_manifold_vertices().len(),
+    );
+    if edges > 0 || vertices > 0 {
+        return Err(ParamError::NonManifold { edges, vertices });
+    }
+    let components = topo.face_components().1;
+    if components != 1 {
+        return Err(ParamError::Components { components });
+    }
+    for e in topo.edges().iter().filter(|e| e.faces.len() == 2) {
+        let runs = |f: usize| {
+            let f = mesh.faces()[f];
+            (0..3).any(|k| f[k] == e.v[0] && f[(k + 1) % 3] == e.v[1])
+        };
+        if runs(e.faces[0]) == runs(e.faces[1]) {
+            return Err(ParamError::NotOriented {
+                a: e.v[0],
+                b: e.v[1],
+            });
+        }
+    }
+    let used = (0..mesh.n_vertices())
+        .filter(|&v| !topo.vertex_faces(v).is_empty())
+        .count() as i64;
+    let euler = used - topo.edges().len() as i64 + mesh.n_faces() as i64;
+    let mut loops = topo.boundary_loops();
+    if loops.len() != 2 {
+        return Err(ParamError::NotTwoLoops { loops: loops.len() });
+    }
+    if euler != 0 {
+        return Err(ParamError::NotATube { euler });
+    }
+    let p = mesh.vertices();
+    let centroid = |lp: &[usize]| {
+        let s = lp.iter().fold([0.0; 3], |a, &v| vec3::add(a, p[v]));
+        vec3::scale(s, 1.0 / lp.len() as f64)
+    };
+    let first_is_bottom = match *rule {
+        BottomLoop::Lowest { axis } => {
+            if vec3::norm(axis) == 0.0 {
+                return Err(ParamError::ZeroDirection);
+            }
+            vec3::dot(centroid(&loops[0]), axis) <= vec3::dot(centroid(&loops[1]), axis)
+        }
+        BottomLoop::Containing { vertex } => {
+            if vertex >= mesh.n_vertices() {
+                return Err(ParamError::VertexOutOfRange {
+                    vertex,
+                    n_vertices: mesh.n_vertices(),
+                });
+            }
+            if loops[0].contains(&vertex) || loops[1].contains(&vertex) {
+                loops[0].contains(&vertex)
+            } else {
+                loop_distance(p, &loops[0], p[vertex]) <= loop_distance(p, &loops[1], p[vertex])
+            }
+        }
+        BottomLoop::Nearest { point } => {
+            loop_distance(p, &loops[0], point) <= loop_distance(p, &loops[1], point)
+        }
+    };
+    let second = loops.pop().unwrap();
+    let first = loops.pop().unwrap();
+    Ok(if first_is_bottom {
+        [first, second]
+    } else {
+        [second, first]
+    })
+}
+
+fn loop_distance(p: &[Point3], lp: &[usize], x: Point3) -> f64 {
+    lp.iter()
+        .map(|&v| vec3::dist(p[v], x))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Resolves the seed rule to a vertex of the tube (one that has faces).
+fn seed_vertex(
+    mesh: &Mesh,
+    topo: &Topology,
+    bottom: &[usize],
+    top: &[usize],
+    rule: &SeedRule,
+) -> Result<usize, ParamError> {
+    let p = mesh.vertices();
+    let n = mesh.n_vertices();
+    let on_tube = |v: usize| !topo.vertex_faces(v).is_empty();
+    match *rule {
+        SeedRule::Vertex { vertex } => {
+            if vertex >= n || !on_tube(vertex) {
+                return Err(ParamError::VertexOutOfRange {
+                    vertex,
+                    n_vertices: n,
+                });
+            }
+            Ok(vertex)
+        }
+        SeedRule::Point { point } => Ok((0..n)
+            .filter(|&v| on_tube(v))
+            .min_by(|&a, &b| vec3::dist(p[a], point).total_cmp(&vec3::dist(p[b], point)))
+            .expect("a mesh has faces")),
+        SeedRule::MidSide { side } => {
+            let centroid = |lp: &[usize]| {
+                let s = lp.iter().fold([0.0; 3], |a, &v| vec3::add(a, p[v]));
+                vec3::scale(s, 1.0 / lp.len() as f64)
+            };
+            let (cb, ct) = (centroid(bottom), centroid(top));
+            let axis = vec3::sub(ct, cb);
+            let len = vec3::norm(axis);
+            let side_perp = if len > 0.0 {
+                let d = vec3::scale(axis, 1.0 / len);
+                vec3::sub(side, vec3::scale(d, vec3::dot(side, d)))
+            } else {
+                side
+            };
+            if vec3::norm(side_perp) == 0.0 {
+                return Err(ParamError::ZeroDirection);
+            }
+            let side_perp = vec3::normalize(side_perp);
+            let mid = vec3::scale(vec3::add(cb, ct), 0.5);
+            // Axial offset from the mid-plane (mm) and alignment with the side direction.
+            let axial = |v: usize| {
+                if len > 0.0 {
+                    vec3::dot(vec3::sub(p[v], mid), axis) / len
+                } else {
+                    0.0
+                }
+            };
+            let score = |v: usize| {
+                let r = vec3::sub(p[v], mid);
+                let r_perp = if len > 0.0 {
+                    vec3::sub(r, vec3::scale(axis, vec3::dot(r, axis) / (len * len)))
+                } else {
+                    r
+                };
+                vec3::dot(vec3::normalize(r_perp), side_perp)
+            };
+            let band = 0.05 * len;
+            let in_band: Vec<usize> = (0..n)
+                .filter(|&v| on_tube(v) && axial(v).abs() <= band)
+                .collect();
+            let candidates = if in_band.is_empty() {
+                // A coarse mesh: fall back to the vertex nearest to the mid-plane's side point.
+                (0..n).filter(|&v| on_tube(v)).collect()
+            } else {
+                in_band
+            };
+            Ok(candidates
+                .into_iter()
+                .max_by(|&a, &b| {
+                    score(a)
+                        .total_cmp(&score(b))
+                        .then_with(|| axial(b).abs().total_cmp(&axial(a).abs()))
+                })
+                .expect("a mesh has faces"))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

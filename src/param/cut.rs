@@ -1,0 +1,290 @@
+//! Cutting a tube open along its generatrix into a topological disk, and mapping the disk's four
+//! sides to the unit square by arc length (paper 3.2.3, Figure 14).
+
+use std::collections::HashMap;
+
+use crate::mesh::geodesic::Generatrix;
+use crate::mesh::{Face, Mesh, Point3, Topology, vec3};
+
+/// Why a tube could not be cut open.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CutError {
+    #[error(
+        "the {which} loop does not follow boundary edges of the mesh; pass a loop from \
+         Topology::boundary_loops"
+    )]
+    NotALoop { which: &'static str },
+    #[error("the generatrix must start on the bottom loop and end on the top loop")]
+    PathEnds,
+    #[error(
+        "the generatrix has fewer than two vertices or repeats a vertex; trace it with \
+         mesh::geodesic::generatrix"
+    )]
+    PathNotSimple,
+    #[error("vertices {a} and {b} are consecutive on the generatrix but share no edge")]
+    PathEdgeMissing { a: usize, b: usize },
+    #[error(
+        "the faces around generatrix vertex {vertex} do not split into two fans; the mesh is \
+         non-manifold or inconsistently oriented there (run repair)"
+    )]
+    FanSplit { vertex: usize },
+    #[error("cutting did not give a disk ({loops} boundary loops, Euler characteristic {euler})")]
+    NotADisk { loops: usize, euler: i64 },
+}
+
+/// A tube cut open along its generatrix: a disk whose boundary is bottom loop, cut side at u = 1,
+/// top loop, cut side at u = 0 (counter-clockwise in the parameter square).
+#[derive(Debug, Clone)]
+pub struct CutDisk {
+    /// The cut mesh: the tube's vertices, then one copy of each generatrix vertex (the u = 1 side),
+    /// then the midpoints of edges split by `split_dividing_edges`. Faces keep the tube's winding.
+    pub mesh: Mesh,
+    /// Per cut-mesh vertex: the tube vertex it copies, or `None` for an inserted midpoint.
+    pub source: Vec<Option<usize>>,
+    /// Per cut-mesh vertex: its (u, v) on the border of the unit square, `None` for interior ones.
+    pub boundary_uv: Vec<Option<[f64; 2]>>,
+    /// Number of edges split so that no interior edge joins two vertices of one side.
+    pub split_edges: usize,
+}
+
+/// Cuts `mesh` along `cut` and pins the border to the unit square by arc length: bottom loop to
+/// v = 0 (u from 0 at B increasing along the loop's winding), top loop to v = 1, the cut's two
+/// copies to u = 0 and u = 1 with v = arc length along the cut. With faces counter-clockwise seen
+/// from outside (the loops' winding), this orientation makes the parameter triangles
+/// counter-clockwise too.
+///
+/// The face fans around each cut vertex are split by which side of the directed cut B -> C they lie
+/// on: faces on the right keep the tube's vertex (u = 0), faces on the left get the copy (u = 1).
+pub fn cut_open(
+    mesh: &Mesh,
+    topo: &Topology,
+    bottom_loop: &[usize],
+    top_loop: &[usize],
+    cut: &Generatrix,
+) -> Result<CutDisk, CutError> {
+    let n = mesh.n_vertices();
+    let path = &cut.path;
+    let m = path.len();
+    if m < 2 || path.iter().any(|&v| v >= n) {
+        return Err(CutError::PathNotSimple);
+    }
+    let mut pos = vec![usize::MAX; n];
+    for (i, &v) in path.iter().enumerate() {
+        if pos[v] != usize::MAX {
+            return Err(CutError::PathNotSimple);
+        }
+        pos[v] = i;
+    }
+    // Directed half-edges a -> b of every face.
+    let mut half: HashMap<(usize, usize), usize> = HashMap::with_capacity(mesh.n_faces() * 3);
+    for (fi, f) in mesh.faces().iter().enumerate() {
+        for k in 0..3 {
+            half.insert((f[k], f[(k + 1) % 3]), fi);
+        }
+    }
+    let bottom =
+        wound_from(bottom_loop, path[0], &half).ok_or(CutError::NotALoop { which: "bottom" })?;
+    let top =
+        wound_from(top_loop, path[m - 1], &half).ok_or(CutError::NotALoop { which: "top" })?;
+    if bottom.is_empty() || top.is_empty() {
+        return Err(CutError::PathEnds);
+    }
+
+    // Split the fan around each cut vertex; `left[i]` are the faces that take the copy of path[i].
+    let mut faces: Vec<Face> = mesh.faces().to_vec();
+    for i in 0..m {
+        let v = path[i];
+        // Right of the directed edge a -> b is the face holding b -> a.
+        let right_seed = if i + 1 < m {
+            half.get(&(path[i + 1], v))
+        } else {
+            half.get(&(v, path[i - 1]))
+        }
+        .copied()
+        .ok_or(CutError::PathEdgeMissing {
+            a: v,
+            b: path[if i + 1 < m { i + 1 } else { i - 1 }],
+        })?;
+        let fan = topo.vertex_faces(v);
+        let mut right = vec![false; fan.len()];
+        let mut stack = vec![fan.iter().position(|&f| f == right_seed).unwrap()];
+        right[stack[0]] = true;
+        while let Some(k) = stack.pop() {
+            let f = mesh.faces()[fan[k]];
+            for &w in f.iter().filter(|&&w| w != v) {
+                if pos[w] != usize::MAX && pos[w].abs_diff(i) == 1 {
+                    continue; // never cross the cut
+                }
+                for (j, &g) in fan.iter().enumerate() {
+                    if !right[j] && mesh.faces()[g].contains(&w) {
+                        right[j] = true;
+                        stack.push(j);
+                    }
+                }
+            }
+        }
+        // Both path edges at an inner vertex must have their right face on the right, their left
+        // face on the left; the end vertices need a non-empty left side.
+        let mut expect = Vec::new();
+        if i > 0 {
+            expect.push((half.get(&(v, path[i - 1])), true));
+            expect.push((half.get(&(path[i - 1], v)), false));
+        }
+        if i + 1 < m {
+            expect.push((half.get(&(path[i + 1], v)), true));
+            expect.push((half.get(&(v, path[i + 1])), false));
+        }
+        for (face, want_right) in expect {
+            let f = face.copied().ok_or(CutError::FanSplit { vertex: v })?;
+            let k = fan.iter().position(|&g| g == f).unwrap();
+            if right[k] != want_right {
+                return Err(CutError::FanSplit { vertex: v });
+            }
+        }
+        for (k, &f) in fan.iter().enumerate() {
+            if !right[k] {
+                for c in faces[f].iter_mut() {
+                    if *c == v {
+                        *c = n + i;
+                    }
+                }
+            }
+        }
+    }
+    // The bottom loop must leave B on the right (kept) side and the top loop leave C on the left
+    // (copied) side; otherwise the winding and the cut disagree.
+    let first_face = |lp: &[usize]| half[&(lp[0], lp[1 % lp.len()])];
+    if faces[first_face(&bottom)].contains(&(n)) || !faces[first_face(&top)].contains(&(n + m - 1))
+    {
+        return Err(CutError::FanSplit { vertex: path[0] });
+    }
+
+    let p = mesh.vertices();
+    let mut vertices: Vec<Point3> = p.to_vec();
+    vertices.extend(path.iter().map(|&v| p[v]));
+    let mut source: Vec<Option<usize>> = (0..n).map(Some).collect();
+    source.extend(path.iter().map(|&v| Some(v)));
+    let mut uv: Vec<Option<[f64; 2]>> = vec![None; n + m];
+    for (k, s) in arc_fractions(p, &bottom, true).into_iter().enumerate() {
+        uv[bottom[k]] = Some([s, 0.0]);
+    }
+    for (k, s) in arc_fractions(p, &top, true).into_iter().enumerate() {
+        uv[top[k]] = Some([1.0 - s, 1.0]);
+    }
+    for (i, s) in arc_fractions(p, path, false).into_iter().enumerate() {
+        uv[path[i]] = Some([0.0, s]);
+        uv[n + i] = Some([1.0, s]);
+    }
+    // Corners exactly, whatever rounding the sums made.
+    uv[path[0]] = Some([0.0, 0.0]);
+    uv[n] = Some([1.0, 0.0]);
+    uv[path[m - 1]] = Some([0.0, 1.0]);
+    uv[n + m - 1] = Some([1.0, 1.0]);
+
+    let cut_mesh = Mesh::new(vertices, faces).expect("cutting keeps indices in range");
+    let mut disk = CutDisk {
+        mesh: cut_mesh,
+        source,
+        boundary_uv: uv,
+        split_edges: 0,
+    };
+    split_dividing_edges(&mut disk);
+    let t = Topology::build(&disk.mesh);
+    let loops = t.boundary_loops().len();
+    let euler = disk.mesh.n_vertices() as i64 - t.edges().len() as i64 + disk.mesh.n_faces() as i64;
+    if loops != 1 || euler != 1 {
+        return Err(CutError::NotADisk { loops, euler });
+    }
+    Ok(disk)
+}
+
+/// The loop rotated to start at `start` and following the faces' winding (reversed if given
+/// backwards), or `None` when `start` is not on it or it does not follow boundary half-edges.
+fn wound_from(
+    lp: &[usize],
+    start: usize,
+    half: &HashMap<(usize, usize), usize>,
+) -> Option<Vec<usize>> {
+    let k = lp.iter().position(|&v| v == start)?;
+    let mut out: Vec<usize> = lp[k..].iter().chain(&lp[..k]).copied().collect();
+    let is_wound = |l: &[usize]| {
+        (0..l.len()).all(|i| {
+            let (a, b) = (l[i], l[(i + 1) % l.len()]);
+            half.contains_key(&(a, b)) && !half.contains_key(&(b, a))
+        })
+    };
+    if is_wound(&out) {
+        return Some(out);
+    }
+    out[1..].reverse();
+    is_wound(&out).then_some(out)
+}
+
+/// Cumulative arc length at each vertex of a polyline divided by its total (closed: including the
+/// edge back to the start), so the values run from 0 (first vertex) towards 1.
+fn arc_fractions(p: &[Point3], chain: &[usize], closed: bool) -> Vec<f64> {
+    let mut s = Vec::with_capacity(chain.len());
+    let mut acc = 0.0;
+    for k in 0..chain.len() {
+        s.push(acc);
+        if k + 1 < chain.len() {
+            acc += vec3::dist(p[chain[k]], p[chain[k + 1]]);
+        }
+    }
+    if closed {
+        acc += vec3::dist(p[chain[chain.len() - 1]], p[chain[0]]);
+    }
+    if acc > 0.0 {
+        for x in &mut s {
+            *x /= acc;
+        }
+    }
+    s
+}
+
+/// Which straight sides of the square a border point lies on (bit 0: u = 0, 1: u = 1, 2: v = 0,
+/// 3: v = 1); corners lie on two.
+fn sides(uv: [f64; 2]) -> u8 {
+    (uv[0] == 0.0) as u8
+        | ((uv[0] == 1.0) as u8) << 1
+        | ((uv[1] == 0.0) as u8) << 2
+        | ((uv[1] == 1.0) as u8) << 3
+}
+
+/// Splits at its midpoint every interior edge whose two ends lie on one straight side of the
+/// square (a "dividing edge", e.g. an ear triangle on a loop). Such an edge would give a triangle
+/// with three collinear corners, which no convex-combination embedding can unflip (Floater's
+/// theorem needs no such edge). The midpoint lies on the surface, so the shape is unchanged.
+pub fn split_dividing_edges(disk: &mut CutDisk) {
+    loop {
+        let topo = Topology::build(&disk.mesh);
+        let dividing = topo.edges().iter().find(|e| {
+            e.faces.len() == 2
+                && match (disk.boundary_uv[e.v[0]], disk.boundary_uv[e.v[1]]) {
+                    (Some(a), Some(b)) => sides(a) & sides(b) != 0,
+                    _ => false,
+                }
+        });
+        let Some(e) = dividing.cloned() else {
+            return;
+        };
+        let [a, b] = e.v;
+        let (mut vertices, mut faces) = disk.mesh.clone().into_parts();
+        let mid = vertices.len();
+        vertices.push(vec3::scale(vec3::add(vertices[a], vertices[b]), 0.5));
+        for &fi in &e.faces {
+            let f = faces[fi];
+            // Rotate so the face reads (a', b', c) with {a', b'} = {a, b}, keeping its winding.
+            let k = (0..3)
+                .find(|&k| f[k] != a && f[k] != b)
+                .expect("a non-degenerate face has a third vertex");
+            let (x, y, c) = (f[(k + 1) % 3], f[(k + 2) % 3], f[k]);
+            faces[fi] = [x, mid, c];
+            faces.push([mid, y, c]);
+        }
+        disk.mesh = Mesh::new(vertices, faces).expect("splitting keeps indices in range");
+        disk.source.push(None);
+        disk.boundary_uv.push(None);
+        disk.split_edges += 1;
+    }
+}
