@@ -75,6 +75,9 @@ pub fn cut_open(
         }
         pos[v] = i;
     }
+    if !bottom_loop.contains(&path[0]) || !top_loop.contains(&path[m - 1]) {
+        return Err(CutError::PathEnds);
+    }
     // Directed half-edges a -> b of every face.
     let mut half: HashMap<(usize, usize), usize> = HashMap::with_capacity(mesh.n_faces() * 3);
     for (fi, f) in mesh.faces().iter().enumerate() {
@@ -165,6 +168,12 @@ pub fn cut_open(
     let mut source: Vec<Option<usize>> = (0..n).map(Some).collect();
     source.extend(path.iter().map(|&v| Some(v)));
     let mut uv: Vec<Option<[f64; 2]>> = vec![None; n + m];
+    // Vertices no face uses take no part in the embedding; pinning them keeps the system regular.
+    for (v, slot) in uv.iter_mut().enumerate().take(n) {
+        if topo.vertex_faces(v).is_empty() {
+            *slot = Some([0.0, 0.0]);
+        }
+    }
     for (k, s) in arc_fractions(p, &bottom, true).into_iter().enumerate() {
         uv[bottom[k]] = Some([s, 0.0]);
     }
@@ -191,7 +200,10 @@ pub fn cut_open(
     split_dividing_edges(&mut disk);
     let t = Topology::build(&disk.mesh);
     let loops = t.boundary_loops().len();
-    let euler = disk.mesh.n_vertices() as i64 - t.edges().len() as i64 + disk.mesh.n_faces() as i64;
+    let used = (0..disk.mesh.n_vertices())
+        .filter(|&v| !t.vertex_faces(v).is_empty())
+        .count() as i64;
+    let euler = used - t.edges().len() as i64 + disk.mesh.n_faces() as i64;
     if loops != 1 || euler != 1 {
         return Err(CutError::NotADisk { loops, euler });
     }
@@ -255,36 +267,171 @@ fn sides(uv: [f64; 2]) -> u8 {
 /// square (a "dividing edge", e.g. an ear triangle on a loop). Such an edge would give a triangle
 /// with three collinear corners, which no convex-combination embedding can unflip (Floater's
 /// theorem needs no such edge). The midpoint lies on the surface, so the shape is unchanged.
+///
+/// Edges are split in passes, each pass taking dividing edges whose faces are all distinct, until
+/// none is left (a split never creates a new one: the midpoint is interior).
 pub fn split_dividing_edges(disk: &mut CutDisk) {
     loop {
         let topo = Topology::build(&disk.mesh);
-        let dividing = topo.edges().iter().find(|e| {
-            e.faces.len() == 2
+        let mut touched = vec![false; disk.mesh.n_faces()];
+        let mut batch = Vec::new();
+        for e in topo.edges() {
+            let dividing = e.faces.len() == 2
                 && match (disk.boundary_uv[e.v[0]], disk.boundary_uv[e.v[1]]) {
                     (Some(a), Some(b)) => sides(a) & sides(b) != 0,
                     _ => false,
-                }
-        });
-        let Some(e) = dividing.cloned() else {
+                };
+            if dividing && e.faces.iter().all(|&f| !touched[f]) {
+                e.faces.iter().for_each(|&f| touched[f] = true);
+                batch.push(e.clone());
+            }
+        }
+        if batch.is_empty() {
             return;
-        };
-        let [a, b] = e.v;
+        }
         let (mut vertices, mut faces) = disk.mesh.clone().into_parts();
-        let mid = vertices.len();
-        vertices.push(vec3::scale(vec3::add(vertices[a], vertices[b]), 0.5));
-        for &fi in &e.faces {
-            let f = faces[fi];
-            // Rotate so the face reads (a', b', c) with {a', b'} = {a, b}, keeping its winding.
-            let k = (0..3)
-                .find(|&k| f[k] != a && f[k] != b)
-                .expect("a non-degenerate face has a third vertex");
-            let (x, y, c) = (f[(k + 1) % 3], f[(k + 2) % 3], f[k]);
-            faces[fi] = [x, mid, c];
-            faces.push([mid, y, c]);
+        for e in batch {
+            let [a, b] = e.v;
+            let mid = vertices.len();
+            vertices.push(vec3::scale(vec3::add(vertices[a], vertices[b]), 0.5));
+            for &fi in &e.faces {
+                let f = faces[fi];
+                // Read the face as (x, y, c) with {x, y} = {a, b}, keeping its winding.
+                let k = (0..3)
+                    .find(|&k| f[k] != a && f[k] != b)
+                    .expect("a non-degenerate face has a third vertex");
+                let (x, y, c) = (f[(k + 1) % 3], f[(k + 2) % 3], f[k]);
+                faces[fi] = [x, mid, c];
+                faces.push([mid, y, c]);
+            }
+            disk.source.push(None);
+            disk.boundary_uv.push(None);
+            disk.split_edges += 1;
         }
         disk.mesh = Mesh::new(vertices, faces).expect("splitting keeps indices in range");
-        disk.source.push(None);
-        disk.boundary_uv.push(None);
-        disk.split_edges += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::geodesic::generatrix;
+    use crate::param::fixtures::cylinder;
+
+    fn loops(mesh: &Mesh, topo: &Topology) -> (Vec<usize>, Vec<usize>) {
+        let l = topo.boundary_loops();
+        assert_eq!(l.len(), 2);
+        let z = |lp: &Vec<usize>| mesh.vertices()[lp[0]][2];
+        if z(&l[0]) < z(&l[1]) {
+            (l[0].clone(), l[1].clone())
+        } else {
+            (l[1].clone(), l[0].clone())
+        }
+    }
+
+    /// Cuts `mesh` through `seed` and checks the disk: one boundary loop, pinned exactly on the
+    /// border of the square, counter-clockwise in (u, v), interior vertices free.
+    fn check(mesh: &Mesh, seed: usize) -> CutDisk {
+        let topo = Topology::build(mesh);
+        let (bottom, top) = loops(mesh, &topo);
+        let g = generatrix(mesh, &topo, &bottom, &top, seed).unwrap();
+        let disk = cut_open(mesh, &topo, &bottom, &top, &g).unwrap();
+        let n = mesh.n_vertices();
+        assert_eq!(disk.mesh.n_vertices(), n + g.path.len() + disk.split_edges);
+        assert_eq!(disk.mesh.n_faces(), mesh.n_faces() + 2 * disk.split_edges);
+        let t = Topology::build(&disk.mesh);
+        let border = &t.boundary_loops()[0];
+        assert_eq!(
+            border.len(),
+            bottom.len() + top.len() + 2 * g.path.len() - 2
+        );
+        for v in 0..disk.mesh.n_vertices() {
+            assert_eq!(disk.boundary_uv[v].is_some(), t.is_boundary_vertex(v));
+        }
+        let uv: Vec<[f64; 2]> = border
+            .iter()
+            .map(|&v| disk.boundary_uv[v].unwrap())
+            .collect();
+        assert!(
+            uv.iter().all(|q| sides(*q) != 0),
+            "every border vertex on a side"
+        );
+        let twice_area: f64 = (0..uv.len())
+            .map(|k| {
+                let (a, b) = (uv[k], uv[(k + 1) % uv.len()]);
+                a[0] * b[1] - b[0] * a[1]
+            })
+            .sum();
+        assert!(
+            (twice_area - 2.0).abs() < 1e-12,
+            "border is the CCW unit square"
+        );
+        assert_eq!(disk.boundary_uv[g.bottom()], Some([0.0, 0.0]));
+        assert_eq!(disk.boundary_uv[n], Some([1.0, 0.0]));
+        assert_eq!(disk.boundary_uv[n + g.path.len() - 1], Some([1.0, 1.0]));
+        assert_eq!(disk.boundary_uv[g.top()], Some([0.0, 1.0]));
+        disk
+    }
+
+    #[test]
+    fn cylinder_cuts_into_a_square_by_arc_length() {
+        let mesh = cylinder(10.0, 40.0, 40, 11);
+        let disk = check(&mesh, 5 * 40 + 9);
+        assert_eq!(disk.split_edges, 0);
+        // Bottom ring: u from the cut, evenly spaced; cut: v = z / L.
+        for i in 0..40 {
+            let u = disk.boundary_uv[(9 + i) % 40].unwrap();
+            assert!((u[0] - i as f64 / 40.0).abs() < 1e-12 && u[1] == 0.0);
+        }
+        for j in 0..11 {
+            let q = disk.boundary_uv[j * 40 + 9].unwrap();
+            assert!(q[0] == 0.0 && (q[1] - j as f64 / 10.0).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn ear_triangle_on_a_loop_is_split() {
+        // An extra bottom vertex between ring vertices 3 and 4, below the ring: face (4, 3, x)
+        // has all three corners on the bottom loop, so edge 3-4 becomes a dividing edge.
+        let mesh = cylinder(10.0, 40.0, 24, 9);
+        let (mut v, mut f) = mesh.into_parts();
+        let x = v.len();
+        let mid = vec3::scale(vec3::add(v[3], v[4]), 0.5);
+        v.push([mid[0], mid[1], -1.0]);
+        f.push([4, 3, x]);
+        let mesh = Mesh::new(v, f).unwrap();
+        let disk = check(&mesh, 4 * 24 + 15);
+        assert_eq!(disk.split_edges, 1);
+        let t = Topology::build(&disk.mesh);
+        for e in t.edges().iter().filter(|e| e.faces.len() == 2) {
+            if let (Some(a), Some(b)) = (disk.boundary_uv[e.v[0]], disk.boundary_uv[e.v[1]]) {
+                assert_eq!(sides(a) & sides(b), 0, "dividing edge {:?} left", e.v);
+            }
+        }
+    }
+
+    #[test]
+    fn a_path_that_is_not_on_the_loops_is_refused() {
+        let mesh = cylinder(10.0, 40.0, 12, 5);
+        let topo = Topology::build(&mesh);
+        let (bottom, top) = loops(&mesh, &topo);
+        let bad = Generatrix {
+            path: vec![12, 24, 36],
+            seed_index: 1,
+            length: 20.0,
+        };
+        assert_eq!(
+            cut_open(&mesh, &topo, &bottom, &top, &bad).unwrap_err(),
+            CutError::PathEnds
+        );
+        let repeated = Generatrix {
+            path: vec![0, 12, 0],
+            seed_index: 1,
+            length: 20.0,
+        };
+        assert_eq!(
+            cut_open(&mesh, &topo, &bottom, &top, &repeated).unwrap_err(),
+            CutError::PathNotSimple
+        );
     }
 }

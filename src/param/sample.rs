@@ -64,7 +64,8 @@ impl<'a> Locator<'a> {
         };
         for (fi, f) in faces.iter().enumerate() {
             let q = f.map(|i| uv[i]);
-            if !(signed_area(q) > 0.0) {
+            let a = signed_area(q);
+            if a.is_nan() || a <= 0.0 {
                 continue;
             }
             let lo = loc.cell_of([

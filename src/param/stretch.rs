@@ -17,7 +17,7 @@ pub fn signed_area(q: [[f64; 2]; 3]) -> f64 {
 /// needed (Sander, Snyder, Gortler, Hoppe 2001).
 pub fn triangle_stretch(p: [Point3; 3], q: [[f64; 2]; 3]) -> Option<f64> {
     let a2 = 2.0 * signed_area(q);
-    if !(a2 > 0.0) {
+    if a2.is_nan() || a2 <= 0.0 {
         return None;
     }
     let (s, t) = (q.map(|x| x[0]), q.map(|x| x[1]));

@@ -233,3 +233,17 @@ fn what_is_not_a_two_loop_tube_is_refused() {
         Err(ParamError::NotOriented { .. })
     ));
 }
+
+#[test]
+fn ear_triangle_on_the_bottom_loop_is_split_and_not_flipped() {
+    let (mut v, mut f) = cylinder(10.0, 40.0, 24, 9).into_parts();
+    let x = v.len();
+    let mid = vec3::scale(vec3::add(v[3], v[4]), 0.5);
+    v.push([mid[0], mid[1], -1.0]);
+    f.push([4, 3, x]);
+    let (p, rep) = parametrize(&Mesh::new(v, f).unwrap(), &ParamOptions::default()).unwrap();
+    assert_eq!(rep.split_edges, 1);
+    assert_eq!(rep.flipped_triangles, 0);
+    check_embedding(&p);
+    assert_eq!(p.source.last(), Some(&None));
+}
