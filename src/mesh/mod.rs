@@ -1,10 +1,17 @@
 //! Triangle meshes: the validated `Mesh` type every stage consumes and produces, plus its
 //! topology, report, file formats and repair operations.
 
+pub mod align;
+pub mod centerline;
+pub mod closest;
+pub mod decimate;
 pub mod geodesic;
 pub mod io;
+pub mod repair;
 pub mod report;
+pub mod smooth;
 pub mod topology;
+pub mod trim;
 
 pub use topology::Topology;
 
