@@ -159,10 +159,12 @@ pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairRepor
     });
     let duplicate_faces = before - faces.len();
 
+    // One topology, rebuilt only when a step changed the faces: a clean mesh costs one build.
+    let mut topo = Topology::from_faces(vertices.len(), &faces);
+
     // 4. Non-manifold edges.
     let mut non_manifold_faces = 0;
     if options.resolve_non_manifold_edges {
-        let topo = Topology::from_faces(vertices.len(), &faces);
         let drop = non_manifold_drops(&topo, &vertices);
         non_manifold_faces = drop.iter().filter(|&&d| d).count();
         if non_manifold_faces > 0 {
@@ -171,13 +173,13 @@ pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairRepor
                 i += 1;
                 !drop[i - 1]
             });
+            topo = Topology::from_faces(vertices.len(), &faces);
         }
     }
 
     // 5. Largest component.
     let mut dropped_components = Vec::new();
     if options.keep_largest_component {
-        let topo = Topology::from_faces(vertices.len(), &faces);
         let (label, count) = topo.face_components();
         if count > 1 {
             let mut area = vec![0.0; count];
@@ -203,13 +205,13 @@ pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairRepor
                 i += 1;
                 label[i - 1] == keep
             });
+            topo = Topology::from_faces(vertices.len(), &faces);
         }
     }
 
     // 6. Bow-tie vertices.
     let mut split_vertices = 0;
     if options.split_non_manifold_vertices {
-        let topo = Topology::from_faces(vertices.len(), &faces);
         for v in topo.non_manifold_vertices() {
             let Some(fans) = topo.vertex_fans(v) else {
                 continue;
@@ -227,13 +229,16 @@ pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairRepor
                 }
             }
         }
+        if split_vertices > 0 {
+            topo = Topology::from_faces(vertices.len(), &faces);
+        }
     }
 
     // 7. Orientation.
     let input_faces = faces.clone();
-    let mut orientation = Orientation::default();
+    let mut orientation = None;
     if options.orient {
-        orientation = orient(&vertices, &mut faces);
+        orientation = Some(orient(&vertices, &mut faces, &topo));
     }
     let flipped_faces = faces
         .iter()
@@ -261,7 +266,10 @@ pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairRepor
     }
     let faces: Vec<Face> = faces.iter().map(|f| f.map(|v| new_index[v])).collect();
     let out = Mesh::new(kept, faces)?;
-    let capped_volume = report::capped_volume(&out, &Topology::build(&out).boundary_loops());
+    let orientation = orientation.unwrap_or_else(|| Orientation {
+        capped_volume: report::capped_volume(&out, &Topology::build(&out).boundary_loops()),
+        ..Default::default()
+    });
 
     let report = RepairReport {
         vertices_before: mesh.n_vertices(),
@@ -279,7 +287,7 @@ pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairRepor
         reversed_components: orientation.reversed,
         unoriented_components: orientation.unoriented,
         winding_conflicts: orientation.conflicts,
-        capped_volume,
+        capped_volume: orientation.capped_volume,
     };
     Ok((out, report))
 }
@@ -396,12 +404,13 @@ struct Orientation {
     reversed: usize,
     unoriented: usize,
     conflicts: usize,
+    capped_volume: f64,
 }
 
 /// Step 7 of [`repair`]: coherent winding per component, then outward by capped volume.
-/// Expects no non-manifold edges (faces across one are not used to propagate).
-fn orient(vertices: &[Point3], faces: &mut [Face]) -> Orientation {
-    let topo = Topology::from_faces(vertices.len(), faces);
+/// `topo` is the topology of `faces`; flipping faces changes no adjacency, so it stays valid.
+/// Faces are not joined across non-manifold edges.
+fn orient(vertices: &[Point3], faces: &mut [Face], topo: &Topology) -> Orientation {
     let n = faces.len();
     let mut flip = vec![false; n];
     let mut comp = vec![usize::MAX; n];
@@ -449,8 +458,10 @@ fn orient(vertices: &[Point3], faces: &mut [Face]) -> Orientation {
         }
     }
 
-    // Outward: the capped volume of each component, from the winding now coherent.
-    let topo = Topology::from_faces(vertices.len(), faces);
+    // Outward: the capped volume of each component from the now coherent winding, as
+    // `report::capped_volume` defines it. Loops are found as the vertex sets joined by boundary
+    // edges (no walk needed, so the topology of the unflipped faces serves), each boundary edge
+    // capped by a triangle to its loop's centroid, oriented against its face.
     let o = vertices[faces[0][0]];
     let det = |a: Point3, b: Point3, c: Point3| {
         let (a, b, c) = (vec3::sub(a, o), vec3::sub(b, o), vec3::sub(c, o));
@@ -465,19 +476,47 @@ fn orient(vertices: &[Point3], faces: &mut [Face]) -> Orientation {
             scale[comp[f]] = scale[comp[f]].max(vec3::dist(p, o));
         }
     }
-    for cycle in topo.boundary_loops() {
-        let Some(e) = topo.find_edge(cycle[0], cycle[1 % cycle.len()]) else {
-            continue;
-        };
-        let c = comp[topo.edges()[e].faces[0]];
-        let m = cycle.len() as f64;
-        let centroid = cycle.iter().fold([0.0; 3], |s, &i| {
-            vec3::add(s, vec3::scale(vertices[i], 1.0 / m))
-        });
-        for i in 0..cycle.len() {
-            let (a, b) = (vertices[cycle[i]], vertices[cycle[(i + 1) % cycle.len()]]);
-            six_v[c] += det(b, a, centroid);
+    let boundary: Vec<usize> = (0..topo.edges().len())
+        .filter(|&e| topo.is_boundary_edge(e))
+        .collect();
+    let mut parent: Vec<usize> = (0..vertices.len()).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
         }
+        i
+    }
+    for &e in &boundary {
+        let [a, b] = topo.edges()[e].v;
+        let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+        parent[ra.max(rb)] = ra.min(rb);
+    }
+    let mut sum: HashMap<usize, (Point3, usize)> = HashMap::new();
+    let mut on_loop = vec![false; vertices.len()];
+    for &e in &boundary {
+        for v in topo.edges()[e].v {
+            if !on_loop[v] {
+                on_loop[v] = true;
+                let s = sum.entry(root(&mut parent, v)).or_insert(([0.0; 3], 0));
+                s.0 = vec3::add(s.0, vertices[v]);
+                s.1 += 1;
+            }
+        }
+    }
+    for &e in &boundary {
+        let edge = &topo.edges()[e];
+        let f = edge.faces[0];
+        let [lo, hi] = edge.v;
+        // The face lies left of its own direction a -> b; the cap runs b -> a.
+        let (a, b) = if runs(&faces[f], lo, hi) {
+            (lo, hi)
+        } else {
+            (hi, lo)
+        };
+        let (s, count) = sum[&root(&mut parent, lo)];
+        let centroid = vec3::scale(s, 1.0 / count as f64);
+        six_v[comp[f]] += det(vertices[b], vertices[a], centroid);
     }
     let mut out = Orientation::default();
     for (id, members) in comp_faces.iter().enumerate() {
@@ -486,13 +525,14 @@ fn orient(vertices: &[Point3], faces: &mut [Face]) -> Orientation {
             out.unoriented += 1;
         } else if six_v[id] < 0.0 {
             out.reversed += 1;
+            six_v[id] = -six_v[id];
             for &f in members {
                 faces[f].swap(1, 2);
             }
         }
     }
+    out.capped_volume = six_v.iter().sum::<f64>() / 6.0;
     // Edges whose two faces still run the same way: only a non-orientable surface has them.
-    let topo = Topology::from_faces(vertices.len(), faces);
     out.conflicts = topo
         .edges()
         .iter()
@@ -652,6 +692,9 @@ mod tests {
         let (out, r) = run(&Mesh::new(tube.vertices().to_vec(), inv).unwrap());
         assert_eq!(r.reversed_components, 1);
         assert!(r.capped_volume > 0.0);
+        // The loop-free volume computed while orienting is the report's capped volume.
+        let want = report::capped_volume(&out, &Topology::build(&out).boundary_loops());
+        assert!((r.capped_volume - want).abs() < 1e-9 * want, "{} vs {want}", r.capped_volume);
         // Every face normal points away from the z axis.
         for f in out.faces() {
             let [a, b, c] = f.map(|i| out.vertices()[i]);

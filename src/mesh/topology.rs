@@ -187,9 +187,42 @@ impl Topology {
     /// Vertices whose incident faces do not form a single fan (bow-tie vertices), or that lie on a
     /// non-manifold edge. Isolated vertices (no faces) are not counted.
     pub fn non_manifold_vertices(&self) -> Vec<usize> {
+        // One reused union-find buffer: this runs on every vertex of every uploaded mesh.
+        let mut parent = Vec::new();
         (0..self.n_vertices)
-            .filter(|&v| self.vertex_fans(v).is_some_and(|fans| fans.len() > 1))
+            .filter(|&v| self.fan_count(v, &mut parent) > 1)
             .collect()
+    }
+
+    /// How many fans the faces around `v` form (0 for an isolated vertex); `parent` is scratch.
+    fn fan_count(&self, v: usize, parent: &mut Vec<usize>) -> usize {
+        let vfaces = self.vertex_faces(v);
+        parent.clear();
+        parent.extend(0..vfaces.len());
+        let mut fans = vfaces.len();
+        for &e in self.vertex_edges(v) {
+            match self.edges[e].faces[..] {
+                [f, g] => {
+                    let i = vfaces
+                        .iter()
+                        .position(|&x| x == f)
+                        .expect("edge face is at v");
+                    let j = vfaces
+                        .iter()
+                        .position(|&x| x == g)
+                        .expect("edge face is at v");
+                    let (ri, rj) = (root(parent, i), root(parent, j));
+                    if ri != rj {
+                        parent[ri.max(rj)] = ri.min(rj);
+                        fans -= 1;
+                    }
+                }
+                // Faces are never joined across a non-manifold edge (see `vertex_fans`).
+                [_] => {}
+                _ => return fans.max(2),
+            }
+        }
+        fans
     }
 
     /// The faces around `v` grouped into fans (faces joined through manifold edges at `v`),
@@ -203,13 +236,6 @@ impl Topology {
         }
         // Union-find over the positions in `vfaces`, joined across each manifold edge at v.
         let mut parent: Vec<usize> = (0..vfaces.len()).collect();
-        fn root(parent: &mut [usize], mut i: usize) -> usize {
-            while parent[i] != i {
-                parent[i] = parent[parent[i]];
-                i = parent[i];
-            }
-            i
-        }
         for &e in self.vertex_edges(v) {
             if let [f, g] = self.edges[e].faces[..] {
                 let i = vfaces
@@ -320,6 +346,15 @@ impl Topology {
         }
         loops
     }
+}
+
+/// Union-find root with path halving.
+fn root(parent: &mut [usize], mut i: usize) -> usize {
+    while parent[i] != i {
+        parent[i] = parent[parent[i]];
+        i = parent[i];
+    }
+    i
 }
 
 /// Builds a compressed-sparse-row adjacency from (row, value) pairs.
