@@ -5,11 +5,13 @@ pub mod align;
 pub mod centerline;
 pub mod closest;
 pub mod decimate;
+pub mod geodesic;
 pub mod io;
 pub mod repair;
 pub mod report;
 pub mod smooth;
 pub mod topology;
+pub mod trim;
 
 pub use topology::Topology;
 
