@@ -5,6 +5,7 @@
 //! Everything below `service` is the pure domain core: no async, no HTTP, no SQL, no files.
 
 pub mod bench;
+pub mod cli;
 pub mod linalg;
 pub mod mesh;
 pub mod param;

@@ -1,5 +1,5 @@
-//! The `aorta-ssm` binary: the command line over the library (serve, synth, bench, ...).
+//! The `aorta-ssm` binary: the command line over the library (serve, openapi, ...).
 
-fn main() {
-    println!("aorta-ssm: commands arrive with the service skeleton");
+fn main() -> anyhow::Result<()> {
+    aorta_ssm::cli::run()
 }

@@ -1,1 +1,16 @@
 //! The HTTP service: API handlers, durable jobs and storage. The only floor that does I/O.
+//!
+//! `api` (axum handlers, DTOs, errors -> HTTP) reads and enqueues through `store` and `jobs`;
+//! `jobs` runs job kinds that call the domain; `store` holds rows (sqlx) and blobs
+//! (object_store). `app` wires them into a running `Server`.
+
+pub mod api;
+pub mod app;
+pub mod config;
+pub mod jobs;
+pub mod mesh_files;
+pub mod metrics;
+pub mod store;
+
+pub use app::{AppState, Server};
+pub use config::Config;

@@ -1,0 +1,36 @@
+//! The command line: one subcommand per entry point into the library. `main.rs` only calls
+//! `cli::run`. Add a command by adding a variant to `Command` and a file beside `serve.rs`.
+
+pub mod serve;
+
+use clap::{Parser, Subcommand};
+
+/// aorta-ssm: statistical shape models of the aorta from CT triangle meshes.
+#[derive(Debug, Parser)]
+#[command(name = "aorta-ssm", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the HTTP service and its job workers.
+    Serve(serve::ServeArgs),
+    /// Print the OpenAPI 3.1 document (regenerate the committed copy with
+    /// `cargo run -- openapi > openapi/openapi.json`).
+    Openapi,
+}
+
+/// Parses the process arguments and runs the command.
+pub fn run() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Serve(args) => serve::run(args),
+        Command::Openapi => {
+            let doc = crate::service::api::openapi();
+            println!("{}", doc.to_pretty_json()?);
+            Ok(())
+        }
+    }
+}

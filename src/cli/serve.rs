@@ -1,0 +1,92 @@
+//! `aorta-ssm serve`: flags and `AORTA_SSM_*` variables -> `Config`, then run the server until
+//! Ctrl-C or SIGTERM, shutting down gracefully.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Args;
+
+use crate::service::{Config, Server};
+
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, env = "AORTA_SSM_BIND", default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    /// Directory of the SQLite database (`aorta-ssm.db`) and the blobs; created on start.
+    #[arg(long, env = "AORTA_SSM_DATA_DIR", default_value = "./data")]
+    pub data_dir: PathBuf,
+    /// Database URL; default `sqlite://<data-dir>/aorta-ssm.db`.
+    #[arg(long, env = "AORTA_SSM_DATABASE_URL")]
+    pub database_url: Option<String>,
+    /// Job workers in this process (0: serve the API only).
+    #[arg(long, env = "AORTA_SSM_WORKERS", default_value_t = 2)]
+    pub workers: usize,
+    /// Largest upload in bytes (413 beyond).
+    #[arg(long, env = "AORTA_SSM_MAX_UPLOAD_BYTES", default_value_t = Config::DEFAULT_MAX_UPLOAD_BYTES)]
+    pub max_upload_bytes: u64,
+    /// Largest mesh in faces (422 beyond).
+    #[arg(long, env = "AORTA_SSM_MAX_FACES", default_value_t = Config::DEFAULT_MAX_FACES)]
+    pub max_faces: usize,
+    /// Whole-request timeout in seconds.
+    #[arg(long, env = "AORTA_SSM_REQUEST_TIMEOUT_SECS", default_value_t = 120)]
+    pub request_timeout_secs: u64,
+    /// Seconds a job lease lasts without renewal before another worker may take the job.
+    #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 60)]
+    pub job_lease_secs: u64,
+}
+
+impl ServeArgs {
+    pub fn config(&self) -> Config {
+        let mut c = Config::new(&self.data_dir);
+        c.bind = self.bind;
+        c.database_url = self.database_url.clone();
+        c.workers = self.workers;
+        c.max_upload_bytes = self.max_upload_bytes;
+        c.max_faces = self.max_faces;
+        c.max_vertices = self.max_faces.max(c.max_vertices);
+        c.request_timeout = Duration::from_secs(self.request_timeout_secs.max(1));
+        c.job_lease = Duration::from_secs(self.job_lease_secs.max(1));
+        c
+    }
+}
+
+/// Runs the server until a shutdown signal.
+pub fn run(args: ServeArgs) -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .init();
+    let runtime = tokio::runtime::Runtime::new()?;
+    runtime.block_on(async move {
+        let server = Server::start(args.config()).await?;
+        println!("aorta-ssm listening on http://{}", server.addr);
+        shutdown_signal().await;
+        tracing::info!("shutting down");
+        server.shutdown().await;
+        Ok(())
+    })
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = term => {}
+    }
+}

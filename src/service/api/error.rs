@@ -1,0 +1,230 @@
+//! The one place that maps errors to HTTP: every failure leaves as an RFC 9457
+//! `application/problem+json` body with `type`, `title`, `status`, `detail`, a stable `code`,
+//! and for parse errors the location (`line` or `byte`).
+
+use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use crate::mesh::io::{Location, ParseError, ParseErrorKind};
+use crate::service::store::StoreError;
+
+/// An RFC 9457 problem document.
+#[derive(Debug, Clone, Serialize, ToSchema, PartialEq)]
+pub struct Problem {
+    /// A URI naming the problem type (`urn:aorta-ssm:problem:<code>`).
+    #[serde(rename = "type")]
+    pub type_: String,
+    pub title: String,
+    pub status: u16,
+    pub detail: String,
+    /// Stable machine-readable code (`not_found`, `truncated`, `too_many_faces`, ...).
+    pub code: String,
+    /// 1-based line of a text format where parsing failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub line: Option<usize>,
+    /// 0-based byte offset of a binary format where parsing failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub byte: Option<usize>,
+    /// The format the input was read as, when known.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub format: Option<String>,
+}
+
+/// Everything a handler can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    #[error("{what} {id} does not exist")]
+    NotFound { what: &'static str, id: String },
+    #[error("no route for {0}")]
+    NoRoute(String),
+    #[error("{detail}")]
+    BadRequest { code: &'static str, detail: String },
+    #[error("{0}")]
+    Parse(#[from] ParseError),
+    #[error("the body is larger than the limit of {limit} bytes")]
+    PayloadTooLarge { limit: u64 },
+    #[error("{detail}")]
+    Conflict { code: &'static str, detail: String },
+    #[error("the request took longer than {seconds} s")]
+    Timeout { seconds: u64 },
+    #[error("not ready: {0}")]
+    Unavailable(String),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl ApiError {
+    pub fn not_found(what: &'static str, id: impl Into<String>) -> ApiError {
+        ApiError::NotFound {
+            what,
+            id: id.into(),
+        }
+    }
+
+    pub fn bad_request(code: &'static str, detail: impl Into<String>) -> ApiError {
+        ApiError::BadRequest {
+            code,
+            detail: detail.into(),
+        }
+    }
+
+    fn status(&self) -> StatusCode {
+        match self {
+            ApiError::NotFound { .. } | ApiError::NoRoute(_) => StatusCode::NOT_FOUND,
+            ApiError::BadRequest { .. } => StatusCode::BAD_REQUEST,
+            ApiError::Parse(e) => match e.kind {
+                // The file is well-formed but too big for this server's limits.
+                ParseErrorKind::TooManyFaces { .. } | ParseErrorKind::TooManyVertices { .. } => {
+                    StatusCode::UNPROCESSABLE_ENTITY
+                }
+                ParseErrorKind::UnknownFormat => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                ParseErrorKind::Mesh(_) => StatusCode::UNPROCESSABLE_ENTITY,
+                _ => StatusCode::BAD_REQUEST,
+            },
+            ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::Conflict { .. } => StatusCode::CONFLICT,
+            ApiError::Timeout { .. } => StatusCode::REQUEST_TIMEOUT,
+            ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Store(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    fn code(&self) -> String {
+        match self {
+            ApiError::NotFound { .. } => "not_found".into(),
+            ApiError::NoRoute(_) => "no_route".into(),
+            ApiError::BadRequest { code, .. } | ApiError::Conflict { code, .. } => {
+                (*code).to_string()
+            }
+            ApiError::Parse(e) => e.code().to_string(),
+            ApiError::PayloadTooLarge { .. } => "payload_too_large".into(),
+            ApiError::Timeout { .. } => "timeout".into(),
+            ApiError::Unavailable(_) => "not_ready".into(),
+            ApiError::Store(_) => "storage".into(),
+            ApiError::Internal(_) => "internal".into(),
+        }
+    }
+
+    /// The problem document for this error.
+    pub fn problem(&self) -> Problem {
+        let status = self.status();
+        let code = self.code();
+        let (line, byte, format) = match self {
+            ApiError::Parse(e) => (
+                match e.location {
+                    Location::Line(n) => Some(n),
+                    _ => None,
+                },
+                match e.location {
+                    Location::Byte(n) => Some(n),
+                    _ => None,
+                },
+                e.format.map(|f| f.name().to_string()),
+            ),
+            _ => (None, None, None),
+        };
+        let detail = match self {
+            // Internal details stay in the log, not in the response.
+            ApiError::Store(_) | ApiError::Internal(_) => {
+                "an internal error occurred; it has been logged".to_string()
+            }
+            other => other.to_string(),
+        };
+        Problem {
+            type_: format!("urn:aorta-ssm:problem:{code}"),
+            title: status.canonical_reason().unwrap_or("Error").to_string(),
+            status: status.as_u16(),
+            detail,
+            code,
+            line,
+            byte,
+            format,
+        }
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let problem = self.problem();
+        if problem.status >= 500 {
+            tracing::error!(error = %self, "request failed");
+        }
+        let status =
+            StatusCode::from_u16(problem.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
+        let body = serde_json::to_vec(&problem).unwrap_or_default();
+        (
+            status,
+            [(header::CONTENT_TYPE, "application/problem+json")],
+            body,
+        )
+            .into_response()
+    }
+}
+
+impl From<QueryRejection> for ApiError {
+    fn from(e: QueryRejection) -> ApiError {
+        ApiError::bad_request("bad_query", e.body_text())
+    }
+}
+
+impl From<PathRejection> for ApiError {
+    fn from(e: PathRejection) -> ApiError {
+        ApiError::bad_request("bad_path", e.body_text())
+    }
+}
+
+impl From<JsonRejection> for ApiError {
+    fn from(e: JsonRejection) -> ApiError {
+        ApiError::bad_request("bad_json", e.body_text())
+    }
+}
+
+impl From<axum::extract::multipart::MultipartError> for ApiError {
+    fn from(e: axum::extract::multipart::MultipartError) -> ApiError {
+        ApiError::bad_request("bad_multipart", e.body_text())
+    }
+}
+
+impl From<axum::extract::multipart::MultipartRejection> for ApiError {
+    fn from(e: axum::extract::multipart::MultipartRejection) -> ApiError {
+        ApiError::bad_request("bad_multipart", e.body_text())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::io::Format;
+
+    #[test]
+    fn parse_errors_carry_their_location() {
+        let e = ApiError::Parse(ParseError {
+            format: Some(Format::Obj),
+            kind: ParseErrorKind::Syntax("bad number".into()),
+            location: Location::Line(7),
+        });
+        let p = e.problem();
+        assert_eq!((p.status, p.line, p.byte), (400, Some(7), None));
+        assert_eq!(p.code, "syntax");
+        assert_eq!(p.format.as_deref(), Some("obj"));
+        let e = ApiError::Parse(ParseError {
+            format: Some(Format::Stl),
+            kind: ParseErrorKind::TooManyFaces { count: 9, limit: 3 },
+            location: Location::Byte(80),
+        });
+        assert_eq!(e.problem().status, 422);
+        assert_eq!(e.problem().byte, Some(80));
+    }
+
+    #[test]
+    fn internal_details_are_not_leaked() {
+        let p = ApiError::Internal("secret path /x".into()).problem();
+        assert_eq!(p.status, 500);
+        assert!(!p.detail.contains("secret"));
+    }
+}

@@ -1,0 +1,66 @@
+//! HTTP API v1 (SPEC 2): one file per resource, each with its `router()`, registered through
+//! utoipa-axum's `OpenApiRouter` so that routes and the OpenAPI document cannot drift.
+
+pub mod error;
+pub mod health;
+pub mod jobs;
+pub mod meshes;
+pub mod middleware;
+pub mod tenant;
+mod upload;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_swagger_ui::SwaggerUi;
+
+use crate::service::app::AppState;
+use error::ApiError;
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "aorta-ssm",
+        description = "Statistical shape models of the aorta from CT triangle meshes.",
+        license(name = "Apache-2.0", identifier = "Apache-2.0")
+    ),
+    tags(
+        (name = "health", description = "Liveness, readiness and metrics"),
+        (name = "meshes", description = "Uploaded triangle meshes and their reports"),
+        (name = "jobs", description = "Durable background jobs")
+    )
+)]
+struct ApiDoc;
+
+/// All routes with their OpenAPI operations, before state is attached.
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .merge(health::router())
+        .merge(meshes::router())
+        .merge(jobs::router())
+}
+
+/// The OpenAPI 3.1 document (what `/openapi.json` serves and `aorta-ssm openapi` prints).
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    router().split_for_parts().1
+}
+
+/// The complete application: routes, docs, metrics, timeout, limits and the 404 fallback.
+pub fn app(state: AppState) -> Router {
+    let (routes, doc) = router().split_for_parts();
+    // Uploads enforce their own limit while streaming (413); this bounds every other body and
+    // leaves room for multipart framing around an upload of the maximum size.
+    let body_limit = usize::try_from(state.config.max_upload_bytes)
+        .unwrap_or(usize::MAX)
+        .saturating_add(64 * 1024);
+    routes
+        .route_layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            middleware::track,
+        ))
+        .merge(SwaggerUi::new("/docs").url("/openapi.json", doc))
+        .fallback(|uri: axum::http::Uri| async move { ApiError::NoRoute(uri.path().to_string()) })
+        .layer(DefaultBodyLimit::max(body_limit))
+        .with_state(state)
+}

@@ -1,0 +1,94 @@
+//! Wiring: the shared state handlers and jobs see, and the running server (HTTP listener plus
+//! job workers) with graceful shutdown.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use tokio::sync::{Notify, watch};
+use tokio::task::JoinHandle;
+
+use super::config::Config;
+use super::jobs::{JobRegistry, Runner};
+use super::metrics::Metrics;
+use super::store::{BlobStore, Db, StoreError};
+
+/// What every handler and job can reach. Cheap to clone.
+#[derive(Clone)]
+pub struct AppState {
+    pub db: Db,
+    pub blobs: BlobStore,
+    pub config: Arc<Config>,
+    pub metrics: Arc<Metrics>,
+    pub jobs: Arc<JobRegistry>,
+    /// Wakes an idle in-process worker when a job is enqueued.
+    pub wake: Arc<Notify>,
+}
+
+impl AppState {
+    /// Creates the data directory, opens (and migrates) the database and the blob store.
+    pub async fn open(config: Config) -> Result<AppState, StoreError> {
+        std::fs::create_dir_all(&config.data_dir)?;
+        std::fs::create_dir_all(config.spool_dir())?;
+        let db = Db::connect(&config.database_url()).await?;
+        let blobs = BlobStore::local(&config.blob_dir())?;
+        Ok(AppState {
+            db,
+            blobs,
+            config: Arc::new(config),
+            metrics: Arc::new(Metrics::new()),
+            jobs: Arc::new(JobRegistry::standard()),
+            wake: Arc::new(Notify::new()),
+        })
+    }
+}
+
+/// A running service: listener and workers.
+pub struct Server {
+    /// The bound address (the real port when the config asked for port 0).
+    pub addr: SocketAddr,
+    pub state: AppState,
+    shutdown: watch::Sender<bool>,
+    http: JoinHandle<std::io::Result<()>>,
+    workers: Vec<JoinHandle<()>>,
+}
+
+impl Server {
+    /// Opens the stores, binds, and starts serving and working.
+    pub async fn start(config: Config) -> anyhow::Result<Server> {
+        let bind = config.bind;
+        let workers = config.workers;
+        let state = AppState::open(config).await?;
+        let listener = tokio::net::TcpListener::bind(bind).await?;
+        let addr = listener.local_addr()?;
+        let (shutdown, rx) = watch::channel(false);
+        let app = super::api::app(state.clone());
+        let mut http_rx = rx.clone();
+        let http = tokio::spawn(async move {
+            axum::serve(listener, app)
+                .with_graceful_shutdown(async move {
+                    let _ = http_rx.wait_for(|stop| *stop).await;
+                })
+                .await
+        });
+        let workers = Runner::new(state.clone()).spawn(workers, rx);
+        tracing::info!(%addr, workers = workers.len(), "aorta-ssm serving");
+        Ok(Server {
+            addr,
+            state,
+            shutdown,
+            http,
+            workers,
+        })
+    }
+
+    /// Stops accepting requests and claiming jobs, waits for in-flight requests and running
+    /// jobs to finish, and closes the database.
+    pub async fn shutdown(self) {
+        let _ = self.shutdown.send(true);
+        let _ = self.http.await;
+        for w in self.workers {
+            let _ = w.await;
+        }
+        self.state.db.close().await;
+    }
+}

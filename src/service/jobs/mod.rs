@@ -1,0 +1,214 @@
+//! Durable background jobs: the `Job` trait every kind implements, the context a running job
+//! reports through, and the registry the runner dispatches on. One file per job kind.
+//!
+//! A job kind decodes its payload, calls the domain (CPU work off the async runtime), stores
+//! its result, and returns a small JSON result (`{mesh_id}`, later `{surface_id}`, ...). Kinds
+//! must be idempotent: a lease can expire and the same job run again.
+
+pub mod queue;
+pub mod report;
+pub mod runner;
+
+use std::collections::BTreeMap;
+use std::future::Future;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+use super::app::AppState;
+use super::store::{self, StoreError};
+
+pub use runner::Runner;
+
+/// Why a job did not succeed. The variant decides whether it is tried again.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum JobError {
+    /// The input can never work (bad payload, unreadable mesh, missing resource): fail once,
+    /// with this reason, and do not retry.
+    #[error("{message}")]
+    Invalid { code: String, message: String },
+    /// Cancellation was requested and the job stopped at a checkpoint.
+    #[error("cancelled")]
+    Cancelled,
+    /// Anything else (storage hiccup, panic): retried until `max_attempts`.
+    #[error("{message}")]
+    Transient { code: String, message: String },
+}
+
+impl JobError {
+    pub fn invalid(code: &str, message: impl Into<String>) -> JobError {
+        JobError::Invalid {
+            code: code.to_string(),
+            message: message.into(),
+        }
+    }
+
+    pub fn transient(code: &str, message: impl Into<String>) -> JobError {
+        JobError::Transient {
+            code: code.to_string(),
+            message: message.into(),
+        }
+    }
+}
+
+impl From<StoreError> for JobError {
+    fn from(e: StoreError) -> JobError {
+        JobError::transient("storage", e.to_string())
+    }
+}
+
+/// A kind of background work. `run` must be idempotent.
+pub trait Job: Send + Sync + 'static {
+    /// The stored `kind` (`report`, `preprocess`, ...).
+    const KIND: &'static str;
+    /// What `POST` stores in the row and `run` receives.
+    type Payload: Serialize + DeserializeOwned + Send + 'static;
+
+    /// Does the work; returns the job's `result` JSON.
+    fn run(
+        &self,
+        ctx: JobContext,
+        payload: Self::Payload,
+    ) -> impl Future<Output = Result<serde_json::Value, JobError>> + Send;
+}
+
+type BoxFuture<'a, T> = Pin<Box<dyn Future<Output = T> + Send + 'a>>;
+
+/// `Job` with its payload type erased, so the registry can hold every kind.
+trait ErasedJob: Send + Sync {
+    fn run_json(
+        &self,
+        ctx: JobContext,
+        payload: serde_json::Value,
+    ) -> BoxFuture<'_, Result<serde_json::Value, JobError>>;
+}
+
+impl<J: Job> ErasedJob for J {
+    fn run_json(
+        &self,
+        ctx: JobContext,
+        payload: serde_json::Value,
+    ) -> BoxFuture<'_, Result<serde_json::Value, JobError>> {
+        Box::pin(async move {
+            let payload: J::Payload = serde_json::from_value(payload).map_err(|e| {
+                JobError::invalid("bad_payload", format!("{} payload: {e}", J::KIND))
+            })?;
+            self.run(ctx, payload).await
+        })
+    }
+}
+
+/// Every job kind this binary can run, by name.
+#[derive(Clone, Default)]
+pub struct JobRegistry {
+    kinds: BTreeMap<&'static str, Arc<dyn ErasedJob>>,
+}
+
+impl JobRegistry {
+    /// The kinds of this build. Later kinds (`preprocess`, `train`, `fit`) register here.
+    pub fn standard() -> JobRegistry {
+        JobRegistry::default().with(report::ReportJob)
+    }
+
+    pub fn with<J: Job>(mut self, job: J) -> JobRegistry {
+        self.kinds.insert(J::KIND, Arc::new(job));
+        self
+    }
+
+    pub fn kinds(&self) -> impl Iterator<Item = &'static str> + '_ {
+        self.kinds.keys().copied()
+    }
+
+    pub(crate) async fn run(
+        &self,
+        kind: &str,
+        ctx: JobContext,
+        payload: serde_json::Value,
+    ) -> Result<serde_json::Value, JobError> {
+        match self.kinds.get(kind) {
+            Some(job) => job.run_json(ctx, payload).await,
+            None => Err(JobError::invalid(
+                "unknown_kind",
+                format!("no job kind `{kind}` in this build"),
+            )),
+        }
+    }
+}
+
+/// Enqueues a job of kind `J` for `tenant`, typed so the payload matches the kind.
+pub async fn enqueue<J: Job>(
+    state: &AppState,
+    tenant: &str,
+    payload: &J::Payload,
+) -> Result<store::jobs::JobRecord, StoreError> {
+    let payload = serde_json::to_value(payload)
+        .map_err(|e| StoreError::Corrupt(format!("payload of {}: {e}", J::KIND)))?;
+    let job = store::jobs::insert(
+        &state.db,
+        tenant,
+        J::KIND,
+        &payload,
+        state.config.job_max_attempts,
+    )
+    .await?;
+    state.wake.notify_one();
+    Ok(job)
+}
+
+/// Progress as last reported by the job (fraction 0..1, stage name).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct Progress {
+    pub fraction: f64,
+    pub stage: Option<String>,
+    /// Set on every report; the lease task clears it when it writes the row.
+    pub dirty: bool,
+}
+
+/// What a running job sees: its identity, the shared services, a progress sink and the cancel
+/// flag. Cheap to clone and usable from blocking threads (progress and cancel are synchronous;
+/// the runner's lease task writes them to the database).
+#[derive(Clone)]
+pub struct JobContext {
+    pub job_id: String,
+    pub tenant_id: String,
+    /// 1 on the first run.
+    pub attempt: i64,
+    pub state: AppState,
+    pub(crate) progress: Arc<Mutex<Progress>>,
+    pub(crate) progress_changed: Arc<tokio::sync::Notify>,
+    pub(crate) cancel: Arc<AtomicBool>,
+}
+
+impl JobContext {
+    /// Reports progress (clamped to 0..1) and the current stage.
+    pub fn progress(&self, fraction: f64, stage: &str) {
+        let fraction = if fraction.is_finite() {
+            fraction.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        if let Ok(mut p) = self.progress.lock() {
+            p.fraction = fraction;
+            p.stage = Some(stage.to_string());
+            p.dirty = true;
+        }
+        self.progress_changed.notify_one();
+    }
+
+    /// Whether cancellation was requested (or the lease was lost to another worker).
+    pub fn is_cancelled(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
+
+    /// A checkpoint: `Err(Cancelled)` when the job should stop here.
+    pub fn checkpoint(&self) -> Result<(), JobError> {
+        if self.is_cancelled() {
+            Err(JobError::Cancelled)
+        } else {
+            Ok(())
+        }
+    }
+}

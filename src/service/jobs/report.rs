@@ -1,0 +1,67 @@
+//! The `report` job: recompute a stored mesh's report from its blob and store it (after a
+//! reader or report fix, for example). Idempotent: it overwrites the report with the same value.
+
+use serde::{Deserialize, Serialize};
+
+use super::{Job, JobContext, JobError};
+use crate::service::mesh_files::{self, Units};
+use crate::service::store;
+
+/// Payload of a `report` job.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ReportPayload {
+    pub mesh_id: String,
+}
+
+pub struct ReportJob;
+
+impl Job for ReportJob {
+    const KIND: &'static str = "report";
+    type Payload = ReportPayload;
+
+    async fn run(
+        &self,
+        ctx: JobContext,
+        payload: ReportPayload,
+    ) -> Result<serde_json::Value, JobError> {
+        let st = &ctx.state;
+        ctx.progress(0.0, "load");
+        let mesh = store::meshes::get(&st.db, &ctx.tenant_id, &payload.mesh_id)
+            .await?
+            .ok_or_else(|| {
+                JobError::invalid(
+                    "mesh_not_found",
+                    format!("mesh {} does not exist (deleted?)", payload.mesh_id),
+                )
+            })?;
+        let bytes = st.blobs.get_mesh(&mesh.sha256).await?.ok_or_else(|| {
+            JobError::invalid(
+                "blob_missing",
+                format!("the stored file of mesh {} is missing", mesh.id),
+            )
+        })?;
+        let format = crate::mesh::io::Format::from_name(&mesh.format).ok_or_else(|| {
+            JobError::invalid("bad_format", format!("stored format `{}`", mesh.format))
+        })?;
+        let units = Units::parse(&mesh.units).unwrap_or_default();
+        let limits = st.config.read_limits();
+        ctx.checkpoint()?;
+        ctx.progress(0.2, "measure");
+        let report = tokio::task::spawn_blocking(move || {
+            mesh_files::load_stored(&bytes, format, units, &limits)
+                .map(|m| crate::mesh::report::measure(&m))
+        })
+        .await
+        .map_err(|_| JobError::transient("internal", "measuring the mesh panicked"))?
+        .map_err(|e| JobError::invalid(e.code(), e.to_string()))?;
+        ctx.checkpoint()?;
+        ctx.progress(0.9, "store");
+        if !store::meshes::update_report(&st.db, &ctx.tenant_id, &mesh.id, &report).await? {
+            return Err(JobError::invalid(
+                "mesh_not_found",
+                format!("mesh {} was deleted while its report was computed", mesh.id),
+            ));
+        }
+        Ok(serde_json::json!({ "mesh_id": mesh.id }))
+    }
+}

@@ -1,0 +1,206 @@
+//! The runner: N workers that claim jobs, run them with a lease kept alive in the background,
+//! and record the outcome. Shutdown stops claiming and lets running jobs finish; a job cut off
+//! by a killed process is picked up again when its lease expires.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use tokio::sync::{Notify, watch};
+use tokio::task::JoinHandle;
+
+use super::queue::{self, Outcome, Renewal};
+use super::{JobContext, JobError, Progress};
+use crate::service::app::AppState;
+use crate::service::store::StoreError;
+use crate::service::store::jobs::JobRecord;
+
+/// Claims and runs jobs against one `AppState`.
+#[derive(Clone)]
+pub struct Runner {
+    state: AppState,
+    /// Prefix of lease owners: identifies this process in the `jobs` table.
+    owner: String,
+}
+
+impl Runner {
+    pub fn new(state: AppState) -> Runner {
+        let owner = format!("{}-{}", std::process::id(), uuid::Uuid::new_v4().simple());
+        Runner { state, owner }
+    }
+
+    /// Starts `n` workers; they stop claiming when `shutdown` turns true.
+    pub fn spawn(&self, n: usize, shutdown: watch::Receiver<bool>) -> Vec<JoinHandle<()>> {
+        (0..n)
+            .map(|i| {
+                let runner = self.clone();
+                let owner = format!("{}/{i}", self.owner);
+                let shutdown = shutdown.clone();
+                tokio::spawn(async move { runner.worker_loop(owner, shutdown).await })
+            })
+            .collect()
+    }
+
+    async fn worker_loop(&self, owner: String, mut shutdown: watch::Receiver<bool>) {
+        loop {
+            if *shutdown.borrow() {
+                return;
+            }
+            match self.run_one(&owner).await {
+                Ok(Some(_)) => continue,
+                Ok(None) => {}
+                Err(e) => tracing::warn!(error = %e, "job queue unavailable"),
+            }
+            // Idle: wake on an in-process enqueue, on shutdown, or after the poll interval
+            // (jobs enqueued by other processes and expired leases are found by polling).
+            tokio::select! {
+                _ = self.state.wake.notified() => {}
+                _ = shutdown.changed() => {}
+                _ = tokio::time::sleep(self.state.config.poll_interval) => {}
+            }
+        }
+    }
+
+    /// Claims one job and runs it to its outcome; `None` when nothing was claimable.
+    pub async fn run_one(&self, owner: &str) -> Result<Option<JobRecord>, StoreError> {
+        let lease = self.state.config.job_lease;
+        let Some(job) = queue::claim(&self.state.db, owner, lease).await? else {
+            return Ok(None);
+        };
+        tracing::info!(job = %job.id, kind = %job.kind, attempt = job.attempts, "job started");
+        let started = Instant::now();
+        let ctx = JobContext {
+            job_id: job.id.clone(),
+            tenant_id: job.tenant_id.clone(),
+            attempt: job.attempts,
+            state: self.state.clone(),
+            progress: Arc::new(Mutex::new(Progress {
+                fraction: job.progress,
+                stage: job.stage.clone(),
+                dirty: false,
+            })),
+            progress_changed: Arc::new(Notify::new()),
+            cancel: Arc::new(AtomicBool::new(job.cancel_requested)),
+        };
+        let (done_tx, done_rx) = watch::channel(false);
+        let lease_task = tokio::spawn(keep_lease(
+            self.state.clone(),
+            job.id.clone(),
+            owner.to_string(),
+            ctx.clone(),
+            done_rx,
+        ));
+
+        // The job runs in its own task so that a panic is caught as a failed attempt instead
+        // of taking the worker down.
+        let registry = self.state.jobs.clone();
+        let (kind, payload) = (job.kind.clone(), job.payload.clone());
+        let run_ctx = ctx.clone();
+        let result = tokio::spawn(async move { registry.run(&kind, run_ctx, payload).await })
+            .await
+            .unwrap_or_else(|e| {
+                let why = if e.is_panic() {
+                    "panicked"
+                } else {
+                    "was aborted"
+                };
+                Err(JobError::transient("internal", format!("the job {why}")))
+            });
+        let _ = done_tx.send(true);
+        let _ = lease_task.await;
+
+        let outcome = match result {
+            Ok(value) => Outcome::Succeeded(value),
+            Err(JobError::Cancelled) => Outcome::Cancelled,
+            Err(JobError::Invalid { code, message }) => Outcome::Failed { code, message },
+            Err(JobError::Transient { code, message }) if job.attempts >= job.max_attempts => {
+                Outcome::Failed { code, message }
+            }
+            Err(JobError::Transient { code, message }) => Outcome::Retry {
+                code,
+                message,
+                // Linear back-off: enough to ride out a storage hiccup without stalling.
+                retry_in: Duration::from_secs(u64::try_from(job.attempts).unwrap_or(1)),
+            },
+        };
+        let seconds = started.elapsed().as_secs_f64();
+        let recorded = queue::finish(&self.state.db, &job.id, owner, &outcome).await?;
+        let label = match &outcome {
+            Outcome::Succeeded(_) => "succeeded",
+            Outcome::Failed { .. } => "failed",
+            Outcome::Retry { .. } => "retry",
+            Outcome::Cancelled => "cancelled",
+        };
+        self.state.metrics.observe_job(&job.kind, label, seconds);
+        if recorded {
+            tracing::info!(job = %job.id, outcome = label, seconds, "job ended");
+        } else {
+            tracing::warn!(job = %job.id, "lease lost before the outcome was recorded");
+        }
+        let stored =
+            crate::service::store::jobs::get(&self.state.db, &job.tenant_id, &job.id).await?;
+        Ok(stored)
+    }
+
+    /// Runs claimable jobs one after another until none is left (tests, one-shot CLI use).
+    /// Returns how many ran.
+    pub async fn run_until_idle(&self) -> Result<usize, StoreError> {
+        let owner = format!("{}/drain", self.owner);
+        let mut n = 0;
+        while self.run_one(&owner).await?.is_some() {
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// Renews the lease every third of its length (sooner when progress changes, so events are
+/// live), and raises the cancel flag when cancellation is requested or the lease is lost.
+async fn keep_lease(
+    state: AppState,
+    id: String,
+    owner: String,
+    ctx: JobContext,
+    mut done: watch::Receiver<bool>,
+) {
+    let lease = state.config.job_lease;
+    let period = (lease / 3).max(Duration::from_millis(50));
+    // Progress writes are rate-limited so a chatty job cannot flood the database.
+    let min_gap = Duration::from_millis(100).min(period);
+    let mut last_write = Instant::now();
+    loop {
+        tokio::select! {
+            _ = done.changed() => {}
+            _ = ctx.progress_changed.notified() => {
+                let since = last_write.elapsed();
+                if since < min_gap {
+                    tokio::time::sleep(min_gap - since).await;
+                }
+            }
+            _ = tokio::time::sleep(period) => {}
+        }
+        let (fraction, stage) = match ctx.progress.lock() {
+            Ok(mut p) => {
+                p.dirty = false;
+                (p.fraction, p.stage.clone())
+            }
+            Err(_) => (0.0, None),
+        };
+        match queue::renew(&state.db, &id, &owner, lease, fraction, stage.as_deref()).await {
+            Ok(Renewal::Held { cancel_requested }) => {
+                if cancel_requested {
+                    ctx.cancel.store(true, Ordering::Relaxed);
+                }
+            }
+            Ok(Renewal::Lost) => {
+                ctx.cancel.store(true, Ordering::Relaxed);
+                return;
+            }
+            Err(e) => tracing::warn!(job = %id, error = %e, "lease renewal failed"),
+        }
+        last_write = Instant::now();
+        if *done.borrow() {
+            return;
+        }
+    }
+}

@@ -1,0 +1,273 @@
+//! Job rows for the API: enqueue, read, list, cancel, count. Claiming and leases (the worker's
+//! side) live in `jobs/queue.rs`.
+
+use super::{Cursor, Db, Page, StoreError, now_ms};
+
+/// Where a job is in its life. Terminal: succeeded, failed, cancelled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JobState {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl JobState {
+    pub const ALL: [JobState; 5] = [
+        JobState::Queued,
+        JobState::Running,
+        JobState::Succeeded,
+        JobState::Failed,
+        JobState::Cancelled,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobState::Queued => "queued",
+            JobState::Running => "running",
+            JobState::Succeeded => "succeeded",
+            JobState::Failed => "failed",
+            JobState::Cancelled => "cancelled",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<JobState> {
+        JobState::ALL.into_iter().find(|st| st.as_str() == s)
+    }
+
+    pub fn is_terminal(self) -> bool {
+        matches!(
+            self,
+            JobState::Succeeded | JobState::Failed | JobState::Cancelled
+        )
+    }
+}
+
+/// A job as stored. Times in ms since the epoch.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobRecord {
+    pub id: String,
+    pub tenant_id: String,
+    pub kind: String,
+    pub state: JobState,
+    pub progress: f64,
+    pub stage: Option<String>,
+    pub attempts: i64,
+    pub max_attempts: i64,
+    pub payload: serde_json::Value,
+    pub result: Option<serde_json::Value>,
+    pub error_code: Option<String>,
+    pub error_message: Option<String>,
+    pub cancel_requested: bool,
+    pub lease_owner: Option<String>,
+    pub lease_expires_at: Option<i64>,
+    pub created_at: i64,
+    pub started_at: Option<i64>,
+    pub finished_at: Option<i64>,
+    pub updated_at: i64,
+}
+
+#[derive(sqlx::FromRow)]
+pub(crate) struct JobRow {
+    id: String,
+    tenant_id: String,
+    kind: String,
+    state: String,
+    progress: f64,
+    stage: Option<String>,
+    attempts: i64,
+    max_attempts: i64,
+    payload: String,
+    result: Option<String>,
+    error_code: Option<String>,
+    error_message: Option<String>,
+    cancel_requested: bool,
+    lease_owner: Option<String>,
+    lease_expires_at: Option<i64>,
+    created_at: i64,
+    started_at: Option<i64>,
+    finished_at: Option<i64>,
+    updated_at: i64,
+}
+
+pub(crate) const COLUMNS: &str = "id, tenant_id, kind, state, progress, stage, attempts, \
+    max_attempts, payload, result, error_code, error_message, cancel_requested, lease_owner, \
+    lease_expires_at, created_at, started_at, finished_at, updated_at";
+
+impl TryFrom<JobRow> for JobRecord {
+    type Error = StoreError;
+    fn try_from(r: JobRow) -> Result<Self, StoreError> {
+        let corrupt = |what: &str, e: &dyn std::fmt::Display| {
+            StoreError::Corrupt(format!("job {} {what}: {e}", r.id))
+        };
+        let state = JobState::parse(&r.state).ok_or_else(|| corrupt("state", &r.state))?;
+        let payload = serde_json::from_str(&r.payload).map_err(|e| corrupt("payload", &e))?;
+        let result = match &r.result {
+            Some(s) => Some(serde_json::from_str(s).map_err(|e| corrupt("result", &e))?),
+            None => None,
+        };
+        Ok(JobRecord {
+            id: r.id,
+            tenant_id: r.tenant_id,
+            kind: r.kind,
+            state,
+            progress: r.progress,
+            stage: r.stage,
+            attempts: r.attempts,
+            max_attempts: r.max_attempts,
+            payload,
+            result,
+            error_code: r.error_code,
+            error_message: r.error_message,
+            cancel_requested: r.cancel_requested,
+            lease_owner: r.lease_owner,
+            lease_expires_at: r.lease_expires_at,
+            created_at: r.created_at,
+            started_at: r.started_at,
+            finished_at: r.finished_at,
+            updated_at: r.updated_at,
+        })
+    }
+}
+
+pub(crate) fn decode_row(row: JobRow) -> Result<JobRecord, StoreError> {
+    JobRecord::try_from(row)
+}
+
+/// Adds a queued job and returns it.
+pub async fn insert(
+    db: &Db,
+    tenant: &str,
+    kind: &str,
+    payload: &serde_json::Value,
+    max_attempts: u32,
+) -> Result<JobRecord, StoreError> {
+    let now = now_ms();
+    let id = uuid::Uuid::new_v4().to_string();
+    let row: JobRow = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "INSERT INTO jobs (id, tenant_id, kind, state, payload, max_attempts, run_after, \
+         created_at, updated_at) VALUES ($1, $2, $3, 'queued', $4, $5, $6, $6, $6) \
+         RETURNING {COLUMNS}"
+    )))
+    .bind(&id)
+    .bind(tenant)
+    .bind(kind)
+    .bind(payload.to_string())
+    .bind(i64::from(max_attempts))
+    .bind(now)
+    .fetch_one(&db.pool)
+    .await?;
+    decode_row(row)
+}
+
+/// The tenant's job `id`.
+pub async fn get(db: &Db, tenant: &str, id: &str) -> Result<Option<JobRecord>, StoreError> {
+    let row: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {COLUMNS} FROM jobs WHERE tenant_id = $1 AND id = $2"
+    )))
+    .bind(tenant)
+    .bind(id)
+    .fetch_optional(&db.pool)
+    .await?;
+    row.map(decode_row).transpose()
+}
+
+/// Filters of `GET /v1/jobs`.
+#[derive(Debug, Clone, Default)]
+pub struct JobFilter {
+    pub state: Option<JobState>,
+    pub kind: Option<String>,
+}
+
+/// Newest first, `limit` per page, continuing after `cursor`.
+pub async fn list(
+    db: &Db,
+    tenant: &str,
+    filter: &JobFilter,
+    limit: u32,
+    cursor: Option<&Cursor>,
+) -> Result<Page<JobRecord>, StoreError> {
+    let (t, id) = match cursor {
+        Some(c) => (c.created_at, c.id.clone()),
+        None => (i64::MAX, String::new()),
+    };
+    let rows: Vec<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {COLUMNS} FROM jobs WHERE tenant_id = $1 \
+         AND (created_at < $2 OR (created_at = $2 AND id < $3) OR $4) \
+         AND ($5 IS NULL OR state = $5) AND ($6 IS NULL OR kind = $6) \
+         ORDER BY created_at DESC, id DESC LIMIT $7"
+    )))
+    .bind(tenant)
+    .bind(t)
+    .bind(id)
+    .bind(cursor.is_none())
+    .bind(filter.state.map(JobState::as_str))
+    .bind(filter.kind.as_deref())
+    .bind(i64::from(limit) + 1)
+    .fetch_all(&db.pool)
+    .await?;
+    let mut items = rows
+        .into_iter()
+        .map(decode_row)
+        .collect::<Result<Vec<_>, _>>()?;
+    let next_cursor = if items.len() > limit as usize {
+        items.truncate(limit as usize);
+        items.last().map(|j| Cursor {
+            created_at: j.created_at,
+            id: j.id.clone(),
+        })
+    } else {
+        None
+    };
+    Ok(Page { items, next_cursor })
+}
+
+/// Cancels a queued job at once, or flags a running one so it stops at its next checkpoint.
+/// Returns the job after the change; terminal jobs are returned unchanged.
+pub async fn request_cancel(
+    db: &Db,
+    tenant: &str,
+    id: &str,
+) -> Result<Option<JobRecord>, StoreError> {
+    let now = now_ms();
+    sqlx::query(
+        "UPDATE jobs SET state = 'cancelled', finished_at = $1, updated_at = $1, \
+         lease_owner = NULL, lease_expires_at = NULL \
+         WHERE tenant_id = $2 AND id = $3 AND state = 'queued'",
+    )
+    .bind(now)
+    .bind(tenant)
+    .bind(id)
+    .execute(&db.pool)
+    .await?;
+    sqlx::query(
+        "UPDATE jobs SET cancel_requested = 1, updated_at = $1 \
+         WHERE tenant_id = $2 AND id = $3 AND state = 'running'",
+    )
+    .bind(now)
+    .bind(tenant)
+    .bind(id)
+    .execute(&db.pool)
+    .await?;
+    get(db, tenant, id).await
+}
+
+/// Jobs per state over all tenants (metrics).
+pub async fn count_by_state(db: &Db) -> Result<Vec<(JobState, i64)>, StoreError> {
+    let rows: Vec<(String, i64)> =
+        sqlx::query_as("SELECT state, COUNT(*) FROM jobs GROUP BY state")
+            .fetch_all(&db.pool)
+            .await?;
+    Ok(JobState::ALL
+        .into_iter()
+        .map(|st| {
+            let n = rows
+                .iter()
+                .find(|(s, _)| s == st.as_str())
+                .map_or(0, |(_, n)| *n);
+            (st, n)
+        })
+        .collect())
+}
