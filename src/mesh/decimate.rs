@@ -29,7 +29,8 @@ use super::{Mesh, MeshError, Point3};
 use std::collections::BinaryHeap;
 
 /// Settings for `decimate`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct DecimateOptions {
     /// Number of faces to reach (at most; see `DecimateStatus::ParityOneBelow`). Default 10,000,
     /// the paper's decimated size.

@@ -1,0 +1,271 @@
+//! The preprocessing chain of SPEC 1.2, stage after stage: repair, hole filling, trimming,
+//! smoothing, decimation, alignment, parametrization, regular sampling and B-spline fitting, each
+//! timed and counted (the paper's Table 1 as a live table).
+
+use super::{PreprocessError, PreprocessOptions, Stage, StageRecord};
+use crate::mesh::align::{self, AlignReport, EndAnchors, Similarity};
+use crate::mesh::closest::{self, DistanceStats, MeshLocator};
+use crate::mesh::decimate::{self, DecimateReport};
+use crate::mesh::holes::{self, HoleReport};
+use crate::mesh::repair::{self, RepairReport};
+use crate::mesh::smooth::{self, SmoothReport};
+use crate::mesh::trim::{self, Plane, TrimReport};
+use crate::mesh::{Mesh, Point3, Topology};
+use crate::param::{self, BottomLoop, ParamReport, SeedRule};
+use crate::spline::fit::{self, FitReport};
+use crate::spline::project::{ProjectOptions, Projector};
+use crate::spline::surface::BSplineSurface;
+use std::time::Instant;
+
+/// The reference a mesh is aligned to: a preprocessed (decimated, aligned) mesh, its end-loop
+/// centroids and its generatrix seed point, transferred to the new mesh after alignment.
+#[derive(Debug, Clone)]
+pub struct Reference {
+    pub mesh: Mesh,
+    pub anchors: EndAnchors,
+    pub seed_point: Point3,
+}
+
+/// Everything the chain measured, stage by stage.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct PreprocessReport {
+    pub repair: RepairReport,
+    pub holes: HoleReport,
+    pub trim: TrimReport,
+    pub smooth: SmoothReport,
+    pub decimate: DecimateReport,
+    /// `None` when there was no reference (the canonical frame was used).
+    pub align: Option<AlignReport>,
+    /// What took the decimated mesh to the aligned one.
+    pub transform: Similarity,
+    pub param: ParamReport,
+    pub fit: FitReport,
+    /// Distances from a dense sample of the fitted surface to the aligned mesh (mm).
+    pub surface_to_mesh: DistanceStats,
+    /// Distances from the aligned mesh's vertices to the fitted surface (mm).
+    pub mesh_to_surface: DistanceStats,
+    /// End-loop centroids of the aligned mesh.
+    pub anchors: EndAnchors,
+    /// Where the generatrix starts its way through the tube (the seed vertex A), aligned frame.
+    pub seed_point: Point3,
+}
+
+/// The result of preprocessing one mesh.
+#[derive(Debug, Clone)]
+pub struct Preprocessed {
+    pub surface: BSplineSurface,
+    /// The regular grid the surface was fitted to (row-major as `param::sample_grid` returns it).
+    pub grid: Vec<Point3>,
+    pub stages: Vec<StageRecord>,
+    /// The intermediate meshes by stage, when `keep_meshes` is set.
+    pub meshes: Vec<(Stage, Mesh)>,
+    pub report: PreprocessReport,
+}
+
+/// Reports progress (stage, fraction 0..1) and returns `false` to cancel.
+pub type ProgressFn<'a> = dyn FnMut(Stage, f64) -> bool + 'a;
+
+struct Chain<'a, 'b> {
+    stages: Vec<StageRecord>,
+    meshes: Vec<(Stage, Mesh)>,
+    keep: bool,
+    progress: &'a mut ProgressFn<'b>,
+    done: usize,
+}
+
+impl Chain<'_, '_> {
+    fn run<T>(
+        &mut self,
+        stage: Stage,
+        f: impl FnOnce() -> Result<(Mesh, T), PreprocessError>,
+    ) -> Result<(Mesh, T), PreprocessError> {
+        if !(self.progress)(stage, self.done as f64 / Stage::ALL.len() as f64) {
+            return Err(PreprocessError::Cancelled);
+        }
+        let t = Instant::now();
+        let (mesh, extra) = f()?;
+        self.stages.push(StageRecord {
+            name: stage.name().to_string(),
+            vertices: mesh.n_vertices(),
+            faces: mesh.n_faces(),
+            seconds: t.elapsed().as_secs_f64(),
+        });
+        self.done += 1;
+        if self.keep {
+            self.meshes.push((stage, mesh.clone()));
+        }
+        Ok((mesh, extra))
+    }
+}
+
+/// Runs the whole chain on a raw mesh (mm). With a `reference`, the mesh is aligned to it and
+/// the generatrix seed is transferred from it; without, the canonical frame is used.
+pub fn preprocess(
+    raw: &Mesh,
+    reference: Option<&Reference>,
+    options: &PreprocessOptions,
+    progress: &mut ProgressFn<'_>,
+) -> Result<Preprocessed, PreprocessError> {
+    let mut chain = Chain {
+        stages: Vec::new(),
+        meshes: Vec::new(),
+        keep: options.keep_meshes,
+        progress,
+        done: 0,
+    };
+    let (repaired, repair_report) = chain.run(Stage::Repaired, || {
+        repair::repair(raw, &options.repair).map_err(PreprocessError::Repair)
+    })?;
+
+    // A tube open at both ends has its holes filled first, so the trimming planes never cross
+    // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
+    let open_ends = Topology::build(&repaired).boundary_loops().len() >= 2;
+    let fill = |m: &Mesh| holes::fill_holes(m, &options.holes).map_err(PreprocessError::Holes);
+    let cut = |m: &Mesh| {
+        trim::trim(m, &options.trim)
+            .map(|(t, r, _)| (t, r))
+            .map_err(PreprocessError::Trim)
+    };
+    let (trimmed, hole_report, trim_report) = if open_ends {
+        let (filled, h) = chain.run(Stage::Filled, || fill(&repaired))?;
+        let (trimmed, t) = chain.run(Stage::Trimmed, || cut(&filled))?;
+        (trimmed, h, t)
+    } else {
+        let (opened, t) = chain.run(Stage::Trimmed, || cut(&repaired))?;
+        let (filled, h) = chain.run(Stage::Filled, || fill(&opened))?;
+        (filled, h, t)
+    };
+
+    let (smoothed, smooth_report) = chain.run(Stage::Smoothed, || {
+        smooth::smooth(&trimmed, &options.smooth).map_err(PreprocessError::Smooth)
+    })?;
+    let (decimated, decimate_report) = chain.run(Stage::Decimated, || {
+        decimate::decimate(&smoothed, &options.decimate).map_err(PreprocessError::Decimate)
+    })?;
+
+    let [bottom_plane, top_plane] = trim_report.planes;
+    let (bottom_loop, top_loop) = end_loops(&decimated, &bottom_plane, &top_plane)?;
+    let own_anchors = EndAnchors::from_loops(&decimated, &bottom_loop, &top_loop);
+    let (aligned, (transform, align_report)) = chain.run(Stage::Aligned, || {
+        let (t, report) = match reference {
+            Some(r) => {
+                let (t, rep) = align::align(
+                    &decimated,
+                    &r.mesh,
+                    Some((own_anchors, r.anchors)),
+                    &options.align,
+                )
+                .map_err(PreprocessError::Align)?;
+                (t, Some(rep))
+            }
+            None => (align::canonical_frame(&decimated, Some(own_anchors)), None),
+        };
+        Ok((t.apply_mesh(&decimated), (t, report)))
+    })?;
+    let anchors = EndAnchors {
+        bottom: transform.apply(own_anchors.bottom),
+        top: transform.apply(own_anchors.top),
+    };
+
+    let mut param_options = options.param.clone();
+    param_options.bottom = BottomLoop::Nearest {
+        point: anchors.bottom,
+    };
+    if let Some(r) = reference {
+        if matches!(options.param.seed, SeedRule::MidSide { .. }) {
+            param_options.seed = SeedRule::Point {
+                point: r.seed_point,
+            };
+        }
+    }
+    let (_, (parametrization, param_report)) = chain.run(Stage::Parametrization, || {
+        let (p, rep) =
+            param::parametrize(&aligned, &param_options).map_err(PreprocessError::Param)?;
+        Ok((p.mesh.clone(), (p, rep)))
+    })?;
+    let seed_point = aligned.vertices()[param_report.seed_vertex];
+
+    let [nu, nv] = options.grid;
+    let (_, grid) = chain.run(Stage::Sampled, || {
+        let grid = param::sample_grid(&parametrization, nu, nv).map_err(PreprocessError::Sample)?;
+        let mesh = crate::spline::surface::grid_mesh_from_points(grid.clone(), nu, nv)
+            .map_err(|e| PreprocessError::Internal(e.to_string()))?;
+        Ok((mesh, grid))
+    })?;
+    let (_, (surface, fit_report)) = chain.run(Stage::Fitted, || {
+        let (surface, rep) =
+            fit::fit_uniform_grid(&grid, nu, nv, &options.fit).map_err(PreprocessError::Fit)?;
+        let mesh = surface
+            .grid_mesh(nu, nv)
+            .map_err(|e| PreprocessError::Internal(e.to_string()))?;
+        Ok((mesh, (surface, rep)))
+    })?;
+
+    let locator = MeshLocator::new(&aligned);
+    let dense = surface.sample_grid(4 * nu, 4 * nv);
+    let surface_to_mesh = closest::distance_stats(&dense, &locator);
+    let projector =
+        Projector::new(&surface, ProjectOptions::default()).map_err(PreprocessError::Fit)?;
+    let mesh_to_surface = closest::stats_of(
+        projector
+            .project_all(aligned.vertices())
+            .iter()
+            .map(|c| c.distance)
+            .collect(),
+    );
+
+    (chain.progress)(Stage::Fitted, 1.0);
+    Ok(Preprocessed {
+        surface,
+        grid,
+        stages: chain.stages,
+        meshes: chain.meshes,
+        report: PreprocessReport {
+            repair: repair_report,
+            holes: hole_report,
+            trim: trim_report,
+            smooth: smooth_report,
+            decimate: decimate_report,
+            align: align_report,
+            transform,
+            param: param_report,
+            fit: fit_report,
+            surface_to_mesh,
+            mesh_to_surface,
+            anchors,
+            seed_point,
+        },
+    })
+}
+
+/// The boundary loops lying on the two trimming planes (decimation keeps boundary vertices).
+fn end_loops(
+    mesh: &Mesh,
+    bottom: &Plane,
+    top: &Plane,
+) -> Result<(Vec<usize>, Vec<usize>), PreprocessError> {
+    let loops = Topology::build(mesh).boundary_loops();
+    if loops.len() != 2 {
+        return Err(PreprocessError::NotATube(format!(
+            "{} boundary loops after decimation, not two",
+            loops.len()
+        )));
+    }
+    let off = |l: &[usize], p: &Plane| -> f64 {
+        l.iter()
+            .map(|&v| {
+                crate::mesh::vec3::dot(
+                    crate::mesh::vec3::sub(mesh.vertices()[v], p.point),
+                    p.normal,
+                )
+                .abs()
+            })
+            .fold(0.0, f64::max)
+    };
+    let (a, b) = (&loops[0], &loops[1]);
+    if off(a, bottom) + off(b, top) <= off(b, bottom) + off(a, top) {
+        Ok((a.clone(), b.clone()))
+    } else {
+        Ok((b.clone(), a.clone()))
+    }
+}
