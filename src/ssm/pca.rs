@@ -1,0 +1,329 @@
+//! PCA of a shape set through its n_S x n_S Gram matrix (eqs. 5-9), so the cost grows with
+//! landmarks x shapes, never landmarks squared; optionally with per-landmark weights, the
+//! discretized continuous covariance of eq. 4 (area elements of the mean shape).
+
+use crate::mesh::Point3;
+use nalgebra::{DMatrix, SymmetricEigen};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PcaError {
+    #[error("a shape model needs at least 2 shapes, got {0}")]
+    TooFewShapes(usize),
+    #[error(
+        "shape {shape} has {got} landmarks, shape 0 has {expected}; every shape needs the same landmark grid"
+    )]
+    LandmarkCount {
+        shape: usize,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{got} landmark weights for {expected} landmarks")]
+    WeightCount { expected: usize, got: usize },
+    #[error("a landmark weight is negative, NaN, or they sum to zero")]
+    BadWeights,
+}
+
+/// A shape model's PCA (SPEC 1.3): mean, eigenvalues (mm^2, descending, n_S - 1 of them), the
+/// Gram eigenvectors `v_k` (one entry per shape) and the modes in landmark space.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pca {
+    /// n_P points (mm).
+    pub mean: Vec<Point3>,
+    /// lambda_k, k = 1..n_S-1, descending (mm^2).
+    pub eigenvalues: Vec<f64>,
+    /// v_k for each kept mode: n_S entries each, unit length, orthogonal to the all-ones vector.
+    pub gram_vectors: Vec<Vec<f64>>,
+    /// phi_k: n_P vectors each, normalized so the weighted mean square over landmarks is 1; a shape
+    /// `mean + b sqrt(lambda_k) phi_k` moves the landmarks by `b sqrt(lambda_k)` in (weighted) RMS.
+    pub modes: Vec<Vec<Point3>>,
+    /// Per-landmark weights used, normalized to mean 1 (all 1 for the uniform covariance of eq. 5).
+    pub weights: Vec<f64>,
+    /// The factor c of E = c Xc^T W Xc: 1 / ((n_S - 1) sum(w)).
+    pub c: f64,
+}
+
+impl Pca {
+    pub fn n_shapes(&self) -> usize {
+        self.gram_vectors.first().map_or(0, |v| v.len())
+    }
+
+    /// Each training shape's coefficients in standard deviations: beta_(i,k) = sqrt(n_S - 1) v_(k,i).
+    pub fn scores(&self) -> Vec<Vec<f64>> {
+        let n = self.n_shapes();
+        let s = ((n.max(2) - 1) as f64).sqrt();
+        (0..n)
+            .map(|i| self.gram_vectors.iter().map(|v| s * v[i]).collect())
+            .collect()
+    }
+
+    /// Share of the total variance explained by each mode, cumulative (compactness).
+    pub fn cumulative_variance(&self) -> Vec<f64> {
+        let total: f64 = self.eigenvalues.iter().sum();
+        let mut acc = 0.0;
+        self.eigenvalues
+            .iter()
+            .map(|l| {
+                acc += l;
+                if total > 0.0 { acc / total } else { 1.0 }
+            })
+            .collect()
+    }
+
+    /// mean + sum_k beta_k sqrt(lambda_k) phi_k; missing coefficients are zero.
+    pub fn synthesize(&self, beta: &[f64]) -> Vec<Point3> {
+        let mut out = self.mean.clone();
+        for (k, &b) in beta.iter().enumerate().take(self.modes.len()) {
+            let s = b * self.eigenvalues[k].max(0.0).sqrt();
+            if s == 0.0 {
+                continue;
+            }
+            for (o, m) in out.iter_mut().zip(&self.modes[k]) {
+                for d in 0..3 {
+                    o[d] += s * m[d];
+                }
+            }
+        }
+        out
+    }
+}
+
+/// PCA of `shapes` (each n_P landmarks, corresponding by index), with `weights` per landmark
+/// (eq. 4 discretized) or uniform (eq. 5).
+pub fn pca(shapes: &[Vec<Point3>], weights: Option<&[f64]>) -> Result<Pca, PcaError> {
+    let n = shapes.len();
+    if n < 2 {
+        return Err(PcaError::TooFewShapes(n));
+    }
+    let np = shapes[0].len();
+    for (i, s) in shapes.iter().enumerate() {
+        if s.len() != np {
+            return Err(PcaError::LandmarkCount {
+                shape: i,
+                expected: np,
+                got: s.len(),
+            });
+        }
+    }
+    let w = normalized_weights(weights, np)?;
+    let mean = mean_shape(shapes);
+    let gram = gram_matrix(shapes, &mean, &w);
+    let c = 1.0 / ((n - 1) as f64 * np as f64);
+    let e = gram * c;
+    let (eigenvalues, gram_vectors) = sorted_eigen(e, n);
+    let modes = gram_vectors
+        .iter()
+        .zip(&eigenvalues)
+        .map(|(v, &l)| {
+            let denom = ((n - 1) as f64 * l.max(0.0)).sqrt();
+            (0..np)
+                .map(|p| {
+                    let mut m = [0.0; 3];
+                    for i in 0..n {
+                        for d in 0..3 {
+                            m[d] += (shapes[i][p][d] - mean[p][d]) * v[i];
+                        }
+                    }
+                    if denom > 0.0 {
+                        m.map(|x| x / denom)
+                    } else {
+                        [0.0; 3]
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    Ok(Pca {
+        mean,
+        eigenvalues,
+        gram_vectors,
+        modes,
+        weights: w,
+        c,
+    })
+}
+
+/// Weights scaled to mean 1, so eigenvalues keep the units and size of eq. 5's.
+pub fn normalized_weights(weights: Option<&[f64]>, np: usize) -> Result<Vec<f64>, PcaError> {
+    match weights {
+        None => Ok(vec![1.0; np]),
+        Some(w) => {
+            if w.len() != np {
+                return Err(PcaError::WeightCount {
+                    expected: np,
+                    got: w.len(),
+                });
+            }
+            let sum: f64 = w.iter().sum();
+            if w.iter().any(|x| !(x.is_finite() && *x >= 0.0)) || !(sum > 0.0) {
+                return Err(PcaError::BadWeights);
+            }
+            Ok(w.iter().map(|x| x * np as f64 / sum).collect())
+        }
+    }
+}
+
+pub fn mean_shape(shapes: &[Vec<Point3>]) -> Vec<Point3> {
+    let n = shapes.len() as f64;
+    let np = shapes[0].len();
+    (0..np)
+        .map(|p| {
+            let mut m = [0.0; 3];
+            for s in shapes {
+                for d in 0..3 {
+                    m[d] += s[p][d];
+                }
+            }
+            m.map(|x| x / n)
+        })
+        .collect()
+}
+
+/// G = Xc^T W Xc (n_S x n_S).
+fn gram_matrix(shapes: &[Vec<Point3>], mean: &[Point3], w: &[f64]) -> DMatrix<f64> {
+    let n = shapes.len();
+    let mut g = DMatrix::zeros(n, n);
+    for i in 0..n {
+        for j in i..n {
+            let mut acc = 0.0;
+            for p in 0..mean.len() {
+                let (a, b) = (shapes[i][p], shapes[j][p]);
+                let m = mean[p];
+                acc += w[p]
+                    * ((a[0] - m[0]) * (b[0] - m[0])
+                        + (a[1] - m[1]) * (b[1] - m[1])
+                        + (a[2] - m[2]) * (b[2] - m[2]));
+            }
+            g[(i, j)] = acc;
+            g[(j, i)] = acc;
+        }
+    }
+    g
+}
+
+/// The n - 1 largest eigenpairs of the symmetric matrix `e`, descending, eigenvectors with a
+/// deterministic sign (largest-magnitude entry positive) and projected orthogonal to the ones
+/// vector (which centering makes exact up to rounding).
+pub fn sorted_eigen(e: DMatrix<f64>, n: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
+    let eig = SymmetricEigen::new(e);
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| {
+        eig.eigenvalues[b]
+            .total_cmp(&eig.eigenvalues[a])
+            .then(a.cmp(&b))
+    });
+    let mut values = Vec::with_capacity(n - 1);
+    let mut vectors = Vec::with_capacity(n - 1);
+    for &k in order.iter().take(n - 1) {
+        let mut v: Vec<f64> = eig.eigenvectors.column(k).iter().copied().collect();
+        let mean = v.iter().sum::<f64>() / n as f64;
+        v.iter_mut().for_each(|x| *x -= mean);
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm > 0.0 {
+            v.iter_mut().for_each(|x| *x /= norm);
+        }
+        let big = v
+            .iter()
+            .copied()
+            .fold(0.0f64, |a, x| if x.abs() > a.abs() + 1e-12 { x } else { a });
+        if big < 0.0 {
+            v.iter_mut().for_each(|x| *x = -*x);
+        }
+        values.push(eig.eigenvalues[k].max(0.0));
+        vectors.push(v);
+    }
+    (values, vectors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_shapes(n: usize, np: usize, seed: u64) -> Vec<Vec<Point3>> {
+        // A small deterministic generator: the test needs variety, not statistics.
+        let mut s = seed;
+        let mut next = move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        (0..n)
+            .map(|_| (0..np).map(|_| [next(), next(), next()]).collect())
+            .collect()
+    }
+
+    #[test]
+    fn gram_eigenvalues_match_the_landmark_covariance() {
+        let shapes = random_shapes(5, 40, 7);
+        let p = pca(&shapes, None).unwrap();
+        // The 3 n_P x 3 n_P covariance has the same non-zero spectrum.
+        let np = 40;
+        let mean = mean_shape(&shapes);
+        let mut x = DMatrix::zeros(3 * np, 5);
+        for i in 0..5 {
+            for l in 0..np {
+                for d in 0..3 {
+                    x[(3 * l + d, i)] = shapes[i][l][d] - mean[l][d];
+                }
+            }
+        }
+        let cov = &x * x.transpose() / (4.0 * np as f64);
+        let mut ev: Vec<f64> = SymmetricEigen::new(cov)
+            .eigenvalues
+            .iter()
+            .copied()
+            .collect();
+        ev.sort_by(|a, b| b.total_cmp(a));
+        for k in 0..4 {
+            assert!(
+                (ev[k] - p.eigenvalues[k]).abs() < 1e-12 * ev[0],
+                "{k}: {} vs {}",
+                ev[k],
+                p.eigenvalues[k]
+            );
+        }
+    }
+
+    #[test]
+    fn shapes_are_reconstructed_from_their_scores_and_modes_have_unit_rms() {
+        let shapes = random_shapes(6, 30, 3);
+        let p = pca(&shapes, None).unwrap();
+        for (i, beta) in p.scores().iter().enumerate() {
+            let rec = p.synthesize(beta);
+            for l in 0..30 {
+                for d in 0..3 {
+                    assert!((rec[l][d] - shapes[i][l][d]).abs() < 1e-10);
+                }
+            }
+        }
+        for m in &p.modes {
+            let ms = m
+                .iter()
+                .map(|x| x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+                .sum::<f64>()
+                / 30.0;
+            assert!((ms - 1.0).abs() < 1e-10);
+        }
+        assert_eq!(p.synthesize(&[]), p.mean);
+    }
+
+    #[test]
+    fn weights_are_validated() {
+        let shapes = random_shapes(3, 4, 1);
+        assert_eq!(
+            pca(&shapes, Some(&[1.0; 3])).unwrap_err(),
+            PcaError::WeightCount {
+                expected: 4,
+                got: 3
+            }
+        );
+        assert_eq!(
+            pca(&shapes, Some(&[1.0, -1.0, 1.0, 1.0])).unwrap_err(),
+            PcaError::BadWeights
+        );
+        assert_eq!(
+            pca(&shapes[..1], None).unwrap_err(),
+            PcaError::TooFewShapes(1)
+        );
+    }
+}
