@@ -18,15 +18,14 @@
 //! - A collapse is refused if it breaks the link condition, leaves an interior vertex with fewer
 //!   than three neighbours, turns any surviving adjacent face's normal by more than
 //!   `max_normal_change_deg`, or makes a face degenerate or a sliver worse than `min_quality`.
-//! - The priority queue is a binary heap with lazy invalidation: an entry carries the versions of
-//!   its two vertices and is dropped on pop if either has changed since.
+//! - The priority queue is an indexed 4-ary heap over the edges, updated in place (see
+//!   `EdgeQueue` for why not a lazy heap).
 //!
 //! Hand-written rather than taken from a crate: none in Cargo.toml decimates, and the stage needs
 //! the locking and report above.
 
 use super::vec3::{add, cross, dot, norm, scale, sub};
 use super::{Mesh, MeshError, Point3};
-use std::collections::BinaryHeap;
 
 /// Settings for `decimate`.
 #[derive(Debug, Clone, PartialEq)]
@@ -286,38 +285,140 @@ impl Quadric {
     }
 }
 
-/// A queued collapse: `remove` merges into `keep`, which moves to `p`.
+/// A planned collapse: `remove` merges into `keep`, which moves to `p`.
 #[derive(Debug, Clone, Copy)]
-struct Candidate {
-    cost: f64,
+struct Plan {
     keep: u32,
     remove: u32,
-    v_keep: u32,
-    v_remove: u32,
     p: Point3,
+    /// Quadric cost at `p` (non-negative).
+    cost: f64,
     /// Area summed by the merged quadric (mm^2), for the report's mm figure.
     area: f64,
 }
 
-impl PartialEq for Candidate {
-    fn eq(&self, other: &Self) -> bool {
-        self.cmp(other) == std::cmp::Ordering::Equal
-    }
+const NONE: u32 = u32::MAX;
+
+/// Indexed 4-ary min-heap of edges keyed by collapse cost: one slot per edge, updated in place
+/// when a collapse changes an edge's cost. A lazy heap (push a new entry, drop stale ones on pop)
+/// was measured first: 90 % of its pops were stale and they took half the run time. Keys pack
+/// the cost's `f32` bits (a non-negative float's bits order like its value; `f32` resolves
+/// priorities finely enough) above the edge id, so comparisons are single integer compares and
+/// ties are deterministic. Four children per node halve the depth of a binary heap.
+#[derive(Debug, Default)]
+struct EdgeQueue {
+    heap: Vec<u64>,
+    /// Position of each edge in `heap`, or `NONE`.
+    slot: Vec<u32>,
 }
-impl Eq for Candidate {}
-impl PartialOrd for Candidate {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
+
+impl EdgeQueue {
+    fn key(cost: f64, edge: u32) -> u64 {
+        (((cost as f32).to_bits() as u64) << 32) | edge as u64
     }
-}
-impl Ord for Candidate {
-    /// Reversed, so the max-heap pops the cheapest; ties broken by indices for determinism.
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        other
-            .cost
-            .total_cmp(&self.cost)
-            .then_with(|| other.keep.cmp(&self.keep))
-            .then_with(|| other.remove.cmp(&self.remove))
+
+    /// A queue over `n_edges` edge ids holding the given (cost, edge) pairs.
+    fn new(n_edges: usize, items: impl Iterator<Item = (f64, u32)>) -> Self {
+        let mut q = Self {
+            heap: items.map(|(c, e)| Self::key(c, e)).collect(),
+            slot: vec![NONE; n_edges],
+        };
+        for (i, &k) in q.heap.iter().enumerate() {
+            q.slot[k as u32 as usize] = i as u32;
+        }
+        for i in (0..q.heap.len().div_ceil(4)).rev() {
+            q.sift_down(i);
+        }
+        q
+    }
+
+    fn place(&mut self, i: usize, key: u64) {
+        self.heap[i] = key;
+        self.slot[key as u32 as usize] = i as u32;
+    }
+
+    /// Inserts `edge` or changes its cost.
+    fn set(&mut self, edge: u32, cost: f64) {
+        let key = Self::key(cost, edge);
+        let i = self.slot[edge as usize];
+        if i == NONE {
+            self.heap.push(key);
+            let last = self.heap.len() - 1;
+            self.place(last, key);
+            self.sift_up(last);
+        } else {
+            let i = i as usize;
+            let old = self.heap[i];
+            self.place(i, key);
+            if key < old {
+                self.sift_up(i);
+            } else {
+                self.sift_down(i);
+            }
+        }
+    }
+
+    /// Takes `edge` out of the queue if it is in it.
+    fn remove(&mut self, edge: u32) {
+        let i = self.slot[edge as usize];
+        if i == NONE {
+            return;
+        }
+        self.slot[edge as usize] = NONE;
+        let last = self.heap.pop().expect("a queued edge is in the heap");
+        let i = i as usize;
+        if i < self.heap.len() {
+            // The last key fills the hole and moves whichever way restores the order.
+            self.place(i, last);
+            self.sift_up(i);
+            let j = self.slot[last as u32 as usize] as usize;
+            self.sift_down(j);
+        }
+    }
+
+    /// The cheapest edge, removed from the queue.
+    fn pop(&mut self) -> Option<u32> {
+        let top = *self.heap.first()?;
+        self.remove(top as u32);
+        Some(top as u32)
+    }
+
+    fn sift_up(&mut self, mut i: usize) {
+        let key = self.heap[i];
+        while i > 0 {
+            let parent = (i - 1) / 4;
+            if self.heap[parent] <= key {
+                break;
+            }
+            let moved = self.heap[parent];
+            self.place(i, moved);
+            i = parent;
+        }
+        self.place(i, key);
+    }
+
+    fn sift_down(&mut self, mut i: usize) {
+        let n = self.heap.len();
+        let key = self.heap[i];
+        loop {
+            let first = 4 * i + 1;
+            if first >= n {
+                break;
+            }
+            let mut m = first;
+            for c in first + 1..(first + 4).min(n) {
+                if self.heap[c] < self.heap[m] {
+                    m = c;
+                }
+            }
+            if self.heap[m] >= key {
+                break;
+            }
+            let moved = self.heap[m];
+            self.place(i, moved);
+            i = m;
+        }
+        self.place(i, key);
     }
 }
 
@@ -330,16 +431,19 @@ struct State {
     locked: Vec<bool>,
     boundary: Vec<bool>,
     alive: Vec<bool>,
-    version: Vec<u32>,
     faces: Vec<[u32; 3]>,
     face_alive: Vec<bool>,
     /// Live faces around each vertex.
     vf: Vec<Vec<u32>>,
+    /// Current end points of each edge (renamed as vertices merge).
+    edges: Vec<[u32; 2]>,
+    /// Live edges around each vertex.
+    ve: Vec<Vec<u32>>,
     n_faces: usize,
     /// Scratch marks for neighbour tests, compared against `stamp`.
     mark: Vec<u32>,
     stamp: u32,
-    heap: BinaryHeap<Candidate>,
+    queue: EdgeQueue,
     cos_max: f64,
     min_quality: f64,
 }
@@ -394,7 +498,8 @@ impl State {
         keys.sort_unstable();
         let mut boundary = vec![false; n];
         let mut locked = vec![false; n];
-        let mut edges: Vec<(u32, u32)> = Vec::with_capacity(keys.len() / 2 + 1);
+        let mut edges: Vec<[u32; 2]> = Vec::with_capacity(keys.len() / 2 + 1);
+        let mut ve: Vec<Vec<u32>> = vec![Vec::new(); n];
         let mut i = 0;
         while i < keys.len() {
             let mut j = i + 1;
@@ -415,7 +520,9 @@ impl State {
                     locked[b as usize] = true;
                 }
             }
-            edges.push((a, b));
+            ve[a as usize].push(edges.len() as u32);
+            ve[b as usize].push(edges.len() as u32);
+            edges.push([a, b]);
             i = j;
         }
         for v in 0..n {
@@ -431,27 +538,30 @@ impl State {
             locked,
             boundary,
             alive: vec![true; n],
-            version: vec![0; n],
             n_faces: faces.len(),
             face_alive: vec![true; faces.len()],
             faces,
             vf,
             mark: vec![0; n],
             stamp: 0,
-            heap: BinaryHeap::new(),
+            ve,
+            edges,
+            queue: EdgeQueue::default(),
             cos_max: options.max_normal_change_deg.to_radians().cos(),
             min_quality: options.min_quality,
         };
-        let initial: Vec<Candidate> = edges
-            .iter()
-            .filter_map(|&(a, b)| state.candidate(a, b))
+        let initial: Vec<(f64, u32)> = (0..state.edges.len() as u32)
+            .filter_map(|e| {
+                let [a, b] = state.edges[e as usize];
+                state.plan(a, b).map(|plan| (plan.cost, e))
+            })
             .collect();
-        state.heap = BinaryHeap::from(initial);
+        state.queue = EdgeQueue::new(state.edges.len(), initial.into_iter());
         state
     }
 
     /// The collapse of edge (a, b), or `None` if both ends are locked.
-    fn candidate(&self, a: u32, b: u32) -> Option<Candidate> {
+    fn plan(&self, a: u32, b: u32) -> Option<Plan> {
         let (la, lb) = (self.locked[a as usize], self.locked[b as usize]);
         if la && lb {
             return None;
@@ -466,13 +576,13 @@ impl State {
             let pb = sub(self.pos[b as usize], self.center);
             (a, b, add(q.placement(pa, pb), self.center))
         };
-        Some(Candidate {
-            cost: q.eval(sub(p, self.center)).max(0.0),
+        let cost = q.eval(sub(p, self.center));
+        Some(Plan {
             keep,
             remove,
-            v_keep: self.version[keep as usize],
-            v_remove: self.version[remove as usize],
             p,
+            // Also maps -0.0 and NaN to +0.0, whose bits order correctly.
+            cost: if cost > 0.0 { cost } else { 0.0 },
             area: q.area,
         })
     }
@@ -483,15 +593,10 @@ impl State {
         let (mut collapses, mut rejected) = (0, 0);
         let (mut max_cost, mut max_rms2) = (0.0f64, 0.0f64);
         while self.n_faces > target {
-            let Some(c) = self.heap.pop() else { break };
-            let (k, r) = (c.keep as usize, c.remove as usize);
-            if !self.alive[k]
-                || !self.alive[r]
-                || self.version[k] != c.v_keep
-                || self.version[r] != c.v_remove
-            {
-                continue;
-            }
+            let Some(e) = self.queue.pop() else { break };
+            let [a, b] = self.edges[e as usize];
+            let c = self.plan(a, b).expect("a queued edge has an unlocked end");
+            // A refused edge stays out of the queue until a collapse next to it changes its cost.
             if !self.can_collapse(c.keep, c.remove, c.p) {
                 rejected += 1;
                 continue;
@@ -606,22 +711,37 @@ impl State {
         self.alive[ru] = false;
         self.pos[ku] = p;
         self.quad[ku] = self.quad[ku].add(&self.quad[ru]);
-        self.version[ku] = self.version[ku].wrapping_add(1);
 
+        // Edges of r: (r, k) and (r, o) for the two opposite vertices o disappear (k already
+        // has an edge to o); the link condition guarantees every other (r, w) becomes a new
+        // (k, w).
+        let r_edges = std::mem::take(&mut self.ve[ru]);
         let s = self.next_stamp();
-        self.mark[ku] = s;
-        let mut ring = Vec::with_capacity(12);
-        for &f in &self.vf[ku] {
-            for w in self.faces[f as usize] {
-                if self.mark[w as usize] != s {
-                    self.mark[w as usize] = s;
-                    ring.push(w);
+        for &e in &self.ve[ku] {
+            let [x, y] = self.edges[e as usize];
+            self.mark[(x ^ y ^ k) as usize] = s;
+        }
+        for e in r_edges {
+            let [x, y] = self.edges[e as usize];
+            let w = x ^ y ^ r;
+            if self.mark[w as usize] == s || w == k {
+                self.queue.remove(e);
+                let owner = if w == k { ku } else { w as usize };
+                let list = &mut self.ve[owner];
+                if let Some(i) = list.iter().position(|&g| g == e) {
+                    list.swap_remove(i);
                 }
+            } else {
+                self.edges[e as usize] = [k.min(w), k.max(w)];
+                self.ve[ku].push(e);
             }
         }
-        for w in ring {
-            if let Some(c) = self.candidate(k, w) {
-                self.heap.push(c);
+        for i in 0..self.ve[ku].len() {
+            let e = self.ve[ku][i];
+            let [x, y] = self.edges[e as usize];
+            match self.plan(x, y) {
+                Some(plan) => self.queue.set(e, plan.cost),
+                None => self.queue.remove(e),
             }
         }
     }
@@ -1026,6 +1146,45 @@ mod tests {
     }
 
     #[test]
+    fn edge_queue_matches_a_sorted_model() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let n = 300;
+        let mut model = std::collections::BTreeMap::new();
+        let initial: Vec<(f64, u32)> = (0..n as u32 / 2)
+            .map(|e| (e as f64 * 0.37 % 5.0, e))
+            .collect();
+        let mut queue = EdgeQueue::new(n, initial.iter().copied());
+        for &(c, e) in &initial {
+            model.insert(e, c as f32);
+        }
+        for _ in 0..5000 {
+            let e = rng.random_range(0..n as u32);
+            match rng.random_range(0..3) {
+                0 => {
+                    let c = rng.random_range(0.0..10.0);
+                    queue.set(e, c);
+                    model.insert(e, c as f32);
+                }
+                1 => {
+                    queue.remove(e);
+                    model.remove(&e);
+                }
+                _ => {
+                    let want = model
+                        .iter()
+                        .min_by(|a, b| a.1.total_cmp(b.1).then(a.0.cmp(b.0)))
+                        .map(|(&e, _)| e);
+                    assert_eq!(queue.pop(), want);
+                    if let Some(e) = want {
+                        model.remove(&e);
+                    }
+                }
+            }
+            assert_eq!(queue.heap.len(), model.len());
+        }
+    }
+
+    #[test]
     fn fan_count_detects_bow_ties() {
         // Two triangles sharing only vertex 0.
         let faces = [[0, 1, 2], [0, 3, 4]];
@@ -1096,6 +1255,17 @@ mod tests {
         assert!(h < 0.6, "Hausdorff {h} mm (mean edge of the input 1.31 mm)");
     }
 
+    /// CPU seconds of this thread (Linux), so timings mean something on a loaded machine.
+    fn thread_cpu_seconds() -> Option<f64> {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+        let rest = &stat[stat.rfind(')')? + 2..];
+        let fields: Vec<&str> = rest.split(' ').collect();
+        // utime and stime are fields 14 and 15 of the file, 12 and 13 after the name; clock
+        // ticks at the usual 100 per second.
+        let ticks: f64 = fields[11].parse::<f64>().ok()? + fields[12].parse::<f64>().ok()?;
+        Some(ticks / 100.0)
+    }
+
     /// Speed on the paper's raw size: 70,000 faces to 10,000. Run in an optimized build:
     /// `CARGO_PROFILE_DEV_OPT_LEVEL=3 cargo test --lib decimate::tests::timing -- --ignored --nocapture`
     #[test]
@@ -1103,20 +1273,31 @@ mod tests {
     fn timing_70k_to_10k() {
         let input = cylinder(250, 141, 12.0, 80.0, 0.05);
         assert_eq!(input.n_faces(), 70_000);
-        let t = std::time::Instant::now();
-        let (out, report) = decimate(&input, &DecimateOptions::default()).unwrap();
-        let secs = t.elapsed().as_secs_f64();
+        let runs = 10;
+        let (t, cpu) = (std::time::Instant::now(), thread_cpu_seconds());
+        let mut result = None;
+        for _ in 0..runs {
+            result = Some(decimate(&input, &DecimateOptions::default()).unwrap());
+        }
+        let wall = t.elapsed().as_secs_f64() / runs as f64;
+        let cpu = thread_cpu_seconds()
+            .zip(cpu)
+            .map(|(b, a)| (b - a) / runs as f64);
+        let (out, report) = result.unwrap();
         println!(
-            "decimate 70000 -> {} faces: {secs:.4} s, {report:?}",
+            "decimate 70000 -> {} faces: {wall:.4} s wall, {cpu:?} s CPU per run, {report:?}",
             out.n_faces()
         );
         let loc = MeshLocator::new(&input);
-        let t = std::time::Instant::now();
-        let s = distance_stats(&surface_samples(&out), &loc);
+        let samples = surface_samples(&out);
+        let (t, cpu) = (std::time::Instant::now(), thread_cpu_seconds());
+        let d: Vec<f64> = samples.iter().map(|&p| loc.closest(p).distance).collect();
+        let cpu = thread_cpu_seconds().zip(cpu).map(|(b, a)| b - a);
         println!(
-            "distance_stats over {} points: {:.4} s, {s:?}",
-            s.n_points,
-            t.elapsed().as_secs_f64()
+            "{} single-threaded closest-point queries on 70000 faces: {:.4} s wall, {cpu:?} s CPU, max {:.3} mm",
+            d.len(),
+            t.elapsed().as_secs_f64(),
+            d.iter().fold(0.0f64, |a, &b| a.max(b))
         );
     }
 }
