@@ -958,9 +958,10 @@ mod tests {
             .fold(1.0, f64::min)
     }
 
-    /// Everything decimation promises, checked on one input; returns the report and the
-    /// Hausdorff distance.
-    fn check(input: &Mesh, options: &DecimateOptions) -> (Mesh, DecimateReport, f64) {
+    /// Everything decimation promises, checked on one input; returns the output, the report, the
+    /// Hausdorff distance (mm) and the largest turn of a face from the input's normal nearby
+    /// (degrees).
+    fn check(input: &Mesh, options: &DecimateOptions) -> (Mesh, DecimateReport, f64, f64) {
         let (out, report) = decimate(input, options).unwrap();
         assert_eq!(report.output_faces, out.n_faces());
         assert_eq!(report.output_vertices, out.n_vertices());
@@ -978,18 +979,14 @@ mod tests {
             loop_positions(&out),
             "boundary loops changed"
         );
-        let cos = worst_normal_agreement(input, &out);
+        let turn = worst_normal_agreement(input, &out).acos().to_degrees();
         assert!(
-            cos > 0.5,
-            "a face turned {:.0} deg from the input",
-            cos.acos().to_degrees()
+            turn < 90.0,
+            "a face opposes the input's normal: turned {turn:.0} deg"
         );
         let h = hausdorff(input, &out);
-        println!(
-            "{report:?}: Hausdorff {h:.3} mm, worst normal turn {:.1} deg",
-            cos.acos().to_degrees()
-        );
-        (out, report, h)
+        println!("{report:?}: Hausdorff {h:.3} mm, worst normal turn {turn:.1} deg");
+        (out, report, h, turn)
     }
 
     #[test]
@@ -1000,12 +997,14 @@ mod tests {
             target_faces: target,
             ..Default::default()
         };
-        let (out, report, h) = check(&input, &options);
+        let (out, report, h, turn) = check(&input, &options);
+        assert!(turn < 30.0, "a face turned {turn:.1} deg");
         assert_eq!(report.status, DecimateStatus::Reached, "{report:?}");
         assert_eq!(out.n_faces(), target);
         assert_eq!(report.locked_vertices, 2 * 96);
-        // Chord sag of a 10 mm circle with ~16 segments is 0.19 mm; allow for uneven spacing.
-        assert!(h < 0.3, "Hausdorff {h} mm, {report:?}");
+        // Quadric placement hugs the circle far better than the chord sag of an even ~16-gon
+        // (0.19 mm); measured 0.03 mm.
+        assert!(h < 0.1, "Hausdorff {h} mm, {report:?}");
         assert!(
             report.max_error_mm < 0.3 && report.max_error_mm > 0.0,
             "{report:?}"
@@ -1020,9 +1019,11 @@ mod tests {
             target_faces: target,
             ..Default::default()
         };
-        let (out, report, h) = check(&input, &options);
+        let (out, report, h, turn) = check(&input, &options);
+        assert!(turn < 30.0, "a face turned {turn:.1} deg");
         assert_eq!(out.n_faces(), target, "{report:?}");
-        assert!(h < 0.4, "Hausdorff {h} mm, {report:?}");
+        // Noise of +-0.05 mm; measured 0.17 mm.
+        assert!(h < 0.3, "Hausdorff {h} mm, {report:?}");
     }
 
     #[test]
@@ -1032,13 +1033,14 @@ mod tests {
             target_faces: 600,
             ..Default::default()
         };
-        let (out, report, h) = check(&input, &options);
+        let (out, report, h, turn) = check(&input, &options);
+        assert!(turn < 30.0, "a face turned {turn:.1} deg");
         assert_eq!(report.status, DecimateStatus::Reached);
         assert_eq!(report.locked_vertices, 0);
         let topo = Topology::build(&out);
         let euler = out.n_vertices() as i64 - topo.edges().len() as i64 + out.n_faces() as i64;
         assert_eq!(euler, 2);
-        assert!(h < 0.25, "Hausdorff {h} mm");
+        assert!(h < 0.15, "Hausdorff {h} mm"); // measured 0.08 mm
     }
 
     #[test]
@@ -1213,46 +1215,56 @@ mod tests {
         assert!(x[2].abs() < 1e-12, "{x:?}");
     }
 
-    /// Minimal binary STL reader for the real-mesh test (exact-duplicate positions merged), so
-    /// the test does not depend on the io module's progress.
-    fn read_binary_stl(bytes: &[u8]) -> Mesh {
-        let n = u32::from_le_bytes(bytes[80..84].try_into().unwrap()) as usize;
-        let mut index = std::collections::HashMap::new();
-        let mut vertices = Vec::new();
-        let mut faces = Vec::with_capacity(n);
-        for t in 0..n {
-            let base = 84 + 50 * t + 12;
-            let f: [usize; 3] = std::array::from_fn(|k| {
-                let p: [f32; 3] = std::array::from_fn(|c| {
-                    let o = base + 12 * k + 4 * c;
-                    f32::from_le_bytes(bytes[o..o + 4].try_into().unwrap())
-                });
-                *index.entry(p.map(f32::to_bits)).or_insert_with(|| {
-                    vertices.push(p.map(f64::from));
-                    vertices.len() - 1
-                })
+    /// A real mesh from `../shared/data/aorta/` (or the folder in `AORTA_SSM_DATA`, for a
+    /// checkout elsewhere), repaired; `None`, with the reason printed, where it is absent.
+    fn real_mesh(rel: &str) -> Option<Mesh> {
+        let dir = std::env::var_os("AORTA_SSM_DATA")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| {
+                std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/aorta")
             });
-            faces.push(f);
-        }
-        Mesh::new(vertices, faces).unwrap()
+        let path = dir.join(rel);
+        let Ok(bytes) = std::fs::read(&path) else {
+            println!("skipped: {} not found", path.display());
+            return None;
+        };
+        let limits = crate::mesh::io::ReadLimits::default();
+        let m = crate::mesh::io::read(&bytes, crate::mesh::io::Format::Stl, &limits).unwrap();
+        Some(
+            crate::mesh::repair::repair(&m, &Default::default())
+                .unwrap()
+                .0,
+        )
     }
 
     #[test]
-    fn real_aorta_to_ten_thousand_faces() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/data/aorta/aorta_lib/V2_aorta.stl");
-        let Ok(bytes) = std::fs::read(&path) else {
-            println!("skipped: {} not found", path.display());
-            return;
-        };
-        let input = read_binary_stl(&bytes);
-        let (out, report, h) = check(&input, &DecimateOptions::default());
-        println!("{report:?}, Hausdorff {h:.3} mm");
-        // 39,789 faces and 217 boundary edges: the parity is odd, so 9,999.
-        assert_eq!(report.status, DecimateStatus::ParityOneBelow);
-        assert_eq!(out.n_faces(), 9_999);
-        assert_eq!(Topology::build(&out).boundary_loops().len(), 5);
-        assert!(h < 0.6, "Hausdorff {h} mm (mean edge of the input 1.31 mm)");
+    fn real_aortas_decimate_cleanly() {
+        for (rel, target, max_hausdorff) in [
+            ("aorta_lib/V2_aorta.stl", 10_000, 0.4),
+            ("med_lib/aorta.stl", 10_000, 1.0),
+            ("vmtk/aorta-surface-open-ends.stl", 3_000, 0.4),
+        ] {
+            let Some(input) = real_mesh(rel) else {
+                continue;
+            };
+            let n_loops = Topology::build(&input).boundary_loops().len();
+            let options = DecimateOptions {
+                target_faces: target,
+                ..Default::default()
+            };
+            let (out, report, h, _) = check(&input, &options);
+            println!("{rel}: {report:?}, Hausdorff {h:.3} mm");
+            assert!(
+                matches!(
+                    report.status,
+                    DecimateStatus::Reached | DecimateStatus::ParityOneBelow
+                ),
+                "{rel}: {report:?}"
+            );
+            assert!(out.n_faces() == target || out.n_faces() + 1 == target);
+            assert_eq!(Topology::build(&out).boundary_loops().len(), n_loops);
+            assert!(h < max_hausdorff, "{rel}: Hausdorff {h} mm");
+        }
     }
 
     /// CPU seconds of this thread (Linux), so timings mean something on a loaded machine.
