@@ -488,6 +488,12 @@ mod tests {
     }
 
     #[test]
+    fn locator_is_shareable_across_threads() {
+        fn assert_send_sync<T: Send + Sync>() {}
+        assert_send_sync::<MeshLocator>();
+    }
+
+    #[test]
     fn point_triangle_known_answers() {
         let (a, b, c) = ([0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 2.0, 0.0]);
         let check = |p: Point3, want: Point3, bary: [f64; 3]| {

@@ -470,7 +470,18 @@ impl State {
             [0.0; 3]
         };
 
-        let mut vf: Vec<Vec<u32>> = vec![Vec::new(); n];
+        // Sized by degree up front: growing 10^5 small lists one push at a time showed up in
+        // profiles.
+        let mut degree = vec![0u32; n];
+        for f in &faces {
+            for &v in f {
+                degree[v as usize] += 1;
+            }
+        }
+        let mut vf: Vec<Vec<u32>> = degree
+            .iter()
+            .map(|&d| Vec::with_capacity(d as usize + 4))
+            .collect();
         let mut quad = vec![Quadric::default(); n];
         for (fi, f) in faces.iter().enumerate() {
             let [a, b, c] = f.map(|v| sub(pos[v as usize], center));
@@ -499,7 +510,11 @@ impl State {
         let mut boundary = vec![false; n];
         let mut locked = vec![false; n];
         let mut edges: Vec<[u32; 2]> = Vec::with_capacity(keys.len() / 2 + 1);
-        let mut ve: Vec<Vec<u32>> = vec![Vec::new(); n];
+        // A vertex has as many edges as faces (interior) or one more (boundary).
+        let mut ve: Vec<Vec<u32>> = degree
+            .iter()
+            .map(|&d| Vec::with_capacity(d as usize + 4))
+            .collect();
         let mut i = 0;
         while i < keys.len() {
             let mut j = i + 1;
@@ -525,8 +540,9 @@ impl State {
             edges.push([a, b]);
             i = j;
         }
+        let mut scratch = (Vec::new(), Vec::new());
         for v in 0..n {
-            if !locked[v] && fan_count(v as u32, &faces, &vf[v]) > 1 {
+            if !locked[v] && fan_count(v as u32, &faces, &vf[v], &mut scratch) > 1 {
                 locked[v] = true;
             }
         }
@@ -789,13 +805,21 @@ fn normal_and_quality([a, b, c]: [Point3; 3]) -> (Point3, f64) {
 
 /// Number of fans around `v`: groups of its faces connected through shared edges at `v`
 /// (1 for a manifold vertex, more for a bow-tie).
-fn fan_count(v: u32, faces: &[[u32; 3]], vf: &[u32]) -> usize {
+///
+/// `scratch` is reused between calls so the per-vertex pass allocates nothing.
+fn fan_count(
+    v: u32,
+    faces: &[[u32; 3]],
+    vf: &[u32],
+    scratch: &mut (Vec<u32>, Vec<usize>),
+) -> usize {
     if vf.len() <= 1 {
         return vf.len();
     }
     // Union-find over the spoke vertices; each face joins its two spokes.
-    let mut spokes: Vec<u32> = Vec::with_capacity(2 * vf.len());
-    let mut parent: Vec<usize> = Vec::with_capacity(2 * vf.len());
+    let (spokes, parent) = scratch;
+    spokes.clear();
+    parent.clear();
     fn find(parent: &mut [usize], mut i: usize) -> usize {
         while parent[i] != i {
             parent[i] = parent[parent[i]];
@@ -813,12 +837,10 @@ fn fan_count(v: u32, faces: &[[u32; 3]], vf: &[u32]) -> usize {
                 parent.len() - 1
             })
         });
-        let (x, y) = (find(&mut parent, ends[0]), find(&mut parent, ends[1]));
+        let (x, y) = (find(parent, ends[0]), find(parent, ends[1]));
         parent[x] = y;
     }
-    (0..parent.len())
-        .filter(|&i| find(&mut parent, i) == i)
-        .count()
+    (0..parent.len()).filter(|&i| find(parent, i) == i).count()
 }
 
 #[cfg(test)]
@@ -1190,9 +1212,10 @@ mod tests {
     fn fan_count_detects_bow_ties() {
         // Two triangles sharing only vertex 0.
         let faces = [[0, 1, 2], [0, 3, 4]];
-        assert_eq!(fan_count(0, &faces, &[0, 1]), 2);
+        let s = &mut (Vec::new(), Vec::new());
+        assert_eq!(fan_count(0, &faces, &[0, 1], s), 2);
         let faces = [[0, 1, 2], [0, 2, 3]];
-        assert_eq!(fan_count(0, &faces, &[0, 1]), 1);
+        assert_eq!(fan_count(0, &faces, &[0, 1], s), 1);
     }
 
     #[test]
