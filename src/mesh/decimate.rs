@@ -1301,8 +1301,13 @@ mod tests {
         Some(ticks / 100.0)
     }
 
-    /// Speed on the paper's raw size: 70,000 faces to 10,000. Run in an optimized build:
-    /// `CARGO_PROFILE_DEV_OPT_LEVEL=3 cargo test --lib decimate::tests::timing -- --ignored --nocapture`
+    /// Speed on the paper's raw size: 70,000 faces to 10,000. Run with release code generation
+    /// for this crate only (the dependencies are already optimized in the dev profile):
+    /// `cargo test --config 'profile.dev.package.aorta-ssm.opt-level=3'
+    /// --config 'profile.dev.package.aorta-ssm.debug-assertions=false'
+    /// --config 'profile.dev.package.aorta-ssm.overflow-checks=false'
+    /// --config 'profile.dev.package.aorta-ssm.codegen-units=16' --config 'profile.dev.incremental=false'
+    /// --lib decimate::tests::timing -- --ignored --nocapture`
     #[test]
     #[ignore]
     fn timing_70k_to_10k() {
