@@ -12,12 +12,10 @@
 //! by half its radius. The measure is intrinsic (geodesic lengths only), so a cylinder's wall
 //! behaves exactly like a plane. For a stump, `h` is also where it is cut off (see `stump.rs`).
 
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
-
+use crate::mesh::geodesic::{Role, dijkstra};
 use crate::mesh::topology::Topology;
 use crate::mesh::vec3::{add, cross, dist, norm, scale, sub};
-use crate::mesh::{Face, Point3};
+use crate::mesh::{Face, Mesh, Point3};
 
 /// Type 1 (direct filling) or type 2 (stump removal, then filling), paper 3.1.1.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -46,6 +44,9 @@ pub struct Protrusion {
     pub ratio: f64,
     /// Whether the front widened within the searched distance; if not, `h` is that distance.
     pub rejoined: bool,
+    /// For a stump, where it is cut off, mm from the loop: where the front has widened by
+    /// `cut_beta` (0 for type 1).
+    pub cut_distance: f64,
     /// Thresholds used: widening factor `beta` and stump threshold `tau` on `h / r`.
     pub beta: f64,
     pub tau: f64,
@@ -57,6 +58,9 @@ pub struct Protrusion {
 pub struct ProtrusionRule {
     pub beta: f64,
     pub tau: f64,
+    /// Widening factor at which a stump is cut off (at least `beta`; default 2: past the
+    /// junction's fillet, about one stump radius onto the wall).
+    pub cut_beta: f64,
     /// How far to follow the front, in loop radii (a whole attached branch can be long).
     pub max_radii: f64,
 }
@@ -66,6 +70,7 @@ impl Default for ProtrusionRule {
         Self {
             beta: 1.5,
             tau: 1.0,
+            cut_beta: 2.0,
             max_radii: 60.0,
         }
     }
@@ -78,12 +83,13 @@ const LEVELS_PER_RADIUS: f64 = 16.0;
 /// Also returns the geodesic distance (mm) of every vertex from the loop (infinity where the
 /// surface does not reach), which `stump.rs` uses to cut.
 pub fn classify_loop(
-    vertices: &[Point3],
+    mesh: &Mesh,
     topo: &Topology,
     loop_vertices: &[usize],
     rule: &ProtrusionRule,
 ) -> (Protrusion, Vec<f64>) {
-    let phi = geodesic_distance(vertices, topo, loop_vertices);
+    let vertices = mesh.vertices();
+    let phi = geodesic_distance(mesh, topo, loop_vertices);
     let pts: Vec<Point3> = loop_vertices.iter().map(|&v| vertices[v]).collect();
     let radius = (norm(vector_area(&pts)) / std::f64::consts::PI).sqrt();
     let loop_length: f64 = (0..pts.len())
@@ -94,32 +100,7 @@ pub fn classify_loop(
     let step = radius / LEVELS_PER_RADIUS;
     let n_levels = (rule.max_radii * LEVELS_PER_RADIUS).ceil() as usize;
     let perimeter = front_lengths(vertices, topo.faces(), &phi, step, n_levels);
-    let mut narrowest = f64::INFINITY;
-    let mut rejoin = None;
-    for k in 1..=n_levels {
-        let p = perimeter[k];
-        if p <= 0.0 {
-            // The surface ended before the front widened (a tube with nothing beyond).
-            break;
-        }
-        // The widening is measured against the narrowest front, floored by the loop's own
-        // girth 2 pi r: a jagged loop (a hole cut through triangles) starts with a long front
-        // that shortens as it smooths out, which would otherwise hide the wall's widening.
-        let reference = narrowest.min(std::f64::consts::TAU * radius);
-        if p >= rule.beta * reference {
-            // Interpolate between the last two levels for a distance finer than the step.
-            let prev = perimeter[k - 1];
-            let target = rule.beta * reference;
-            let t = if p > prev {
-                ((target - prev) / (p - prev)).clamp(0.0, 1.0)
-            } else {
-                1.0
-            };
-            rejoin = Some(((k - 1) as f64 + t) * step);
-            break;
-        }
-        narrowest = narrowest.min(p);
-    }
+    let (rejoin, narrowest) = widening(&perimeter, step, radius, rule.beta);
     let reached = perimeter
         .iter()
         .rposition(|&p| p > 0.0)
@@ -134,6 +115,14 @@ pub fn classify_loop(
     } else {
         HoleKind::Direct
     };
+    // The cut goes a little past the rejoin level, so the fillet where the tube flares into the
+    // wall goes with the stump and the seam lies on the wall itself.
+    let cut_distance = match kind {
+        HoleKind::Stump => widening(&perimeter, step, radius, rule.cut_beta.max(rule.beta))
+            .0
+            .unwrap_or(h),
+        HoleKind::Direct => 0.0,
+    };
     (
         Protrusion {
             radius,
@@ -146,12 +135,42 @@ pub fn classify_loop(
             },
             ratio,
             rejoined,
+            cut_distance,
             beta: rule.beta,
             tau: rule.tau,
             kind,
         },
         phi,
     )
+}
+
+/// The first distance (mm, interpolated between levels) at which the front length reaches
+/// `beta` times the narrowest front so far (floored by the loop girth `2 pi r`), and that
+/// narrowest length; `None` if the surface ends or the search runs out first.
+fn widening(perimeter: &[f64], step: f64, radius: f64, beta: f64) -> (Option<f64>, f64) {
+    let mut narrowest = f64::INFINITY;
+    for k in 1..perimeter.len() {
+        let p = perimeter[k];
+        if p <= 0.0 {
+            // The surface ended before the front widened (a tube with nothing beyond).
+            break;
+        }
+        // The widening is measured against the narrowest front, floored by the loop's own
+        // girth 2 pi r: a jagged loop (a hole cut through triangles) starts with a long front
+        // that shortens as it smooths out, which would otherwise hide the wall's widening.
+        let target = beta * narrowest.min(std::f64::consts::TAU * radius);
+        if p >= target {
+            let prev = perimeter[k - 1];
+            let t = if p > prev {
+                ((target - prev) / (p - prev)).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            return (Some(((k - 1) as f64 + t) * step), narrowest);
+        }
+        narrowest = narrowest.min(p);
+    }
+    (None, narrowest)
 }
 
 /// Vector area of a closed polygon, mm^2 (its length is the area of a planar polygon).
@@ -209,44 +228,12 @@ fn front_lengths(
     out
 }
 
-#[derive(PartialEq)]
-struct Item(f64, usize);
-impl Eq for Item {}
-impl PartialOrd for Item {
-    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Item {
-    fn cmp(&self, o: &Self) -> Ordering {
-        // Reversed: BinaryHeap is a max-heap, Dijkstra wants the nearest first.
-        o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
-    }
-}
-
-/// Shortest edge-path distance (mm) from any of `sources` to every vertex (Dijkstra); infinity
-/// where unreachable. Edge paths overestimate true geodesics by a few percent on irregular
-/// meshes, which shifts `h` and `r`-relative thresholds alike and is harmless here.
-pub fn geodesic_distance(vertices: &[Point3], topo: &Topology, sources: &[usize]) -> Vec<f64> {
-    let mut d = vec![f64::INFINITY; vertices.len()];
-    let mut heap = BinaryHeap::new();
-    for &s in sources {
-        d[s] = 0.0;
-        heap.push(Item(0.0, s));
-    }
-    while let Some(Item(ds, v)) = heap.pop() {
-        if ds > d[v] {
-            continue;
-        }
-        for w in topo.neighbors(v) {
-            let nd = ds + dist(vertices[v], vertices[w]);
-            if nd < d[w] {
-                d[w] = nd;
-                heap.push(Item(nd, w));
-            }
-        }
-    }
-    d
+/// Shortest edge-path distance (mm) from any of `sources` to every vertex (the shared
+/// Dijkstra); infinity where unreachable. Edge paths overestimate true geodesics by a few percent
+/// on irregular meshes, which shifts `h` and the `r`-relative thresholds alike.
+pub fn geodesic_distance(mesh: &Mesh, topo: &Topology, sources: &[usize]) -> Vec<f64> {
+    let roles = vec![Role::Free; mesh.n_vertices()];
+    dijkstra(mesh, topo, sources, &roles).dist
 }
 
 #[cfg(test)]
@@ -260,7 +247,7 @@ mod tests {
         let topo = Topology::build(&m);
         let loops = topo.boundary_loops();
         let hole = loops.iter().min_by_key(|l| l.len()).unwrap();
-        let (p, phi) = classify_loop(m.vertices(), &topo, hole, &ProtrusionRule::default());
+        let (p, phi) = classify_loop(&m, &topo, hole, &ProtrusionRule::default());
         assert_eq!(p.kind, HoleKind::Direct, "{p:?}");
         assert!(p.rejoined);
         assert!((p.radius - 5.0).abs() < 0.6, "{p:?}");
@@ -276,7 +263,7 @@ mod tests {
         let (m, info) = testmesh::cylinder_with_side_tube(10.0, 60.0, r_branch, length);
         let topo = Topology::build(&m);
         let stump = &info.stump_loop;
-        let (p, _) = classify_loop(m.vertices(), &topo, stump, &ProtrusionRule::default());
+        let (p, _) = classify_loop(&m, &topo, stump, &ProtrusionRule::default());
         assert_eq!(p.kind, HoleKind::Stump, "{p:?}");
         assert!(p.rejoined);
         // It rejoins after about the tube's length (from the wall) plus (beta - 1) r.
@@ -291,7 +278,7 @@ mod tests {
 
         let (m, hole) = testmesh::cylinder_with_side_hole(10.0, 60.0, 3.0);
         let topo = Topology::build(&m);
-        let (p, _) = classify_loop(m.vertices(), &topo, &hole, &ProtrusionRule::default());
+        let (p, _) = classify_loop(&m, &topo, &hole, &ProtrusionRule::default());
         assert_eq!(p.kind, HoleKind::Direct, "{p:?}");
     }
 
@@ -299,7 +286,7 @@ mod tests {
     fn geodesic_distance_on_a_line_is_exact() {
         let (m, _) = testmesh::plane_with_hole(10, 1.0, 0.0);
         let topo = Topology::build(&m);
-        let d = geodesic_distance(m.vertices(), &topo, &[0]);
+        let d = geodesic_distance(&m, &topo, &[0]);
         // Along the grid's first row distances are exact.
         for i in 0..10 {
             assert!((d[i] - i as f64).abs() < 1e-12);

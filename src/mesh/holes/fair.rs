@@ -21,14 +21,17 @@ pub struct FairReport {
     pub energy_after: f64,
 }
 
-/// Moves the `free` vertices of `vertices` to minimize `sum_{s in rows} |(L x)_s|^2`, where `L`
-/// is the uniform (umbrella) Laplacian of the mesh `faces` and `rows` are the free vertices plus
-/// every fixed vertex within `rings` edges of one (the surrounding ring(s), held in place).
+/// Moves the `free` vertices of `vertices` to minimize `sum_{s in rows} |(L^k x)_s|^2` with
+/// `k = rings`, where `L` is the uniform (umbrella) Laplacian of the mesh `faces` and `rows` are
+/// the free vertices plus every fixed vertex within `k` edges of one. The fixed surface within
+/// `2k` rings of the patch enters the energy and is held in place.
 ///
-/// With `rings = 1` the energy reaches the loop's neighbours, which makes the patch's tangent
-/// plane continue the surroundings; uniform weights suit a patch refined to the surrounding
-/// density. The normal equations `L_SU^T L_SU x_U = -L_SU^T L_SF x_F` are symmetric positive
-/// definite whenever a free vertex is connected to a fixed one, and are solved by sparse Cholesky.
+/// `k = 1` is the thin-plate (bi-Laplacian) fill: the patch's tangent plane continues the
+/// surroundings. `k = 2` minimizes the squared bi-Laplacian, which also continues the
+/// surrounding curvature (a cylinder's bend carries across a large hole). Uniform weights suit a
+/// patch refined to the surrounding density. The normal equations
+/// `M_SU^T M_SU x_U = -M_SU^T M_SF x_F` (`M = L^k`) are symmetric positive definite whenever a
+/// free vertex is connected to a fixed one, and are solved by sparse Cholesky.
 pub fn fair_patch(
     vertices: &mut [Point3],
     faces: &[Face],
@@ -70,29 +73,25 @@ pub fn fair_patch(
         rows.extend(&next);
         frontier = next;
     }
-    // Each row s: (L x)_s = x_s - mean of neighbours = sum_U c_u x_u + r_s (fixed part).
+    // Each row s: (L^k x)_s = sum_U c_u x_u + r_s (fixed part), L x = x - mean of neighbours.
     let mut tri = Triplets::new(n_free);
     let mut entries: Vec<(usize, usize, f64)> = Vec::new();
     let mut b = vec![vec![0.0; n_free]; 3];
     let mut row_terms: Vec<(Vec<(usize, f64)>, Point3)> = Vec::with_capacity(rows.len());
+    let order = rings.max(1);
     for &s in &rows {
-        let nbrs: Vec<usize> = topo.neighbors(s).collect();
-        if nbrs.is_empty() {
-            continue;
-        }
-        let w = 1.0 / nbrs.len() as f64;
-        let mut coefs: Vec<(usize, f64)> = Vec::with_capacity(nbrs.len() + 1);
+        let row = laplacian_power_row(&topo, s, order);
+        let mut coefs: Vec<(usize, f64)> = Vec::with_capacity(row.len());
         let mut fixed = [0.0; 3];
-        let mut push = |v: usize, c: f64, coefs: &mut Vec<(usize, f64)>| {
+        for (v, c) in row {
             if col[v] != usize::MAX {
                 coefs.push((col[v], c));
             } else {
                 fixed = add(fixed, scale(vertices[v], c));
             }
-        };
-        push(s, 1.0, &mut coefs);
-        for &nb in &nbrs {
-            push(nb, -w, &mut coefs);
+        }
+        if coefs.is_empty() {
+            continue;
         }
         for &(u, cu) in &coefs {
             for &(v, cv) in &coefs {
@@ -151,6 +150,28 @@ pub fn fair_patch(
         energy_before,
         energy_after,
     })
+}
+
+/// Row `s` of `L^k` for the umbrella Laplacian `L` (x minus the mean of its neighbours), as
+/// (vertex, coefficient) pairs sorted by vertex. An isolated vertex has the zero row.
+fn laplacian_power_row(topo: &Topology, s: usize, k: usize) -> Vec<(usize, f64)> {
+    let mut cur: Vec<(usize, f64)> = vec![(s, 1.0)];
+    for _ in 0..k {
+        let mut next: std::collections::BTreeMap<usize, f64> = std::collections::BTreeMap::new();
+        for &(v, c) in &cur {
+            let nbrs: Vec<usize> = topo.neighbors(v).collect();
+            if nbrs.is_empty() {
+                continue;
+            }
+            *next.entry(v).or_default() += c;
+            let w = c / nbrs.len() as f64;
+            for nb in nbrs {
+                *next.entry(nb).or_default() -= w;
+            }
+        }
+        cur = next.into_iter().collect();
+    }
+    cur
 }
 
 /// Uniform Laplacian of one vertex (x_v minus the mean of its neighbours), mm.

@@ -25,7 +25,7 @@ pub use triangulate::{TriangulateError, TriangulateReport};
 
 use crate::linalg::sparse::SolveError;
 use crate::mesh::topology::Topology;
-use crate::mesh::vec3::{dist, dot, triangle_normal};
+use crate::mesh::vec3::{dist, dot, norm, triangle_normal};
 use crate::mesh::{Face, Mesh, Point3};
 
 /// Options of hole filling; `Default` gives the documented defaults.
@@ -42,8 +42,9 @@ pub struct HoleOptions {
     pub refine: bool,
     /// Fair patches by the thin-plate solve (default true).
     pub fair: bool,
-    /// Rings of fixed surface whose Laplacian enters the fairing energy (default 1: tangent
-    /// continuity with the surroundings).
+    /// Order k of the fairing energy |L^k x|^2 (default 1, the thin plate: tangent continuity
+    /// with the fixed surroundings; 2 also continues curvature but, with umbrella weights,
+    /// is less robust on irregular real meshes).
     pub fair_rings: usize,
     /// Cap on the vertices refinement may add to one patch (default 200,000).
     pub max_patch_vertices: usize,
@@ -82,6 +83,10 @@ pub struct HoleFill {
     pub patches: Vec<PatchReport>,
     /// New faces whose normal opposes a neighbour's (0 on a clean fill).
     pub flipped_faces: usize,
+    /// Largest angle between the normals of two adjacent new faces, degrees (patch smoothness).
+    pub max_dihedral_deg: f64,
+    /// Largest angle between the normals of a new face and an adjacent old one, degrees (seam).
+    pub max_seam_dihedral_deg: f64,
     /// When an earlier stump removal swallowed this hole: that hole's index in `holes`.
     pub absorbed_by: Option<usize>,
 }
@@ -188,7 +193,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
         if li == e0 || li == e1 {
             continue;
         }
-        let (p, _) = classify::classify_loop(mesh.vertices(), &topo, l, &opts.rule);
+        let (p, _) = classify::classify_loop(mesh, &topo, l, &opts.rule);
         holes.push(HoleFill {
             loop_vertices: l.clone(),
             kind: p.kind,
@@ -199,6 +204,8 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
             fairing_residual: 0.0,
             patches: Vec::new(),
             flipped_faces: 0,
+            max_dihedral_deg: 0.0,
+            max_seam_dihedral_deg: 0.0,
             absorbed_by: None,
         });
     }
@@ -225,11 +232,13 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
                     searched_mm: p.rejoin_distance,
                 });
             }
-            let phi = classify::geodesic_distance(&verts, &topo, &current[li]);
+            let work = Mesh::new(verts.clone(), faces.clone())
+                .expect("the working faces index the working vertices");
+            let phi = classify::geodesic_distance(&work, &topo, &current[li]);
             let remove = stump::stump_faces(
                 &topo,
                 &phi,
-                p.rejoin_distance,
+                p.cut_distance,
                 &current[li],
                 &pad(&protected, verts.len()),
             )
@@ -252,8 +261,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
             holes[h].faces_removed = n_before - faces.len();
             let topo = Topology::from_faces(verts.len(), &faces);
             for l in topo.boundary_loops() {
-                let is_end = l.iter().any(|&v| protected.get(v) == Some(&true))
-                    && l.iter().all(|&v| protected.get(v) == Some(&true));
+                let is_end = l.iter().all(|&v| protected.get(v) == Some(&true));
                 if !is_end && l.iter().any(|v| affected.contains(v)) {
                     to_fill.push(l);
                 }
@@ -272,7 +280,10 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
             }
             holes[h].faces_added += faces.len() - before_f;
             holes[h].vertices_added += verts.len() - before_v;
-            holes[h].flipped_faces += count_flipped(&verts, &faces, before_f);
+            let (flipped, inner, seam) = patch_quality(&verts, &faces, before_f);
+            holes[h].flipped_faces += flipped;
+            holes[h].max_dihedral_deg = holes[h].max_dihedral_deg.max(inner);
+            holes[h].max_seam_dihedral_deg = holes[h].max_seam_dihedral_deg.max(seam);
             if let Some(fr) = &patch.fairing {
                 holes[h].fairing_residual = holes[h].fairing_residual.max(fr.residual);
             }
@@ -365,16 +376,23 @@ fn fill_loop(
             opts.max_patch_vertices,
         )
     });
+    let first_patch = faces.len();
     faces.extend(patch);
     let free: Vec<usize> = (first_new..verts.len()).collect();
-    let fairing = if opts.fair && !free.is_empty() {
-        Some(
-            fair::fair_patch(verts, faces, &free, opts.fair_rings)
-                .map_err(|source| HoleError::Fairing { hole, source })?,
-        )
-    } else {
-        None
-    };
+    let mut fairing = None;
+    if opts.fair && !free.is_empty() {
+        // Refinement flipped edges on the flat initial patch; once faired, the patch is curved
+        // and some of those choices make slivers across the curvature. Relaxing on the faired
+        // positions and fairing again removes them (one round is enough in practice).
+        for round in 0..2 {
+            let rep = fair::fair_patch(verts, faces, &free, opts.fair_rings)
+                .map_err(|source| HoleError::Fairing { hole, source })?;
+            fairing = Some(rep);
+            if round == 0 && refine::relax(verts, &mut faces[first_patch..], &mesh_edges) == 0 {
+                break;
+            }
+        }
+    }
     Ok(PatchReport {
         loop_length: n,
         triangulation: tri_report,
@@ -383,24 +401,39 @@ fn fill_loop(
     })
 }
 
-/// New faces (index >= `first_new`) whose normal points against a neighbour's across an edge.
-fn count_flipped(verts: &[Point3], faces: &[Face], first_new: usize) -> usize {
+/// Quality of the new faces (index >= `first_new`): how many have a normal pointing against a
+/// neighbour's across an edge, and the largest angle (degrees) between the normals of two new
+/// faces (patch smoothness) and of a new face and an old one (the seam).
+fn patch_quality(verts: &[Point3], faces: &[Face], first_new: usize) -> (usize, f64, f64) {
     let topo = Topology::from_faces(verts.len(), faces);
     let normal = |f: &Face| triangle_normal(verts[f[0]], verts[f[1]], verts[f[2]]);
-    (first_new..faces.len())
-        .filter(|&fi| {
-            let f = faces[fi];
-            let n = normal(&f);
-            (0..3).any(|k| {
-                topo.find_edge(f[k], f[(k + 1) % 3]).is_some_and(|e| {
-                    topo.edges()[e]
-                        .faces
-                        .iter()
-                        .any(|&g| g != fi && dot(n, normal(&faces[g])) < 0.0)
-                })
-            })
-        })
-        .count()
+    let mut flipped = 0;
+    let (mut inner, mut seam): (f64, f64) = (0.0, 0.0);
+    for fi in first_new..faces.len() {
+        let f = faces[fi];
+        let n = normal(&f);
+        let mut bad = false;
+        for k in 0..3 {
+            let Some(e) = topo.find_edge(f[k], f[(k + 1) % 3]) else {
+                continue;
+            };
+            for &g in topo.edges()[e].faces.iter().filter(|&&g| g != fi) {
+                let ng = normal(&faces[g]);
+                let c = dot(n, ng) / (norm(n) * norm(ng));
+                bad |= c < 0.0;
+                if c.is_finite() {
+                    let a = c.clamp(-1.0, 1.0).acos().to_degrees();
+                    if g >= first_new {
+                        inner = inner.max(a);
+                    } else {
+                        seam = seam.max(a);
+                    }
+                }
+            }
+        }
+        flipped += usize::from(bad);
+    }
+    (flipped, inner, seam)
 }
 
 /// Drops unused vertices, keeping the order of the rest.

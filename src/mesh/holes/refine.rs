@@ -81,7 +81,11 @@ pub fn refine_patch(
 
 /// Flips inner patch edges whose two opposite angles sum to more than pi, until none does.
 /// Returns the number of flips.
-fn relax(vertices: &[Point3], faces: &mut [Face], mesh_edges: &HashSet<(usize, usize)>) -> usize {
+pub fn relax(
+    vertices: &[Point3],
+    faces: &mut [Face],
+    mesh_edges: &HashSet<(usize, usize)>,
+) -> usize {
     let mut flips = 0;
     for _ in 0..MAX_FLIP_PASSES {
         let mut edge_faces: HashMap<(usize, usize), Vec<usize>> = HashMap::new();

@@ -54,6 +54,7 @@ pub fn stump_faces(
     // Loop until the kept part is one piece and manifold at every vertex on the cut.
     for _ in 0..100 {
         let mut changed = absorb_islands(topo, &mut remove, protected, level)?;
+        changed |= trim_ears(topo, &mut remove, protected);
         changed |= fix_fans(topo, &mut remove, protected);
         if !changed {
             break;
@@ -120,6 +121,41 @@ fn absorb_islands(
     Ok(true)
 }
 
+/// Removes kept faces that stick out into the cut (two or three of their edges open onto it):
+/// a level cut through triangles leaves such teeth, and a sawtooth seam fixed in place would
+/// crease the faired patch.
+fn trim_ears(topo: &Topology, remove: &mut [bool], protected: &[bool]) -> bool {
+    let faces = topo.faces();
+    let mut changed = false;
+    for fi in 0..faces.len() {
+        if remove[fi] || faces[fi].iter().any(|&v| protected[v]) {
+            continue;
+        }
+        let f = faces[fi];
+        let mut open = 0;
+        let mut touches_cut = false;
+        for k in 0..3 {
+            let others: Vec<usize> = topo
+                .find_edge(f[k], f[(k + 1) % 3])
+                .map(|e| topo.edges()[e].faces.clone())
+                .unwrap_or_default()
+                .into_iter()
+                .filter(|&g| g != fi)
+                .collect();
+            let cut = others.iter().any(|&g| remove[g]);
+            touches_cut |= cut;
+            if others.is_empty() || cut {
+                open += 1;
+            }
+        }
+        if touches_cut && open >= 2 {
+            remove[fi] = true;
+            changed = true;
+        }
+    }
+    changed
+}
+
 /// At a vertex where the kept faces form several fans (a bow-tie after the cut), keeps only the
 /// largest fan. Returns whether anything changed.
 fn fix_fans(topo: &Topology, remove: &mut [bool], protected: &[bool]) -> bool {
@@ -182,7 +218,7 @@ mod tests {
     fn cut_leaves_one_manifold_piece_with_one_new_loop() {
         let (m, tube) = testmesh::cylinder_with_side_tube(10.0, 60.0, 3.0, 8.0);
         let topo = Topology::build(&m);
-        let phi = geodesic_distance(m.vertices(), &topo, &tube.stump_loop);
+        let phi = geodesic_distance(&m, &topo, &tube.stump_loop);
         let loops = topo.boundary_loops();
         let mut protected = vec![false; m.n_vertices()];
         for l in loops.iter().filter(|l| !l.contains(&tube.stump_loop[0])) {

@@ -91,8 +91,21 @@ fn side_tube_is_cut_off_and_the_cylinder_restored() {
     assert_eq!(h.flipped_faces, 0);
     assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
     // The whole result lies on the plain cylinder: the tube is gone, the patch is faired.
+    // The cut lies about one tube radius onto the wall, so the hole spans some 70 degrees of
+    // the cylinder's arc; the thin plate bends with it to within 4 % of the radius (a flat
+    // cap would sag by 2 mm).
     let dev = max_deviation(&out, 0, |p| p[0].hypot(p[1]) - r);
-    assert!(dev < 0.25, "result within 0.25 mm of the cylinder: {dev}");
+    assert!(
+        dev < 0.04 * r,
+        "result within 0.4 mm of the cylinder: {dev}"
+    );
+    let in_patch = max_deviation(&out, out.n_vertices() - h.vertices_added, |p| {
+        p[0].hypot(p[1]) - r
+    });
+    assert_eq!(
+        dev, old,
+        "the largest deviation is in the patch, nothing of the tube is left"
+    );
     check_oriented(&out, 30.0);
 }
 
@@ -180,6 +193,28 @@ fn real_mesh(rel: &str) -> Option<Mesh> {
     Some(m)
 }
 
+/// The 99th percentile of the angle between adjacent face normals, degrees: how rough the
+/// input surface itself is, to compare a patch's seam with.
+fn dihedral_p99(m: &Mesh) -> f64 {
+    let t = Topology::build(m);
+    let v = m.vertices();
+    let normal = |f: Face| triangle_normal(v[f[0]], v[f[1]], v[f[2]]);
+    let mut a: Vec<f64> = t
+        .edges()
+        .iter()
+        .filter(|e| e.faces.len() == 2)
+        .map(|e| {
+            let (nf, ng) = (normal(m.faces()[e.faces[0]]), normal(m.faces()[e.faces[1]]));
+            (dot(nf, ng) / (norm(nf) * norm(ng)))
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees()
+        })
+        .collect();
+    a.sort_by(f64::total_cmp);
+    a[a.len() * 99 / 100]
+}
+
 fn print_report(name: &str, rep: &HoleReport) {
     eprintln!(
         "{name}: {} -> {} vertices, {} -> {} faces; ends of {} and {} vertices",
@@ -193,18 +228,22 @@ fn print_report(name: &str, rep: &HoleReport) {
     for h in &rep.holes {
         let p = &h.protrusion;
         eprintln!(
-            "  loop of {} vertices: {:?}, r = {:.2} mm, h = {:.2} mm, h/r = {:.2} (tau {}), \
-             removed {}, added {}, fairing residual {:.1e}, flipped {}, absorbed by {:?}",
+            "  loop of {} vertices: {:?}, r = {:.2} mm, h = {:.2} mm, h/r = {:.2} (tau {}), cut at {:.2} mm, \
+             removed {}, added {}, fairing residual {:.1e}, flipped {}, max dihedral {:.1} deg inside, {:.1} deg at the seam, \
+             absorbed by {:?}",
             h.loop_vertices.len(),
             h.kind,
             p.radius,
             p.rejoin_distance,
             p.ratio,
             p.tau,
+            p.cut_distance,
             h.faces_removed,
             h.faces_added,
             h.fairing_residual,
             h.flipped_faces,
+            h.max_dihedral_deg,
+            h.max_seam_dihedral_deg,
             h.absorbed_by
         );
     }
@@ -218,6 +257,7 @@ fn real_v2_aorta_arch_branches_are_stumps() {
         return;
     };
     let t0 = std::time::Instant::now();
+    eprintln!("V2_aorta input dihedral p99 {:.1} deg", dihedral_p99(&m));
     let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
     eprintln!("V2_aorta filled in {:.2} s", t0.elapsed().as_secs_f64());
     print_report("V2_aorta", &rep);
@@ -233,6 +273,7 @@ fn real_vmtk_iliac_is_a_branch() {
     let Some(m) = real_mesh("vmtk/aorta-surface-open-ends.stl") else {
         return;
     };
+    eprintln!("vmtk input dihedral p99 {:.1} deg", dihedral_p99(&m));
     let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
     print_report("vmtk", &rep);
     assert_eq!(rep.holes.len(), 1);
