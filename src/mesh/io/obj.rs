@@ -12,12 +12,16 @@ use super::text::{self, Lines};
 use super::{Format, Location, ParseError, ParseErrorKind, ReadLimits};
 use crate::mesh::{Face, Mesh, MeshError, Point3};
 
-fn err(kind: ParseErrorKind, line: usize) -> ParseError {
+fn at(kind: ParseErrorKind, location: Location) -> ParseError {
     ParseError {
         format: Some(Format::Obj),
         kind,
-        location: Location::Line(line),
+        location,
     }
+}
+
+fn err(kind: ParseErrorKind, line: usize) -> ParseError {
+    at(kind, Location::Line(line))
 }
 
 fn syntax(line: usize, msg: String) -> ParseError {
@@ -65,21 +69,21 @@ pub(super) fn read(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError
         }
     }
     if n_v > limits.max_vertices {
-        return Err(err(
+        return Err(at(
             ParseErrorKind::TooManyVertices {
                 count: n_v,
                 limit: limits.max_vertices,
             },
-            1,
+            Location::Whole,
         ));
     }
     if n_f > limits.max_faces {
-        return Err(err(
+        return Err(at(
             ParseErrorKind::TooManyFaces {
                 count: n_f,
                 limit: limits.max_faces,
             },
-            1,
+            Location::Whole,
         ));
     }
     let mut vertices: Vec<Point3> = Vec::with_capacity(n_v);
@@ -177,11 +181,7 @@ pub(super) fn read(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError
             _ => {}
         }
     }
-    Mesh::new(vertices, faces).map_err(|e| ParseError {
-        format: Some(Format::Obj),
-        kind: e.into(),
-        location: Location::Whole,
-    })
+    Mesh::new(vertices, faces).map_err(|e| at(e.into(), Location::Whole))
 }
 
 /// OBJ text: `v x y z` in shortest round-trip f64 text, then `f a b c` (1-based).

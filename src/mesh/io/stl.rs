@@ -44,9 +44,10 @@ pub(super) fn looks_ascii(bytes: &[u8]) -> bool {
         return false;
     }
     let head = &rest[..rest.len().min(1024)];
+    // Text, possibly with UTF-8 in the solid's name; binary headers are usually NUL-padded.
     let printable = head
         .iter()
-        .all(|&b| b.is_ascii_graphic() || b.is_ascii_whitespace());
+        .all(|&b| b.is_ascii_graphic() || b.is_ascii_whitespace() || b >= 0x80);
     printable
         && (head.windows(5).any(|w| w == b"facet") || head.windows(8).any(|w| w == b"endsolid"))
 }
