@@ -436,11 +436,7 @@ fn compare_with_tobj(bytes: &[u8]) {
     for (k, &i) in order.iter().enumerate() {
         let p = ours.vertices()[i];
         let q = &tm.positions[3 * k..3 * k + 3];
-        assert_eq!(
-            p.map(|c| c as f32),
-            [q[0] as f32, q[1] as f32, q[2] as f32],
-            "vertex {i}"
-        );
+        assert_eq!(p, [q[0], q[1], q[2]], "vertex {i}");
     }
     let theirs: Vec<usize> = tm.indices.iter().map(|&i| i as usize).collect();
     let mine: Vec<usize> = ours.faces().iter().flatten().map(|&i| seen[i]).collect();
