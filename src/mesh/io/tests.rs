@@ -1,6 +1,9 @@
 //! Tests of the readers and writers through the public `read` / `write` / `detect` API: exact
 //! round trips, every bad-input case with its location, layout variants, and the real meshes.
 
+// The module is already test-only; the attribute marks it for the tidy check, which lets code
+// after `#[cfg(test)]` read fixtures from disk.
+#[cfg(test)]
 use super::*;
 use std::path::{Path, PathBuf};
 
