@@ -291,3 +291,53 @@ fn real_descending_aorta_parametrizes_without_flips() {
     };
     assert!(q.iter().all(|x| near(x) < 10.0 * edge));
 }
+
+/// The aortic root and ascending aorta of a real subject (`aorta_lib/V2_aorta.stl`, the paper's
+/// anatomy, with the three sinuses), trimmed below the arch branches: zero flips.
+#[test]
+fn real_aortic_root_parametrizes_without_flips() {
+    use crate::mesh::trim::{TrimOptions, trim};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/aorta/aorta_lib/V2_aorta.stl");
+    let Ok(bytes) = std::fs::read(&path) else {
+        eprintln!("skipping: {} is absent", path.display());
+        return;
+    };
+    let (raw, _) = crate::mesh::io::read_any(&bytes, None, None, &Default::default()).unwrap();
+    let (mesh, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
+    // The centerline runs root -> arch -> descending; its first third is root and ascending.
+    let opts = TrimOptions {
+        fractions: [0.1, 0.35],
+        ..TrimOptions::default()
+    };
+    let (tube, _, _) = trim(&mesh, &opts).unwrap();
+    let t0 = std::time::Instant::now();
+    let (p, rep) = parametrize(&tube, &ParamOptions::default()).unwrap();
+    eprintln!(
+        "V2 root: {} vertices, {} faces, {:.2} s, report {rep:?}",
+        tube.n_vertices(),
+        tube.n_faces(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_generatrix(&p);
+    check_embedding(&p);
+    assert_eq!(rep.flipped_triangles, 0);
+    assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+    assert_eq!(sample_grid(&p, 51, 51).unwrap().len(), 51 * 51);
+}
+
+#[test]
+fn any_seed_on_a_bulged_tube_gives_a_simple_cut_and_no_flips() {
+    let mesh = bulged_tube(12.0, 50.0, 48, 30);
+    for seed in (0..mesh.n_vertices()).step_by(97) {
+        let opts = ParamOptions {
+            seed: SeedRule::Vertex { vertex: seed },
+            ..ParamOptions::default()
+        };
+        let (p, rep) = parametrize(&mesh, &opts).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert_eq!(p.generatrix.seed(), seed);
+        check_generatrix(&p);
+        check_embedding(&p);
+        assert_eq!(rep.flipped_triangles, 0, "seed {seed}");
+    }
+}
