@@ -223,9 +223,9 @@ mod tests {
             let (nbr, w) = rows.row(j);
             assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12);
             if b[j].is_none() {
-                for c in 0..2 {
+                for (c, &x) in uv[j].iter().enumerate() {
                     let avg: f64 = nbr.iter().map(|&k| uv[k][c]).sum::<f64>() / nbr.len() as f64;
-                    assert!((uv[j][c] - avg).abs() < 1e-10);
+                    assert!((x - avg).abs() < 1e-10);
                 }
             }
         }
