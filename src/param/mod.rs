@@ -135,6 +135,21 @@ pub struct Parametrization {
     pub top_loop: Vec<usize>,
 }
 
+impl Parametrization {
+    /// The seed vertex A's position, mm: pass it as `SeedRule::Point` to put the cut of another,
+    /// aligned shape at the corresponding place.
+    pub fn seed_point(&self) -> Point3 {
+        self.mesh.vertices()[self.generatrix.seed()]
+    }
+
+    /// The parameter mesh itself, flat: vertex k at (u_k, v_k, 0), the cut mesh's faces
+    /// (counter-clockwise seen from +z). For inspecting the "parametrization" stage.
+    pub fn flat_mesh(&self) -> Mesh {
+        let v = self.uv.iter().map(|q| [q[0], q[1], 0.0]).collect();
+        Mesh::new(v, self.mesh.faces().to_vec()).expect("uv is finite and faces index it")
+    }
+}
+
 /// What `parametrize` did, for the surface report.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ParamReport {
@@ -158,6 +173,13 @@ pub struct ParamReport {
 
 /// Stages 7-8: checks that `mesh` is an oriented two-loop tube, traces the generatrix, cuts the
 /// tube open, embeds it in the unit square and minimizes stretch (paper 3.2.2-3.2.3).
+///
+/// Directions: v runs from the bottom loop (0) to the top loop (1); u runs from the cut (0) around
+/// the tube along the bottom loop's winding (faces on its left). With outward-facing faces that is
+/// counter-clockwise seen from the top end looking down the axis; repair orients faces outward, so
+/// every shape of a training set gets the same sense.
+///
+/// Cost, for a 10,000-face tube: one sparse LU per stretch iteration (typically 2-5) dominates.
 pub fn parametrize(
     mesh: &Mesh,
     opts: &ParamOptions,

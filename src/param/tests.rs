@@ -80,6 +80,17 @@ fn cylinder_parametrization_is_the_analytic_one() {
     let ratio = rep.stretch.stretch / best;
     assert!((0.99..1.01).contains(&ratio), "stretch {ratio} x analytic");
     assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+    assert_eq!(p.seed_point(), mesh.vertices()[seed]);
+    let flat = p.flat_mesh();
+    let area: f64 = flat
+        .faces()
+        .iter()
+        .map(|f| stretch::signed_area(f.map(|i| p.uv[i])))
+        .sum();
+    assert!(
+        (area - 1.0).abs() < 1e-9,
+        "the parameter mesh tiles the unit square"
+    );
 }
 
 #[test]
