@@ -196,9 +196,22 @@ pub fn generatrix(
         on_top[v] = true;
     }
     let names = ["bottom", "top"];
+    // Both orders start from the same unconstrained search: loops terminal, nothing blocked.
+    let terminal_roles: Vec<Role> = (0..n)
+        .map(|v| {
+            if on_bottom[v] || on_top[v] {
+                Role::Terminal
+            } else {
+                Role::Free
+            }
+        })
+        .collect();
+    let free = dijkstra(mesh, topo, &[seed], &terminal_roles);
     let first_bottom = trace_pair(
         mesh,
         topo,
+        &free,
+        &terminal_roles,
         &on_bottom,
         &on_top,
         seed,
@@ -209,6 +222,8 @@ pub fn generatrix(
     let first_top = trace_pair(
         mesh,
         topo,
+        &free,
+        &terminal_roles,
         &on_top,
         &on_bottom,
         seed,
@@ -253,6 +268,8 @@ pub fn path_length(mesh: &Mesh, path: &[usize]) -> f64 {
 fn trace_pair(
     mesh: &Mesh,
     topo: &Topology,
+    free: &ShortestPaths,
+    terminal_roles: &[Role],
     on_first: &[bool],
     on_second: &[bool],
     seed: usize,
@@ -260,32 +277,21 @@ fn trace_pair(
     second_loop: &[usize],
     names: [&'static str; 2],
 ) -> Result<(Vec<usize>, Vec<usize>), GeodesicError> {
-    let n = mesh.n_vertices();
-    let terminal_roles: Vec<Role> = (0..n)
-        .map(|v| {
-            if on_first[v] || on_second[v] {
-                Role::Terminal
-            } else {
-                Role::Free
-            }
-        })
-        .collect();
     let first = if on_first[seed] {
         vec![seed]
     } else {
-        let sp = dijkstra(mesh, topo, &[seed], &terminal_roles);
-        let end = nearest(&sp, first_loop).ok_or(GeodesicError::Unreachable {
+        let end = nearest(free, first_loop).ok_or(GeodesicError::Unreachable {
             seed,
             end: names[0],
         })?;
-        sp.path_to(end).expect("nearest end is reachable")
+        free.path_to(end).expect("nearest end is reachable")
     };
     if on_second[seed] {
         return Ok((first, vec![seed]));
     }
     // Loose: the first half (but the seed) and the first loop are blocked. Strict: also every
     // neighbour of the first half but the seed, so no edge joins the halves away from the seed.
-    let mut loose = terminal_roles;
+    let mut loose = terminal_roles.to_vec();
     for &v in first[1..].iter().chain(first_loop) {
         loose[v] = Role::Blocked;
     }

@@ -352,3 +352,42 @@ fn any_seed_on_a_bulged_tube_gives_a_simple_cut_and_no_flips() {
         assert_eq!(rep.flipped_triangles, 0, "seed {seed}");
     }
 }
+
+#[test]
+fn noisy_irregular_tube_has_no_flips() {
+    // Radial noise of 30% of the ring spacing and shifted rings: triangles of many shapes.
+    let hash = |i: usize| {
+        let x = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11;
+        x as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let (r, len, n_theta, n_z) = (12.0, 60.0, 64, 40);
+    let spacing = TAU * r / n_theta as f64;
+    let base = bulged_tube(r, len, n_theta, n_z);
+    let v: Vec<Point3> = base
+        .vertices()
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let rho = p[0].hypot(p[1]);
+            let s = 1.0 + 0.3 * spacing * hash(k) / rho;
+            let dz = if k < n_theta || k >= n_theta * (n_z - 1) {
+                0.0
+            } else {
+                0.3 * len / n_z as f64 * hash(k + 7919)
+            };
+            [p[0] * s, p[1] * s, p[2] + dz]
+        })
+        .collect();
+    let mesh = base.with_vertices(v).unwrap();
+    for weights in [WeightKind::MeanValue, WeightKind::Uniform] {
+        let opts = ParamOptions {
+            weights,
+            ..ParamOptions::default()
+        };
+        let (p, rep) = parametrize(&mesh, &opts).unwrap();
+        check_generatrix(&p);
+        check_embedding(&p);
+        assert_eq!(rep.flipped_triangles, 0);
+        assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+    }
+}
