@@ -6,6 +6,7 @@ pub mod centerline;
 pub mod closest;
 pub mod decimate;
 pub mod geodesic;
+pub mod holes;
 pub mod io;
 pub mod repair;
 pub mod report;
