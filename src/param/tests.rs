@@ -340,7 +340,8 @@ fn real_aortic_root_parametrizes_without_flips() {
 #[test]
 fn any_seed_on_a_bulged_tube_gives_a_simple_cut_and_no_flips() {
     let mesh = bulged_tube(12.0, 50.0, 48, 30);
-    for seed in (0..mesh.n_vertices()).step_by(97) {
+    let last = mesh.n_vertices() - 1; // on the top loop
+    for seed in (0..mesh.n_vertices()).step_by(97).chain([last]) {
         let opts = ParamOptions {
             seed: SeedRule::Vertex { vertex: seed },
             ..ParamOptions::default()
@@ -390,4 +391,28 @@ fn noisy_irregular_tube_has_no_flips() {
         assert_eq!(rep.flipped_triangles, 0);
         assert!(rep.stretch.stretch <= rep.stretch.history[0]);
     }
+}
+
+#[test]
+fn options_default_from_empty_json_and_round_trip() {
+    let o: ParamOptions = serde_json::from_str("{}").unwrap();
+    assert_eq!(o, ParamOptions::default());
+    let o = ParamOptions {
+        seed: SeedRule::Point {
+            point: [1.0, 2.0, 3.0],
+        },
+        bottom: BottomLoop::Containing { vertex: 4 },
+        weights: WeightKind::Uniform,
+        ..ParamOptions::default()
+    };
+    let text = serde_json::to_string(&o).unwrap();
+    assert_eq!(serde_json::from_str::<ParamOptions>(&text).unwrap(), o);
+    let partial: ParamOptions =
+        serde_json::from_str(r#"{"weights": "uniform", "stretch": {"max_iterations": 3}}"#)
+            .unwrap();
+    assert_eq!(partial.stretch.max_iterations, 3);
+    assert_eq!(
+        partial.stretch.tolerance,
+        StretchOptions::default().tolerance
+    );
 }
