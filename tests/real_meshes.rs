@@ -102,15 +102,19 @@ fn check_repair_and_smooth(name: &str, mesh: &Mesh, reversed: bool) -> f64 {
     let (_, sr) = smooth::smooth(&fixed, &smooth::SmoothOptions::default()).unwrap();
     eprintln!(
         "{name}: repair {repair_ms:.1} ms, capped volume {:.0} mm^3; smooth {:.1} ms, mean \
-         displacement {:.3} mm, radius change {:+.3} %, volume change {:+.3} %",
+         displacement {:.3} mm, radius change {:+.3} %, volume change {:+.1e} %, volume offset \
+         {:+.3} mm",
         rr.capped_volume,
         t.elapsed().as_secs_f64() * 1e3,
         sr.mean_displacement,
         100.0 * sr.radius_change,
         100.0 * sr.volume.as_ref().expect("closed loops").relative_change,
+        sr.volume_offset,
     );
     assert!(sr.radius_change.abs() < 0.01, "{name}: {sr:?}");
-    assert!(sr.volume.expect("closed loops").relative_change.abs() < 0.03);
+    // Taubin alone inflates the coarse SynthAorta tubes by about 2 % in volume; the default
+    // volume restoration takes that back to rounding level.
+    assert!(sr.volume.expect("closed loops").relative_change.abs() < 1e-9);
     rr.capped_volume
 }
 

@@ -100,19 +100,19 @@ pub fn loop_length(vertices: &[Point3], cycle: &[usize]) -> f64 {
 /// follow the winding as [`Topology::boundary_loops`] returns them. For a closed mesh this is
 /// the ordinary enclosed volume.
 pub fn capped_volume(mesh: &Mesh, loops: &[Vec<usize>]) -> f64 {
-    let v = mesh.vertices();
+    capped_volume_of(mesh.vertices(), mesh.faces(), loops)
+}
+
+/// [`capped_volume`] on bare vertex and face slices (indices in range, at least one face).
+pub fn capped_volume_of(v: &[Point3], faces: &[[usize; 3]], loops: &[Vec<usize>]) -> f64 {
     // Shift to a point near the mesh so the determinants do not cancel large offsets
     // (scanner coordinates sit hundreds of mm from the origin).
-    let o = v[mesh.faces()[0][0]];
+    let o = v[faces[0][0]];
     let det = |a: Point3, b: Point3, c: Point3| {
         let (a, b, c) = (vec3::sub(a, o), vec3::sub(b, o), vec3::sub(c, o));
         vec3::dot(a, vec3::cross(b, c))
     };
-    let mut six_v: f64 = mesh
-        .faces()
-        .iter()
-        .map(|f| det(v[f[0]], v[f[1]], v[f[2]]))
-        .sum();
+    let mut six_v: f64 = faces.iter().map(|f| det(v[f[0]], v[f[1]], v[f[2]])).sum();
     for cycle in loops {
         let n = cycle.len() as f64;
         let c = cycle

@@ -9,7 +9,7 @@
 
 use nalgebra::{Matrix3, SymmetricEigen};
 
-use super::report::{self, loop_length};
+use super::report;
 use super::{Mesh, MeshError, Point3, Topology, vec3};
 
 /// Taubin smoothing parameters.
@@ -30,6 +30,13 @@ pub struct SmoothOptions {
     /// a boundary vertex moves by the Laplacian along its loop only (so a planar loop stays in
     /// its plane but is smoothed within it).
     pub fix_boundary: bool,
+    /// After filtering, move every free vertex along its normal by one common offset so that
+    /// the (capped) volume is the input's again. Taubin's filter is not exactly neutral below
+    /// its pass band: the gain (1 - lambda k)(1 - mu k) peaks at 1.00085 per iteration near
+    /// k = 0.057, so a coarse tube (20 to 30 vertices around, k about 0.02) inflates by about
+    /// 1 % in radius and 2 % in volume over 20 iterations. Default true; skipped when the mesh
+    /// has no defined volume ([`SmoothReport::volume`] is `None`).
+    pub preserve_volume: bool,
 }
 
 impl Default for SmoothOptions {
@@ -39,6 +46,7 @@ impl Default for SmoothOptions {
             mu: -0.53,
             iterations: 20,
             fix_boundary: true,
+            preserve_volume: true,
         }
     }
 }
@@ -79,6 +87,9 @@ pub struct SmoothReport {
     pub radius_change: f64,
     /// `None` when a boundary is not made of closed loops, so no volume is defined.
     pub volume: Option<VolumeChange>,
+    /// The common normal offset (mm) that restored the volume (`preserve_volume`); 0 when not
+    /// applied. Negative means the filter had inflated the mesh.
+    pub volume_offset: f64,
 }
 
 /// Why the options cannot be used.
@@ -112,6 +123,7 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
         mu,
         iterations,
         fix_boundary,
+        preserve_volume,
     } = *options;
     if !(lambda > 0.0 && lambda <= 1.0) {
         return Err(SmoothError::InvalidLambda { value: lambda });
@@ -136,6 +148,17 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
         stencil.step(&scratch, &mut p, mu);
     }
 
+    let loops = volume_loops(&topo);
+    let mut volume_offset = 0.0;
+    if let (true, Some(loops)) = (preserve_volume, &loops) {
+        let target = report::capped_volume(mesh, loops);
+        // Boundary vertices stay out of it even when smoothed, so ends stay in their planes.
+        let free: Vec<usize> = (0..p.len())
+            .filter(|&v| stencil.moves(v) && !topo.is_boundary_vertex(v))
+            .collect();
+        volume_offset = restore_volume(&mut p, mesh.faces(), loops, &free, target);
+    }
+
     let n = p.len().max(1) as f64;
     let moved: Vec<f64> = before
         .iter()
@@ -145,6 +168,18 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
     let axis = principal_axis(before);
     let (r0, r1) = (mean_radius(before, &axis), mean_radius(&p, &axis));
     let out = mesh.with_vertices(p)?;
+    let volume = loops.map(|loops| {
+        let (v0, v1) = (
+            report::capped_volume(mesh, &loops),
+            report::capped_volume(&out, &loops),
+        );
+        VolumeChange {
+            before: v0,
+            after: v1,
+            relative_change: if v0 != 0.0 { v1 / v0 - 1.0 } else { 0.0 },
+            capped: !loops.is_empty(),
+        }
+    });
     let report = SmoothReport {
         iterations,
         pass_band: 1.0 / lambda + 1.0 / mu,
@@ -154,9 +189,55 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
         mean_radius_before: r0,
         mean_radius_after: r1,
         radius_change: if r0 > 0.0 { r1 / r0 - 1.0 } else { 0.0 },
-        volume: volume_change(mesh, &out, &topo),
+        volume,
+        volume_offset,
     };
     Ok((out, report))
+}
+
+/// Moves the `free` vertices of `p` along their area-weighted normals by one offset `d` so that
+/// the capped volume is `target`; returns `d` (mm). Newton on V(d), with dV/dd the area around
+/// the free vertices (a third of each incident face's area per vertex), which the normals'
+/// own orientation makes right for either winding. A few steps reach rounding level.
+fn restore_volume(
+    p: &mut [Point3],
+    faces: &[[usize; 3]],
+    loops: &[Vec<usize>],
+    free: &[usize],
+    target: f64,
+) -> f64 {
+    let n = p.len();
+    let mut normal = vec![[0.0; 3]; n];
+    let mut vertex_area = vec![0.0; n];
+    for f in faces {
+        let [a, b, c] = f.map(|i| p[i]);
+        let fn_ = vec3::triangle_normal(a, b, c);
+        let third = vec3::norm(fn_) / 6.0;
+        for &i in f {
+            normal[i] = vec3::add(normal[i], fn_);
+            vertex_area[i] += third;
+        }
+    }
+    let slope: f64 = free.iter().map(|&v| vertex_area[v]).sum();
+    if slope <= 0.0 {
+        return 0.0;
+    }
+    for &v in free {
+        normal[v] = vec3::normalize(normal[v]);
+    }
+    let base = p.to_vec();
+    let mut d = 0.0;
+    for _ in 0..6 {
+        let err = target - report::capped_volume_of(p, faces, loops);
+        if err.abs() <= 1e-13 * target.abs() {
+            break;
+        }
+        d += err / slope;
+        for &v in free {
+            p[v] = vec3::add(base[v], vec3::scale(normal[v], d));
+        }
+    }
+    d
 }
 
 /// Neighbour lists in compressed rows; a row is empty for a vertex that does not move.
@@ -198,6 +279,11 @@ impl Stencil {
             neighbors,
             fixed,
         }
+    }
+
+    /// Whether vertex `v` is smoothed (not held in place).
+    fn moves(&self, v: usize) -> bool {
+        self.start[v + 1] > self.start[v]
     }
 
     /// `to = from + factor L(from)`.
@@ -265,36 +351,25 @@ pub fn mean_radius(points: &[Point3], axis: &Axis) -> f64 {
         / n
 }
 
-/// Volume before and after: enclosed for a closed mesh, capped at its loops for an open one;
-/// `None` when a boundary is not a set of closed loops.
-fn volume_change(before: &Mesh, after: &Mesh, topo: &Topology) -> Option<VolumeChange> {
+/// The loops that cap the mesh for its volume: none for a closed mesh; `None` when a boundary
+/// is not a set of closed loops (an open chain, or a loop too short to enclose anything).
+fn volume_loops(topo: &Topology) -> Option<Vec<Vec<usize>>> {
     let loops = topo.boundary_loops();
     let n_boundary = topo.edges().iter().filter(|e| e.faces.len() == 1).count();
     let mut loop_edges = 0;
     for cycle in &loops {
+        if cycle.len() < 3 {
+            return None;
+        }
         for i in 0..cycle.len() {
             let e = topo.find_edge(cycle[i], cycle[(i + 1) % cycle.len()])?;
             if !topo.is_boundary_edge(e) {
-                return None; // an open chain: the loop walk broke off
+                return None; // the walk broke off: an open chain
             }
             loop_edges += 1;
         }
-        // A degenerate loop (fewer than three vertices) encloses nothing well defined.
-        if cycle.len() < 3 || loop_length(before.vertices(), cycle) == 0.0 {
-            return None;
-        }
     }
-    if loop_edges != n_boundary {
-        return None;
-    }
-    let v0 = report::capped_volume(before, &loops);
-    let v1 = report::capped_volume(after, &loops);
-    Some(VolumeChange {
-        before: v0,
-        after: v1,
-        relative_change: if v0 != 0.0 { v1 / v0 - 1.0 } else { 0.0 },
-        capped: !loops.is_empty(),
-    })
+    (loop_edges == n_boundary).then_some(loops)
 }
 
 #[cfg(test)]
@@ -496,6 +571,39 @@ mod tests {
     }
 
     #[test]
+    fn volume_is_restored_where_taubin_inflates_a_coarse_tube() {
+        // 20 vertices around: the tube's curvature sits near the filter's peak gain.
+        let tube = frustum(20, 15, 10.0, 10.0, 60.0);
+        let raw = SmoothOptions {
+            preserve_volume: false,
+            ..Default::default()
+        };
+        let (_, r_raw) = smooth(&tube, &raw).unwrap();
+        let inflation = r_raw.volume.unwrap().relative_change;
+        eprintln!(
+            "plain Taubin inflates a 20-around tube by {:.3} %",
+            100.0 * inflation
+        );
+        assert!(inflation > 0.005, "{inflation}");
+        assert_eq!(r_raw.volume_offset, 0.0);
+
+        let (out, r) = smooth(&tube, &SmoothOptions::default()).unwrap();
+        assert!(
+            r.volume.as_ref().unwrap().relative_change.abs() < 1e-9,
+            "{r:?}"
+        );
+        assert!(
+            r.volume_offset < 0.0,
+            "inflation is undone by moving inward"
+        );
+        // The offset is one common distance along the normals, boundary untouched.
+        let topo = Topology::build(&tube);
+        for v in (0..tube.n_vertices()).filter(|&v| topo.is_boundary_vertex(v)) {
+            assert_eq!(out.vertices()[v], tube.vertices()[v]);
+        }
+    }
+
+    #[test]
     fn clean_plane_is_a_fixed_point() {
         // A flat grid: every interior Laplacian is tangential and zero at a regular vertex.
         let n = 6;
@@ -523,7 +631,7 @@ mod tests {
             lambda,
             mu,
             iterations,
-            fix_boundary: true,
+            ..Default::default()
         };
         for lambda in [0.0, -0.1, 1.5, f64::NAN] {
             assert!(matches!(
