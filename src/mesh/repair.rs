@@ -860,4 +860,51 @@ mod tests {
         assert!(r.capped_volume > 0.0);
         assert_eq!(r.winding_conflicts, 0);
     }
+
+    /// Random small soups on a coarse integer grid, so duplicates, degenerates, fins, bow-ties
+    /// and inconsistent windings all turn up.
+    fn soup() -> impl proptest::strategy::Strategy<Value = Mesh> {
+        use proptest::prelude::*;
+        (3usize..14).prop_flat_map(|n| {
+            (
+                proptest::collection::vec([0i32..3, 0i32..3, 0i32..3], n),
+                proptest::collection::vec([0..n, 0..n, 0..n], 1..40),
+            )
+                .prop_map(|(v, f)| {
+                    let v = v.iter().map(|p| p.map(f64::from)).collect();
+                    Mesh::new(v, f).unwrap()
+                })
+        })
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(400))]
+        #[test]
+        fn repair_of_any_soup_is_clean_and_stable(m in soup()) {
+            // The report takes any soup too.
+            proptest::prop_assert_eq!(measure(&m).faces, m.n_faces());
+            let r = match repair(&m, &RepairOptions::default()) {
+                Ok(ok) => ok,
+                Err(RepairError::NothingLeft { .. }) => return Ok(()),
+                Err(e) => panic!("{e}"),
+            };
+            let (out, rep) = r;
+            check_accounting(&rep);
+            let after = measure(&out);
+            proptest::prop_assert_eq!(after.components, 1);
+            proptest::prop_assert_eq!(after.non_manifold_edges, 0);
+            proptest::prop_assert_eq!(after.non_manifold_vertices, 0);
+            proptest::prop_assert_eq!(after.degenerate_faces, 0);
+            proptest::prop_assert_eq!(after.vertices, rep.vertices_after);
+            // Only split copies may share a position.
+            proptest::prop_assert!(after.duplicate_vertices <= rep.split_vertices);
+            // A second pass finds nothing more to drop, and nothing to flip where the
+            // surface is orientable and has an inside.
+            let (again, rep2) = repair(&out, &RepairOptions::default()).unwrap();
+            proptest::prop_assert_eq!(again.n_faces(), out.n_faces());
+            if rep.winding_conflicts == 0 && rep.unoriented_components == 0 {
+                proptest::prop_assert_eq!(rep2.flipped_faces, 0);
+            }
+        }
+    }
 }
