@@ -470,4 +470,46 @@ mod tests {
         assert_eq!(d.face_edges(0)[1], d.face_edges(0)[2]);
         assert_eq!(d.edges()[d.face_edges(0)[1].unwrap()].faces, vec![0, 1]);
     }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+        /// The bucketed build agrees with a plain map from vertex pairs to faces, and fans
+        /// partition the faces around each vertex.
+        #[test]
+        fn build_matches_a_naive_edge_map(
+            faces in proptest::collection::vec([0usize..12, 0usize..12, 0usize..12], 1..50)
+        ) {
+            let t = Topology::from_faces(12, &faces);
+            let mut naive: std::collections::BTreeMap<[usize; 2], Vec<usize>> = Default::default();
+            for (fi, f) in faces.iter().enumerate() {
+                for k in 0..3 {
+                    let (a, b) = (f[k], f[(k + 1) % 3]);
+                    if a != b {
+                        let e = naive.entry([a.min(b), a.max(b)]).or_default();
+                        if !e.contains(&fi) {
+                            e.push(fi);
+                        }
+                    }
+                }
+            }
+            let built: Vec<([usize; 2], Vec<usize>)> =
+                t.edges().iter().map(|e| (e.v, e.faces.clone())).collect();
+            let want: Vec<([usize; 2], Vec<usize>)> = naive.into_iter().collect();
+            proptest::prop_assert_eq!(built, want);
+            for v in 0..12 {
+                let mut around: Vec<usize> = t.vertex_faces(v).to_vec();
+                around.sort_unstable();
+                match t.vertex_fans(v) {
+                    None => proptest::prop_assert!(around.is_empty()),
+                    Some(fans) => {
+                        let mut all: Vec<usize> = fans.concat();
+                        all.sort_unstable();
+                        proptest::prop_assert_eq!(all, around);
+                        let non_manifold = t.non_manifold_vertices().contains(&v);
+                        proptest::prop_assert_eq!(non_manifold, fans.len() > 1);
+                    }
+                }
+            }
+        }
+    }
 }
