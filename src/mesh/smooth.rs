@@ -19,12 +19,13 @@ pub struct SmoothOptions {
     /// Shrinking factor of the first half-step, in (0, 1]. Default 0.5.
     pub lambda: f64,
     /// Inflating factor of the second half-step, below -lambda. Default -0.53, which gives a
-    /// pass band k_PB = 1/lambda + 1/mu = 0.113 (Taubin's recommended 0.01..0.1 range, at its
-    /// upper end so that the tube's curvature, k about 0.006 for 48 vertices around, passes).
+    /// pass band k_PB = 1/lambda + 1/mu = 0.113, just above the 0.01..0.1 Taubin suggests, so
+    /// that a tube's own curvature (k about 0.006 for 48 vertices around, 0.02 for 25) passes.
     pub mu: f64,
-    /// Number of lambda/mu pairs. Default 20: enough to remove vertex-scale noise (wavelengths
-    /// of one to three edges, k > 0.3, damped by more than 10^3), while features spanning ten
-    /// or more edges keep most of their amplitude.
+    /// Number of lambda/mu pairs. Default 20. The gain per pair at Laplacian frequency k is
+    /// (1 - lambda k)(1 - mu k); over 20 pairs vertex-scale noise (k near 1, a wavelength of
+    /// about two edges) is damped about 200-fold and k = 0.5 three-fold, while everything below
+    /// k_PB (features spanning ten or more edges) keeps its amplitude within 2 %.
     pub iterations: usize,
     /// Keep boundary vertices where they are, so planar trimmed ends stay planar. When false,
     /// a boundary vertex moves by the Laplacian along its loop only (so a planar loop stays in
