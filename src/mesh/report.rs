@@ -127,8 +127,9 @@ pub fn capped_volume_of(v: &[Point3], faces: &[[usize; 3]], loops: &[Vec<usize>]
     six_v / 6.0
 }
 
-/// Measures the report of a mesh (SPEC 1.1). One topology build plus linear passes: a few ms
-/// for 70,000 faces.
+/// Measures the report of a mesh (SPEC 1.1): one topology build plus linear passes. Measured
+/// in release (thread CPU time, on a shared 2-core machine under load): about 10 ms for the
+/// 40,000-face V2 aorta and for a 70,000-face tube, of which the topology build is 4 ms.
 pub fn measure(mesh: &Mesh) -> MeshReport {
     let topo = Topology::build(mesh);
     measure_with(mesh, &topo)
