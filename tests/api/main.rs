@@ -1,0 +1,9 @@
+//! HTTP tests of the service: a real server on loopback per test (`TestApp::spawn`), fresh
+//! SQLite and blob directory in a temp dir, and jobs run to completion on demand.
+
+mod errors;
+mod health;
+mod helpers;
+mod jobs;
+mod meshes;
+mod openapi;
