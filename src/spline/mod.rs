@@ -3,6 +3,10 @@
 //! Shared by preprocessing (surface fitting, SPEC 1.2 step 10) and the correspondence optimization
 //! (SPEC 1.3: the surfaces S_i and the reparameterizations D_i are both tensor B-splines).
 
+// Index loops mirror the published algorithms (Piegl & Tiller) line by line; iterator chains
+// would hide the index arithmetic the reader checks against the book.
+#![allow(clippy::needless_range_loop)]
+
 pub mod basis;
 pub mod fit;
 pub mod knots;

@@ -1,1 +1,4 @@
 //! Correspondence optimization and the statistical shape model (SPEC 1.3).
+
+pub mod jacobian;
+pub mod reparam;

@@ -1,0 +1,537 @@
+//! The reparameterization `D_i` of eq. (13): a tensor B-spline map of the unit square onto
+//! itself, identity at the start, boundary coefficients fixed, interior coefficients free.
+//!
+//! Free parameters are a flat vector for the optimizer: interior coefficient cell
+//! `m = (i - 1) * (nb2 - 2) + (j - 1)` (`1 <= i <= nb1 - 2`, `1 <= j <= nb2 - 2`) holds
+//! `params[2 m] = b^u_ij` and `params[2 m + 1] = b^v_ij`.
+
+// Index loops follow the tensor-product formulas term by term.
+#![allow(clippy::needless_range_loop)]
+
+use crate::spline::basis::{basis_funs, ders_basis_funs};
+use crate::spline::{KnotVector, MAX_DEGREE, SplineError};
+
+/// Layout of a reparameterization (SPEC 1.3 defaults: 12 x 12 coefficients of degree 2).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct ReparamOptions {
+    /// Coefficients `[nb1, nb2]` along `u` and `v`; at least 3 each so an interior exists.
+    pub control: [usize; 2],
+    /// Degrees `[p, q]`; at least 1 (a diffeomorphism needs a continuous map).
+    pub degree: [usize; 2],
+}
+
+impl Default for ReparamOptions {
+    fn default() -> Self {
+        Self {
+            control: [12, 12],
+            degree: [2, 2],
+        }
+    }
+}
+
+/// Why a reparameterization could not be built or updated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReparamError {
+    #[error(transparent)]
+    Spline(#[from] SplineError),
+    #[error(
+        "a reparameterization needs at least 3 x 3 coefficients (an interior), got {nb1} x {nb2}"
+    )]
+    NoInterior { nb1: usize, nb2: usize },
+    #[error("a reparameterization needs degree >= 1 in both directions, got {p} x {q}")]
+    DegreeZero { p: usize, q: usize },
+    #[error("expected {expected} free parameters (2 per interior coefficient), got {got}")]
+    WrongParameterCount { expected: usize, got: usize },
+    #[error("free parameter {index} is NaN or infinite")]
+    NonFinite { index: usize },
+}
+
+/// `D(u, v) = sum_ij B_i(u) B_j(v) b_ij` with `b_ij = (b^u_ij, b^v_ij)` (eq. 13), on clamped
+/// uniform knots over the unit square. Coefficients are row-major `nb1 x nb2`
+/// (`coef[i * nb2 + j]`), dimensionless (parameter units).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Reparam {
+    ku: KnotVector,
+    kv: KnotVector,
+    coef: Vec<[f64; 2]>,
+}
+
+impl Reparam {
+    /// The identity map: coefficients at the Greville abscissae `(g_i, g_j)`, which reproduce
+    /// linear functions exactly. The boundary coefficients keep these values for good, so each
+    /// boundary edge maps onto itself pointwise.
+    pub fn identity(opts: &ReparamOptions) -> Result<Self, ReparamError> {
+        let [nb1, nb2] = opts.control;
+        let [p, q] = opts.degree;
+        if nb1 < 3 || nb2 < 3 {
+            return Err(ReparamError::NoInterior { nb1, nb2 });
+        }
+        if p == 0 || q == 0 {
+            return Err(ReparamError::DegreeZero { p, q });
+        }
+        let ku = KnotVector::clamped_uniform(nb1, p)?;
+        let kv = KnotVector::clamped_uniform(nb2, q)?;
+        let (gu, gv) = (ku.greville(), kv.greville());
+        let coef = gu
+            .iter()
+            .flat_map(|&a| gv.iter().map(move |&b| [a, b]))
+            .collect();
+        Ok(Self { ku, kv, coef })
+    }
+
+    /// The identity with the given free parameters (see [`Reparam::set_params`]).
+    pub fn from_params(opts: &ReparamOptions, params: &[f64]) -> Result<Self, ReparamError> {
+        let mut r = Self::identity(opts)?;
+        r.set_params(params)?;
+        Ok(r)
+    }
+
+    /// Coefficients `[nb1, nb2]`.
+    pub fn size(&self) -> [usize; 2] {
+        [self.ku.n_basis(), self.kv.n_basis()]
+    }
+
+    /// Degrees `[p, q]`.
+    pub fn degree(&self) -> [usize; 2] {
+        [self.ku.degree(), self.kv.degree()]
+    }
+
+    pub fn knots_u(&self) -> &KnotVector {
+        &self.ku
+    }
+
+    pub fn knots_v(&self) -> &KnotVector {
+        &self.kv
+    }
+
+    /// All coefficients, row-major `nb1 x nb2`, boundary included.
+    pub fn coefficients(&self) -> &[[f64; 2]] {
+        &self.coef
+    }
+
+    /// Number of free parameters, `2 (nb1 - 2) (nb2 - 2)` (200 for the default 12 x 12).
+    pub fn n_free(&self) -> usize {
+        let [nb1, nb2] = self.size();
+        2 * (nb1 - 2) * (nb2 - 2)
+    }
+
+    /// The free cell `m` of coefficient `(i, j)`, or `None` on the boundary.
+    #[inline]
+    pub fn free_cell(&self, i: usize, j: usize) -> Option<usize> {
+        let [nb1, nb2] = self.size();
+        (i >= 1 && i + 1 < nb1 && j >= 1 && j + 1 < nb2).then(|| (i - 1) * (nb2 - 2) + (j - 1))
+    }
+
+    /// The free parameters (interior coefficients), `n_free()` long.
+    pub fn params(&self) -> Vec<f64> {
+        let [nb1, nb2] = self.size();
+        let mut x = Vec::with_capacity(self.n_free());
+        for i in 1..nb1 - 1 {
+            for j in 1..nb2 - 1 {
+                let c = self.coef[i * nb2 + j];
+                x.push(c[0]);
+                x.push(c[1]);
+            }
+        }
+        x
+    }
+
+    /// Sets the interior coefficients from the free parameters; the boundary is untouched.
+    pub fn set_params(&mut self, x: &[f64]) -> Result<(), ReparamError> {
+        if x.len() != self.n_free() {
+            return Err(ReparamError::WrongParameterCount {
+                expected: self.n_free(),
+                got: x.len(),
+            });
+        }
+        if let Some(index) = x.iter().position(|v| !v.is_finite()) {
+            return Err(ReparamError::NonFinite { index });
+        }
+        let [nb1, nb2] = self.size();
+        let mut k = 0;
+        for i in 1..nb1 - 1 {
+            for j in 1..nb2 - 1 {
+                self.coef[i * nb2 + j] = [x[k], x[k + 1]];
+                k += 2;
+            }
+        }
+        Ok(())
+    }
+
+    /// `D(u, v)`.
+    pub fn eval(&self, u: f64, v: f64) -> [f64; 2] {
+        let (p, q) = (self.ku.degree(), self.kv.degree());
+        let nb2 = self.kv.n_basis();
+        let su = self.ku.find_span(u);
+        let sv = self.kv.find_span(v);
+        let a = basis_funs(&self.ku, su, u);
+        let b = basis_funs(&self.kv, sv, v);
+        let mut out = [0.0; 2];
+        for r in 0..=p {
+            for s in 0..=q {
+                let w = a[r] * b[s];
+                let c = self.coef[(su - p + r) * nb2 + sv - q + s];
+                out[0] += w * c[0];
+                out[1] += w * c[1];
+            }
+        }
+        out
+    }
+
+    /// `D(u, v)` and its Jacobian `J[c][d] = d D^c / d u_d` (`u_0 = u`, `u_1 = v`).
+    pub fn eval_jacobian(&self, u: f64, v: f64) -> ([f64; 2], [[f64; 2]; 2]) {
+        let (p, q) = (self.ku.degree(), self.kv.degree());
+        let nb2 = self.kv.n_basis();
+        let su = self.ku.find_span(u);
+        let sv = self.kv.find_span(v);
+        let mut a = [[0.0; MAX_DEGREE + 1]; 2];
+        let mut b = [[0.0; MAX_DEGREE + 1]; 2];
+        ders_basis_funs(&self.ku, su, u, &mut a);
+        ders_basis_funs(&self.kv, sv, v, &mut b);
+        let mut d = [0.0; 2];
+        let mut j = [[0.0; 2]; 2];
+        for r in 0..=p {
+            for s in 0..=q {
+                let c = self.coef[(su - p + r) * nb2 + sv - q + s];
+                let (w, wu, wv) = (a[0][r] * b[0][s], a[1][r] * b[0][s], a[0][r] * b[1][s]);
+                for k in 0..2 {
+                    d[k] += w * c[k];
+                    j[k][0] += wu * c[k];
+                    j[k][1] += wv * c[k];
+                }
+            }
+        }
+        (d, j)
+    }
+
+    /// `det J` of `D` at `(u, v)`.
+    pub fn det_jacobian(&self, u: f64, v: f64) -> f64 {
+        let (_, j) = self.eval_jacobian(u, v);
+        j[0][0] * j[1][1] - j[0][1] * j[1][0]
+    }
+
+    /// The derivative of `D(u, v)` with respect to the free parameters: `d D^c / d b^c_ij =
+    /// B_i(u) B_j(v)` (and zero across components), as the sparse list of
+    /// `(free cell m, weight)`; parameter `2 m + c` moves component `c` with that weight.
+    pub fn free_weights(&self, u: f64, v: f64) -> Vec<(usize, f64)> {
+        let (p, q) = (self.ku.degree(), self.kv.degree());
+        let su = self.ku.find_span(u);
+        let sv = self.kv.find_span(v);
+        let a = basis_funs(&self.ku, su, u);
+        let b = basis_funs(&self.kv, sv, v);
+        let mut out = Vec::with_capacity((p + 1) * (q + 1));
+        for r in 0..=p {
+            for s in 0..=q {
+                if let Some(m) = self.free_cell(su - p + r, sv - q + s) {
+                    let w = a[r] * b[s];
+                    if w != 0.0 {
+                        out.push((m, w));
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The basis of a reparameterization precomputed at fixed parameter points (the landmark grid
+/// `u_l`), so that `D(u_l)` and gradients through it cost `(p+1)(q+1)` multiply-adds per point
+/// and allocate nothing. Depends only on the layout (knots), not on the coefficients.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointBasis {
+    n_points: usize,
+    stride: usize,
+    /// Flat coefficient index `i * nb2 + j` of each support entry.
+    coef: Vec<u32>,
+    /// Free cell of each support entry, `u32::MAX` for a fixed boundary coefficient.
+    cell: Vec<u32>,
+    /// `B_i(u_l) B_j(v_l)`.
+    weight: Vec<f64>,
+}
+
+impl PointBasis {
+    /// The basis of `reparam`'s layout at `points` (`(u, v)` pairs in the unit square).
+    pub fn new(reparam: &Reparam, points: &[[f64; 2]]) -> Self {
+        let (ku, kv) = (reparam.knots_u(), reparam.knots_v());
+        let (p, q) = (ku.degree(), kv.degree());
+        let nb2 = kv.n_basis();
+        let stride = (p + 1) * (q + 1);
+        let mut coef = Vec::with_capacity(points.len() * stride);
+        let mut cell = Vec::with_capacity(points.len() * stride);
+        let mut weight = Vec::with_capacity(points.len() * stride);
+        for &[u, v] in points {
+            let su = ku.find_span(u);
+            let sv = kv.find_span(v);
+            let a = basis_funs(ku, su, u);
+            let b = basis_funs(kv, sv, v);
+            for r in 0..=p {
+                for s in 0..=q {
+                    let (i, j) = (su - p + r, sv - q + s);
+                    coef.push((i * nb2 + j) as u32);
+                    cell.push(reparam.free_cell(i, j).map_or(u32::MAX, |m| m as u32));
+                    weight.push(a[r] * b[s]);
+                }
+            }
+        }
+        Self {
+            n_points: points.len(),
+            stride,
+            coef,
+            cell,
+            weight,
+        }
+    }
+
+    /// The regular `m x m` landmark grid `u_l = (k / (m - 1), l / (m - 1))`, row-major with
+    /// `u` slowest (SPEC 1.3 default m = 51); returns the points too.
+    pub fn grid(reparam: &Reparam, m: usize) -> (Self, Vec<[f64; 2]>) {
+        let t = crate::spline::knots::linspace(0.0, 1.0, m);
+        let pts: Vec<[f64; 2]> = t
+            .iter()
+            .flat_map(|&u| t.iter().map(move |&v| [u, v]))
+            .collect();
+        (Self::new(reparam, &pts), pts)
+    }
+
+    pub fn n_points(&self) -> usize {
+        self.n_points
+    }
+
+    /// `D(u_l)` for every point, into `out` (`n_points` long).
+    pub fn eval_into(&self, reparam: &Reparam, out: &mut [[f64; 2]]) {
+        let c = reparam.coefficients();
+        for (l, o) in out.iter_mut().enumerate().take(self.n_points) {
+            let mut acc = [0.0; 2];
+            for e in l * self.stride..(l + 1) * self.stride {
+                let b = c[self.coef[e] as usize];
+                acc[0] += self.weight[e] * b[0];
+                acc[1] += self.weight[e] * b[1];
+            }
+            *o = acc;
+        }
+    }
+
+    /// `D(u_l)` for every point.
+    pub fn eval(&self, reparam: &Reparam) -> Vec<[f64; 2]> {
+        let mut out = vec![[0.0; 2]; self.n_points];
+        self.eval_into(reparam, &mut out);
+        out
+    }
+
+    /// The non-zero free weights at point `l`: `(free cell m, B_i(u_l) B_j(v_l))`.
+    pub fn free_weights(&self, l: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        (l * self.stride..(l + 1) * self.stride)
+            .filter(|&e| self.cell[e] != u32::MAX && self.weight[e] != 0.0)
+            .map(|e| (self.cell[e] as usize, self.weight[e]))
+    }
+
+    /// Chain rule through `D`: given `df/dD(u_l)` per point (2-vectors), adds
+    /// `df/dparams[2 m + c] = sum_l df/dD^c(u_l) B_i(u_l) B_j(v_l)` into `grad` (`n_free` long).
+    pub fn accumulate_gradient(&self, df_dd: &[[f64; 2]], grad: &mut [f64]) {
+        for (l, g) in df_dd.iter().enumerate().take(self.n_points) {
+            for e in l * self.stride..(l + 1) * self.stride {
+                let m = self.cell[e];
+                if m != u32::MAX {
+                    let w = self.weight[e];
+                    grad[2 * m as usize] += w * g[0];
+                    grad[2 * m as usize + 1] += w * g[1];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A deterministic small perturbation of the identity (a valid diffeomorphism for
+    /// `amp` well below the coefficient spacing).
+    pub(crate) fn perturbed(opts: &ReparamOptions, amp: f64, seed: u64) -> Reparam {
+        let mut r = Reparam::identity(opts).unwrap();
+        let mut x = r.params();
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        for v in x.iter_mut() {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let z = ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0;
+            *v += amp * z;
+        }
+        r.set_params(&x).unwrap();
+        r
+    }
+
+    #[test]
+    fn identity_reproduces_the_unit_square() {
+        for opts in [
+            ReparamOptions::default(),
+            ReparamOptions {
+                control: [7, 9],
+                degree: [3, 2],
+            },
+        ] {
+            let r = Reparam::identity(&opts).unwrap();
+            for i in 0..=20 {
+                for j in 0..=20 {
+                    let (u, v) = (i as f64 / 20.0, j as f64 / 20.0 + 0.0007 * (j % 3) as f64);
+                    let (d, jac) = r.eval_jacobian(u, v);
+                    assert!((d[0] - u).abs() < 1e-14 && (d[1] - v).abs() < 1e-14);
+                    assert!((jac[0][0] - 1.0).abs() < 1e-12 && (jac[1][1] - 1.0).abs() < 1e-12);
+                    assert!(jac[0][1].abs() < 1e-12 && jac[1][0].abs() < 1e-12);
+                }
+            }
+        }
+        assert_eq!(
+            Reparam::identity(&ReparamOptions::default())
+                .unwrap()
+                .n_free(),
+            200
+        );
+    }
+
+    #[test]
+    fn boundary_stays_fixed_under_any_parameters() {
+        let r = perturbed(&ReparamOptions::default(), 0.03, 7);
+        for k in 0..=50 {
+            let t = k as f64 / 50.0;
+            for (u, v) in [(0.0, t), (1.0, t), (t, 0.0), (t, 1.0)] {
+                let d = r.eval(u, v);
+                assert!(
+                    (d[0] - u).abs() < 1e-14 && (d[1] - v).abs() < 1e-14,
+                    "({u},{v}) -> {d:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn params_round_trip_and_validate() {
+        let opts = ReparamOptions::default();
+        let r = perturbed(&opts, 0.02, 3);
+        let x = r.params();
+        let r2 = Reparam::from_params(&opts, &x).unwrap();
+        assert_eq!(r, r2);
+        let mut bad = x.clone();
+        bad.pop();
+        assert!(matches!(
+            Reparam::from_params(&opts, &bad),
+            Err(ReparamError::WrongParameterCount { .. })
+        ));
+        let mut nan = x;
+        nan[5] = f64::NAN;
+        assert_eq!(
+            Reparam::from_params(&opts, &nan),
+            Err(ReparamError::NonFinite { index: 5 })
+        );
+        assert!(matches!(
+            Reparam::identity(&ReparamOptions {
+                control: [2, 5],
+                degree: [1, 1]
+            }),
+            Err(ReparamError::NoInterior { .. })
+        ));
+    }
+
+    #[test]
+    fn jacobian_matches_central_differences() {
+        let r = perturbed(
+            &ReparamOptions {
+                control: [9, 8],
+                degree: [2, 3],
+            },
+            0.02,
+            11,
+        );
+        let h = 1e-6;
+        for &(u, v) in &[(0.21, 0.33), (0.77, 0.51), (0.5031, 0.913)] {
+            let (_, j) = r.eval_jacobian(u, v);
+            let du = [
+                (r.eval(u + h, v)[0] - r.eval(u - h, v)[0]) / (2.0 * h),
+                (r.eval(u + h, v)[1] - r.eval(u - h, v)[1]) / (2.0 * h),
+            ];
+            let dv = [
+                (r.eval(u, v + h)[0] - r.eval(u, v - h)[0]) / (2.0 * h),
+                (r.eval(u, v + h)[1] - r.eval(u, v - h)[1]) / (2.0 * h),
+            ];
+            for c in 0..2 {
+                assert!((j[c][0] - du[c]).abs() < 1e-7);
+                assert!((j[c][1] - dv[c]).abs() < 1e-7);
+            }
+        }
+    }
+
+    #[test]
+    fn free_weights_are_the_parameter_derivative() {
+        let opts = ReparamOptions::default();
+        let r = perturbed(&opts, 0.02, 5);
+        let x = r.params();
+        let (u, v) = (0.437, 0.081);
+        let w = r.free_weights(u, v);
+        assert!(!w.is_empty() && w.len() <= 9);
+        let h = 1e-6;
+        for k in 0..x.len() {
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[k] += h;
+            xm[k] -= h;
+            let dp = Reparam::from_params(&opts, &xp).unwrap().eval(u, v);
+            let dm = Reparam::from_params(&opts, &xm).unwrap().eval(u, v);
+            let (m, c) = (k / 2, k % 2);
+            let want = w.iter().find(|e| e.0 == m).map_or(0.0, |e| e.1);
+            let fd = (dp[c] - dm[c]) / (2.0 * h);
+            assert!((fd - want).abs() < 1e-8, "param {k}: {fd} vs {want}");
+            assert!(((dp[1 - c] - dm[1 - c]) / (2.0 * h)).abs() < 1e-8);
+        }
+    }
+
+    #[test]
+    fn point_basis_matches_direct_evaluation_and_gradient() {
+        let opts = ReparamOptions::default();
+        let r = perturbed(&opts, 0.02, 9);
+        let (pb, pts) = PointBasis::grid(&r, 51);
+        assert_eq!(pb.n_points(), 2601);
+        let d = pb.eval(&r);
+        for (l, p) in pts.iter().enumerate() {
+            let e = r.eval(p[0], p[1]);
+            assert!((d[l][0] - e[0]).abs() < 1e-14 && (d[l][1] - e[1]).abs() < 1e-14);
+        }
+        // Gradient of f = sum_l a_l . D(u_l) with fixed a_l is sum_l a_l^c * weights.
+        let a: Vec<[f64; 2]> = (0..pts.len())
+            .map(|l| [((l * 7) % 5) as f64 - 2.0, ((l * 3) % 7) as f64 - 3.0])
+            .collect();
+        let f = |rr: &Reparam| -> f64 {
+            pb.eval(rr)
+                .iter()
+                .zip(&a)
+                .map(|(d, a)| d[0] * a[0] + d[1] * a[1])
+                .sum()
+        };
+        let mut g = vec![0.0; r.n_free()];
+        pb.accumulate_gradient(&a, &mut g);
+        let x = r.params();
+        for k in (0..x.len()).step_by(13) {
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[k] += 1e-5;
+            xm[k] -= 1e-5;
+            let fd = (f(&Reparam::from_params(&opts, &xp).unwrap())
+                - f(&Reparam::from_params(&opts, &xm).unwrap()))
+                / 2e-5;
+            assert!(
+                (fd - g[k]).abs() < 1e-6 * (1.0 + g[k].abs()),
+                "{k}: {fd} vs {}",
+                g[k]
+            );
+        }
+        // The iterator view agrees with the direct one.
+        let direct = r.free_weights(pts[777][0], pts[777][1]);
+        let cached: Vec<_> = pb.free_weights(777).collect();
+        assert_eq!(direct.len(), cached.len());
+        for (x, y) in direct.iter().zip(&cached) {
+            assert_eq!(x.0, y.0);
+            assert!((x.1 - y.1).abs() < 1e-15);
+        }
+    }
+}
