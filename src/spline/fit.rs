@@ -6,7 +6,7 @@ use nalgebra::DMatrix;
 use super::basis::{BasisRow, basis_funs};
 use super::knots::{KnotVector, linspace};
 use super::surface::BSplineSurface;
-use super::{MAX_DEGREE, SplineError};
+use super::{GridOrder, MAX_DEGREE, SplineError};
 use crate::mesh::Point3;
 
 /// What to fit: the control net, the degrees and the optional smoothing weight.
@@ -51,8 +51,8 @@ pub struct FitReport {
     pub condition: [f64; 2],
 }
 
-/// Fits a surface to the row-major `m x n` grid `points` (`points[k * n + l]` sampled at
-/// `(us[k], vs[l])`, parameters in `[0, 1]`, `u` slowest).
+/// Fits a surface to the `m x n` grid `points`: sample `(k, l)`, at
+/// `points[order.index(k, l, m, n)]`, was taken at parameters `(us[k], vs[l])` in `[0, 1]`.
 ///
 /// Plain least squares over the grid is `min_C |N_u C N_v^T - Q|_F^2` with the collocation
 /// matrices `N_u` (`m x nu`) and `N_v` (`n x nv`), whose normal equations factor as
@@ -63,6 +63,7 @@ pub fn fit_grid(
     points: &[Point3],
     us: &[f64],
     vs: &[f64],
+    order: GridOrder,
     opts: &FitOptions,
 ) -> Result<(BSplineSurface, FitReport), SplineError> {
     let (m, n) = (us.len(), vs.len());
@@ -98,7 +99,7 @@ pub fn fit_grid(
     for (k, (first, b)) in cu.iter().enumerate() {
         for r in 0..=pu {
             for l in 0..n {
-                let q = points[k * n + l];
+                let q = points[order.index(k, l, m, n)];
                 for c in 0..3 {
                     t[(first + r, 3 * l + c)] += b[r] * q[c];
                 }
@@ -130,7 +131,8 @@ pub fn fit_grid(
 
     let fitted = surface.eval_grid(us, vs);
     let (mut sum2, mut max) = (0.0f64, 0.0f64);
-    for (a, b) in fitted.iter().zip(points) {
+    for (idx, a) in fitted.iter().enumerate() {
+        let b = &points[order.index(idx / n, idx % n, m, n)];
         let d2 = (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
         sum2 += d2;
         max = max.max(d2.sqrt());
@@ -148,14 +150,21 @@ pub fn fit_grid(
 }
 
 /// [`fit_grid`] at equally spaced parameters `u_k = k / (m - 1)`, `v_l = l / (n - 1)`: the
-/// regular sampling of SPEC 1.2 step 9.
+/// regular sampling of SPEC 1.2 step 9 (`param::sample_grid` output is
+/// `GridOrder::VSlowest`).
 pub fn fit_uniform_grid(
     points: &[Point3],
-    m: usize,
-    n: usize,
+    [m, n]: [usize; 2],
+    order: GridOrder,
     opts: &FitOptions,
 ) -> Result<(BSplineSurface, FitReport), SplineError> {
-    fit_grid(points, &linspace(0.0, 1.0, m), &linspace(0.0, 1.0, n), opts)
+    fit_grid(
+        points,
+        &linspace(0.0, 1.0, m),
+        &linspace(0.0, 1.0, n),
+        order,
+        opts,
+    )
 }
 
 /// Rows of a collocation matrix: for each parameter, the index of its first non-zero basis
@@ -241,7 +250,7 @@ mod tests {
     use std::f64::consts::PI;
 
     fn check(points: &[Point3], m: usize, n: usize, opts: &FitOptions, rms: f64, max: f64) {
-        let (s, r) = fit_uniform_grid(points, m, n, opts).unwrap();
+        let (s, r) = fit_uniform_grid(points, [m, n], GridOrder::USlowest, opts).unwrap();
         assert_eq!(s.size(), opts.control);
         assert!(r.rms <= rms, "rms {} > {rms}", r.rms);
         assert!(r.max <= max, "max {} > {max}", r.max);
@@ -252,7 +261,8 @@ mod tests {
     fn reproduces_a_surface_of_the_same_space() {
         let truth = wavy([2, 2], [30, 30]);
         let pts = truth.sample_grid(51, 51);
-        let (s, r) = fit_uniform_grid(&pts, 51, 51, &FitOptions::default()).unwrap();
+        let (s, r) =
+            fit_uniform_grid(&pts, [51, 51], GridOrder::USlowest, &FitOptions::default()).unwrap();
         assert!(r.rms < 1e-10 && r.max < 1e-10, "{r:?}");
         let worst = s
             .control()
@@ -277,8 +287,29 @@ mod tests {
             degree: [3, 2],
             smoothing: 0.0,
         };
-        let (_, r) = fit_grid(&pts, &us, &vs, &opts).unwrap();
+        let (_, r) = fit_grid(&pts, &us, &vs, GridOrder::USlowest, &opts).unwrap();
         assert!(r.max < 1e-10, "{r:?}");
+    }
+
+    #[test]
+    fn v_slowest_order_gives_the_same_surface() {
+        // The layout of `param::sample_grid`: index j * m + i.
+        let truth = wavy([2, 2], [30, 30]);
+        let (m, n) = (51, 41);
+        let u_slow = truth.sample_grid(m, n);
+        let mut v_slow = vec![[0.0; 3]; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                v_slow[j * m + i] = u_slow[i * n + j];
+            }
+        }
+        let o = FitOptions::default();
+        let (a, ra) = fit_uniform_grid(&u_slow, [m, n], GridOrder::USlowest, &o).unwrap();
+        let (b, rb) = fit_uniform_grid(&v_slow, [m, n], GridOrder::VSlowest, &o).unwrap();
+        assert!(ra.max < 1e-10 && rb.max < 1e-10);
+        for (x, y) in a.control().iter().zip(b.control()) {
+            assert!(vec3::dist(*x, *y) < 1e-12);
+        }
     }
 
     #[test]
@@ -326,14 +357,15 @@ mod tests {
     fn too_few_samples_is_a_singular_fit() {
         let truth = wavy([2, 2], [30, 30]);
         let pts = truth.sample_grid(10, 51);
-        let err = fit_uniform_grid(&pts, 10, 51, &FitOptions::default()).unwrap_err();
+        let err = fit_uniform_grid(&pts, [10, 51], GridOrder::USlowest, &FitOptions::default())
+            .unwrap_err();
         assert_eq!(err, SplineError::SingularFit { direction: "u" });
         // Smoothing regularizes the same problem.
         let opts = FitOptions {
             smoothing: 1e-6,
             ..FitOptions::default()
         };
-        assert!(fit_uniform_grid(&pts, 10, 51, &opts).is_ok());
+        assert!(fit_uniform_grid(&pts, [10, 51], GridOrder::USlowest, &opts).is_ok());
     }
 
     #[test]
@@ -341,22 +373,22 @@ mod tests {
         let pts = vec![[0.0; 3]; 51 * 51];
         let o = FitOptions::default();
         assert!(matches!(
-            fit_uniform_grid(&pts, 51, 50, &o),
+            fit_uniform_grid(&pts, [51, 50], GridOrder::USlowest, &o),
             Err(SplineError::WrongLength { .. })
         ));
         assert!(matches!(
-            fit_uniform_grid(&pts[..1], 1, 1, &o),
+            fit_uniform_grid(&pts[..1], [1, 1], GridOrder::USlowest, &o),
             Err(SplineError::GridTooSmall { .. })
         ));
         let mut nan = pts.clone();
         nan[7][1] = f64::NAN;
         assert!(matches!(
-            fit_uniform_grid(&nan, 51, 51, &o),
+            fit_uniform_grid(&nan, [51, 51], GridOrder::USlowest, &o),
             Err(SplineError::NonFinite { .. })
         ));
         let us: Vec<f64> = linspace(0.0, 1.1, 51);
         assert!(matches!(
-            fit_grid(&pts, &us, &linspace(0.0, 1.0, 51), &o),
+            fit_grid(&pts, &us, &linspace(0.0, 1.0, 51), GridOrder::USlowest, &o),
             Err(SplineError::ParameterOutsideDomain { .. })
         ));
         let neg = FitOptions {
@@ -364,7 +396,7 @@ mod tests {
             ..o
         };
         assert!(matches!(
-            fit_uniform_grid(&pts, 51, 51, &neg),
+            fit_uniform_grid(&pts, [51, 51], GridOrder::USlowest, &neg),
             Err(SplineError::BadSmoothing { .. })
         ));
     }
@@ -379,7 +411,10 @@ mod tests {
         let reps = 200;
         let t0 = std::time::Instant::now();
         for _ in 0..reps {
-            std::hint::black_box(fit_uniform_grid(&pts, 51, 51, &FitOptions::default()).unwrap());
+            std::hint::black_box(
+                fit_uniform_grid(&pts, [51, 51], GridOrder::USlowest, &FitOptions::default())
+                    .unwrap(),
+            );
         }
         let us = t0.elapsed().as_secs_f64() / reps as f64 * 1e6;
         println!("fit 51x51 -> 30x30 degree 2: {us:.1} us per fit");

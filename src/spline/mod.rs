@@ -23,6 +23,30 @@ pub use surface::{BSplineSurface, SurfaceDerivs};
 /// above anything the pipeline uses (2) and keeps those arrays small.
 pub const MAX_DEGREE: usize = 7;
 
+/// How a flat list of `m x n` grid samples is ordered. Surfaces and their control nets here are
+/// `u`-slowest (`P_ij` at `i * nv + j`, as in Piegl & Tiller); `param::sample_grid` returns
+/// `v`-slowest (`j * nu + i`). Fitting takes the order explicitly so the two cannot be mixed up
+/// silently.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GridOrder {
+    /// Sample `(i, j)` (parameter `(u_i, v_j)`) at `i * n + j`.
+    USlowest,
+    /// Sample `(i, j)` at `j * m + i`.
+    VSlowest,
+}
+
+impl GridOrder {
+    /// Flat index of sample `(i, j)` in an `m x n` grid (`m` values of `u`, `n` of `v`).
+    #[inline]
+    pub fn index(self, i: usize, j: usize, m: usize, n: usize) -> usize {
+        match self {
+            Self::USlowest => i * n + j,
+            Self::VSlowest => j * m + i,
+        }
+    }
+}
+
 /// Why a B-spline could not be built, evaluated or fitted.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SplineError {

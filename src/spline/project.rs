@@ -240,6 +240,7 @@ fn solve_step(
 mod tests {
     use super::*;
     use crate::mesh::vec3;
+    use crate::spline::GridOrder;
     use crate::spline::fit::{FitOptions, fit_uniform_grid};
     use crate::spline::surface::tests::wavy;
     use std::f64::consts::PI;
@@ -252,7 +253,7 @@ mod tests {
                 pts.push([12.0 * a.cos(), 12.0 * a.sin(), 60.0 * l as f64 / 50.0]);
             }
         }
-        fit_uniform_grid(&pts, 51, 51, &FitOptions::default())
+        fit_uniform_grid(&pts, [51, 51], GridOrder::USlowest, &FitOptions::default())
             .unwrap()
             .0
     }
