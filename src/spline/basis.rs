@@ -40,6 +40,43 @@ pub fn basis_funs(kv: &KnotVector, span: usize, t: f64) -> BasisRow {
     n
 }
 
+/// The non-zero basis functions at `t` and their first derivatives, the hot path of landmark
+/// evaluation: A2.2 with the last step's quotients kept, since
+/// `B'_{i,p} = p (B_{i,p-1} / (t_{i+p} - t_i) - B_{i+1,p-1} / (t_{i+p+1} - t_{i+1}))` and those
+/// quotients are exactly the `temp` values of A2.2's final round. Cheaper than [`ders_basis_funs`].
+#[inline]
+pub fn basis_funs_d1(kv: &KnotVector, span: usize, t: f64) -> (BasisRow, BasisRow) {
+    let p = kv.degree();
+    let k = kv.knots();
+    let mut n = [0.0; MAX_DEGREE + 1];
+    let mut d = [0.0; MAX_DEGREE + 1];
+    let mut q = [0.0; MAX_DEGREE + 1];
+    let mut left = [0.0; MAX_DEGREE + 1];
+    let mut right = [0.0; MAX_DEGREE + 1];
+    n[0] = 1.0;
+    for j in 1..=p {
+        left[j] = t - k[span + 1 - j];
+        right[j] = k[span + j] - t;
+        let mut saved = 0.0;
+        for r in 0..j {
+            let temp = n[r] / (right[r + 1] + left[j - r]);
+            q[r] = temp;
+            n[r] = saved + right[r + 1] * temp;
+            saved = left[j - r] * temp;
+        }
+        n[j] = saved;
+    }
+    if p > 0 {
+        let pf = p as f64;
+        d[0] = -pf * q[0];
+        for r in 1..p {
+            d[r] = pf * (q[r - 1] - q[r]);
+        }
+        d[p] = pf * q[p - 1];
+    }
+    (n, d)
+}
+
 /// The non-zero basis functions at `t` and their derivatives (A2.3): on return
 /// `ders[d][r] = d^d/dt^d B_{span - p + r, p}(t)` for `d < ders.len()`. Derivatives of order
 /// above `p` are zero. Units: `1 / (parameter unit)^d`.
@@ -274,6 +311,23 @@ mod tests {
                 // Derivatives of a partition of unity sum to zero.
                 let s1: f64 = d[1][..=p].iter().sum();
                 assert!(s1.abs() < 1e-9 * (1.0 + d[1][0].abs()));
+            }
+        }
+    }
+
+    #[test]
+    fn first_derivative_fast_path_matches_a2_3() {
+        for kv in knot_vectors() {
+            for i in 0..=300 {
+                let t = i as f64 / 300.0;
+                let s = kv.find_span(t);
+                let (n, d) = basis_funs_d1(&kv, s, t);
+                let mut full = [[0.0; MAX_DEGREE + 1]; 2];
+                ders_basis_funs(&kv, s, t, &mut full);
+                for r in 0..=kv.degree() {
+                    assert!((n[r] - full[0][r]).abs() < 1e-14);
+                    assert!((d[r] - full[1][r]).abs() < 1e-11 * (1.0 + d[r].abs()));
+                }
             }
         }
     }

@@ -410,6 +410,7 @@ mod tests {
         let pts = truth.sample_grid(51, 51);
         let reps = 200;
         let t0 = std::time::Instant::now();
+        let c0 = crate::spline::thread_cpu_seconds().unwrap_or(f64::NAN);
         for _ in 0..reps {
             std::hint::black_box(
                 fit_uniform_grid(&pts, [51, 51], GridOrder::USlowest, &FitOptions::default())
@@ -417,6 +418,10 @@ mod tests {
             );
         }
         let us = t0.elapsed().as_secs_f64() / reps as f64 * 1e6;
-        println!("fit 51x51 -> 30x30 degree 2: {us:.1} us per fit");
+        let cpu = (crate::spline::thread_cpu_seconds().unwrap_or(f64::NAN) - c0) / reps as f64;
+        println!(
+            "fit 51x51 -> 30x30 degree 2: {us:.1} us wall, {:.1} us cpu per fit",
+            cpu * 1e6
+        );
     }
 }

@@ -5,10 +5,48 @@ use super::{MAX_DEGREE, SplineError};
 
 /// A validated non-decreasing knot vector for `n` basis functions of degree `p`
 /// (`n + p + 1` knots). The parameter domain is `[knots[p], knots[n]]`.
+///
+/// Serialized as `{knots, degree}` and validated again on the way in.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "RawKnots", into = "RawKnots")]
 pub struct KnotVector {
     knots: Vec<f64>,
     degree: usize,
+    /// The non-empty spans all have the same width (clamped uniform): span finding can guess
+    /// the span arithmetically instead of searching. Derived from `knots`, never stored.
+    uniform: bool,
+}
+
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
+struct RawKnots {
+    knots: Vec<f64>,
+    degree: usize,
+}
+
+impl TryFrom<RawKnots> for KnotVector {
+    type Error = SplineError;
+    fn try_from(r: RawKnots) -> Result<Self, SplineError> {
+        let n = r
+            .knots
+            .len()
+            .checked_sub(r.degree + 1)
+            .ok_or(SplineError::KnotCount {
+                n: 0,
+                degree: r.degree,
+                expected: r.degree + 1,
+                got: r.knots.len(),
+            })?;
+        KnotVector::new(r.knots, n, r.degree)
+    }
+}
+
+impl From<KnotVector> for RawKnots {
+    fn from(k: KnotVector) -> Self {
+        RawKnots {
+            knots: k.knots,
+            degree: k.degree,
+        }
+    }
 }
 
 impl KnotVector {
@@ -25,7 +63,11 @@ impl KnotVector {
             knots.push(k as f64 / n_spans as f64);
         }
         knots.extend(std::iter::repeat_n(1.0, degree + 1));
-        Ok(Self { knots, degree })
+        Ok(Self {
+            knots,
+            degree,
+            uniform: true,
+        })
     }
 
     /// A general knot vector; checks the count, finiteness, monotonicity, multiplicity
@@ -57,7 +99,14 @@ impl KnotVector {
         if knots[n] <= knots[degree] {
             return Err(SplineError::EmptyDomain);
         }
-        Ok(Self { knots, degree })
+        let width = (knots[n] - knots[degree]) / (n - degree) as f64;
+        let uniform =
+            (degree..n).all(|s| ((knots[s + 1] - knots[s]) - width).abs() <= 1e-12 * width);
+        Ok(Self {
+            knots,
+            degree,
+            uniform,
+        })
     }
 
     /// The knots, `n + p + 1` of them.
@@ -100,6 +149,20 @@ impl KnotVector {
         if t <= k[p] {
             let mut s = p;
             while s < n - 1 && k[s] == k[s + 1] {
+                s += 1;
+            }
+            return s;
+        }
+        if self.uniform {
+            // Guess from the uniform width, then step to the exact span: correct for any
+            // knots, one or no steps when they are uniform (rounding at a knot).
+            let (a, b) = (k[p], k[n]);
+            let guess = p + (((t - a) / (b - a)) * (n - p) as f64) as usize;
+            let mut s = guess.clamp(p, n - 1);
+            while s > p && t < k[s] {
+                s -= 1;
+            }
+            while s < n - 1 && t >= k[s + 1] {
                 s += 1;
             }
             return s;
@@ -232,6 +295,35 @@ mod tests {
         assert_eq!(k.find_span(0.49), 2);
         assert_eq!(k.find_span(1.0), 4);
         assert_eq!(k.spans().len(), 2);
+    }
+
+    #[test]
+    fn uniform_guess_agrees_with_binary_search() {
+        // The same knots through `new` with the flag forced off take the binary search.
+        for (n, p) in [(12, 2), (30, 2), (13, 3), (4, 3)] {
+            let fast = KnotVector::clamped_uniform(n, p).unwrap();
+            let mut slow = KnotVector::new(fast.knots().to_vec(), n, p).unwrap();
+            assert!(slow.uniform);
+            slow.uniform = false;
+            for i in -3..=10_003 {
+                let t = i as f64 / 10_000.0;
+                assert_eq!(fast.find_span(t), slow.find_span(t), "t {t}");
+            }
+            for kn in fast.knots() {
+                assert_eq!(fast.find_span(*kn), slow.find_span(*kn));
+            }
+        }
+    }
+
+    #[test]
+    fn serde_round_trip_validates() {
+        let k = KnotVector::clamped_uniform(7, 2).unwrap();
+        let json = serde_json::to_string(&k).unwrap();
+        assert!(!json.contains("uniform"));
+        let back: KnotVector = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, k);
+        let bad = r#"{"knots":[0,0,1,0.5,1,1],"degree":2}"#;
+        assert!(serde_json::from_str::<KnotVector>(bad).is_err());
     }
 
     #[test]

@@ -94,3 +94,13 @@ pub enum SplineError {
     #[error("a sample grid needs at least 2 x 2 points, got {m} x {n}")]
     GridTooSmall { m: usize, n: usize },
 }
+
+/// CPU seconds spent by the calling thread (Linux `/proc/thread-self/schedstat`), for timing
+/// tests on a shared machine where wall time mostly measures the other processes; `None`
+/// where unavailable.
+#[cfg(test)]
+pub(crate) fn thread_cpu_seconds() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = s.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}

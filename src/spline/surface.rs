@@ -2,7 +2,7 @@
 //! point and its first and second partial derivatives, fast evaluation on a regular grid, and a
 //! triangle mesh of a sampled grid.
 
-use super::basis::{BasisRow, basis_funs, ders_basis_funs};
+use super::basis::{BasisRow, basis_funs, basis_funs_d1, ders_basis_funs};
 use super::knots::{KnotVector, linspace};
 use super::{MAX_DEGREE, SplineError};
 use crate::mesh::{Mesh, MeshError, Point3};
@@ -131,20 +131,35 @@ impl BSplineSurface {
         self.contract(su - self.ku.degree(), sv - self.kv.degree(), &a, &b)
     }
 
-    /// `S`, `S_u`, `S_v` at `(u, v)`: what landmark gradients and Newton projection need.
+    /// `S`, `S_u`, `S_v` at `(u, v)`: what landmark gradients need. One pass over the local
+    /// control block for all three (this is the optimizer's inner loop).
+    #[inline]
     pub fn d1(&self, u: f64, v: f64) -> (Point3, Point3, Point3) {
+        let (pu, pv) = (self.ku.degree(), self.kv.degree());
+        let nv = self.kv.n_basis();
         let spu = self.ku.find_span(u);
         let spv = self.kv.find_span(v);
-        let mut a = [[0.0; MAX_DEGREE + 1]; 2];
-        let mut b = [[0.0; MAX_DEGREE + 1]; 2];
-        ders_basis_funs(&self.ku, spu, u, &mut a);
-        ders_basis_funs(&self.kv, spv, v, &mut b);
-        let (iu, iv) = (spu - self.ku.degree(), spv - self.kv.degree());
-        (
-            self.contract(iu, iv, &a[0], &b[0]),
-            self.contract(iu, iv, &a[1], &b[0]),
-            self.contract(iu, iv, &a[0], &b[1]),
-        )
+        let (a, da) = basis_funs_d1(&self.ku, spu, u);
+        let (b, db) = basis_funs_d1(&self.kv, spv, v);
+        let (iu, iv) = (spu - pu, spv - pv);
+        let (mut s, mut su, mut sv) = ([0.0; 3], [0.0; 3], [0.0; 3]);
+        for r in 0..=pu {
+            let start = (iu + r) * nv + iv;
+            let row = &self.control[start..start + pv + 1];
+            let (mut c0, mut c1) = ([0.0; 3], [0.0; 3]);
+            for (c, p) in row.iter().enumerate() {
+                for k in 0..3 {
+                    c0[k] += b[c] * p[k];
+                    c1[k] += db[c] * p[k];
+                }
+            }
+            for k in 0..3 {
+                s[k] += a[r] * c0[k];
+                su[k] += da[r] * c0[k];
+                sv[k] += a[r] * c1[k];
+            }
+        }
+        (s, su, sv)
     }
 
     /// The point and all partial derivatives up to order two at `(u, v)`.
@@ -323,9 +338,10 @@ pub(crate) mod tests {
             for &(u, v) in &[(0.123, 0.456), (0.71, 0.29), (0.5021, 0.9013)] {
                 let d = s.derivs(u, v);
                 let (p, su, sv) = s.d1(u, v);
-                assert_eq!(p, d.s);
-                assert_eq!(su, d.su);
-                assert_eq!(sv, d.sv);
+                // The fast first-order path agrees with the general one.
+                assert!(vec3::dist(p, d.s) < 1e-13);
+                assert!(vec3::dist(su, d.su) < 1e-11 * (1.0 + vec3::norm(su)));
+                assert!(vec3::dist(sv, d.sv) < 1e-11 * (1.0 + vec3::norm(sv)));
                 let fd_u = vec3::scale(vec3::sub(s.point(u + h, v), s.point(u - h, v)), 0.5 / h);
                 let fd_v = vec3::scale(vec3::sub(s.point(u, v + h), s.point(u, v - h)), 0.5 / h);
                 let fd_uu = vec3::scale(vec3::sub(s.d1(u + h, v).1, s.d1(u - h, v).1), 0.5 / h);

@@ -158,6 +158,12 @@ impl SparseRows {
 /// Constraint `k` is coefficient `(i, j)` (degree `(2p-1, 2q-1)`, row-major) of span
 /// `(a, b)` (row-major over the non-empty spans, `u` slowest):
 /// `k = (a * n_spans_v + b) * (2p) (2q) + i * 2q + j`. Values are dimensionless; identity gives 1.
+///
+/// By the convex hull property the coefficients bound `det J` from both sides on their span:
+/// `margin <= c_k` certifies `det J >= margin` (no fold, and at most `1 / margin` local area
+/// compression), and `c_k <= 1 / margin` bounds the expansion too. Since `D` maps the square
+/// onto itself, `det J` averages to 1, so two-sided bounds are the natural guard against the
+/// landmark-crowding degeneracy of SPEC 1.3.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DetBernstein {
     p: usize,
@@ -757,21 +763,26 @@ mod tests {
         let r = perturbed(&opts, 0.02, 3);
         let db = DetBernstein::new(&r);
         let reps = 200;
-        let t0 = std::time::Instant::now();
+        // CPU time of this thread: wall time on a shared machine measures the neighbours.
+        let cpu = || crate::spline::thread_cpu_seconds().unwrap_or(f64::NAN);
+        let c0 = cpu();
         for _ in 0..reps {
             std::hint::black_box(db.values_and_gradient(&r));
         }
-        let t1 = t0.elapsed().as_secs_f64() / reps as f64 * 1e6;
-        let t0 = std::time::Instant::now();
+        let t1 = (cpu() - c0) / reps as f64 * 1e6;
+        let c0 = cpu();
         for _ in 0..reps {
             std::hint::black_box(db.values(&r));
         }
-        let t2 = t0.elapsed().as_secs_f64() / reps as f64 * 1e6;
-        let t0 = std::time::Instant::now();
-        let c = db.certify(&r, &CertifyOptions::default());
-        let t3 = t0.elapsed().as_secs_f64() * 1e6;
+        let t2 = (cpu() - c0) / reps as f64 * 1e6;
+        let c0 = cpu();
+        let mut c = db.certify(&r, &CertifyOptions::default());
+        for _ in 1..20 {
+            c = std::hint::black_box(db.certify(&r, &CertifyOptions::default()));
+        }
+        let t3 = (cpu() - c0) / 20.0 * 1e6;
         println!(
-            "12x12 deg 2: {} constraints, values {t2:.1} us, values+gradient {t1:.1} us, \
+            "12x12 deg 2: {} constraints, cpu: values {t2:.1} us, values+gradient {t1:.1} us, \
              certify (101^2 samples) {t3:.0} us, {c:?}",
             db.n_constraints()
         );

@@ -487,6 +487,43 @@ pub(crate) mod tests {
         }
     }
 
+    /// Cost of one shape's landmarks `S(D(u_l))` with `S_u`, `S_v` on the default 51 x 51 grid
+    /// (30 x 30 quadratic surface, 12 x 12 quadratic D); run with
+    /// `cargo test --lib ssm::reparam -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn timing_landmarks() {
+        let opts = ReparamOptions::default();
+        let r = perturbed(&opts, 0.02, 9);
+        let (pb, _) = PointBasis::grid(&r, 51);
+        let s = crate::spline::surface::tests::wavy([2, 2], [30, 30]);
+        let mut d = vec![[0.0; 2]; pb.n_points()];
+        let mut g = vec![0.0; r.n_free()];
+        let df: Vec<[f64; 2]> = vec![[0.1, -0.2]; pb.n_points()];
+        let reps = 200;
+        let cpu = || crate::spline::thread_cpu_seconds().unwrap_or(f64::NAN);
+        let c0 = cpu();
+        for _ in 0..reps {
+            pb.eval_into(&r, &mut d);
+            let mut acc = 0.0;
+            for x in &d {
+                let (p, su, sv) = s.d1(x[0], x[1]);
+                acc += p[0] + su[1] + sv[2];
+            }
+            std::hint::black_box(acc);
+        }
+        let t_eval = (cpu() - c0) / reps as f64 * 1e6;
+        let c0 = cpu();
+        for _ in 0..reps {
+            pb.accumulate_gradient(&df, &mut g);
+        }
+        let t_grad = (cpu() - c0) / reps as f64 * 1e6;
+        println!(
+            "51x51 landmarks, one shape, cpu: D(u_l) + S, S_u, S_v {t_eval:.1} us, \
+             gradient scatter {t_grad:.1} us"
+        );
+    }
+
     #[test]
     fn point_basis_matches_direct_evaluation_and_gradient() {
         let opts = ReparamOptions::default();
