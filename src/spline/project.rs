@@ -10,6 +10,7 @@ use rayon::prelude::*;
 use super::SplineError;
 use super::surface::BSplineSurface;
 use crate::mesh::Point3;
+use crate::mesh::closest::{DistanceStats, stats_of};
 use crate::mesh::vec3::{dot, sub};
 
 /// Settings of the projection.
@@ -116,6 +117,17 @@ impl<'a> Projector<'a> {
     /// Projects many points in parallel (deterministic: each point is independent).
     pub fn project_all(&self, points: &[Point3]) -> Vec<ClosestPoint> {
         points.par_iter().map(|&p| self.project(p)).collect()
+    }
+
+    /// Distances of `points` (e.g. the preprocessed mesh's vertices) to the surface, summarized
+    /// as RMS, 95th percentile, max, mean and share within 1 mm (SPEC 1.2 step 10).
+    pub fn distance_stats(&self, points: &[Point3]) -> DistanceStats {
+        stats_of(
+            points
+                .par_iter()
+                .map(|&p| self.project(p).distance)
+                .collect(),
+        )
     }
 }
 
@@ -321,5 +333,9 @@ mod tests {
         let all = pr.project_all(&[[0.0, 0.0, 30.0], [12.0, 0.0, 30.0]]);
         assert!((all[0].distance - 12.0).abs() < 1e-2);
         assert!(all[1].distance < 1e-2);
+        let st = pr.distance_stats(&[[0.0, 0.0, 30.0], [12.0, 0.0, 30.0]]);
+        assert_eq!(st.n_points, 2);
+        assert!((st.max - all[0].distance).abs() < 1e-12);
+        assert_eq!(st.within_1mm, 0.5);
     }
 }

@@ -8,8 +8,9 @@
 // Index loops follow the tensor-product formulas term by term.
 #![allow(clippy::needless_range_loop)]
 
+use crate::mesh::Point3;
 use crate::spline::basis::{basis_funs, ders_basis_funs};
-use crate::spline::{KnotVector, MAX_DEGREE, SplineError};
+use crate::spline::{BSplineSurface, KnotVector, MAX_DEGREE, SplineError};
 
 /// Layout of a reparameterization (SPEC 1.3 defaults: 12 x 12 coefficients of degree 2).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -342,6 +343,55 @@ impl PointBasis {
     }
 }
 
+/// One shape's landmarks `x_l = S(D(u_l))` with the surface tangents there, everything the
+/// gradient through the landmarks needs (mm, mm per parameter unit; `n_points` each).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Landmarks {
+    pub x: Vec<Point3>,
+    pub su: Vec<Point3>,
+    pub sv: Vec<Point3>,
+}
+
+impl PointBasis {
+    /// `x_l = S(D(u_l))`, `S_u(D(u_l))`, `S_v(D(u_l))` for every point, into `out` (resized).
+    pub fn landmarks(&self, surface: &BSplineSurface, reparam: &Reparam, out: &mut Landmarks) {
+        let c = reparam.coefficients();
+        out.x.resize(self.n_points, [0.0; 3]);
+        out.su.resize(self.n_points, [0.0; 3]);
+        out.sv.resize(self.n_points, [0.0; 3]);
+        for l in 0..self.n_points {
+            let mut d = [0.0; 2];
+            for e in l * self.stride..(l + 1) * self.stride {
+                let b = c[self.coef[e] as usize];
+                d[0] += self.weight[e] * b[0];
+                d[1] += self.weight[e] * b[1];
+            }
+            let (x, su, sv) = surface.d1(d[0], d[1]);
+            out.x[l] = x;
+            out.su[l] = su;
+            out.sv[l] = sv;
+        }
+    }
+
+    /// Chain rule from the landmarks to the free parameters: given `g_l = df/dx_l` (3-vectors,
+    /// `n_points`), adds `df/dparams[2 m + c] = sum_l (g_l . dS/du_c(D(u_l))) B_i(u_l) B_j(v_l)`
+    /// into `grad` (`n_free` long). `O(n_points (p+1)(q+1))`, no matrix anywhere (SPEC 1.3).
+    pub fn landmark_gradient(&self, lm: &Landmarks, g: &[Point3], grad: &mut [f64]) {
+        for l in 0..self.n_points.min(g.len()) {
+            let gu = g[l][0] * lm.su[l][0] + g[l][1] * lm.su[l][1] + g[l][2] * lm.su[l][2];
+            let gv = g[l][0] * lm.sv[l][0] + g[l][1] * lm.sv[l][1] + g[l][2] * lm.sv[l][2];
+            for e in l * self.stride..(l + 1) * self.stride {
+                let m = self.cell[e];
+                if m != u32::MAX {
+                    let w = self.weight[e];
+                    grad[2 * m as usize] += w * gu;
+                    grad[2 * m as usize + 1] += w * gv;
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -522,6 +572,48 @@ pub(crate) mod tests {
             "51x51 landmarks, one shape, cpu: D(u_l) + S, S_u, S_v {t_eval:.1} us, \
              gradient scatter {t_grad:.1} us"
         );
+    }
+
+    #[test]
+    fn landmark_gradient_matches_central_differences() {
+        // f = sum_l c_l . S(D(u_l)) for fixed c_l: df/dparams through S and D.
+        let opts = ReparamOptions::default();
+        let r = perturbed(&opts, 0.02, 13);
+        let s = crate::spline::surface::tests::wavy([2, 2], [30, 30]);
+        let (pb, pts) = PointBasis::grid(&r, 21);
+        let c: Vec<Point3> = (0..pts.len())
+            .map(|l| [((l * 5) % 7) as f64 - 3.0, ((l * 3) % 4) as f64 - 1.5, 1.0])
+            .collect();
+        let f = |rr: &Reparam| -> f64 {
+            let mut lm = Landmarks::default();
+            pb.landmarks(&s, rr, &mut lm);
+            lm.x.iter()
+                .zip(&c)
+                .map(|(x, c)| x[0] * c[0] + x[1] * c[1] + x[2] * c[2])
+                .sum()
+        };
+        let mut lm = Landmarks::default();
+        pb.landmarks(&s, &r, &mut lm);
+        for (l, p) in pts.iter().enumerate().step_by(17) {
+            let d = r.eval(p[0], p[1]);
+            let (x, _, _) = s.d1(d[0], d[1]);
+            assert!(crate::mesh::vec3::dist(x, lm.x[l]) < 1e-12);
+        }
+        let mut g = vec![0.0; r.n_free()];
+        pb.landmark_gradient(&lm, &c, &mut g);
+        let x = r.params();
+        let h = 1e-6;
+        let mut worst = 0.0f64;
+        for k in 0..x.len() {
+            let (mut xp, mut xm) = (x.clone(), x.clone());
+            xp[k] += h;
+            xm[k] -= h;
+            let fd = (f(&Reparam::from_params(&opts, &xp).unwrap())
+                - f(&Reparam::from_params(&opts, &xm).unwrap()))
+                / (2.0 * h);
+            worst = worst.max((fd - g[k]).abs() / (1.0 + g[k].abs()));
+        }
+        assert!(worst < 1e-6, "relative gradient error {worst}");
     }
 
     #[test]
