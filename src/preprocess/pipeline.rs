@@ -14,6 +14,7 @@ use crate::mesh::{Mesh, Point3, Topology};
 use crate::param::{self, BottomLoop, ParamReport, SeedRule};
 use crate::spline::fit::{self, FitReport};
 use crate::spline::project::{ProjectOptions, Projector};
+use crate::spline::GridOrder;
 use crate::spline::surface::BSplineSurface;
 use std::time::Instant;
 
@@ -54,7 +55,7 @@ pub struct PreprocessReport {
 #[derive(Debug, Clone)]
 pub struct Preprocessed {
     pub surface: BSplineSurface,
-    /// The regular grid the surface was fitted to (row-major as `param::sample_grid` returns it).
+    /// The regular grid the surface was fitted to, u slowest (`i * nv + j`), mm.
     pub grid: Vec<Point3>,
     pub stages: Vec<StageRecord>,
     /// The intermediate meshes by stage, when `keep_meshes` is set.
@@ -187,17 +188,19 @@ pub fn preprocess(
 
     let [nu, nv] = options.grid;
     let (_, grid) = chain.run(Stage::Sampled, || {
-        let grid = param::sample_grid(&parametrization, nu, nv).map_err(PreprocessError::Sample)?;
+        // `param` samples with v slowest; the spline floor and everything above it number grids
+        // with u slowest (`i * nv + j`), so the landmark numbering is one convention.
+        let v_slowest = param::sample_grid(&parametrization, nu, nv).map_err(PreprocessError::Sample)?;
+        let grid: Vec<Point3> =
+            (0..nu * nv).map(|k| v_slowest[GridOrder::VSlowest.index(k / nv, k % nv, nu, nv)]).collect();
         let mesh = crate::spline::surface::grid_mesh_from_points(grid.clone(), nu, nv)
             .map_err(|e| PreprocessError::Internal(e.to_string()))?;
         Ok((mesh, grid))
     })?;
     let (_, (surface, fit_report)) = chain.run(Stage::Fitted, || {
-        let (surface, rep) =
-            fit::fit_uniform_grid(&grid, nu, nv, &options.fit).map_err(PreprocessError::Fit)?;
-        let mesh = surface
-            .grid_mesh(nu, nv)
-            .map_err(|e| PreprocessError::Internal(e.to_string()))?;
+        let (surface, rep) = fit::fit_uniform_grid(&grid, [nu, nv], GridOrder::USlowest, &options.fit)
+            .map_err(PreprocessError::Fit)?;
+        let mesh = surface.grid_mesh(nu, nv).map_err(|e| PreprocessError::Internal(e.to_string()))?;
         Ok((mesh, (surface, rep)))
     })?;
 

@@ -32,7 +32,7 @@ pub fn description_length(eigenvalues: &[f64], lambda_cut: f64) -> f64 {
 }
 
 /// lambda_cut = 2 l_min / r_max (eq. 11): l_min the smallest edge of the landmark grids
-/// (`grid` = [nu, nv], row-major with u fastest), r_max the radius of the largest sphere around
+/// (`grid` = [nu, nv], u slowest: landmark `i * nv + j`), r_max the radius of the largest sphere around
 /// any shape, taken about its centroid (an upper bound of the minimal enclosing sphere's radius
 /// within a factor of 2, and deterministic). Fixed from a run's initial landmarks, because l_min
 /// is not differentiable in the coefficients.
@@ -41,14 +41,14 @@ pub fn lambda_cut(shapes: &[Vec<Point3>], grid: [usize; 2]) -> f64 {
     let mut l_min = f64::INFINITY;
     let mut r_max: f64 = 0.0;
     for s in shapes {
-        for j in 0..nv {
-            for i in 0..nu {
-                let p = s[j * nu + i];
+        for i in 0..nu {
+            for j in 0..nv {
+                let p = s[i * nv + j];
                 if i + 1 < nu {
-                    l_min = l_min.min(dist(p, s[j * nu + i + 1]));
+                    l_min = l_min.min(dist(p, s[(i + 1) * nv + j]));
                 }
                 if j + 1 < nv {
-                    l_min = l_min.min(dist(p, s[(j + 1) * nu + i]));
+                    l_min = l_min.min(dist(p, s[i * nv + j + 1]));
                 }
             }
         }
@@ -80,7 +80,7 @@ mod tests {
 
     #[test]
     fn lambda_cut_of_a_unit_grid() {
-        // A 3 x 2 grid with spacing 1 and 2: l_min = 1; centroid-based radius of the corners.
+        // A 3 x 2 grid (u slowest) with spacing 1 along u and 2 along v: l_min = 1; centroid-based radius of the corners.
         let s = vec![
             [0.0, 0.0, 0.0],
             [1.0, 0.0, 0.0],
