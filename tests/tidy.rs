@@ -43,6 +43,38 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
+/// Files that are whole test modules: declared `#[cfg(test)] mod name;` by their parent.
+fn test_only_files(files: &[PathBuf]) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for file in files {
+        let text = std::fs::read_to_string(file).unwrap();
+        let lines: Vec<&str> = text.lines().map(str::trim).collect();
+        // Child modules of `a/mod.rs` live in `a/`; those of `a/b.rs` in `a/b/`.
+        let stem = file.file_stem().unwrap().to_string_lossy();
+        let dir = if stem == "mod" || stem == "lib" {
+            file.parent().unwrap().to_path_buf()
+        } else {
+            file.with_extension("")
+        };
+        for (i, line) in lines.iter().enumerate() {
+            if *line != "#[cfg(test)]" {
+                continue;
+            }
+            let Some(next) = lines.get(i + 1) else {
+                continue;
+            };
+            let decl = next
+                .trim_start_matches("pub(crate) ")
+                .trim_start_matches("pub ");
+            if let Some(name) = decl.strip_prefix("mod ").and_then(|r| r.strip_suffix(';')) {
+                out.push(dir.join(format!("{name}.rs")));
+                out.push(dir.join(name).join("mod.rs"));
+            }
+        }
+    }
+    out
+}
+
 #[test]
 fn domain_core_does_not_import_service_or_io() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
@@ -50,8 +82,9 @@ fn domain_core_does_not_import_service_or_io() {
     for floor in CORE {
         let mut files = Vec::new();
         rust_files(&src.join(floor), &mut files);
-        for file in files {
-            let text = std::fs::read_to_string(&file).unwrap();
+        let tests = test_only_files(&files);
+        for file in files.iter().filter(|f| !tests.contains(f)) {
+            let text = std::fs::read_to_string(file).unwrap();
             // Tests beside the code may read fixtures from disk.
             let body = text.split("#[cfg(test)]").next().unwrap_or("");
             for (n, line) in body.lines().enumerate() {

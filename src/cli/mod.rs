@@ -1,7 +1,9 @@
 //! The command line: one subcommand per entry point into the library. `main.rs` only calls
 //! `cli::run`. Add a command by adding a variant to `Command` and a file beside `serve.rs`.
 
+pub mod bench;
 pub mod serve;
+pub mod synth;
 
 use clap::{Parser, Subcommand};
 
@@ -17,6 +19,10 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP service and its job workers.
     Serve(serve::ServeArgs),
+    /// Write a synthetic raw aorta (tube, sinuses, coronary stumps, holes, noise, ragged ends).
+    Synth(synth::SynthArgs),
+    /// Run benchmark workloads; one JSON object per line.
+    Bench(bench::BenchArgs),
     /// Print the OpenAPI 3.1 document (regenerate the committed copy with
     /// `cargo run -- openapi > openapi/openapi.json`).
     Openapi,
@@ -27,6 +33,8 @@ pub fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Serve(args) => serve::run(args),
+        Command::Synth(args) => synth::run(args),
+        Command::Bench(args) => bench::run(args),
         Command::Openapi => {
             let doc = crate::service::api::openapi();
             println!("{}", doc.to_pretty_json()?);

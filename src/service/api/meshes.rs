@@ -148,6 +148,60 @@ pub struct FileParams {
     pub encoding: Option<String>,
 }
 
+/// The output of a download from its `format` and `encoding` query values; `default` when no
+/// format is given.
+pub(crate) fn out_format(
+    format: Option<&str>,
+    encoding: Option<&str>,
+    default: Format,
+) -> Result<OutFormat, ApiError> {
+    let encoding = match encoding {
+        None | Some("binary") => Encoding::Binary,
+        Some("ascii") => Encoding::Ascii,
+        Some(e) => {
+            return Err(ApiError::bad_request(
+                "bad_encoding",
+                format!("encoding must be ascii or binary, not `{e}`"),
+            ));
+        }
+    };
+    match format {
+        None => Ok(OutFormat::File(default, encoding)),
+        Some("json") => Ok(OutFormat::Json),
+        Some(f) => Format::from_name(f)
+            .map(|f| OutFormat::File(f, encoding))
+            .ok_or_else(|| {
+                ApiError::bad_request(
+                    "bad_format",
+                    format!("format must be obj, stl, ply, vtk or json, not `{f}`"),
+                )
+            }),
+    }
+}
+
+/// A converted mesh download: the body with its Content-Type and a file name.
+pub(crate) fn file_response(
+    name: &str,
+    body: Vec<u8>,
+    content_type: &'static str,
+    out: OutFormat,
+) -> Response {
+    let ext = match out {
+        OutFormat::File(f, _) => f.name(),
+        OutFormat::Json => "json",
+    };
+    let disposition = HeaderValue::from_str(&format!("attachment; filename=\"{name}.{ext}\""))
+        .unwrap_or_else(|_| HeaderValue::from_static("attachment"));
+    (
+        [
+            (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
+            (header::CONTENT_DISPOSITION, disposition),
+        ],
+        Body::from(body),
+    )
+        .into_response()
+}
+
 /// Checks `limit` and decodes `cursor` of a list query.
 pub(crate) fn page_params(
     limit: Option<u32>,
@@ -408,29 +462,7 @@ async fn mesh_file(
         .ok_or_else(|| ApiError::not_found("mesh", &id))?;
     let stored_format = Format::from_name(&mesh.format)
         .ok_or_else(|| ApiError::Internal(format!("mesh {id} has format `{}`", mesh.format)))?;
-    let encoding = match q.encoding.as_deref() {
-        None | Some("binary") => Encoding::Binary,
-        Some("ascii") => Encoding::Ascii,
-        Some(e) => {
-            return Err(ApiError::bad_request(
-                "bad_encoding",
-                format!("encoding must be ascii or binary, not `{e}`"),
-            ));
-        }
-    };
-    let out = match q.format.as_deref() {
-        None => OutFormat::File(stored_format, encoding),
-        Some("json") => OutFormat::Json,
-        Some(f) => OutFormat::File(
-            Format::from_name(f).ok_or_else(|| {
-                ApiError::bad_request(
-                    "bad_format",
-                    format!("format must be obj, stl, ply, vtk or json, not `{f}`"),
-                )
-            })?,
-            encoding,
-        ),
-    };
+    let out = out_format(q.format.as_deref(), q.encoding.as_deref(), stored_format)?;
     let bytes = st
         .blobs
         .get_mesh(&mesh.sha256)
@@ -446,20 +478,7 @@ async fn mesh_file(
     .map_err(|e| ApiError::Internal(format!("conversion task failed: {e}")))?
     // The bytes parsed on upload; failing now means the stored data changed under us.
     .map_err(|e| ApiError::Internal(format!("stored mesh {id} no longer parses: {e}")))?;
-    let ext = match out {
-        OutFormat::File(f, _) => f.name(),
-        OutFormat::Json => "json",
-    };
-    let disposition = HeaderValue::from_str(&format!("attachment; filename=\"{id}.{ext}\""))
-        .unwrap_or_else(|_| HeaderValue::from_static("attachment"));
-    Ok((
-        [
-            (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
-            (header::CONTENT_DISPOSITION, disposition),
-        ],
-        Body::from(body),
-    )
-        .into_response())
+    Ok(file_response(&id, body, content_type, out))
 }
 
 /// Recompute the mesh's report in the background.

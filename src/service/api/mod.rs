@@ -6,6 +6,7 @@ pub mod health;
 pub mod jobs;
 pub mod meshes;
 pub mod middleware;
+pub mod surfaces;
 pub mod tenant;
 mod upload;
 
@@ -28,6 +29,7 @@ use error::ApiError;
     tags(
         (name = "health", description = "Liveness, readiness and metrics"),
         (name = "meshes", description = "Uploaded triangle meshes and their reports"),
+        (name = "surfaces", description = "Preprocessing: meshes to fitted B-spline surfaces"),
         (name = "jobs", description = "Durable background jobs")
     )
 )]
@@ -38,6 +40,7 @@ pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .merge(health::router())
         .merge(meshes::router())
+        .merge(surfaces::router())
         .merge(jobs::router())
 }
 

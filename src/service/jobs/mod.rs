@@ -5,6 +5,7 @@
 //! its result, and returns a small JSON result (`{mesh_id}`, later `{surface_id}`, ...). Kinds
 //! must be idempotent: a lease can expire and the same job run again.
 
+pub mod preprocess;
 pub mod queue;
 pub mod report;
 pub mod runner;
@@ -110,7 +111,9 @@ pub struct JobRegistry {
 impl JobRegistry {
     /// The kinds of this build. Later kinds (`preprocess`, `train`, `fit`) register here.
     pub fn standard() -> JobRegistry {
-        JobRegistry::default().with(report::ReportJob)
+        JobRegistry::default()
+            .with(report::ReportJob)
+            .with(preprocess::PreprocessJob)
     }
 
     pub fn with<J: Job>(mut self, job: J) -> JobRegistry {

@@ -71,6 +71,24 @@ impl BlobStore {
         }
     }
 
+    /// Stores a derived artifact (surface, stage mesh, model array) under `key`; the write is
+    /// atomic (staged, then renamed), and storing it again overwrites it.
+    pub async fn put(&self, key: &str, bytes: Bytes) -> Result<(), StoreError> {
+        self.inner
+            .put(&ObjectPath::from(key), PutPayload::from(bytes))
+            .await?;
+        Ok(())
+    }
+
+    /// The bytes of an artifact; `None` when absent.
+    pub async fn get(&self, key: &str) -> Result<Option<Bytes>, StoreError> {
+        match self.inner.get(&ObjectPath::from(key)).await {
+            Ok(result) => Ok(Some(result.bytes().await?)),
+            Err(object_store::Error::NotFound { .. }) => Ok(None),
+            Err(e) => Err(e.into()),
+        }
+    }
+
     /// Readiness: a listing round trip (an empty store is fine).
     pub async fn ping(&self) -> Result<(), StoreError> {
         self.inner

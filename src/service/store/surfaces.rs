@@ -1,0 +1,152 @@
+//! Surface rows: one per preprocessed mesh, the summary kept as JSON; every query takes the
+//! tenant and filters by it. The surface and stage meshes live in the blob store.
+
+use super::{Cursor, Db, Page, StoreError};
+
+/// A stored surface.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SurfaceRecord {
+    pub id: String,
+    pub tenant_id: String,
+    pub mesh_id: String,
+    pub job_id: String,
+    pub summary: serde_json::Value,
+    pub created_at: i64,
+}
+
+#[derive(sqlx::FromRow)]
+struct Row {
+    id: String,
+    tenant_id: String,
+    mesh_id: String,
+    job_id: String,
+    summary: String,
+    created_at: i64,
+}
+
+impl TryFrom<Row> for SurfaceRecord {
+    type Error = StoreError;
+    fn try_from(r: Row) -> Result<Self, StoreError> {
+        let summary = serde_json::from_str(&r.summary)
+            .map_err(|e| StoreError::Corrupt(format!("surface {} summary: {e}", r.id)))?;
+        Ok(SurfaceRecord {
+            id: r.id,
+            tenant_id: r.tenant_id,
+            mesh_id: r.mesh_id,
+            job_id: r.job_id,
+            summary,
+            created_at: r.created_at,
+        })
+    }
+}
+
+const COLUMNS: &str = "id, tenant_id, mesh_id, job_id, summary, created_at";
+
+/// Inserts the row, or replaces it when the same job ran again (its id is fixed in the payload).
+pub async fn upsert(db: &Db, r: &SurfaceRecord) -> Result<(), StoreError> {
+    sqlx::query(
+        "INSERT INTO surfaces (id, tenant_id, mesh_id, job_id, summary, created_at) \
+         VALUES ($1, $2, $3, $4, $5, $6) \
+         ON CONFLICT (id) DO UPDATE SET summary = excluded.summary, job_id = excluded.job_id",
+    )
+    .bind(&r.id)
+    .bind(&r.tenant_id)
+    .bind(&r.mesh_id)
+    .bind(&r.job_id)
+    .bind(r.summary.to_string())
+    .bind(r.created_at)
+    .execute(&db.pool)
+    .await?;
+    Ok(())
+}
+
+pub async fn get(db: &Db, tenant: &str, id: &str) -> Result<Option<SurfaceRecord>, StoreError> {
+    let row: Option<Row> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {COLUMNS} FROM surfaces WHERE tenant_id = $1 AND id = $2"
+    )))
+    .bind(tenant)
+    .bind(id)
+    .fetch_optional(&db.pool)
+    .await?;
+    row.map(SurfaceRecord::try_from).transpose()
+}
+
+/// Newest first, `limit` per page, continuing after `cursor`; optionally one mesh's surfaces.
+pub async fn list(
+    db: &Db,
+    tenant: &str,
+    mesh_id: Option<&str>,
+    limit: u32,
+    cursor: Option<&Cursor>,
+) -> Result<Page<SurfaceRecord>, StoreError> {
+    let (t, id) = match cursor {
+        Some(c) => (c.created_at, c.id.clone()),
+        None => (i64::MAX, String::new()),
+    };
+    let rows: Vec<Row> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {COLUMNS} FROM surfaces WHERE tenant_id = $1 AND ($2 IS NULL OR mesh_id = $2) \
+         AND (created_at < $3 OR (created_at = $3 AND id < $4) OR $5) \
+         ORDER BY created_at DESC, id DESC LIMIT $6"
+    )))
+    .bind(tenant)
+    .bind(mesh_id)
+    .bind(t)
+    .bind(id)
+    .bind(cursor.is_none())
+    .bind(i64::from(limit) + 1)
+    .fetch_all(&db.pool)
+    .await?;
+    let mut items = rows
+        .into_iter()
+        .map(SurfaceRecord::try_from)
+        .collect::<Result<Vec<_>, _>>()?;
+    let next_cursor = if items.len() > limit as usize {
+        items.truncate(limit as usize);
+        items.last().map(|s| Cursor {
+            created_at: s.created_at,
+            id: s.id.clone(),
+        })
+    } else {
+        None
+    };
+    Ok(Page { items, next_cursor })
+}
+
+/// What a surface row's `summary` holds: the API's surface fields (SPEC 2) and the full report.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SurfaceSummary {
+    pub stages: Vec<crate::preprocess::StageRecord>,
+    pub fit_rms_mm: f64,
+    pub fit_max_mm: f64,
+    pub stretch: f64,
+    pub flipped_triangles: usize,
+    pub generatrix: GeneratrixSummary,
+    pub control_points: [usize; 2],
+    pub degree: [usize; 2],
+    pub grid: [usize; 2],
+    /// The stage meshes stored with the surface (names usable as `?stage=`).
+    pub stage_meshes: Vec<String>,
+    /// Every option, defaults filled in.
+    pub options: serde_json::Value,
+    /// Every stage's own report.
+    pub report: serde_json::Value,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct GeneratrixSummary {
+    pub seed_vertex: usize,
+    /// The seed point A in the aligned frame (mm).
+    pub seed_point: [f64; 3],
+    pub vertices: usize,
+    pub length_mm: f64,
+}
+
+/// Blob key of a surface's control net (JSON).
+pub fn surface_key(id: &str) -> String {
+    format!("surfaces/{id}/surface.json")
+}
+
+/// Blob key of a surface's stage mesh (binary PLY, lossless doubles).
+pub fn stage_key(id: &str, stage: &str) -> String {
+    format!("surfaces/{id}/stages/{stage}.ply")
+}
