@@ -265,23 +265,25 @@ impl Quadric {
                 return x;
             }
         }
-        // f(t) = Q(p + t e) = Q(p) + 2 t (A p + b).e + t^2 e.A e
-        let slope = dot(add(self.a_times(p), self.b()), e);
+        // f(t) = Q(p + t e) = Q(p) + 2 t (A p + b).e + t^2 e.A e: one pass over the quadric,
+        // then each candidate is three flops (this runs for most edges of a tube).
+        let ap = self.a_times(p);
+        let f0 = dot(p, ap) + 2.0 * dot(self.b(), p) + self.a[9];
+        let slope = dot(add(ap, self.b()), e);
         let curv = dot(e, self.a_times(e));
-        let mut best = (mid, self.eval(mid));
-        let mut consider = |t: f64| {
-            let x = add(p, scale(e, t));
-            let c = self.eval(x);
-            if c < best.1 {
-                best = (x, c);
-            }
+        let f = |t: f64| f0 + t * (2.0 * slope + t * curv);
+        let mut best = (0.5, f(0.5));
+        let t_min = if curv > 0.0 {
+            (-slope / curv).clamp(0.0, 1.0)
+        } else {
+            0.5
         };
-        consider(0.0);
-        consider(1.0);
-        if curv > 0.0 {
-            consider((-slope / curv).clamp(0.0, 1.0));
+        for t in [0.0, 1.0, t_min] {
+            if f(t) < best.1 {
+                best = (t, f(t));
+            }
         }
-        best.0
+        add(p, scale(e, best.0))
     }
 }
 
