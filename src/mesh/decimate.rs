@@ -858,7 +858,18 @@ mod tests {
     /// Open cylinder along z, `n_around` x `n_along` vertices, rings staggered by half a step,
     /// outward-facing, with optional radial noise (mm).
     fn cylinder(n_around: usize, n_along: usize, radius: f64, length: f64, noise: f64) -> Mesh {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        cylinder_seeded(n_around, n_along, radius, length, noise, 1)
+    }
+
+    fn cylinder_seeded(
+        n_around: usize,
+        n_along: usize,
+        radius: f64,
+        length: f64,
+        noise: f64,
+        seed: u64,
+    ) -> Mesh {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut vertices = Vec::new();
         for j in 0..n_along {
             for i in 0..n_around {
@@ -1048,6 +1059,29 @@ mod tests {
         assert_eq!(out.n_faces(), target, "{report:?}");
         // Noise of +-0.05 mm; measured 0.17 mm.
         assert!(h < 0.3, "Hausdorff {h} mm, {report:?}");
+    }
+
+    #[test]
+    fn random_tubes_keep_every_invariant() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for seed in 0..6 {
+            let n_around = rng.random_range(16..60);
+            let n_along = rng.random_range(8..30);
+            let input = cylinder_seeded(n_around, n_along, 5.0, 12.0, 0.1, seed);
+            let target = rng.random_range(input.n_faces() / 10..input.n_faces() / 2);
+            let options = DecimateOptions {
+                target_faces: target,
+                ..Default::default()
+            };
+            let (out, report, _, _) = check(&input, &options);
+            match report.status {
+                DecimateStatus::Reached => assert_eq!(out.n_faces(), target),
+                DecimateStatus::ParityOneBelow => assert_eq!(out.n_faces() + 1, target),
+                DecimateStatus::NoValidCollapse => assert!(out.n_faces() > target),
+                DecimateStatus::AlreadyAtTarget => unreachable!("target is below the input"),
+            }
+            assert_eq!(report.collapses * 2, input.n_faces() - out.n_faces());
+        }
     }
 
     #[test]
