@@ -117,12 +117,17 @@ impl WeightRows {
     }
 }
 
-/// Solves eqs. (16)-(18): interior (u, v) from the pinned border `boundary_uv` (one entry per
-/// vertex, `Some` on the border). Returns (u, v) per vertex, border values copied.
-pub fn embed(
-    rows: &WeightRows,
-    boundary_uv: &[Option<[f64; 2]>],
-) -> Result<Vec<[f64; 2]>, EmbedError> {
+/// The interior system of eqs. (16)-(18): `A x = rhs` over the free vertices.
+struct System {
+    /// Free (interior) vertices, in system order.
+    interior: Vec<usize>,
+    /// (row, col, value) of A.
+    entries: Vec<(usize, usize, f64)>,
+    /// Right-hand sides for u and v.
+    rhs: [Vec<f64>; 2],
+}
+
+fn system(rows: &WeightRows, boundary_uv: &[Option<[f64; 2]>]) -> Result<System, EmbedError> {
     let n = rows.n_vertices();
     if boundary_uv.len() != n {
         return Err(EmbedError::Length {
@@ -139,33 +144,59 @@ pub fn embed(
         }
     }
     let ne = interior.len();
-    let mut out: Vec<[f64; 2]> = boundary_uv.iter().map(|b| b.unwrap_or([0.0; 2])).collect();
-    if ne == 0 {
-        return Ok(out);
-    }
-    let mut a = Triplets::with_capacity(ne, ne * 7);
-    let mut rhs = vec![vec![0.0; ne], vec![0.0; ne]];
+    let mut entries = Vec::with_capacity(ne * 7);
+    let mut rhs = [vec![0.0; ne], vec![0.0; ne]];
     for (r, &j) in interior.iter().enumerate() {
         let (nbr, w) = rows.row(j);
         if nbr.is_empty() {
             return Err(EmbedError::Isolated { vertex: j });
         }
-        a.add(r, r, 1.0);
+        entries.push((r, r, 1.0));
         for (&k, &wk) in nbr.iter().zip(w) {
             match boundary_uv[k] {
                 Some(uv) => {
                     rhs[0][r] += wk * uv[0];
                     rhs[1][r] += wk * uv[1];
                 }
-                None => a.add(r, index[k], -wk),
+                None => entries.push((r, index[k], -wk)),
             }
         }
     }
-    let x = a.factor_lu()?.solve(&rhs)?;
+    Ok(System {
+        interior,
+        entries,
+        rhs,
+    })
+}
+
+/// Border values from `boundary_uv`, interior ones from the solution columns `x`.
+fn assemble(boundary_uv: &[Option<[f64; 2]>], interior: &[usize], x: [&[f64]; 2]) -> Vec<[f64; 2]> {
+    let mut out: Vec<[f64; 2]> = boundary_uv.iter().map(|b| b.unwrap_or([0.0; 2])).collect();
     for (r, &j) in interior.iter().enumerate() {
         out[j] = [x[0][r], x[1][r]];
     }
-    Ok(out)
+    out
+}
+
+/// Solves eqs. (16)-(18) by sparse LU: interior (u, v) from the pinned border `boundary_uv` (one
+/// entry per vertex, `Some` on the border). Returns (u, v) per vertex, border values copied.
+pub fn embed(
+    rows: &WeightRows,
+    boundary_uv: &[Option<[f64; 2]>],
+) -> Result<Vec<[f64; 2]>, EmbedError> {
+    let sys = system(rows, boundary_uv)?;
+    let ne = sys.interior.len();
+    if ne == 0 {
+        return Ok(assemble(boundary_uv, &[], [&[], &[]]));
+    }
+    let mut a = Triplets::with_capacity(ne, sys.entries.len());
+    for &(r, c, v) in &sys.entries {
+        a.add(r, c, v);
+    }
+    let x = a
+        .factor_lu()?
+        .solve(&[sys.rhs[0].clone(), sys.rhs[1].clone()])?;
+    Ok(assemble(boundary_uv, &sys.interior, [&x[0], &x[1]]))
 }
 
 #[cfg(test)]

@@ -178,6 +178,8 @@ pub fn minimize_stretch(
     let mut uv = uv0;
     for _ in 0..opts.max_iterations {
         rows.reweight(&current.per_vertex);
+        // A fresh sparse LU per iteration: a warm-started BiCGSTAB (faer) was tried and needed
+        // 120-150 iterations on a 10,000-face bulged tube, 2x slower than the factorization here.
         let next_uv = embed(rows, boundary_uv)?;
         report.iterations += 1;
         let next = measure(mesh, topo, &next_uv);
