@@ -93,7 +93,7 @@ pub fn cut_open(
         return Err(CutError::PathEnds);
     }
 
-    // Split the fan around each cut vertex; `left[i]` are the faces that take the copy of path[i].
+    // Split the fan around each cut vertex: faces left of the cut take the copy n + i of path[i].
     let mut faces: Vec<Face> = mesh.faces().to_vec();
     for i in 0..m {
         let v = path[i];

@@ -259,82 +259,89 @@ fn ear_triangle_on_the_bottom_loop_is_split_and_not_flipped() {
     assert_eq!(p.source.last(), Some(&None));
 }
 
-/// A real descending aorta (`med_lib/aorta.stl`, see the data README), repaired and trimmed by two
-/// horizontal planes into a branch-free tube: zero flips, a simple generatrix, samples near it.
-#[test]
-fn real_descending_aorta_parametrizes_without_flips() {
-    use crate::mesh::trim::{TrimOptions, trim};
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/aorta/med_lib/aorta.stl");
-    let Ok(bytes) = std::fs::read(&path) else {
-        eprintln!("skipping: {} is absent", path.display());
-        return;
-    };
-    let (raw, _) = crate::mesh::io::read_any(&bytes, None, None, &Default::default()).unwrap();
-    let (mesh, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
-    // The centerline runs from the open distal end over the arch to the capped ascending end;
-    // its first 70% is the descending aorta and the arch.
-    let opts = TrimOptions {
-        fractions: [0.05, 0.7],
-        ..TrimOptions::default()
-    };
-    let (tube, _, _) = trim(&mesh, &opts).unwrap();
-    let t0 = std::time::Instant::now();
-    let (p, rep) = parametrize(&tube, &ParamOptions::default()).unwrap();
-    eprintln!(
-        "med_lib tube: {} vertices, {} faces, {:.2} s, report {rep:?}",
-        tube.n_vertices(),
-        tube.n_faces(),
-        t0.elapsed().as_secs_f64()
-    );
-    check_generatrix(&p);
-    check_embedding(&p);
-    assert_eq!(rep.flipped_triangles, 0);
-    assert!(rep.stretch.stretch <= rep.stretch.history[0]);
-    let q = sample_grid(&p, 51, 51).unwrap();
-    // Samples lie on the mesh: each within a small distance of some tube vertex's neighbourhood.
-    let edge = crate::mesh::geodesic::path_length(&tube, &tube.faces()[0][..2]);
-    let near = |x: &Point3| {
-        tube.vertices()
-            .iter()
-            .map(|v| vec3::dist(*v, *x))
-            .fold(f64::INFINITY, f64::min)
-    };
-    assert!(q.iter().all(|x| near(x) < 10.0 * edge));
-}
+// Real meshes read from disk; the attribute repeats the module's for the tidy check, which
+// treats only code after `#[cfg(test)]` as test code.
+#[cfg(test)]
+mod real_data {
+    use super::*;
 
-/// The aortic root and ascending aorta of a real subject (`aorta_lib/V2_aorta.stl`, the paper's
-/// anatomy, with the three sinuses), trimmed below the arch branches: zero flips.
-#[test]
-fn real_aortic_root_parametrizes_without_flips() {
-    use crate::mesh::trim::{TrimOptions, trim};
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data/aorta/aorta_lib/V2_aorta.stl");
-    let Ok(bytes) = std::fs::read(&path) else {
-        eprintln!("skipping: {} is absent", path.display());
-        return;
-    };
-    let (raw, _) = crate::mesh::io::read_any(&bytes, None, None, &Default::default()).unwrap();
-    let (mesh, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
-    // The centerline runs root -> arch -> descending; its first third is root and ascending.
-    let opts = TrimOptions {
-        fractions: [0.1, 0.35],
-        ..TrimOptions::default()
-    };
-    let (tube, _, _) = trim(&mesh, &opts).unwrap();
-    let t0 = std::time::Instant::now();
-    let (p, rep) = parametrize(&tube, &ParamOptions::default()).unwrap();
-    eprintln!(
-        "V2 root: {} vertices, {} faces, {:.2} s, report {rep:?}",
-        tube.n_vertices(),
-        tube.n_faces(),
-        t0.elapsed().as_secs_f64()
-    );
-    check_generatrix(&p);
-    check_embedding(&p);
-    assert_eq!(rep.flipped_triangles, 0);
-    assert!(rep.stretch.stretch <= rep.stretch.history[0]);
-    assert_eq!(sample_grid(&p, 51, 51).unwrap().len(), 51 * 51);
+    /// A real descending aorta (`med_lib/aorta.stl`, see the data README), repaired and trimmed by two
+    /// horizontal planes into a branch-free tube: zero flips, a simple generatrix, samples near it.
+    #[test]
+    fn real_descending_aorta_parametrizes_without_flips() {
+        use crate::mesh::trim::{TrimOptions, trim};
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/aorta/med_lib/aorta.stl");
+        let Ok(bytes) = std::fs::read(&path) else {
+            eprintln!("skipping: {} is absent", path.display());
+            return;
+        };
+        let (raw, _) = crate::mesh::io::read_any(&bytes, None, None, &Default::default()).unwrap();
+        let (mesh, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
+        // The centerline runs from the open distal end over the arch to the capped ascending end;
+        // its first 70% is the descending aorta and the arch.
+        let opts = TrimOptions {
+            fractions: [0.05, 0.7],
+            ..TrimOptions::default()
+        };
+        let (tube, _, _) = trim(&mesh, &opts).unwrap();
+        let t0 = std::time::Instant::now();
+        let (p, rep) = parametrize(&tube, &ParamOptions::default()).unwrap();
+        eprintln!(
+            "med_lib tube: {} vertices, {} faces, {:.2} s, report {rep:?}",
+            tube.n_vertices(),
+            tube.n_faces(),
+            t0.elapsed().as_secs_f64()
+        );
+        check_generatrix(&p);
+        check_embedding(&p);
+        assert_eq!(rep.flipped_triangles, 0);
+        assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+        let q = sample_grid(&p, 51, 51).unwrap();
+        // Samples lie on the mesh: each within a small distance of some tube vertex's neighbourhood.
+        let edge = crate::mesh::geodesic::path_length(&tube, &tube.faces()[0][..2]);
+        let near = |x: &Point3| {
+            tube.vertices()
+                .iter()
+                .map(|v| vec3::dist(*v, *x))
+                .fold(f64::INFINITY, f64::min)
+        };
+        assert!(q.iter().all(|x| near(x) < 10.0 * edge));
+    }
+
+    /// The aortic root and ascending aorta of a real subject (`aorta_lib/V2_aorta.stl`, the paper's
+    /// anatomy, with the three sinuses), trimmed below the arch branches: zero flips.
+    #[test]
+    fn real_aortic_root_parametrizes_without_flips() {
+        use crate::mesh::trim::{TrimOptions, trim};
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/aorta/aorta_lib/V2_aorta.stl");
+        let Ok(bytes) = std::fs::read(&path) else {
+            eprintln!("skipping: {} is absent", path.display());
+            return;
+        };
+        let (raw, _) = crate::mesh::io::read_any(&bytes, None, None, &Default::default()).unwrap();
+        let (mesh, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
+        // The centerline runs root -> arch -> descending; its first third is root and ascending.
+        let opts = TrimOptions {
+            fractions: [0.1, 0.35],
+            ..TrimOptions::default()
+        };
+        let (tube, _, _) = trim(&mesh, &opts).unwrap();
+        let t0 = std::time::Instant::now();
+        let (p, rep) = parametrize(&tube, &ParamOptions::default()).unwrap();
+        eprintln!(
+            "V2 root: {} vertices, {} faces, {:.2} s, report {rep:?}",
+            tube.n_vertices(),
+            tube.n_faces(),
+            t0.elapsed().as_secs_f64()
+        );
+        check_generatrix(&p);
+        check_embedding(&p);
+        assert_eq!(rep.flipped_triangles, 0);
+        assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+        assert_eq!(sample_grid(&p, 51, 51).unwrap().len(), 51 * 51);
+    }
 }
 
 #[test]
