@@ -36,6 +36,7 @@ fn starts_with_word(line: &[u8], word: &[u8]) -> bool {
 
 /// True when the first meaningful line of a text starts with an OBJ keyword.
 pub(super) fn looks_like(bytes: &[u8]) -> bool {
+    let bytes = strip_bom(bytes);
     let head = &bytes[..bytes.len().min(4096)];
     if head.contains(&0) {
         return false;
@@ -55,8 +56,14 @@ pub(super) fn looks_like(bytes: &[u8]) -> bool {
     false
 }
 
+/// Windows editors sometimes prefix a UTF-8 byte order mark; it is not part of line 1's text.
+fn strip_bom(bytes: &[u8]) -> &[u8] {
+    bytes.strip_prefix(b"\xef\xbb\xbf").unwrap_or(bytes)
+}
+
 /// Reads an OBJ. Vertex order is the file's; faces keep their winding.
 pub(super) fn read(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError> {
+    let bytes = strip_bom(bytes);
     // A cheap first pass counts `v` and `f` lines: the limits are enforced before anything is
     // reserved, and positive indices may refer to vertices defined later in the file (as
     // other readers allow) yet still be range-checked on the line that uses them.

@@ -401,6 +401,33 @@ fn obj_variants() {
     check_err(b"v 0 0 0 0\n", Format::Obj, "syntax", Location::Line(1));
 }
 
+/// Why OBJ is not read with tobj (see obj.rs): it renumbers by first use and drops unused
+/// vertices. If a tobj release stops doing so, this fails and the choice can be revisited.
+#[test]
+fn tobj_renumbers_vertices_so_the_file_order_needs_our_reader() {
+    let text = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 9 9 9\nf 3 2 1\n";
+    let opts = tobj::LoadOptions {
+        triangulate: true,
+        ..Default::default()
+    };
+    let (models, _) = tobj::load_obj_buf(&mut std::io::Cursor::new(&text[..]), &opts, |_| {
+        Err(tobj::LoadError::OpenFileFailed)
+    })
+    .unwrap();
+    assert_eq!(
+        models[0].mesh.positions,
+        vec![0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    );
+    let ours = read(text, Format::Obj, &LIMITS).unwrap();
+    assert_eq!(ours.vertices()[3], [9.0, 9.0, 9.0]);
+    assert_eq!(ours.faces(), &[[2, 1, 0]]);
+    // A byte order mark does not hide the first line.
+    let mut bom = b"\xef\xbb\xbf".to_vec();
+    bom.extend_from_slice(text);
+    assert_eq!(detect(&bom), Some(Format::Obj));
+    assert_eq!(read(&bom, Format::Obj, &LIMITS).unwrap(), ours);
+}
+
 #[test]
 fn obj_reader_agrees_with_tobj_up_to_its_renumbering() {
     let text = std::str::from_utf8(&write(&awkward_mesh(), Format::Obj, Encoding::Ascii))
