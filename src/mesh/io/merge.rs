@@ -45,11 +45,15 @@ fn key64(x: f64) -> u64 {
     if x == 0.0 { 0 } else { x.to_bits() }
 }
 
-/// A position key: the three bit patterns.
-#[derive(PartialEq, Eq, Clone, Copy)]
-struct Key([u64; 3]);
+fn key32(x: f32) -> u32 {
+    if x == 0.0 { 0 } else { x.to_bits() }
+}
 
-impl Hash for Key {
+/// A position key: the three f64 bit patterns (ASCII STL, parsed as f64).
+#[derive(PartialEq, Eq, Clone, Copy)]
+pub(super) struct Key64([u64; 3]);
+
+impl Hash for Key64 {
     fn hash<H: Hasher>(&self, state: &mut H) {
         state.write_u64(self.0[0]);
         state.write_u64(self.0[1]);
@@ -57,13 +61,24 @@ impl Hash for Key {
     }
 }
 
+/// A position key from binary STL's f32 coordinates: half the bytes to hash and compare.
+#[derive(PartialEq, Eq, Clone, Copy)]
+pub(super) struct Key32([u32; 3]);
+
+impl Hash for Key32 {
+    fn hash<H: Hasher>(&self, state: &mut H) {
+        state.write_u64(self.0[0] as u64 | (self.0[1] as u64) << 32);
+        state.write_u32(self.0[2]);
+    }
+}
+
 /// Collects distinct positions in first-seen order and hands out their indices.
-pub(super) struct Welder {
-    map: HashMap<Key, usize, BuildHasherDefault<BitHasher>>,
+pub(super) struct Welder<K> {
+    map: HashMap<K, usize, BuildHasherDefault<BitHasher>>,
     pub(super) vertices: Vec<Point3>,
 }
 
-impl Welder {
+impl<K: Eq + Hash> Welder<K> {
     /// `expected_corners` sizes the tables (a closed triangle mesh has about corners / 6
     /// distinct positions); it is a hint only and is capped by the caller's limits.
     pub(super) fn with_capacity(expected_corners: usize) -> Self {
@@ -74,9 +89,7 @@ impl Welder {
         }
     }
 
-    /// The index of position `p`, adding it if new. `p` must be finite (callers check first).
-    pub(super) fn index(&mut self, p: Point3) -> usize {
-        let key = Key([key64(p[0]), key64(p[1]), key64(p[2])]);
+    fn insert(&mut self, key: K, p: Point3) -> usize {
         let next = self.vertices.len();
         let i = *self.map.entry(key).or_insert(next);
         if i == next {
@@ -91,18 +104,38 @@ impl Welder {
     }
 }
 
+impl Welder<Key64> {
+    /// The index of position `p`, adding it if new. `p` must be finite (callers check first).
+    pub(super) fn index(&mut self, p: Point3) -> usize {
+        self.insert(Key64([key64(p[0]), key64(p[1]), key64(p[2])]), p)
+    }
+}
+
+impl Welder<Key32> {
+    /// As `index`, for f32 input (exactly representable as f64, so the keys agree).
+    pub(super) fn index_f32(&mut self, p: [f32; 3]) -> usize {
+        let key = Key32([key32(p[0]), key32(p[1]), key32(p[2])]);
+        self.insert(key, p.map(|c| c as f64))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn equal_positions_share_an_index_and_signed_zero_is_zero() {
-        let mut w = Welder::with_capacity(9);
+        let mut w = Welder::<Key64>::with_capacity(9);
         assert_eq!(w.index([0.0, 1.0, 2.0]), 0);
         assert_eq!(w.index([1.0, 1.0, 2.0]), 1);
         assert_eq!(w.index([-0.0, 1.0, 2.0]), 0);
         assert_eq!(w.index([0.0, 1.0, 2.0 + f64::EPSILON * 2.0]), 2);
         assert_eq!(w.len(), 3);
         assert_eq!(w.vertices[0][0].to_bits(), 0);
+        let mut w = Welder::<Key32>::with_capacity(9);
+        assert_eq!(w.index_f32([0.5, -0.0, 1.0]), 0);
+        assert_eq!(w.index_f32([0.5, 0.0, 1.0]), 0);
+        assert_eq!(w.index_f32([0.5, 0.0, -1.0]), 1);
+        assert_eq!(w.vertices[0][1].to_bits(), 0);
     }
 }

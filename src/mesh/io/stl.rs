@@ -2,7 +2,7 @@
 //! and ASCII (`solid` / `facet normal` / `outer loop` / `vertex` ...). STL stores no shared
 //! vertices, so reading welds exactly equal positions.
 
-use super::merge::Welder;
+use super::merge::{Key32, Key64, Welder};
 use super::text::{self, Lines};
 use super::{Format, Location, ParseError, ParseErrorKind, ReadLimits};
 use crate::mesh::{Face, Mesh, MeshError, vec3};
@@ -96,13 +96,13 @@ fn read_binary(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError> {
         ));
     }
     // The size check above bounds n by the file length, so this allocation is backed by data.
-    let mut welder = Welder::with_capacity(3 * n);
+    let mut welder = Welder::<Key32>::with_capacity(3 * n);
     let mut faces: Vec<Face> = Vec::with_capacity(n);
     for (t, rec) in bytes[HEADER..].chunks_exact(RECORD).enumerate() {
         let mut face = [0usize; 3];
         for (k, corner) in face.iter_mut().enumerate() {
             let off = 12 + 12 * k;
-            let mut p = [0.0f64; 3];
+            let mut p = [0.0f32; 3];
             for (c, slot) in p.iter_mut().enumerate() {
                 let o = off + 4 * c;
                 let x = f32::from_le_bytes([rec[o], rec[o + 1], rec[o + 2], rec[o + 3]]);
@@ -115,9 +115,9 @@ fn read_binary(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError> {
                         Location::Byte(HEADER + RECORD * t + o),
                     ));
                 }
-                *slot = x as f64;
+                *slot = x;
             }
-            *corner = welder.index(p);
+            *corner = welder.index_f32(p);
         }
         faces.push(face);
         if welder.len() > limits.max_vertices {
@@ -133,14 +133,14 @@ fn read_binary(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError> {
     finish(welder, faces, Location::Whole)
 }
 
-fn finish(welder: Welder, faces: Vec<Face>, at: Location) -> Result<Mesh, ParseError> {
+fn finish<K>(welder: Welder<K>, faces: Vec<Face>, at: Location) -> Result<Mesh, ParseError> {
     Mesh::new(welder.vertices, faces).map_err(|e| err(e.into(), at))
 }
 
 fn read_ascii(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError> {
     let syntax = |line: usize, msg: String| err(ParseErrorKind::Syntax(msg), Location::Line(line));
     // A facet is at least ~60 bytes of text; the hint keeps a short file from reserving much.
-    let mut welder = Welder::with_capacity((bytes.len() / 20).min(3 * limits.max_faces));
+    let mut welder = Welder::<Key64>::with_capacity((bytes.len() / 20).min(3 * limits.max_faces));
     let mut faces: Vec<Face> = Vec::new();
     let mut corners: Vec<usize> = Vec::with_capacity(3);
     let mut in_solid = false;

@@ -635,36 +635,45 @@ fn real_meshes_parse_with_the_published_counts() {
     }
 }
 
-/// `cargo test --release --lib mesh::io::tests::speed -- --ignored --nocapture`
+/// A tube of `n_around` x `n_along` quads split into triangles (radius 12 mm, 1 mm rings).
+fn tube(n_around: usize, n_along: usize) -> Mesh {
+    let mut v = Vec::new();
+    for j in 0..=n_along {
+        for i in 0..n_around {
+            let a = std::f64::consts::TAU * i as f64 / n_around as f64;
+            v.push([12.0 * a.cos(), 12.0 * a.sin(), j as f64]);
+        }
+    }
+    let mut f = Vec::new();
+    for j in 0..n_along {
+        for i in 0..n_around {
+            let (a, b) = (j * n_around + i, j * n_around + (i + 1) % n_around);
+            let (c, d) = (a + n_around, b + n_around);
+            f.push([a, b, d]);
+            f.push([a, d, c]);
+        }
+    }
+    Mesh::new(v, f).unwrap()
+}
+
+/// `CARGO_PROFILE_DEV_OPT_LEVEL=3 cargo test --lib mesh::io::tests::speed -- --ignored --nocapture`
+/// (or `--release`).
 #[test]
 #[ignore]
 fn speed_of_a_70k_face_binary_stl() {
-    let Some(m) = check_real("aorta_lib/V2_aorta.stl", Format::Stl, 20000, 39789) else {
-        return;
-    };
-    // Two copies side by side: 79,578 faces, 40,000 distinct positions.
-    let mut v = m.vertices().to_vec();
-    let mut f = m.faces().to_vec();
-    let n = v.len();
-    v.extend(m.vertices().iter().map(|p| [p[0] + 200.0, p[1], p[2]]));
-    f.extend(m.faces().iter().map(|t| t.map(|i| i + n)));
-    let big = write(&Mesh::new(v, f).unwrap(), Format::Stl, Encoding::Binary);
+    let m = tube(180, 195); // 70,200 faces, 35,280 distinct positions
     let runs = 20;
-    let t = std::time::Instant::now();
-    for _ in 0..runs {
-        let r = read(&big, Format::Stl, &LIMITS).unwrap();
-        assert_eq!(r.n_faces(), 79578);
+    for (format, encoding) in ALL_WRITERS {
+        let bytes = write(&m, format, encoding);
+        let t = std::time::Instant::now();
+        for _ in 0..runs {
+            let r = read(&bytes, format, &LIMITS).unwrap();
+            assert_eq!(r.n_faces(), 70_200);
+        }
+        let ms = t.elapsed().as_secs_f64() * 1e3 / runs as f64;
+        println!(
+            "{format:?} {encoding:?}, 70200 faces, {} bytes: {ms:.2} ms per read",
+            bytes.len()
+        );
     }
-    let ms = t.elapsed().as_secs_f64() * 1e3 / runs as f64;
-    println!(
-        "binary STL, 79578 faces, {} bytes: {ms:.2} ms per read",
-        big.len()
-    );
-    let obj = write(&m, Format::Obj, Encoding::Ascii);
-    let t = std::time::Instant::now();
-    for _ in 0..runs {
-        read(&obj, Format::Obj, &LIMITS).unwrap();
-    }
-    let ms = t.elapsed().as_secs_f64() * 1e3 / runs as f64;
-    println!("OBJ, 39789 faces, {} bytes: {ms:.2} ms per read", obj.len());
 }
