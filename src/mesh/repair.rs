@@ -111,8 +111,9 @@ pub enum RepairError {
 ///    the area of each piece, and at each such edge keep the face of the largest piece plus the
 ///    largest-piece face that runs the edge the other way (so the pair can be wound coherently;
 ///    any face if none does), dropping the rest. That drops `k - 2` faces at an edge of `k`
-///    faces, the fewest possible, and sacrifices the small fins and flaps rather than the main
-///    surface; what a dropped face leaves dangling goes with the component step;
+///    faces, the fewest that edge needs (a face dropped for two edges counts once), and
+///    sacrifices the small fins and flaps rather than the main surface; what a dropped face
+///    leaves dangling goes with the component step;
 /// 5. keep the largest component by area (faces connected through edges);
 /// 6. split bow-tie vertices: the fan with the lowest face keeps the vertex, every other fan
 ///    gets a copy;
