@@ -197,9 +197,13 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
 }
 
 /// Moves the `free` vertices of `p` along their area-weighted normals by one offset `d` so that
-/// the capped volume is `target`; returns `d` (mm). Newton on V(d), with dV/dd the area around
-/// the free vertices (a third of each incident face's area per vertex), which the normals'
-/// own orientation makes right for either winding. A few steps reach rounding level.
+/// the capped volume is `target`; returns the `d` (mm) applied. Newton on V(d), with dV/dd the
+/// area around the free vertices (a third of each incident face's area per vertex), which the
+/// normals' own orientation makes right for either winding; a few steps reach rounding level.
+///
+/// Safeguarded, because the slope is only right for a coherently wound surface: a step is kept
+/// only when it shrinks the volume error and moves no more than the mean edge length; otherwise
+/// the best offset so far stays (0 at worst, the filter's plain result).
 fn restore_volume(
     p: &mut [Point3],
     faces: &[[usize; 3]],
@@ -210,6 +214,7 @@ fn restore_volume(
     let n = p.len();
     let mut normal = vec![[0.0; 3]; n];
     let mut vertex_area = vec![0.0; n];
+    let mut edge_sum = 0.0;
     for f in faces {
         let [a, b, c] = f.map(|i| p[i]);
         let fn_ = vec3::triangle_normal(a, b, c);
@@ -218,25 +223,40 @@ fn restore_volume(
             normal[i] = vec3::add(normal[i], fn_);
             vertex_area[i] += third;
         }
+        edge_sum += vec3::dist(a, b) + vec3::dist(b, c) + vec3::dist(c, a);
     }
+    let max_offset = edge_sum / (3 * faces.len()).max(1) as f64;
     let slope: f64 = free.iter().map(|&v| vertex_area[v]).sum();
-    if slope <= 0.0 {
+    if !(slope > 0.0 && max_offset > 0.0) {
         return 0.0;
     }
     for &v in free {
         normal[v] = vec3::normalize(normal[v]);
     }
     let base = p.to_vec();
-    let mut d = 0.0;
-    for _ in 0..6 {
-        let err = target - report::capped_volume_of(p, faces, loops);
-        if err.abs() <= 1e-13 * target.abs() {
-            break;
-        }
-        d += err / slope;
+    let apply = |p: &mut [Point3], d: f64| {
         for &v in free {
             p[v] = vec3::add(base[v], vec3::scale(normal[v], d));
         }
+    };
+    let mut d = 0.0;
+    let mut err = target - report::capped_volume_of(p, faces, loops);
+    for _ in 0..6 {
+        // NaN (a soup with no defined volume) stops as surely as convergence does.
+        if err.is_nan() || err.abs() <= 1e-13 * target.abs() {
+            break;
+        }
+        let trial = d + err / slope;
+        if trial.is_nan() || trial.abs() > max_offset {
+            break;
+        }
+        apply(p, trial);
+        let trial_err = target - report::capped_volume_of(p, faces, loops);
+        if trial_err.is_nan() || trial_err.abs() >= err.abs() {
+            apply(p, d);
+            break;
+        }
+        (d, err) = (trial, trial_err);
     }
     d
 }
@@ -661,5 +681,38 @@ mod tests {
         assert!(axis.direction[2].abs() > 1.0 - 1e-12);
         assert!((axis.point[2] - 15.0).abs() < 1e-9);
         assert!((mean_radius(tube.vertices(), &axis) - 2.0).abs() < 1e-9);
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+        /// Any soup (inconsistent windings, fins, degenerate faces) smooths to finite positions,
+        /// with its boundary in place and the volume correction within its bound.
+        #[test]
+        fn any_soup_smooths_to_finite_positions(
+            v in proptest::collection::vec([-5.0f64..5.0, -5.0f64..5.0, -5.0f64..5.0], 3..14),
+            f in proptest::collection::vec([0usize..14, 0usize..14, 0usize..14], 1..40),
+        ) {
+            let n = v.len();
+            let faces: Vec<[usize; 3]> = f.iter().map(|t| t.map(|i| i % n)).collect();
+            let m = Mesh::new(v, faces).unwrap();
+            let (out, r) = smooth(&m, &SmoothOptions::default()).unwrap();
+            proptest::prop_assert!(out.vertices().iter().flatten().all(|c| c.is_finite()));
+            proptest::prop_assert!(r.mean_displacement.is_finite() && r.radius_change.is_finite());
+            let topo = Topology::build(&m);
+            for i in (0..n).filter(|&i| topo.is_boundary_vertex(i)) {
+                proptest::prop_assert_eq!(out.vertices()[i], m.vertices()[i]);
+            }
+            // The safeguarded correction never leaves the volume further off than no
+            // correction would.
+            let plain = SmoothOptions { preserve_volume: false, ..Default::default() };
+            let (_, r_plain) = smooth(&m, &plain).unwrap();
+            if let (Some(a), Some(b)) = (&r.volume, &r_plain.volume) {
+                if a.after.is_finite() && b.after.is_finite() {
+                    proptest::prop_assert!(
+                        (a.after - a.before).abs() <= (b.after - b.before).abs() * (1.0 + 1e-9) + 1e-12
+                    );
+                }
+            }
+        }
     }
 }
