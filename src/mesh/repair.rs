@@ -1,8 +1,8 @@
 //! Mesh repair (SPEC 1.2 stage 1): merge duplicate vertices, drop degenerate, duplicate and
 //! non-manifold faces, keep the largest component, make the winding coherent and outward.
 //!
-//! Every step only removes or re-indexes; positions are never moved, so what the report counts
-//! is exactly what changed.
+//! Every step only removes, re-indexes or re-winds: no kept vertex moves (a merged vertex takes
+//! the position of the one it merges into), so what the report counts is exactly what changed.
 
 use std::collections::{HashMap, HashSet};
 
