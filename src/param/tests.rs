@@ -80,6 +80,17 @@ fn cylinder_parametrization_is_the_analytic_one() {
     let ratio = rep.stretch.stretch / best;
     assert!((0.99..1.01).contains(&ratio), "stretch {ratio} x analytic");
     assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+    assert_eq!(p.seed_point(), mesh.vertices()[seed]);
+    let flat = p.flat_mesh();
+    let area: f64 = flat
+        .faces()
+        .iter()
+        .map(|f| stretch::signed_area(f.map(|i| p.uv[i])))
+        .sum();
+    assert!(
+        (area - 1.0).abs() < 1e-9,
+        "the parameter mesh tiles the unit square"
+    );
 }
 
 #[test]
@@ -246,4 +257,162 @@ fn ear_triangle_on_the_bottom_loop_is_split_and_not_flipped() {
     assert_eq!(rep.flipped_triangles, 0);
     check_embedding(&p);
     assert_eq!(p.source.last(), Some(&None));
+}
+
+/// A real descending aorta (`med_lib/aorta.stl`, see the data README), repaired and trimmed by two
+/// horizontal planes into a branch-free tube: zero flips, a simple generatrix, samples near it.
+#[test]
+fn real_descending_aorta_parametrizes_without_flips() {
+    use crate::mesh::trim::{TrimOptions, trim};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/aorta/med_lib/aorta.stl");
+    let Ok(bytes) = std::fs::read(&path) else {
+        eprintln!("skipping: {} is absent", path.display());
+        return;
+    };
+    let (raw, _) = crate::mesh::io::read_any(&bytes, None, None, &Default::default()).unwrap();
+    let (mesh, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
+    // The centerline runs from the open distal end over the arch to the capped ascending end;
+    // its first 70% is the descending aorta and the arch.
+    let opts = TrimOptions {
+        fractions: [0.05, 0.7],
+        ..TrimOptions::default()
+    };
+    let (tube, _, _) = trim(&mesh, &opts).unwrap();
+    let t0 = std::time::Instant::now();
+    let (p, rep) = parametrize(&tube, &ParamOptions::default()).unwrap();
+    eprintln!(
+        "med_lib tube: {} vertices, {} faces, {:.2} s, report {rep:?}",
+        tube.n_vertices(),
+        tube.n_faces(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_generatrix(&p);
+    check_embedding(&p);
+    assert_eq!(rep.flipped_triangles, 0);
+    assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+    let q = sample_grid(&p, 51, 51).unwrap();
+    // Samples lie on the mesh: each within a small distance of some tube vertex's neighbourhood.
+    let edge = crate::mesh::geodesic::path_length(&tube, &tube.faces()[0][..2]);
+    let near = |x: &Point3| {
+        tube.vertices()
+            .iter()
+            .map(|v| vec3::dist(*v, *x))
+            .fold(f64::INFINITY, f64::min)
+    };
+    assert!(q.iter().all(|x| near(x) < 10.0 * edge));
+}
+
+/// The aortic root and ascending aorta of a real subject (`aorta_lib/V2_aorta.stl`, the paper's
+/// anatomy, with the three sinuses), trimmed below the arch branches: zero flips.
+#[test]
+fn real_aortic_root_parametrizes_without_flips() {
+    use crate::mesh::trim::{TrimOptions, trim};
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/aorta/aorta_lib/V2_aorta.stl");
+    let Ok(bytes) = std::fs::read(&path) else {
+        eprintln!("skipping: {} is absent", path.display());
+        return;
+    };
+    let (raw, _) = crate::mesh::io::read_any(&bytes, None, None, &Default::default()).unwrap();
+    let (mesh, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
+    // The centerline runs root -> arch -> descending; its first third is root and ascending.
+    let opts = TrimOptions {
+        fractions: [0.1, 0.35],
+        ..TrimOptions::default()
+    };
+    let (tube, _, _) = trim(&mesh, &opts).unwrap();
+    let t0 = std::time::Instant::now();
+    let (p, rep) = parametrize(&tube, &ParamOptions::default()).unwrap();
+    eprintln!(
+        "V2 root: {} vertices, {} faces, {:.2} s, report {rep:?}",
+        tube.n_vertices(),
+        tube.n_faces(),
+        t0.elapsed().as_secs_f64()
+    );
+    check_generatrix(&p);
+    check_embedding(&p);
+    assert_eq!(rep.flipped_triangles, 0);
+    assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+    assert_eq!(sample_grid(&p, 51, 51).unwrap().len(), 51 * 51);
+}
+
+#[test]
+fn any_seed_on_a_bulged_tube_gives_a_simple_cut_and_no_flips() {
+    let mesh = bulged_tube(12.0, 50.0, 48, 30);
+    let last = mesh.n_vertices() - 1; // on the top loop
+    for seed in (0..mesh.n_vertices()).step_by(97).chain([last]) {
+        let opts = ParamOptions {
+            seed: SeedRule::Vertex { vertex: seed },
+            ..ParamOptions::default()
+        };
+        let (p, rep) = parametrize(&mesh, &opts).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        assert_eq!(p.generatrix.seed(), seed);
+        check_generatrix(&p);
+        check_embedding(&p);
+        assert_eq!(rep.flipped_triangles, 0, "seed {seed}");
+    }
+}
+
+#[test]
+fn noisy_irregular_tube_has_no_flips() {
+    // Radial noise of 30% of the ring spacing and shifted rings: triangles of many shapes.
+    let hash = |i: usize| {
+        let x = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 11;
+        x as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let (r, len, n_theta, n_z) = (12.0, 60.0, 64, 40);
+    let spacing = TAU * r / n_theta as f64;
+    let base = bulged_tube(r, len, n_theta, n_z);
+    let v: Vec<Point3> = base
+        .vertices()
+        .iter()
+        .enumerate()
+        .map(|(k, p)| {
+            let rho = p[0].hypot(p[1]);
+            let s = 1.0 + 0.3 * spacing * hash(k) / rho;
+            let dz = if k < n_theta || k >= n_theta * (n_z - 1) {
+                0.0
+            } else {
+                0.3 * len / n_z as f64 * hash(k + 7919)
+            };
+            [p[0] * s, p[1] * s, p[2] + dz]
+        })
+        .collect();
+    let mesh = base.with_vertices(v).unwrap();
+    for weights in [WeightKind::MeanValue, WeightKind::Uniform] {
+        let opts = ParamOptions {
+            weights,
+            ..ParamOptions::default()
+        };
+        let (p, rep) = parametrize(&mesh, &opts).unwrap();
+        check_generatrix(&p);
+        check_embedding(&p);
+        assert_eq!(rep.flipped_triangles, 0);
+        assert!(rep.stretch.stretch <= rep.stretch.history[0]);
+    }
+}
+
+#[test]
+fn options_default_from_empty_json_and_round_trip() {
+    let o: ParamOptions = serde_json::from_str("{}").unwrap();
+    assert_eq!(o, ParamOptions::default());
+    let o = ParamOptions {
+        seed: SeedRule::Point {
+            point: [1.0, 2.0, 3.0],
+        },
+        bottom: BottomLoop::Containing { vertex: 4 },
+        weights: WeightKind::Uniform,
+        ..ParamOptions::default()
+    };
+    let text = serde_json::to_string(&o).unwrap();
+    assert_eq!(serde_json::from_str::<ParamOptions>(&text).unwrap(), o);
+    let partial: ParamOptions =
+        serde_json::from_str(r#"{"weights": "uniform", "stretch": {"max_iterations": 3}}"#)
+            .unwrap();
+    assert_eq!(partial.stretch.max_iterations, 3);
+    assert_eq!(
+        partial.stretch.tolerance,
+        StretchOptions::default().tolerance
+    );
 }
