@@ -694,7 +694,11 @@ mod tests {
         assert!(r.capped_volume > 0.0);
         // The loop-free volume computed while orienting is the report's capped volume.
         let want = report::capped_volume(&out, &Topology::build(&out).boundary_loops());
-        assert!((r.capped_volume - want).abs() < 1e-9 * want, "{} vs {want}", r.capped_volume);
+        assert!(
+            (r.capped_volume - want).abs() < 1e-9 * want,
+            "{} vs {want}",
+            r.capped_volume
+        );
         // Every face normal points away from the z axis.
         for f in out.faces() {
             let [a, b, c] = f.map(|i| out.vertices()[i]);

@@ -428,3 +428,35 @@ fn time_default_case() {
         t.elapsed().as_secs_f64() * 1e3 / n as f64
     );
 }
+
+#[test]
+fn report_sees_a_clean_raw_mesh_that_survives_stl() {
+    use crate::mesh::{io, report};
+    let a = generate(&SynthOptions::with_seed(12)).unwrap();
+    let r = report::measure(&a.mesh);
+    assert_eq!(r.components, 1);
+    assert_eq!(r.boundary_loops.len(), 2 + 2 + 3);
+    assert_eq!((r.non_manifold_edges, r.non_manifold_vertices), (0, 0));
+    assert_eq!(r.degenerate_faces, 0);
+    assert_eq!(
+        r.duplicate_vertices, 0,
+        "STL merging by position would fuse these"
+    );
+    // Capped volume positive: outward normals; about π r² L for the tube.
+    let loops = Topology::build(&a.mesh).boundary_loops();
+    let vol = report::capped_volume(&a.mesh, &loops);
+    let s = &a.truth.shape;
+    let tube = std::f64::consts::PI * s.radius_mid_mm.powi(2) * s.length_mm;
+    assert!(
+        vol > 0.8 * tube && vol < 1.5 * tube,
+        "volume {vol} vs tube {tube}"
+    );
+    // STL keeps no indices; distinct positions make the same mesh come back.
+    let bytes = io::write(&a.mesh, io::Format::Stl, io::Encoding::Binary);
+    let back = io::read(&bytes, io::Format::Stl, &io::ReadLimits::default()).unwrap();
+    assert_eq!(back.n_faces(), a.mesh.n_faces());
+    assert_eq!(back.n_vertices(), a.mesh.n_vertices());
+    let rb = report::measure(&back);
+    assert_eq!(rb.boundary_loops.len(), r.boundary_loops.len());
+    assert_eq!(rb.non_manifold_vertices, 0);
+}
