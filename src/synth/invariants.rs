@@ -460,3 +460,56 @@ fn report_sees_a_clean_raw_mesh_that_survives_stl() {
     assert_eq!(rb.boundary_loops.len(), r.boundary_loops.len());
     assert_eq!(rb.non_manifold_vertices, 0);
 }
+
+/// Wide sweep over seeds and sizes (slow in the dev profile); run with `--ignored` after
+/// touching the layout.
+#[test]
+#[ignore]
+fn sweep_seeds_and_sizes() {
+    let mut worst_quality: f64 = 1.0;
+    let mut n_flipped = 0;
+    for seed in 0..150 {
+        let target_faces = [10_000, 35_000, 70_000, 120_000][seed as usize % 4];
+        let opts = SynthOptions {
+            target_faces,
+            n_holes: (seed as usize) % 7,
+            ..SynthOptions::with_seed(1000 + seed)
+        };
+        let a = generate(&opts).unwrap_or_else(|e| panic!("seed {}: {e}", opts.seed));
+        let topo = Topology::build(&a.mesh);
+        assert!(
+            topo.non_manifold_vertices().is_empty(),
+            "seed {}",
+            opts.seed
+        );
+        assert_eq!(topo.face_components().1, 1, "seed {}", opts.seed);
+        assert_eq!(
+            topo.boundary_loops().len(),
+            4 + opts.n_holes,
+            "seed {}",
+            opts.seed
+        );
+        assert!(a.report.face_count_error.abs() < 0.05, "seed {}", opts.seed);
+        let (p, cp) = (a.mesh.vertices(), a.truth.clean.vertices());
+        for f in a.mesh.faces() {
+            let g = f.map(|v| a.truth.raw_to_clean[v]);
+            let n_raw = vec3::triangle_normal(p[f[0]], p[f[1]], p[f[2]]);
+            let n_clean = vec3::triangle_normal(cp[g[0]], cp[g[1]], cp[g[2]]);
+            let (a, b, c) = (cp[g[0]], cp[g[1]], cp[g[2]]);
+            let sq = vec3::dot(vec3::sub(a, b), vec3::sub(a, b))
+                + vec3::dot(vec3::sub(b, c), vec3::sub(b, c))
+                + vec3::dot(vec3::sub(c, a), vec3::sub(c, a));
+            let q = 4.0 * 3f64.sqrt() * vec3::triangle_area(a, b, c) / sq;
+            worst_quality = worst_quality.min(q);
+            if vec3::dot(n_raw, n_clean) <= 0.0 {
+                println!(
+                    "seed {} ({target_faces}): flipped {f:?}, clean quality {q:.3}",
+                    opts.seed
+                );
+                n_flipped += 1;
+            }
+        }
+    }
+    println!("worst clean triangle quality {worst_quality:.3}, {n_flipped} faces flipped by noise");
+    assert_eq!(n_flipped, 0);
+}

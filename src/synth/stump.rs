@@ -4,7 +4,7 @@
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
-use super::grid::{Chart, wrap_angle};
+use super::grid::Chart;
 use super::shape::TubeShape;
 use crate::mesh::{Face, Point3, vec3};
 
@@ -14,8 +14,6 @@ const LIFT_MM: f64 = 0.3;
 const FLARE_SHARE: f64 = 0.35;
 /// Footprint radius over stump radius: the flare reaches about this far on the wall.
 const FLARE_RATIO: f64 = 1.8;
-/// Triangle quality (1 equilateral) below which a strip step may take the other candidate.
-const SLIVER: f64 = 0.2;
 
 /// Where and how one stump grows; every length in mm.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,7 +65,7 @@ impl StumpSpec {
 
     /// Largest footprint radius this stump can have at grid spacing up to `h_max`, mm.
     pub fn reach(radius_mm: f64, h_max: f64) -> f64 {
-        FLARE_RATIO * radius_mm + h_max
+        FLARE_RATIO * radius_mm + 1.5 * h_max
     }
 
     /// Radius of the wall disk the stump replaces at grid spacing `h`, mm.
@@ -75,9 +73,11 @@ impl StumpSpec {
         Self::reach(self.radius_mm, h)
     }
 
-    /// Radius of the stump's base ring on the wall, a little inside the footprint, mm.
+    /// Radius of the stump's base ring on the wall, mm: inside the footprint by more than the
+    /// 0.82 h a staircase boundary vertex can stray inwards (half the diagonal of a cell
+    /// stretched 30 % by a sinus), so the junction strip is never a sliver.
     fn base_ring_radius(&self, h: f64) -> f64 {
-        self.footprint_radius(h) - 1.2 * h
+        self.footprint_radius(h) - 1.6 * h
     }
 
     /// Rings from the base (on the wall) to the open end.
@@ -146,16 +146,8 @@ pub(crate) fn build(
         let d = vec3::sub(p, chart.center);
         [vec3::dot(d, chart.e_u), vec3::dot(d, chart.e_theta)]
     };
-    let mut lower_angles: Vec<f64> = Vec::with_capacity(boundary.len());
-    for &v in boundary {
-        let [x, y] = local(points[v]);
-        let a = y.atan2(x);
-        let unwrapped = lower_angles
-            .last()
-            .map_or(a, |&prev| prev + wrap_angle(a - prev));
-        lower_angles.push(unwrapped);
-    }
-    let a0 = lower_angles[0];
+    let [x0, y0] = local(points[boundary[0]]);
+    let a0 = y0.atan2(x0);
 
     // Tube frame: axis tilted off the normal, (e1, e2) with e1 x e2 = -axis like (e_u, e_theta).
     let axis = vec3::normalize(vec3::add(
@@ -199,20 +191,10 @@ pub(crate) fn build(
             points.push(vec3::add(base, vec3::scale(vec3::sub(tube, base), w)));
         }
         let upper: Vec<usize> = (first..first + m).collect();
-        let upper_angles: Vec<f64> = (0..m).map(|k| a0 + tau * k as f64 / m as f64).collect();
         let in_wall: Option<&dyn Fn(Point3) -> [f64; 2]> =
             if ring == 0 { Some(&local) } else { None };
-        zip(
-            &lower,
-            &lower_angles,
-            &upper,
-            &upper_angles,
-            points,
-            in_wall,
-            faces,
-        );
+        zip(&lower, &upper, points, in_wall, faces);
         lower = upper;
-        lower_angles = upper_angles;
     }
     BuiltStump {
         axis,
@@ -230,36 +212,22 @@ fn quality(a: Point3, b: Point3, c: Point3) -> f64 {
 }
 
 /// Triangulates the strip between a lower and an upper loop (both counter-clockwise in the
-/// chart, angles unwrapped from about the same start): `lower.len() + upper.len()` triangles
+/// chart, starting at vertices of about the same angle): `lower.len() + upper.len()` triangles
 /// wound like the wall.
 ///
-/// It advances on whichever loop's next vertex comes first in angle, which keeps the two loops
-/// in step; where that triangle would be a sliver (a staircase edge pointing at the centre) or,
-/// with `in_wall` (a projection onto the chart plane), wound the wrong way, it takes the other
-/// candidate for that one step if that is better shaped.
+/// Every such strip is a monotone path from `(0, 0)` to `(n_lower, n_upper)` through the grid of
+/// "how far along each loop"; dynamic programming picks the path whose worst triangle is best
+/// shaped (then the best total), the optimal contour tiling of Fuchs, Kedem and Uselton with a
+/// max-min objective. A few hundred states per strip. With `in_wall` (a projection onto the
+/// chart plane), a triangle wound the wrong way there scores far below any other.
 fn zip(
     lower: &[usize],
-    lower_angles: &[f64],
     upper: &[usize],
-    upper_angles: &[f64],
     points: &[Point3],
     in_wall: Option<&dyn Fn(Point3) -> [f64; 2]>,
     faces: &mut Vec<Face>,
 ) {
     let (n_l, n_u) = (lower.len(), upper.len());
-    let tau = std::f64::consts::TAU;
-    let next_l = |i: usize| {
-        lower_angles
-            .get(i + 1)
-            .copied()
-            .unwrap_or(lower_angles[0] + tau)
-    };
-    let next_u = |k: usize| {
-        upper_angles
-            .get(k + 1)
-            .copied()
-            .unwrap_or(upper_angles[0] + tau)
-    };
     // Wall winding is clockwise in the chart: negative signed area.
     let winds_right = |f: Face| {
         in_wall.is_none_or(|proj| {
@@ -271,32 +239,47 @@ fn zip(
         let q = quality(points[f[0]], points[f[1]], points[f[2]]);
         if winds_right(f) { q } else { q - 10.0 }
     };
-    let (mut i, mut k) = (0, 0);
-    while i < n_l || k < n_u {
-        let by_lower = [lower[(i + 1) % n_l], lower[i % n_l], upper[k % n_u]];
-        let by_upper = [upper[k % n_u], upper[(k + 1) % n_u], lower[i % n_l]];
-        let mut advance_lower = k == n_u || (i < n_l && next_l(i) <= next_u(k));
-        if i < n_l && k < n_u {
-            let (pref, alt) = if advance_lower {
-                (by_lower, by_upper)
-            } else {
-                (by_upper, by_lower)
-            };
-            let (sp, sa) = (score(pref), score(alt));
-            // Only a near tie in angle may be overruled, and only by a decent triangle: the
-            // loops then never drift more than half a step apart.
-            let step = tau / n_u.min(n_l) as f64;
-            let near_tie = (next_l(i) - next_u(k)).abs() < step;
-            if near_tie && sp < SLIVER && sa >= SLIVER {
-                advance_lower = !advance_lower;
+    let by_lower = |i: usize, k: usize| [lower[(i + 1) % n_l], lower[i], upper[k % n_u]];
+    let by_upper = |i: usize, k: usize| [upper[k], upper[(k + 1) % n_u], lower[i % n_l]];
+    // best[i][k] = (worst quality, total quality) of the best path to (i, k), and the step
+    // that got there (true: along the lower loop).
+    let w = n_u + 1;
+    let mut best = vec![(f64::NEG_INFINITY, 0.0, false); (n_l + 1) * w];
+    best[0] = (f64::INFINITY, 0.0, false);
+    let better = |a: (f64, f64), b: (f64, f64)| a.0 > b.0 || (a.0 == b.0 && a.1 > b.1);
+    for i in 0..=n_l {
+        for k in 0..=n_u {
+            if i == 0 && k == 0 {
+                continue;
             }
-        }
-        if advance_lower {
-            faces.push(by_lower);
-            i += 1;
-        } else {
-            faces.push(by_upper);
-            k += 1;
+            let mut cell = (f64::NEG_INFINITY, 0.0, false);
+            if i > 0 {
+                let (m, t, _) = best[(i - 1) * w + k];
+                let q = score(by_lower(i - 1, k));
+                cell = (m.min(q), t + q, true);
+            }
+            if k > 0 {
+                let (m, t, _) = best[i * w + k - 1];
+                let q = score(by_upper(i, k - 1));
+                let cand = (m.min(q), t + q);
+                if better(cand, (cell.0, cell.1)) {
+                    cell = (cand.0, cand.1, false);
+                }
+            }
+            best[i * w + k] = cell;
         }
     }
+    let mut steps = Vec::with_capacity(n_l + n_u);
+    let (mut i, mut k) = (n_l, n_u);
+    while i > 0 || k > 0 {
+        let along_lower = best[i * w + k].2;
+        if along_lower {
+            i -= 1;
+            steps.push(by_lower(i, k));
+        } else {
+            k -= 1;
+            steps.push(by_upper(i, k));
+        }
+    }
+    faces.extend(steps.into_iter().rev());
 }
