@@ -23,11 +23,15 @@ pub(crate) struct Footprint {
 /// A disk digitized on a near-square lattice is row- and column-convex and hole-free; the only
 /// defect a skewed lattice can bring is two removed quads touching at a corner alone, which would
 /// make a non-manifold vertex, so such corners are filled by removing one more quad.
+///
+/// With `smooth`, single-quad bumps of the staircase are also evened out (see
+/// [`even_out_notches`]); only for footprints several cells across.
 pub(crate) fn digitize(
     grid: &WallGrid,
     shape: &TubeShape,
     chart: &Chart,
     radius: f64,
+    smooth: bool,
 ) -> Result<Footprint, SynthError> {
     let n_theta = grid.n_theta;
     let d_theta = std::f64::consts::TAU / n_theta as f64;
@@ -66,6 +70,14 @@ pub(crate) fn digitize(
         removed.insert(ij, d);
     }
     fill_corner_contacts(grid, shape, chart, &mut removed)?;
+    if smooth {
+        for _ in 0..4 {
+            if !even_out_notches(grid, &mut removed) {
+                break;
+            }
+            fill_corner_contacts(grid, shape, chart, &mut removed)?;
+        }
+    }
     let boundary = boundary_loop(grid, &removed)?;
     let mut quads: Vec<usize> = removed.keys().map(|&(i, j)| grid.quad(i, j)).collect();
     quads.sort_unstable();
@@ -116,6 +128,51 @@ fn fill_corner_contacts(
             None => return Ok(()),
         }
     }
+}
+
+/// Keeps again every removed quad with at most one removed edge-neighbour (a one-quad bump out
+/// of the disk) and removes every kept quad with three or more (a one-quad notch into it);
+/// returns whether anything changed.
+///
+/// Such a bump puts two boundary edges side by side pointing at the centre, and a stump's base
+/// ring vertex that happens to sit on their line can then only be joined by a sliver.
+fn even_out_notches(grid: &WallGrid, removed: &mut BTreeMap<(usize, usize), f64>) -> bool {
+    let n_theta = grid.n_theta;
+    let neighbours = |i: usize, j: usize| {
+        [
+            (i.wrapping_sub(1), j),
+            (i + 1, j),
+            (i, (j + 1) % n_theta),
+            (i, (j + n_theta - 1) % n_theta),
+        ]
+    };
+    let count = |removed: &BTreeMap<(usize, usize), f64>, i: usize, j: usize| {
+        neighbours(i, j)
+            .iter()
+            .filter(|k| removed.contains_key(k))
+            .count()
+    };
+    let bumps: Vec<(usize, usize)> = removed
+        .keys()
+        .copied()
+        .filter(|&(i, j)| count(removed, i, j) <= 1)
+        .collect();
+    let mut notches: Vec<(usize, usize)> = removed
+        .keys()
+        .flat_map(|&(i, j)| neighbours(i, j))
+        .filter(|&(i, j)| i + 1 < grid.n_s && !removed.contains_key(&(i, j)))
+        .filter(|&(i, j)| count(removed, i, j) >= 3)
+        .collect();
+    notches.sort_unstable();
+    notches.dedup();
+    let changed = !bumps.is_empty() || !notches.is_empty();
+    for k in bumps {
+        removed.remove(&k);
+    }
+    for k in notches {
+        removed.insert(k, 0.0);
+    }
+    changed
 }
 
 /// The boundary of the removed quads as one cycle in the kept faces' winding.
@@ -182,7 +239,7 @@ mod tests {
         let shape = TubeShape::sample(&mut ChaCha8Rng::seed_from_u64(seed));
         let grid = WallGrid::for_spacing(&shape, h);
         let chart = Chart::new(&shape, u_c, theta_c);
-        let fp = digitize(&grid, &shape, &chart, radius).unwrap();
+        let fp = digitize(&grid, &shape, &chart, radius, radius > 3.0 * h).unwrap();
         // Every removed quad centre within the radius, unless added for a corner or as the
         // single nearest quad; the boundary turns once counter-clockwise around the centre.
         let local = |v: usize| {

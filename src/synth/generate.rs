@@ -132,13 +132,13 @@ fn layout(parts: &Parts, h: f64) -> Result<Layout, SynthError> {
         .stumps
         .iter()
         .zip(parts.stump_charts)
-        .map(|(s, c)| digitize(&grid, parts.shape, c, s.footprint_radius(h)))
+        .map(|(s, c)| digitize(&grid, parts.shape, c, s.footprint_radius(h), true))
         .collect::<Result<Vec<_>, _>>()?;
     let hole_fps = parts
         .holes
         .iter()
         .zip(parts.hole_charts)
-        .map(|(hole, c)| digitize(&grid, parts.shape, c, hole.radius_mm))
+        .map(|(hole, c)| digitize(&grid, parts.shape, c, hole.radius_mm, false))
         .collect::<Result<Vec<_>, _>>()?;
     // Footprints sharing even one vertex would pinch it: insist they are apart.
     let mut owner = vec![usize::MAX; grid.n_vertices()];
