@@ -511,8 +511,7 @@ fn sweep_seeds_and_sizes() {
         }
     }
     println!("worst clean triangle quality {worst_quality:.3}, {n_flipped} faces flipped by noise");
-    // Known weakness: a stump's base-ring vertex on the line of a boundary edge that points at
-    // the stump centre still gives a rare sliver (7 of about 10 million faces here), which
-    // 0.1 mm of noise can flip. Guard against it getting worse.
-    assert!(n_flipped <= 10, "{n_flipped} flipped faces");
+    // Known weakness: the junction strip can still hold a rare sliver (1 face in the ~10 million
+    // of this sweep, quality 0.08) that 0.1 mm of noise flips. Guard against it getting worse.
+    assert!(n_flipped <= 3, "{n_flipped} flipped faces");
 }

@@ -4,7 +4,7 @@
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 
-use super::grid::Chart;
+use super::grid::{Chart, wrap_angle};
 use super::shape::TubeShape;
 use crate::mesh::{Face, Point3, vec3};
 
@@ -165,12 +165,43 @@ pub(crate) fn build(
     let r_base = spec.base_ring_radius(h);
 
     let mut lower: Vec<usize> = boundary.to_vec();
+    // Rays of boundary edges that point at the centre (a staircase's risers): a base-ring vertex
+    // on such a ray could only be joined to that edge by a sliver, so it is nudged off it.
+    let m0 = spec.n_around(h, 0);
+    let step0 = tau / m0 as f64;
+    let angle_of = |v: usize| {
+        let [x, y] = local(points[v]);
+        y.atan2(x)
+    };
+    let risers: Vec<f64> = (0..boundary.len())
+        .filter_map(|i| {
+            let (a, b) = (
+                angle_of(boundary[i]),
+                angle_of(boundary[(i + 1) % boundary.len()]),
+            );
+            (wrap_angle(b - a).abs() < 0.35 * step0).then_some(a + 0.5 * wrap_angle(b - a))
+        })
+        .collect();
+    let base_angle = |k: usize| {
+        let mut phi = a0 + step0 * k as f64;
+        for &ray in &risers {
+            let d = wrap_angle(phi - ray);
+            if d.abs() < 0.35 * step0 {
+                phi = ray + 0.35 * step0 * if d < 0.0 { -1.0 } else { 1.0 };
+            }
+        }
+        phi
+    };
     for ring in 0..n_rings {
         let m = spec.n_around(h, ring);
         let s = ring as f64 / (n_rings - 1) as f64;
         let first = points.len();
         for k in 0..m {
-            let phi = a0 + tau * k as f64 / m as f64;
+            let phi = if ring == 0 {
+                base_angle(k)
+            } else {
+                a0 + tau * k as f64 / m as f64
+            };
             let (u, t) = chart.to_param([r_base * phi.cos(), r_base * phi.sin()]);
             let base = shape.point(u, t);
             if ring == 0 {
