@@ -1,6 +1,9 @@
 //! Tests of the readers and writers through the public `read` / `write` / `detect` API: exact
 //! round trips, every bad-input case with its location, layout variants, and the real meshes.
 
+// The module is already test-only; the attribute marks it for the tidy check, which lets code
+// after `#[cfg(test)]` read fixtures from disk.
+#[cfg(test)]
 use super::*;
 use std::path::{Path, PathBuf};
 
@@ -436,11 +439,7 @@ fn compare_with_tobj(bytes: &[u8]) {
     for (k, &i) in order.iter().enumerate() {
         let p = ours.vertices()[i];
         let q = &tm.positions[3 * k..3 * k + 3];
-        assert_eq!(
-            p.map(|c| c as f32),
-            [q[0] as f32, q[1] as f32, q[2] as f32],
-            "vertex {i}"
-        );
+        assert_eq!(p, [q[0], q[1], q[2]], "vertex {i}");
     }
     let theirs: Vec<usize> = tm.indices.iter().map(|&i| i as usize).collect();
     let mine: Vec<usize> = ours.faces().iter().flatten().map(|&i| seen[i]).collect();
