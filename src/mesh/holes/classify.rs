@@ -202,13 +202,15 @@ fn front_lengths(
         let lo = d.iter().cloned().fold(f64::INFINITY, f64::min);
         let hi = d.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let k0 = (lo / step).floor() as usize + 1;
-        let k1 = ((hi / step).ceil() as usize).min(n_levels + 1);
+        let k1 = ((hi / step).floor() as usize + 1).min(n_levels + 1);
         for (k, slot) in out.iter_mut().enumerate().take(k1).skip(k0) {
             let level = k as f64 * step;
-            if level <= lo || level >= hi {
+            if level <= lo || level > hi {
                 continue;
             }
-            // The level crosses exactly two edges of the face.
+            // Vertices at or above the level count as above, so a level through vertices (or
+            // along an edge) is counted once, by the face below it. The level crosses exactly two
+            // edges of the face.
             let mut pts = [[0.0; 3]; 2];
             let mut n = 0;
             for e in 0..3 {
@@ -283,13 +285,18 @@ mod tests {
     }
 
     #[test]
-    fn geodesic_distance_on_a_line_is_exact() {
-        let (m, _) = testmesh::plane_with_hole(10, 1.0, 0.0);
-        let topo = Topology::build(&m);
-        let d = geodesic_distance(&m, &topo, &[0]);
-        // Along the grid's first row distances are exact.
-        for i in 0..10 {
-            assert!((d[i] - i as f64).abs() < 1e-12);
+    fn front_length_of_a_linear_field_is_the_strip_width() {
+        // phi = x + 10 on a 20 x 20 mm grid: every iso-line is a straight segment 19 mm long.
+        let (m, _) = testmesh::plane_with_hole(20, 1.0, 0.0);
+        let phi: Vec<f64> = m.vertices().iter().map(|p| p[0] + 10.0).collect();
+        let lengths = front_lengths(m.vertices(), m.faces(), &phi, 0.7, 25);
+        for (k, &l) in lengths.iter().enumerate() {
+            let level = k as f64 * 0.7;
+            // Levels through grid vertices (x = -6.5 at level 3.5) count too.
+            if level > 0.5 && level < 19.5 {
+                assert!((l - 19.0).abs() < 1e-9, "level {level}: {l}");
+            }
         }
+        assert_eq!(lengths[0], 0.0);
     }
 }

@@ -134,6 +134,16 @@ pub enum HoleError {
         hole: usize,
         source: TriangulateError,
     },
+    #[error(
+        "hole {hole}: its loop of {vertices} vertices passes {} vertex(es) twice (a pinch where \
+         two holes touch); repair the mesh (split bow-tie vertices) first",
+        vertices - distinct
+    )]
+    PinchedLoop {
+        hole: usize,
+        vertices: usize,
+        distinct: usize,
+    },
     #[error("hole {hole}: fairing failed: {source}")]
     Fairing { hole: usize, source: SolveError },
     #[error(
@@ -336,6 +346,14 @@ fn fill_loop(
     hole: usize,
 ) -> Result<PatchReport, HoleError> {
     let n = loop_vertices.len();
+    let distinct: HashSet<usize> = loop_vertices.iter().copied().collect();
+    if distinct.len() != n {
+        return Err(HoleError::PinchedLoop {
+            hole,
+            vertices: n,
+            distinct: distinct.len(),
+        });
+    }
     let pts: Vec<Point3> = loop_vertices.iter().map(|&v| verts[v]).collect();
     let outside: Vec<Option<Point3>> = (0..n)
         .map(|k| {

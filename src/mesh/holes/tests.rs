@@ -103,7 +103,7 @@ fn side_tube_is_cut_off_and_the_cylinder_restored() {
         p[0].hypot(p[1]) - r
     });
     assert_eq!(
-        dev, old,
+        dev, in_patch,
         "the largest deviation is in the patch, nothing of the tube is left"
     );
     check_oriented(&out, 30.0);

@@ -134,8 +134,11 @@ fn shortest_chord(points: &[Point3], idx: &[usize]) -> (usize, usize) {
     let m = idx.len();
     let min_gap = (m / 3).max(2);
     let mut best = (0, m / 2, f64::INFINITY);
-    for a in 0..m {
-        for b in (a + min_gap)..m {
+    // On very long loops only every `stride`-th vertex is tried as a chord end, so a split costs
+    // at most about a million distance evaluations.
+    let stride = (m / 1000).max(1);
+    for a in (0..m).step_by(stride) {
+        for b in ((a + min_gap)..m).step_by(stride) {
             if m - (b - a) < min_gap {
                 break;
             }
