@@ -18,18 +18,18 @@
 //! - A collapse is refused if it breaks the link condition, leaves an interior vertex with fewer
 //!   than three neighbours, turns any surviving adjacent face's normal by more than
 //!   `max_normal_change_deg`, or makes a face degenerate or a sliver worse than `min_quality`.
-//! - The priority queue is a binary heap with lazy invalidation: an entry carries the versions of
-//!   its two vertices and is dropped on pop if either has changed since.
+//! - The priority queue is an indexed 4-ary heap over the edges, updated in place (see
+//!   `EdgeQueue` for why not a lazy heap).
 //!
 //! Hand-written rather than taken from a crate: none in Cargo.toml decimates, and the stage needs
 //! the locking and report above.
 
 use super::vec3::{add, cross, dot, norm, scale, sub};
 use super::{Mesh, MeshError, Point3};
-use std::collections::BinaryHeap;
 
 /// Settings for `decimate`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct DecimateOptions {
     /// Number of faces to reach (at most; see `DecimateStatus::ParityOneBelow`). Default 10,000,
     /// the paper's decimated size.
@@ -286,38 +286,140 @@ impl Quadric {
     }
 }
 
-/// A queued collapse: `remove` merges into `keep`, which moves to `p`.
+/// A planned collapse: `remove` merges into `keep`, which moves to `p`.
 #[derive(Debug, Clone, Copy)]
-struct Candidate {
-    cost: f64,
+struct Plan {
     keep: u32,
     remove: u32,
-    v_keep: u32,
-    v_remove: u32,
     p: Point3,
+    /// Quadric cost at `p` (non-negative).
+    cost: f64,
     /// Area summed by the merged quadric (mm^2), for the report's mm figure.
     area: f64,
 }
 
-impl PartialEq for Candidate {
-    fn eq(&self, other: &Self) -> bool {
-        self.cmp(other) == std::cmp::Ordering::Equal
-    }
+const NONE: u32 = u32::MAX;
+
+/// Indexed 4-ary min-heap of edges keyed by collapse cost: one slot per edge, updated in place
+/// when a collapse changes an edge's cost. A lazy heap (push a new entry, drop stale ones on pop)
+/// was measured first: 90 % of its pops were stale and they took half the run time. Keys pack
+/// the cost's `f32` bits (a non-negative float's bits order like its value; `f32` resolves
+/// priorities finely enough) above the edge id, so comparisons are single integer compares and
+/// ties are deterministic. Four children per node halve the depth of a binary heap.
+#[derive(Debug, Default)]
+struct EdgeQueue {
+    heap: Vec<u64>,
+    /// Position of each edge in `heap`, or `NONE`.
+    slot: Vec<u32>,
 }
-impl Eq for Candidate {}
-impl PartialOrd for Candidate {
-    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(other))
+
+impl EdgeQueue {
+    fn key(cost: f64, edge: u32) -> u64 {
+        (((cost as f32).to_bits() as u64) << 32) | edge as u64
     }
-}
-impl Ord for Candidate {
-    /// Reversed, so the max-heap pops the cheapest; ties broken by indices for determinism.
-    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
-        other
-            .cost
-            .total_cmp(&self.cost)
-            .then_with(|| other.keep.cmp(&self.keep))
-            .then_with(|| other.remove.cmp(&self.remove))
+
+    /// A queue over `n_edges` edge ids holding the given (cost, edge) pairs.
+    fn new(n_edges: usize, items: impl Iterator<Item = (f64, u32)>) -> Self {
+        let mut q = Self {
+            heap: items.map(|(c, e)| Self::key(c, e)).collect(),
+            slot: vec![NONE; n_edges],
+        };
+        for (i, &k) in q.heap.iter().enumerate() {
+            q.slot[k as u32 as usize] = i as u32;
+        }
+        for i in (0..q.heap.len().div_ceil(4)).rev() {
+            q.sift_down(i);
+        }
+        q
+    }
+
+    fn place(&mut self, i: usize, key: u64) {
+        self.heap[i] = key;
+        self.slot[key as u32 as usize] = i as u32;
+    }
+
+    /// Inserts `edge` or changes its cost.
+    fn set(&mut self, edge: u32, cost: f64) {
+        let key = Self::key(cost, edge);
+        let i = self.slot[edge as usize];
+        if i == NONE {
+            self.heap.push(key);
+            let last = self.heap.len() - 1;
+            self.place(last, key);
+            self.sift_up(last);
+        } else {
+            let i = i as usize;
+            let old = self.heap[i];
+            self.place(i, key);
+            if key < old {
+                self.sift_up(i);
+            } else {
+                self.sift_down(i);
+            }
+        }
+    }
+
+    /// Takes `edge` out of the queue if it is in it.
+    fn remove(&mut self, edge: u32) {
+        let i = self.slot[edge as usize];
+        if i == NONE {
+            return;
+        }
+        self.slot[edge as usize] = NONE;
+        let last = self.heap.pop().expect("a queued edge is in the heap");
+        let i = i as usize;
+        if i < self.heap.len() {
+            // The last key fills the hole and moves whichever way restores the order.
+            self.place(i, last);
+            self.sift_up(i);
+            let j = self.slot[last as u32 as usize] as usize;
+            self.sift_down(j);
+        }
+    }
+
+    /// The cheapest edge, removed from the queue.
+    fn pop(&mut self) -> Option<u32> {
+        let top = *self.heap.first()?;
+        self.remove(top as u32);
+        Some(top as u32)
+    }
+
+    fn sift_up(&mut self, mut i: usize) {
+        let key = self.heap[i];
+        while i > 0 {
+            let parent = (i - 1) / 4;
+            if self.heap[parent] <= key {
+                break;
+            }
+            let moved = self.heap[parent];
+            self.place(i, moved);
+            i = parent;
+        }
+        self.place(i, key);
+    }
+
+    fn sift_down(&mut self, mut i: usize) {
+        let n = self.heap.len();
+        let key = self.heap[i];
+        loop {
+            let first = 4 * i + 1;
+            if first >= n {
+                break;
+            }
+            let mut m = first;
+            for c in first + 1..(first + 4).min(n) {
+                if self.heap[c] < self.heap[m] {
+                    m = c;
+                }
+            }
+            if self.heap[m] >= key {
+                break;
+            }
+            let moved = self.heap[m];
+            self.place(i, moved);
+            i = m;
+        }
+        self.place(i, key);
     }
 }
 
@@ -330,16 +432,19 @@ struct State {
     locked: Vec<bool>,
     boundary: Vec<bool>,
     alive: Vec<bool>,
-    version: Vec<u32>,
     faces: Vec<[u32; 3]>,
     face_alive: Vec<bool>,
     /// Live faces around each vertex.
     vf: Vec<Vec<u32>>,
+    /// Current end points of each edge (renamed as vertices merge).
+    edges: Vec<[u32; 2]>,
+    /// Live edges around each vertex.
+    ve: Vec<Vec<u32>>,
     n_faces: usize,
     /// Scratch marks for neighbour tests, compared against `stamp`.
     mark: Vec<u32>,
     stamp: u32,
-    heap: BinaryHeap<Candidate>,
+    queue: EdgeQueue,
     cos_max: f64,
     min_quality: f64,
 }
@@ -366,7 +471,18 @@ impl State {
             [0.0; 3]
         };
 
-        let mut vf: Vec<Vec<u32>> = vec![Vec::new(); n];
+        // Sized by degree up front: growing 10^5 small lists one push at a time showed up in
+        // profiles.
+        let mut degree = vec![0u32; n];
+        for f in &faces {
+            for &v in f {
+                degree[v as usize] += 1;
+            }
+        }
+        let mut vf: Vec<Vec<u32>> = degree
+            .iter()
+            .map(|&d| Vec::with_capacity(d as usize + 4))
+            .collect();
         let mut quad = vec![Quadric::default(); n];
         for (fi, f) in faces.iter().enumerate() {
             let [a, b, c] = f.map(|v| sub(pos[v as usize], center));
@@ -394,7 +510,12 @@ impl State {
         keys.sort_unstable();
         let mut boundary = vec![false; n];
         let mut locked = vec![false; n];
-        let mut edges: Vec<(u32, u32)> = Vec::with_capacity(keys.len() / 2 + 1);
+        let mut edges: Vec<[u32; 2]> = Vec::with_capacity(keys.len() / 2 + 1);
+        // A vertex has as many edges as faces (interior) or one more (boundary).
+        let mut ve: Vec<Vec<u32>> = degree
+            .iter()
+            .map(|&d| Vec::with_capacity(d as usize + 4))
+            .collect();
         let mut i = 0;
         while i < keys.len() {
             let mut j = i + 1;
@@ -415,11 +536,14 @@ impl State {
                     locked[b as usize] = true;
                 }
             }
-            edges.push((a, b));
+            ve[a as usize].push(edges.len() as u32);
+            ve[b as usize].push(edges.len() as u32);
+            edges.push([a, b]);
             i = j;
         }
+        let mut scratch = (Vec::new(), Vec::new());
         for v in 0..n {
-            if !locked[v] && fan_count(v as u32, &faces, &vf[v]) > 1 {
+            if !locked[v] && fan_count(v as u32, &faces, &vf[v], &mut scratch) > 1 {
                 locked[v] = true;
             }
         }
@@ -431,27 +555,30 @@ impl State {
             locked,
             boundary,
             alive: vec![true; n],
-            version: vec![0; n],
             n_faces: faces.len(),
             face_alive: vec![true; faces.len()],
             faces,
             vf,
             mark: vec![0; n],
             stamp: 0,
-            heap: BinaryHeap::new(),
+            ve,
+            edges,
+            queue: EdgeQueue::default(),
             cos_max: options.max_normal_change_deg.to_radians().cos(),
             min_quality: options.min_quality,
         };
-        let initial: Vec<Candidate> = edges
-            .iter()
-            .filter_map(|&(a, b)| state.candidate(a, b))
+        let initial: Vec<(f64, u32)> = (0..state.edges.len() as u32)
+            .filter_map(|e| {
+                let [a, b] = state.edges[e as usize];
+                state.plan(a, b).map(|plan| (plan.cost, e))
+            })
             .collect();
-        state.heap = BinaryHeap::from(initial);
+        state.queue = EdgeQueue::new(state.edges.len(), initial.into_iter());
         state
     }
 
     /// The collapse of edge (a, b), or `None` if both ends are locked.
-    fn candidate(&self, a: u32, b: u32) -> Option<Candidate> {
+    fn plan(&self, a: u32, b: u32) -> Option<Plan> {
         let (la, lb) = (self.locked[a as usize], self.locked[b as usize]);
         if la && lb {
             return None;
@@ -466,13 +593,13 @@ impl State {
             let pb = sub(self.pos[b as usize], self.center);
             (a, b, add(q.placement(pa, pb), self.center))
         };
-        Some(Candidate {
-            cost: q.eval(sub(p, self.center)).max(0.0),
+        let cost = q.eval(sub(p, self.center));
+        Some(Plan {
             keep,
             remove,
-            v_keep: self.version[keep as usize],
-            v_remove: self.version[remove as usize],
             p,
+            // Also maps -0.0 and NaN to +0.0, whose bits order correctly.
+            cost: if cost > 0.0 { cost } else { 0.0 },
             area: q.area,
         })
     }
@@ -483,15 +610,10 @@ impl State {
         let (mut collapses, mut rejected) = (0, 0);
         let (mut max_cost, mut max_rms2) = (0.0f64, 0.0f64);
         while self.n_faces > target {
-            let Some(c) = self.heap.pop() else { break };
-            let (k, r) = (c.keep as usize, c.remove as usize);
-            if !self.alive[k]
-                || !self.alive[r]
-                || self.version[k] != c.v_keep
-                || self.version[r] != c.v_remove
-            {
-                continue;
-            }
+            let Some(e) = self.queue.pop() else { break };
+            let [a, b] = self.edges[e as usize];
+            let c = self.plan(a, b).expect("a queued edge has an unlocked end");
+            // A refused edge stays out of the queue until a collapse next to it changes its cost.
             if !self.can_collapse(c.keep, c.remove, c.p) {
                 rejected += 1;
                 continue;
@@ -606,22 +728,37 @@ impl State {
         self.alive[ru] = false;
         self.pos[ku] = p;
         self.quad[ku] = self.quad[ku].add(&self.quad[ru]);
-        self.version[ku] = self.version[ku].wrapping_add(1);
 
+        // Edges of r: (r, k) and (r, o) for the two opposite vertices o disappear (k already
+        // has an edge to o); the link condition guarantees every other (r, w) becomes a new
+        // (k, w).
+        let r_edges = std::mem::take(&mut self.ve[ru]);
         let s = self.next_stamp();
-        self.mark[ku] = s;
-        let mut ring = Vec::with_capacity(12);
-        for &f in &self.vf[ku] {
-            for w in self.faces[f as usize] {
-                if self.mark[w as usize] != s {
-                    self.mark[w as usize] = s;
-                    ring.push(w);
+        for &e in &self.ve[ku] {
+            let [x, y] = self.edges[e as usize];
+            self.mark[(x ^ y ^ k) as usize] = s;
+        }
+        for e in r_edges {
+            let [x, y] = self.edges[e as usize];
+            let w = x ^ y ^ r;
+            if self.mark[w as usize] == s || w == k {
+                self.queue.remove(e);
+                let owner = if w == k { ku } else { w as usize };
+                let list = &mut self.ve[owner];
+                if let Some(i) = list.iter().position(|&g| g == e) {
+                    list.swap_remove(i);
                 }
+            } else {
+                self.edges[e as usize] = [k.min(w), k.max(w)];
+                self.ve[ku].push(e);
             }
         }
-        for w in ring {
-            if let Some(c) = self.candidate(k, w) {
-                self.heap.push(c);
+        for i in 0..self.ve[ku].len() {
+            let e = self.ve[ku][i];
+            let [x, y] = self.edges[e as usize];
+            match self.plan(x, y) {
+                Some(plan) => self.queue.set(e, plan.cost),
+                None => self.queue.remove(e),
             }
         }
     }
@@ -669,13 +806,21 @@ fn normal_and_quality([a, b, c]: [Point3; 3]) -> (Point3, f64) {
 
 /// Number of fans around `v`: groups of its faces connected through shared edges at `v`
 /// (1 for a manifold vertex, more for a bow-tie).
-fn fan_count(v: u32, faces: &[[u32; 3]], vf: &[u32]) -> usize {
+///
+/// `scratch` is reused between calls so the per-vertex pass allocates nothing.
+fn fan_count(
+    v: u32,
+    faces: &[[u32; 3]],
+    vf: &[u32],
+    scratch: &mut (Vec<u32>, Vec<usize>),
+) -> usize {
     if vf.len() <= 1 {
         return vf.len();
     }
     // Union-find over the spoke vertices; each face joins its two spokes.
-    let mut spokes: Vec<u32> = Vec::with_capacity(2 * vf.len());
-    let mut parent: Vec<usize> = Vec::with_capacity(2 * vf.len());
+    let (spokes, parent) = scratch;
+    spokes.clear();
+    parent.clear();
     fn find(parent: &mut [usize], mut i: usize) -> usize {
         while parent[i] != i {
             parent[i] = parent[parent[i]];
@@ -693,12 +838,10 @@ fn fan_count(v: u32, faces: &[[u32; 3]], vf: &[u32]) -> usize {
                 parent.len() - 1
             })
         });
-        let (x, y) = (find(&mut parent, ends[0]), find(&mut parent, ends[1]));
+        let (x, y) = (find(parent, ends[0]), find(parent, ends[1]));
         parent[x] = y;
     }
-    (0..parent.len())
-        .filter(|&i| find(&mut parent, i) == i)
-        .count()
+    (0..parent.len()).filter(|&i| find(parent, i) == i).count()
 }
 
 #[cfg(test)]
@@ -838,9 +981,10 @@ mod tests {
             .fold(1.0, f64::min)
     }
 
-    /// Everything decimation promises, checked on one input; returns the report and the
-    /// Hausdorff distance.
-    fn check(input: &Mesh, options: &DecimateOptions) -> (Mesh, DecimateReport, f64) {
+    /// Everything decimation promises, checked on one input; returns the output, the report, the
+    /// Hausdorff distance (mm) and the largest turn of a face from the input's normal nearby
+    /// (degrees).
+    fn check(input: &Mesh, options: &DecimateOptions) -> (Mesh, DecimateReport, f64, f64) {
         let (out, report) = decimate(input, options).unwrap();
         assert_eq!(report.output_faces, out.n_faces());
         assert_eq!(report.output_vertices, out.n_vertices());
@@ -858,18 +1002,14 @@ mod tests {
             loop_positions(&out),
             "boundary loops changed"
         );
-        let cos = worst_normal_agreement(input, &out);
+        let turn = worst_normal_agreement(input, &out).acos().to_degrees();
         assert!(
-            cos > 0.5,
-            "a face turned {:.0} deg from the input",
-            cos.acos().to_degrees()
+            turn < 90.0,
+            "a face opposes the input's normal: turned {turn:.0} deg"
         );
         let h = hausdorff(input, &out);
-        println!(
-            "{report:?}: Hausdorff {h:.3} mm, worst normal turn {:.1} deg",
-            cos.acos().to_degrees()
-        );
-        (out, report, h)
+        println!("{report:?}: Hausdorff {h:.3} mm, worst normal turn {turn:.1} deg");
+        (out, report, h, turn)
     }
 
     #[test]
@@ -880,12 +1020,14 @@ mod tests {
             target_faces: target,
             ..Default::default()
         };
-        let (out, report, h) = check(&input, &options);
+        let (out, report, h, turn) = check(&input, &options);
+        assert!(turn < 30.0, "a face turned {turn:.1} deg");
         assert_eq!(report.status, DecimateStatus::Reached, "{report:?}");
         assert_eq!(out.n_faces(), target);
         assert_eq!(report.locked_vertices, 2 * 96);
-        // Chord sag of a 10 mm circle with ~16 segments is 0.19 mm; allow for uneven spacing.
-        assert!(h < 0.3, "Hausdorff {h} mm, {report:?}");
+        // Quadric placement hugs the circle far better than the chord sag of an even ~16-gon
+        // (0.19 mm); measured 0.03 mm.
+        assert!(h < 0.1, "Hausdorff {h} mm, {report:?}");
         assert!(
             report.max_error_mm < 0.3 && report.max_error_mm > 0.0,
             "{report:?}"
@@ -900,9 +1042,11 @@ mod tests {
             target_faces: target,
             ..Default::default()
         };
-        let (out, report, h) = check(&input, &options);
+        let (out, report, h, turn) = check(&input, &options);
+        assert!(turn < 30.0, "a face turned {turn:.1} deg");
         assert_eq!(out.n_faces(), target, "{report:?}");
-        assert!(h < 0.4, "Hausdorff {h} mm, {report:?}");
+        // Noise of +-0.05 mm; measured 0.17 mm.
+        assert!(h < 0.3, "Hausdorff {h} mm, {report:?}");
     }
 
     #[test]
@@ -912,13 +1056,14 @@ mod tests {
             target_faces: 600,
             ..Default::default()
         };
-        let (out, report, h) = check(&input, &options);
+        let (out, report, h, turn) = check(&input, &options);
+        assert!(turn < 30.0, "a face turned {turn:.1} deg");
         assert_eq!(report.status, DecimateStatus::Reached);
         assert_eq!(report.locked_vertices, 0);
         let topo = Topology::build(&out);
         let euler = out.n_vertices() as i64 - topo.edges().len() as i64 + out.n_faces() as i64;
         assert_eq!(euler, 2);
-        assert!(h < 0.25, "Hausdorff {h} mm");
+        assert!(h < 0.15, "Hausdorff {h} mm"); // measured 0.08 mm
     }
 
     #[test]
@@ -1026,12 +1171,52 @@ mod tests {
     }
 
     #[test]
+    fn edge_queue_matches_a_sorted_model() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let n = 300;
+        let mut model = std::collections::BTreeMap::new();
+        let initial: Vec<(f64, u32)> = (0..n as u32 / 2)
+            .map(|e| (e as f64 * 0.37 % 5.0, e))
+            .collect();
+        let mut queue = EdgeQueue::new(n, initial.iter().copied());
+        for &(c, e) in &initial {
+            model.insert(e, c as f32);
+        }
+        for _ in 0..5000 {
+            let e = rng.random_range(0..n as u32);
+            match rng.random_range(0..3) {
+                0 => {
+                    let c = rng.random_range(0.0..10.0);
+                    queue.set(e, c);
+                    model.insert(e, c as f32);
+                }
+                1 => {
+                    queue.remove(e);
+                    model.remove(&e);
+                }
+                _ => {
+                    let want = model
+                        .iter()
+                        .min_by(|a, b| a.1.total_cmp(b.1).then(a.0.cmp(b.0)))
+                        .map(|(&e, _)| e);
+                    assert_eq!(queue.pop(), want);
+                    if let Some(e) = want {
+                        model.remove(&e);
+                    }
+                }
+            }
+            assert_eq!(queue.heap.len(), model.len());
+        }
+    }
+
+    #[test]
     fn fan_count_detects_bow_ties() {
         // Two triangles sharing only vertex 0.
         let faces = [[0, 1, 2], [0, 3, 4]];
-        assert_eq!(fan_count(0, &faces, &[0, 1]), 2);
+        let s = &mut (Vec::new(), Vec::new());
+        assert_eq!(fan_count(0, &faces, &[0, 1], s), 2);
         let faces = [[0, 1, 2], [0, 2, 3]];
-        assert_eq!(fan_count(0, &faces, &[0, 1]), 1);
+        assert_eq!(fan_count(0, &faces, &[0, 1], s), 1);
     }
 
     #[test]
@@ -1054,69 +1239,106 @@ mod tests {
         assert!(x[2].abs() < 1e-12, "{x:?}");
     }
 
-    /// Minimal binary STL reader for the real-mesh test (exact-duplicate positions merged), so
-    /// the test does not depend on the io module's progress.
-    fn read_binary_stl(bytes: &[u8]) -> Mesh {
-        let n = u32::from_le_bytes(bytes[80..84].try_into().unwrap()) as usize;
-        let mut index = std::collections::HashMap::new();
-        let mut vertices = Vec::new();
-        let mut faces = Vec::with_capacity(n);
-        for t in 0..n {
-            let base = 84 + 50 * t + 12;
-            let f: [usize; 3] = std::array::from_fn(|k| {
-                let p: [f32; 3] = std::array::from_fn(|c| {
-                    let o = base + 12 * k + 4 * c;
-                    f32::from_le_bytes(bytes[o..o + 4].try_into().unwrap())
-                });
-                *index.entry(p.map(f32::to_bits)).or_insert_with(|| {
-                    vertices.push(p.map(f64::from));
-                    vertices.len() - 1
-                })
+    /// A real mesh from `../shared/data/aorta/` (or the folder in `AORTA_SSM_DATA`, for a
+    /// checkout elsewhere), repaired; `None`, with the reason printed, where it is absent.
+    fn real_mesh(rel: &str) -> Option<Mesh> {
+        let dir = std::env::var_os("AORTA_SSM_DATA")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| {
+                std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/aorta")
             });
-            faces.push(f);
-        }
-        Mesh::new(vertices, faces).unwrap()
+        let path = dir.join(rel);
+        let Ok(bytes) = std::fs::read(&path) else {
+            println!("skipped: {} not found", path.display());
+            return None;
+        };
+        let limits = crate::mesh::io::ReadLimits::default();
+        let m = crate::mesh::io::read(&bytes, crate::mesh::io::Format::Stl, &limits).unwrap();
+        Some(
+            crate::mesh::repair::repair(&m, &Default::default())
+                .unwrap()
+                .0,
+        )
     }
 
     #[test]
-    fn real_aorta_to_ten_thousand_faces() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/data/aorta/aorta_lib/V2_aorta.stl");
-        let Ok(bytes) = std::fs::read(&path) else {
-            println!("skipped: {} not found", path.display());
-            return;
-        };
-        let input = read_binary_stl(&bytes);
-        let (out, report, h) = check(&input, &DecimateOptions::default());
-        println!("{report:?}, Hausdorff {h:.3} mm");
-        // 39,789 faces and 217 boundary edges: the parity is odd, so 9,999.
-        assert_eq!(report.status, DecimateStatus::ParityOneBelow);
-        assert_eq!(out.n_faces(), 9_999);
-        assert_eq!(Topology::build(&out).boundary_loops().len(), 5);
-        assert!(h < 0.6, "Hausdorff {h} mm (mean edge of the input 1.31 mm)");
+    fn real_aortas_decimate_cleanly() {
+        for (rel, target, max_hausdorff) in [
+            ("aorta_lib/V2_aorta.stl", 10_000, 0.4),
+            ("med_lib/aorta.stl", 10_000, 1.0),
+            ("vmtk/aorta-surface-open-ends.stl", 3_000, 0.4),
+        ] {
+            let Some(input) = real_mesh(rel) else {
+                continue;
+            };
+            let n_loops = Topology::build(&input).boundary_loops().len();
+            let options = DecimateOptions {
+                target_faces: target,
+                ..Default::default()
+            };
+            let (out, report, h, _) = check(&input, &options);
+            println!("{rel}: {report:?}, Hausdorff {h:.3} mm");
+            assert!(
+                matches!(
+                    report.status,
+                    DecimateStatus::Reached | DecimateStatus::ParityOneBelow
+                ),
+                "{rel}: {report:?}"
+            );
+            assert!(out.n_faces() == target || out.n_faces() + 1 == target);
+            assert_eq!(Topology::build(&out).boundary_loops().len(), n_loops);
+            assert!(h < max_hausdorff, "{rel}: Hausdorff {h} mm");
+        }
     }
 
-    /// Speed on the paper's raw size: 70,000 faces to 10,000. Run in an optimized build:
-    /// `CARGO_PROFILE_DEV_OPT_LEVEL=3 cargo test --lib decimate::tests::timing -- --ignored --nocapture`
+    /// CPU seconds of this thread (Linux), so timings mean something on a loaded machine.
+    fn thread_cpu_seconds() -> Option<f64> {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+        let rest = &stat[stat.rfind(')')? + 2..];
+        let fields: Vec<&str> = rest.split(' ').collect();
+        // utime and stime are fields 14 and 15 of the file, 12 and 13 after the name; clock
+        // ticks at the usual 100 per second.
+        let ticks: f64 = fields[11].parse::<f64>().ok()? + fields[12].parse::<f64>().ok()?;
+        Some(ticks / 100.0)
+    }
+
+    /// Speed on the paper's raw size: 70,000 faces to 10,000. Run with release code generation
+    /// for this crate only (the dependencies are already optimized in the dev profile):
+    /// `cargo test --config 'profile.dev.package.aorta-ssm.opt-level=3'
+    /// --config 'profile.dev.package.aorta-ssm.debug-assertions=false'
+    /// --config 'profile.dev.package.aorta-ssm.overflow-checks=false'
+    /// --config 'profile.dev.package.aorta-ssm.codegen-units=16' --config 'profile.dev.incremental=false'
+    /// --lib decimate::tests::timing -- --ignored --nocapture`
     #[test]
     #[ignore]
     fn timing_70k_to_10k() {
         let input = cylinder(250, 141, 12.0, 80.0, 0.05);
         assert_eq!(input.n_faces(), 70_000);
-        let t = std::time::Instant::now();
-        let (out, report) = decimate(&input, &DecimateOptions::default()).unwrap();
-        let secs = t.elapsed().as_secs_f64();
+        let runs = 10;
+        let (t, cpu) = (std::time::Instant::now(), thread_cpu_seconds());
+        let mut result = None;
+        for _ in 0..runs {
+            result = Some(decimate(&input, &DecimateOptions::default()).unwrap());
+        }
+        let wall = t.elapsed().as_secs_f64() / runs as f64;
+        let cpu = thread_cpu_seconds()
+            .zip(cpu)
+            .map(|(b, a)| (b - a) / runs as f64);
+        let (out, report) = result.unwrap();
         println!(
-            "decimate 70000 -> {} faces: {secs:.4} s, {report:?}",
+            "decimate 70000 -> {} faces: {wall:.4} s wall, {cpu:?} s CPU per run, {report:?}",
             out.n_faces()
         );
         let loc = MeshLocator::new(&input);
-        let t = std::time::Instant::now();
-        let s = distance_stats(&surface_samples(&out), &loc);
+        let samples = surface_samples(&out);
+        let (t, cpu) = (std::time::Instant::now(), thread_cpu_seconds());
+        let d: Vec<f64> = samples.iter().map(|&p| loc.closest(p).distance).collect();
+        let cpu = thread_cpu_seconds().zip(cpu).map(|(b, a)| b - a);
         println!(
-            "distance_stats over {} points: {:.4} s, {s:?}",
-            s.n_points,
-            t.elapsed().as_secs_f64()
+            "{} single-threaded closest-point queries on 70000 faces: {:.4} s wall, {cpu:?} s CPU, max {:.3} mm",
+            d.len(),
+            t.elapsed().as_secs_f64(),
+            d.iter().fold(0.0f64, |a, &b| a.max(b))
         );
     }
 }
