@@ -283,17 +283,28 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
             let topo = Topology::from_faces(verts.len(), &faces);
             let before_v = verts.len();
             let before_f = faces.len();
-            let patch = fill_loop(&mut verts, &mut faces, &topo, &l, opts, h)?;
+            // A stump's cut loop is an iso-line across the junction's flare, not data worth
+            // keeping exactly: it moves with the fairing (the surface beyond stays fixed), which
+            // smooths the seam and lifts folds where the cut notches the flare.
+            let release: Vec<usize> = if holes[h].kind == HoleKind::Stump {
+                l.iter()
+                    .copied()
+                    .filter(|&v| !protected.get(v).copied().unwrap_or(false))
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            let patch = fill_loop(&mut verts, &mut faces, &topo, &l, &release, opts, h)?;
             touched_by.resize(verts.len(), Some(h));
             for &v in &l {
                 touched_by[v] = Some(h);
             }
             holes[h].faces_added += faces.len() - before_f;
             holes[h].vertices_added += verts.len() - before_v;
-            let (flipped, inner, seam) = patch_quality(&verts, &faces, before_f);
-            holes[h].flipped_faces += flipped;
-            holes[h].max_dihedral_deg = holes[h].max_dihedral_deg.max(inner);
-            holes[h].max_seam_dihedral_deg = holes[h].max_seam_dihedral_deg.max(seam);
+            let q = quality(&verts, &faces, before_f);
+            holes[h].flipped_faces += q.flipped.len();
+            holes[h].max_dihedral_deg = holes[h].max_dihedral_deg.max(q.inner_deg);
+            holes[h].max_seam_dihedral_deg = holes[h].max_seam_dihedral_deg.max(q.seam_deg);
             if let Some(fr) = &patch.fairing {
                 holes[h].fairing_residual = holes[h].fairing_residual.max(fr.residual);
             }
@@ -336,12 +347,14 @@ fn find_loop(loops: &[Vec<usize>], vertices: &[usize]) -> Option<usize> {
 }
 
 /// Triangulates, refines and fairs one boundary loop of (`verts`, `faces`), appending the
-/// patch. `topo` is the topology of the faces before the patch.
+/// patch. `topo` is the topology of the faces before the patch; `release` are loop vertices the
+/// fairing may move too.
 fn fill_loop(
     verts: &mut Vec<Point3>,
     faces: &mut Vec<Face>,
     topo: &Topology,
     loop_vertices: &[usize],
+    release: &[usize],
     opts: &HoleOptions,
     hole: usize,
 ) -> Result<PatchReport, HoleError> {
@@ -396,7 +409,10 @@ fn fill_loop(
     });
     let first_patch = faces.len();
     faces.extend(patch);
-    let free: Vec<usize> = (first_new..verts.len()).collect();
+    let mut free: Vec<usize> = (first_new..verts.len()).collect();
+    if !free.is_empty() {
+        free.extend_from_slice(release);
+    }
     let mut fairing = None;
     if opts.fair && !free.is_empty() {
         // Refinement flipped edges on the flat initial patch; once faired, the patch is curved
@@ -411,6 +427,33 @@ fn fill_loop(
             }
         }
     }
+    if opts.fair {
+        // A triangle spanned by three fixed loop vertices cannot move, and on a strongly curved
+        // loop it may fold against its neighbour. Splitting it gives the fairing a free vertex
+        // to lift the fold with.
+        for _ in 0..4 {
+            let bad = quality(verts, faces, first_patch).flipped;
+            if bad.is_empty() {
+                break;
+            }
+            for fi in bad {
+                let [a, b, c] = faces[fi];
+                let m = verts.len();
+                verts.push(crate::mesh::vec3::scale(
+                    crate::mesh::vec3::add(crate::mesh::vec3::add(verts[a], verts[b]), verts[c]),
+                    1.0 / 3.0,
+                ));
+                faces[fi] = [a, b, m];
+                faces.push([b, c, m]);
+                faces.push([c, a, m]);
+                free.push(m);
+            }
+            refine::relax(verts, &mut faces[first_patch..], &mesh_edges);
+            let rep = fair::fair_patch(verts, faces, &free, opts.fair_rings)
+                .map_err(|source| HoleError::Fairing { hole, source })?;
+            fairing = Some(rep);
+        }
+    }
     Ok(PatchReport {
         loop_length: n,
         triangulation: tri_report,
@@ -419,14 +462,24 @@ fn fill_loop(
     })
 }
 
-/// Quality of the new faces (index >= `first_new`): how many have a normal pointing against a
-/// neighbour's across an edge, and the largest angle (degrees) between the normals of two new
-/// faces (patch smoothness) and of a new face and an old one (the seam).
-fn patch_quality(verts: &[Point3], faces: &[Face], first_new: usize) -> (usize, f64, f64) {
+/// Quality of the new faces (index >= `first_new`).
+struct Quality {
+    /// New faces whose normal points against a neighbour's across an edge.
+    flipped: Vec<usize>,
+    /// Largest angle between the normals of two adjacent new faces, degrees (smoothness).
+    inner_deg: f64,
+    /// Largest angle between the normals of a new face and an adjacent old one (the seam).
+    seam_deg: f64,
+}
+
+fn quality(verts: &[Point3], faces: &[Face], first_new: usize) -> Quality {
     let topo = Topology::from_faces(verts.len(), faces);
     let normal = |f: &Face| triangle_normal(verts[f[0]], verts[f[1]], verts[f[2]]);
-    let mut flipped = 0;
-    let (mut inner, mut seam): (f64, f64) = (0.0, 0.0);
+    let mut q = Quality {
+        flipped: Vec::new(),
+        inner_deg: 0.0,
+        seam_deg: 0.0,
+    };
     for fi in first_new..faces.len() {
         let f = faces[fi];
         let n = normal(&f);
@@ -442,16 +495,18 @@ fn patch_quality(verts: &[Point3], faces: &[Face], first_new: usize) -> (usize, 
                 if c.is_finite() {
                     let a = c.clamp(-1.0, 1.0).acos().to_degrees();
                     if g >= first_new {
-                        inner = inner.max(a);
+                        q.inner_deg = q.inner_deg.max(a);
                     } else {
-                        seam = seam.max(a);
+                        q.seam_deg = q.seam_deg.max(a);
                     }
                 }
             }
         }
-        flipped += usize::from(bad);
+        if bad {
+            q.flipped.push(fi);
+        }
     }
-    (flipped, inner, seam)
+    q
 }
 
 /// Drops unused vertices, keeping the order of the rest.

@@ -27,6 +27,20 @@ fn check_oriented(m: &Mesh, max_angle_deg: f64) {
     }
 }
 
+/// Interior edges whose two faces' normals are more than 90 degrees apart.
+fn count_folds(m: &Mesh) -> usize {
+    let t = Topology::build(m);
+    let v = m.vertices();
+    let normal = |f: Face| triangle_normal(v[f[0]], v[f[1]], v[f[2]]);
+    t.edges()
+        .iter()
+        .filter(|e| {
+            e.faces.len() == 2
+                && dot(normal(m.faces()[e.faces[0]]), normal(m.faces()[e.faces[1]])) < 0.0
+        })
+        .count()
+}
+
 /// Largest distance of the faces' vertices that are not in `original` from the surface
 /// `distance(p)`; every vertex is checked when `original` is 0.
 fn max_deviation(m: &Mesh, first_new: usize, distance: impl Fn(Point3) -> f64) -> f64 {
@@ -278,5 +292,102 @@ fn real_vmtk_iliac_is_a_branch() {
     print_report("vmtk", &rep);
     assert_eq!(rep.holes.len(), 1);
     assert_eq!(rep.holes[0].kind, HoleKind::Stump);
+    assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+}
+
+/// The analytic wall of a synthetic case as a fine mesh (0.25 mm), to measure how far a patch
+/// lies from the true surface.
+fn analytic_wall(shape: &crate::synth::TubeShape) -> crate::mesh::closest::MeshLocator {
+    let (u0, u1) = (-20.0, shape.length_mm + 20.0);
+    let r = shape.radius_mid_mm * 1.5;
+    let n_u = ((u1 - u0) / 0.25).ceil() as usize;
+    let n_t = ((std::f64::consts::TAU * r) / 0.25).ceil() as usize;
+    let mut v = Vec::with_capacity((n_u + 1) * n_t);
+    for i in 0..=n_u {
+        let u = u0 + (u1 - u0) * i as f64 / n_u as f64;
+        for j in 0..n_t {
+            v.push(shape.point(u, std::f64::consts::TAU * j as f64 / n_t as f64));
+        }
+    }
+    let mut f = Vec::new();
+    for i in 0..n_u {
+        for j in 0..n_t {
+            let (a, b) = (i * n_t + j, i * n_t + (j + 1) % n_t);
+            f.push([a, b, a + n_t]);
+            f.push([b, b + n_t, a + n_t]);
+        }
+    }
+    crate::mesh::closest::MeshLocator::new(&Mesh::new(v, f).unwrap())
+}
+
+/// Synthetic raw aortas (SPEC 5): the coronary stumps are type 2 and are cut off, the punched
+/// holes are type 1; every patch lies near the analytic wall and the result is a clean tube.
+#[test]
+fn synthetic_aortas_stumps_and_holes() {
+    for seed in 0..3 {
+        let opts = crate::synth::SynthOptions {
+            target_faces: 30_000,
+            ..crate::synth::SynthOptions::with_seed(seed)
+        };
+        let case = crate::synth::generate(&opts).unwrap();
+        let t0 = std::time::Instant::now();
+        let (out, rep) = fill_holes(&case.mesh, &HoleOptions::default()).unwrap();
+        let seconds = t0.elapsed().as_secs_f64();
+        print_report(&format!("synth seed {seed} ({seconds:.2} s)"), &rep);
+        let truth = &case.truth;
+        let mut ends: Vec<Vec<usize>> = rep.end_loops.to_vec();
+        let mut want: Vec<Vec<usize>> = truth.end_loops.to_vec();
+        for l in ends.iter_mut().chain(want.iter_mut()) {
+            l.sort_unstable();
+        }
+        ends.sort();
+        want.sort();
+        assert_eq!(
+            ends, want,
+            "seed {seed}: the two longest loops are the tube ends"
+        );
+        assert_eq!(rep.holes.len(), truth.stumps.len() + truth.holes.len());
+        for h in &rep.holes {
+            let first = h.loop_vertices[0];
+            let is_stump = truth.stumps.iter().any(|s| s.end_loop.contains(&first));
+            let expected = if is_stump {
+                HoleKind::Stump
+            } else {
+                HoleKind::Direct
+            };
+            assert_eq!(h.kind, expected, "seed {seed}: {:?}", h.protrusion);
+            assert_eq!(h.flipped_faces, 0, "seed {seed}");
+        }
+        assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+        // The raw wall is noisy and its stump flares can already hold a folded edge, so the
+        // result may not fold more than the input; the patches' own angles are in the report.
+        let (folds_in, folds_out) = (count_folds(&case.mesh), count_folds(&out));
+        eprintln!("  folded edges: {folds_in} in the raw mesh, {folds_out} after");
+        assert!(
+            folds_out <= folds_in,
+            "seed {seed}: {folds_out} > {folds_in} folds"
+        );
+        check_oriented(&out, 180.0);
+        // New vertices (the patches) lie near the true wall: within noise plus fairing error.
+        let wall = analytic_wall(&truth.shape);
+        let added: usize = rep.holes.iter().map(|h| h.vertices_added).sum();
+        let dev = out.vertices()[out.n_vertices() - added..]
+            .iter()
+            .map(|&p| wall.closest(p).distance)
+            .fold(0.0, f64::max);
+        eprintln!("  patches within {dev:.3} mm of the analytic wall");
+        assert!(dev < 0.5, "seed {seed}: patch {dev} mm from the wall");
+    }
+}
+
+/// Timing at the paper's raw size (about 70,000 faces); run with `--ignored --nocapture`.
+#[test]
+#[ignore]
+fn synthetic_aorta_full_size_timing() {
+    let case = crate::synth::generate(&crate::synth::SynthOptions::with_seed(7)).unwrap();
+    let t0 = std::time::Instant::now();
+    let (out, rep) = fill_holes(&case.mesh, &HoleOptions::default()).unwrap();
+    let seconds = t0.elapsed().as_secs_f64();
+    print_report(&format!("synth seed 7 full size ({seconds:.2} s)"), &rep);
     assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
 }
