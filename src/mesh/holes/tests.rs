@@ -391,3 +391,31 @@ fn synthetic_aorta_full_size_timing() {
     print_report(&format!("synth seed 7 full size ({seconds:.2} s)"), &rep);
     assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
 }
+
+/// A small hole right beside a stump's base goes with the stump's cut: it is reported as
+/// absorbed by that hole, not filled twice.
+#[test]
+fn hole_beside_a_stump_is_absorbed_by_its_cut() {
+    let r = 10.0;
+    let (m, _) = testmesh::cylinder_with_side_tube(r, 60.0, 3.0, 8.0);
+    let (v, f) = m.into_parts();
+    // The tube's footprint reaches z = 33; the cut goes about one tube radius further.
+    let m = testmesh::punch(&v, &f, |c| crate::mesh::vec3::dist(c, [r, 0.0, 34.8]) < 1.0);
+    let (out, rep) = fill_holes(&m, &HoleOptions::default()).unwrap();
+    assert_eq!(rep.holes.len(), 2);
+    let stump = rep
+        .holes
+        .iter()
+        .position(|h| h.kind == HoleKind::Stump)
+        .unwrap();
+    let other = 1 - stump;
+    assert_eq!(
+        rep.holes[other].absorbed_by,
+        Some(stump),
+        "{:?}",
+        rep.holes[other]
+    );
+    assert_eq!(rep.holes[other].faces_added, 0);
+    assert_eq!(Topology::build(&out).boundary_loops().len(), 2);
+    check_oriented(&out, 30.0);
+}
