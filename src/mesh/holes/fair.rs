@@ -1,6 +1,6 @@
 //! Fairing of a hole patch by a curvature-minimizing solve: the patch's free vertices minimize the
-//! squared umbrella Laplacian over the patch and the fixed ring(s) around it (a discrete
-//! thin-plate energy), which meets the surrounding surface with tangent continuity.
+//! squared umbrella Laplacian (or a power of it) over the patch and the fixed ring(s) around it,
+//! a discrete thin-plate energy that meets the surroundings with tangent continuity.
 
 use crate::linalg::sparse::{SolveError, Triplets};
 use crate::mesh::topology::Topology;

@@ -1,5 +1,5 @@
-//! Removal of a type-2 stump (paper 3.1.1, "hole flattening"): cut the protruding tube off where
-//! its geodesic front rejoins the main wall, leaving one larger, flat-lying hole to fill.
+//! Removal of a type-2 stump (paper 3.1.1, "hole flattening"): cut the protruding tube off a
+//! little past where its geodesic front rejoins the main wall, leaving one larger hole to fill.
 
 use std::collections::HashMap;
 

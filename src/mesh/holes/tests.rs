@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::mesh::holes::testmesh;
-use crate::mesh::vec3::norm;
+use crate::mesh::vec3::{dot, norm, triangle_normal};
 
 /// Every interior edge's two faces agree in orientation (normals less than 90 degrees apart
 /// and each edge used once in each direction): no flipped faces, no folds.
