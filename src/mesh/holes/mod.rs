@@ -76,7 +76,7 @@ pub struct HoleFill {
     pub kind: HoleKind,
     /// The rule's measured quantity and thresholds for this loop.
     pub protrusion: Protrusion,
-    /// Input faces removed with the stump (0 for type 1).
+    /// Faces removed with the stump (0 for type 1); an earlier, overlapping cut's patch counts too.
     pub faces_removed: usize,
     pub faces_added: usize,
     pub vertices_added: usize,
