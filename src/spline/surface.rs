@@ -12,11 +12,28 @@ use crate::mesh::{Mesh, MeshError, Point3};
 ///
 /// The control net is `nu x nv` points stored row-major: `control[i * nv + j]` is `P_ij`,
 /// `i` along `u`, `j` along `v`. Units are those of the control points (mm in the pipeline).
+///
+/// Serialized as `{ku, kv, control}`; deserialization checks the sizes and finiteness again.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "RawSurface")]
 pub struct BSplineSurface {
     ku: KnotVector,
     kv: KnotVector,
     control: Vec<Point3>,
+}
+
+#[derive(serde::Deserialize)]
+struct RawSurface {
+    ku: KnotVector,
+    kv: KnotVector,
+    control: Vec<Point3>,
+}
+
+impl TryFrom<RawSurface> for BSplineSurface {
+    type Error = SplineError;
+    fn try_from(r: RawSurface) -> Result<Self, SplineError> {
+        BSplineSurface::new(r.ku, r.kv, r.control)
+    }
 }
 
 /// A surface point with its partial derivatives at `(u, v)`; units mm, mm per parameter unit,
@@ -389,6 +406,21 @@ pub(crate) mod tests {
             let sn = s.normal((i as f64 + 0.5) / 20.0, (j as f64 + 0.5) / 16.0);
             assert!(vec3::dot(n, sn) > 0.0, "face {f} flipped");
         }
+    }
+
+    #[test]
+    fn serde_round_trip_validates() {
+        let s = wavy([2, 2], [5, 4]);
+        let json = serde_json::to_string(&s).unwrap();
+        let back: BSplineSurface = serde_json::from_str(&json).unwrap();
+        // serde_json (without its float_roundtrip feature) may round the last bit.
+        assert_eq!(back.knots_u(), s.knots_u());
+        for (a, b) in back.control().iter().zip(s.control()) {
+            assert!(vec3::dist(*a, *b) <= 1e-15 * (1.0 + vec3::norm(*b)));
+        }
+        let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        v["control"].as_array_mut().unwrap().pop();
+        assert!(serde_json::from_value::<BSplineSurface>(v).is_err());
     }
 
     #[test]

@@ -46,16 +46,71 @@ pub enum ReparamError {
     WrongParameterCount { expected: usize, got: usize },
     #[error("free parameter {index} is NaN or infinite")]
     NonFinite { index: usize },
+    #[error("a stored reparameterization must use clamped uniform knots on [0, 1]")]
+    NotClampedUniform,
+    #[error(
+        "boundary coefficient ({i}, {j}) differs from the identity's; the boundary of D is fixed"
+    )]
+    BoundaryMoved { i: usize, j: usize },
 }
 
 /// `D(u, v) = sum_ij B_i(u) B_j(v) b_ij` with `b_ij = (b^u_ij, b^v_ij)` (eq. 13), on clamped
 /// uniform knots over the unit square. Coefficients are row-major `nb1 x nb2`
 /// (`coef[i * nb2 + j]`), dimensionless (parameter units).
+///
+/// Serialized as `{ku, kv, coef}` (the stored final `D_i` of a model); deserialization checks
+/// the layout, the coefficient count and finiteness, and that the boundary coefficients are
+/// still the identity's.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "RawReparam")]
 pub struct Reparam {
     ku: KnotVector,
     kv: KnotVector,
     coef: Vec<[f64; 2]>,
+}
+
+#[derive(serde::Deserialize)]
+struct RawReparam {
+    ku: KnotVector,
+    kv: KnotVector,
+    coef: Vec<[f64; 2]>,
+}
+
+impl TryFrom<RawReparam> for Reparam {
+    type Error = ReparamError;
+    fn try_from(raw: RawReparam) -> Result<Self, ReparamError> {
+        let opts = ReparamOptions {
+            control: [raw.ku.n_basis(), raw.kv.n_basis()],
+            degree: [raw.ku.degree(), raw.kv.degree()],
+        };
+        let r = Reparam::identity(&opts)?;
+        if r.ku != raw.ku || r.kv != raw.kv {
+            return Err(ReparamError::NotClampedUniform);
+        }
+        if raw.coef.len() != r.coef.len() {
+            return Err(SplineError::WrongLength {
+                what: "coefficients (nb1 * nb2)",
+                expected: r.coef.len(),
+                got: raw.coef.len(),
+            }
+            .into());
+        }
+        let [nb1, nb2] = r.size();
+        for (k, (a, b)) in raw.coef.iter().zip(&r.coef).enumerate() {
+            if !(a[0].is_finite() && a[1].is_finite()) {
+                return Err(ReparamError::NonFinite { index: k });
+            }
+            let (i, j) = (k / nb2, k % nb2);
+            let boundary = i == 0 || j == 0 || i + 1 == nb1 || j + 1 == nb2;
+            if boundary && ((a[0] - b[0]).abs() > 1e-12 || (a[1] - b[1]).abs() > 1e-12) {
+                return Err(ReparamError::BoundaryMoved { i, j });
+            }
+        }
+        Ok(Reparam {
+            coef: raw.coef,
+            ..r
+        })
+    }
 }
 
 impl Reparam {
@@ -484,6 +539,24 @@ pub(crate) mod tests {
             }),
             Err(ReparamError::NoInterior { .. })
         ));
+    }
+
+    #[test]
+    fn serde_round_trip_validates() {
+        let r = perturbed(&ReparamOptions::default(), 0.02, 4);
+        let json = serde_json::to_string(&r).unwrap();
+        let back: Reparam = serde_json::from_str(&json).unwrap();
+        // serde_json (without its float_roundtrip feature) may round the last bit.
+        assert_eq!(back.size(), r.size());
+        for (a, b) in back.coefficients().iter().zip(r.coefficients()) {
+            assert!((a[0] - b[0]).abs() < 1e-15 && (a[1] - b[1]).abs() < 1e-15);
+        }
+        let mut v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        v["coef"][0][0] = serde_json::json!(0.5);
+        let e = serde_json::from_value::<Reparam>(v)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("boundary coefficient (0, 0)"), "{e}");
     }
 
     #[test]
