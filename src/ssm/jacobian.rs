@@ -374,17 +374,33 @@ impl DetBernstein {
     /// (`n_constraints x n_free`, sparse: each row involves the `(p+1)(q+1)` coefficients of
     /// its span, two parameters each).
     pub fn values_and_gradient(&self, reparam: &Reparam) -> (Vec<f64>, SparseRows) {
+        let mut values = Vec::new();
+        let mut rows = SparseRows::default();
+        self.values_and_gradient_into(reparam, &mut values, &mut rows);
+        (values, rows)
+    }
+
+    /// [`DetBernstein::values_and_gradient`] into caller-owned buffers, which keep their
+    /// capacity between optimizer iterations.
+    pub fn values_and_gradient_into(
+        &self,
+        reparam: &Reparam,
+        values: &mut Vec<f64>,
+        rows: &mut SparseRows,
+    ) {
         let (p, q) = (self.p, self.q);
         let ps = self.per_span();
         let (da, db) = ((p - 1, q), (p, q - 1));
         let nloc = (p + 1) * (q + 1);
-        let mut values = vec![0.0; self.n_constraints()];
-        let mut rows = SparseRows {
-            n_cols: self.n_free,
-            row_ptr: Vec::with_capacity(self.n_constraints() + 1),
-            cols: Vec::with_capacity(self.n_constraints() * 2 * nloc),
-            vals: Vec::with_capacity(self.n_constraints() * 2 * nloc),
-        };
+        values.clear();
+        values.resize(self.n_constraints(), 0.0);
+        rows.n_cols = self.n_free;
+        rows.row_ptr.clear();
+        rows.cols.clear();
+        rows.vals.clear();
+        rows.row_ptr.reserve(self.n_constraints() + 1);
+        rows.cols.reserve(self.n_constraints() * 2 * nloc);
+        rows.vals.reserve(self.n_constraints() * 2 * nloc);
         rows.row_ptr.push(0);
         let (mut f, mut t) = self.workspace();
         let mut block = vec![0.0; ps * 2 * nloc];
@@ -442,7 +458,6 @@ impl DetBernstein {
                 }
             }
         }
-        (values, rows)
     }
 
     /// Proves `det J > 0` on the whole square, or finds a point where it is not: spans whose
@@ -513,6 +528,12 @@ impl DetBernstein {
             patches,
         }
     }
+}
+
+/// The full Jacobian check of one reparameterization with default settings: what a model
+/// reports as `min_jacobian` for each shape (`sampled_min`, with the certified `lower_bound`).
+pub fn check_jacobian(reparam: &Reparam) -> JacobianCheck {
+    DetBernstein::new(reparam).certify(reparam, &CertifyOptions::default())
 }
 
 /// De Casteljau at `t = 1/2` in both directions: the four quarter patches
@@ -603,6 +624,7 @@ mod tests {
         let c = db.certify(&r, &CertifyOptions::default());
         assert_eq!(c.status, CertificateStatus::Positive);
         assert!((c.lower_bound - 1.0).abs() < 1e-12 && (c.sampled_min - 1.0).abs() < 1e-12);
+        assert_eq!(check_jacobian(&r), c);
     }
 
     #[test]
@@ -665,6 +687,10 @@ mod tests {
         let (v0, g) = db.values_and_gradient(&r);
         assert_eq!(g.n_rows(), v0.len());
         assert_eq!(v0, db.values(&r));
+        // Reused buffers give the same result.
+        let (mut v1, mut g1) = (vec![7.0; 3], g.clone());
+        db.values_and_gradient_into(&r, &mut v1, &mut g1);
+        assert_eq!((v1, g1), (v0.clone(), g.clone()));
         let x = r.params();
         let h = 1e-6;
         // Dense copy of the sparse gradient.
