@@ -30,6 +30,8 @@ pub struct Config {
     pub poll_interval: Duration,
     /// Attempts before a job that keeps failing transiently is marked failed.
     pub job_max_attempts: u32,
+    /// A transiently failed job waits `attempts x retry_backoff` before it is claimable again.
+    pub retry_backoff: Duration,
 }
 
 impl Config {
@@ -50,6 +52,7 @@ impl Config {
             job_lease: Duration::from_secs(60),
             poll_interval: Duration::from_millis(500),
             job_max_attempts: 3,
+            retry_backoff: Duration::from_secs(1),
         }
     }
 

@@ -7,3 +7,4 @@ mod helpers;
 mod jobs;
 mod meshes;
 mod openapi;
+mod runner;

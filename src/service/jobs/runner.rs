@@ -120,7 +120,8 @@ impl Runner {
                 code,
                 message,
                 // Linear back-off: enough to ride out a storage hiccup without stalling.
-                retry_in: Duration::from_secs(u64::try_from(job.attempts).unwrap_or(1)),
+                retry_in: self.state.config.retry_backoff
+                    * u32::try_from(job.attempts).unwrap_or(1).max(1),
             },
         };
         let seconds = started.elapsed().as_secs_f64();
