@@ -2,6 +2,7 @@
 //! SQLite and blob directory in a temp dir, and jobs run to completion on demand.
 
 mod errors;
+mod fuzz;
 mod health;
 mod helpers;
 mod jobs;
