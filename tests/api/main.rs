@@ -8,4 +8,5 @@ mod helpers;
 mod jobs;
 mod meshes;
 mod openapi;
+mod real_meshes;
 mod runner;

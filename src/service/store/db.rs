@@ -18,6 +18,11 @@ pub struct Db {
 impl Db {
     /// Opens (creating if missing) the database at `url` and applies pending migrations.
     pub async fn connect(url: &str) -> Result<Db, StoreError> {
+        if !url.starts_with("sqlite:") {
+            return Err(StoreError::UnsupportedDatabase(
+                url.split(':').next().unwrap_or("").to_string(),
+            ));
+        }
         let options = SqliteConnectOptions::from_str(url)?
             .create_if_missing(true)
             // WAL lets readers proceed while a writer commits; NORMAL sync is durable in WAL

@@ -20,6 +20,8 @@ pub enum StoreError {
     Blob(#[from] object_store::Error),
     #[error("stored data is corrupt: {0}")]
     Corrupt(String),
+    #[error("database URL scheme `{0}` is not supported by this build; use sqlite://PATH")]
+    UnsupportedDatabase(String),
     #[error("io: {0}")]
     Io(#[from] std::io::Error),
 }
