@@ -2,6 +2,8 @@
 //! `cli::run`. Add a command by adding a variant to `Command` and a file beside `serve.rs`.
 
 pub mod serve;
+pub mod store_args;
+pub mod worker;
 
 use clap::{Parser, Subcommand};
 
@@ -17,6 +19,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the HTTP service and its job workers.
     Serve(serve::ServeArgs),
+    /// Run job workers only (no HTTP), sharing the queue with `serve`.
+    Worker(worker::WorkerArgs),
     /// Print the OpenAPI 3.1 document (regenerate the committed copy with
     /// `cargo run -- openapi > openapi/openapi.json`).
     Openapi,
@@ -27,6 +31,7 @@ pub fn run() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Serve(args) => serve::run(args),
+        Command::Worker(args) => worker::run(args),
         Command::Openapi => {
             let doc = crate::service::api::openapi();
             println!("{}", doc.to_pretty_json()?);

@@ -2,11 +2,11 @@
 //! Ctrl-C or SIGTERM, shutting down gracefully.
 
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Args;
 
+use super::store_args::StoreArgs;
 use crate::service::{Config, Server};
 
 #[derive(Debug, Clone, Args)]
@@ -14,12 +14,8 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, env = "AORTA_SSM_BIND", default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
-    /// Directory of the SQLite database (`aorta-ssm.db`) and the blobs; created on start.
-    #[arg(long, env = "AORTA_SSM_DATA_DIR", default_value = "./data")]
-    pub data_dir: PathBuf,
-    /// Database URL; default `sqlite://<data-dir>/aorta-ssm.db`.
-    #[arg(long, env = "AORTA_SSM_DATABASE_URL")]
-    pub database_url: Option<String>,
+    #[command(flatten)]
+    pub store: StoreArgs,
     /// Job workers in this process (0: serve the API only).
     #[arg(long, env = "AORTA_SSM_WORKERS", default_value_t = 2)]
     pub workers: usize,
@@ -39,9 +35,8 @@ pub struct ServeArgs {
 
 impl ServeArgs {
     pub fn config(&self) -> Config {
-        let mut c = Config::new(&self.data_dir);
+        let mut c = self.store.config();
         c.bind = self.bind;
-        c.database_url = self.database_url.clone();
         c.workers = self.workers;
         c.max_upload_bytes = self.max_upload_bytes;
         c.max_faces = self.max_faces;
@@ -70,7 +65,18 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     })
 }
 
-async fn shutdown_signal() {
+/// Logs to stderr, filtered by `RUST_LOG` (default `info`).
+pub fn init_tracing() {
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .try_init();
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
     let ctrl_c = async {
         let _ = tokio::signal::ctrl_c().await;
     };

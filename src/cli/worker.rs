@@ -1,0 +1,51 @@
+//! `aorta-ssm worker`: job workers without the HTTP API, on the same data directory or database
+//! as `serve` (scale-out: several worker processes share one queue through leases).
+
+use clap::Args;
+use tokio::sync::watch;
+
+use super::serve::shutdown_signal;
+use super::store_args::StoreArgs;
+use crate::service::AppState;
+use crate::service::jobs::Runner;
+
+#[derive(Debug, Clone, Args)]
+pub struct WorkerArgs {
+    #[command(flatten)]
+    pub store: StoreArgs,
+    /// Job workers in this process.
+    #[arg(long, env = "AORTA_SSM_WORKERS", default_value_t = 2)]
+    pub workers: usize,
+    /// Largest mesh in faces a job will read.
+    #[arg(long, env = "AORTA_SSM_MAX_FACES", default_value_t = crate::service::Config::DEFAULT_MAX_FACES)]
+    pub max_faces: usize,
+    /// Seconds a job lease lasts without renewal before another worker may take the job.
+    #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 60)]
+    pub job_lease_secs: u64,
+}
+
+/// Runs workers until a shutdown signal; running jobs finish first.
+pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
+    super::serve::init_tracing();
+    let runtime = tokio::runtime::Runtime::new()?;
+    runtime.block_on(async move {
+        let mut config = args.store.config();
+        config.workers = args.workers;
+        config.max_faces = args.max_faces;
+        config.max_vertices = args.max_faces.max(config.max_vertices);
+        config.job_lease = std::time::Duration::from_secs(args.job_lease_secs.max(1));
+        let n = config.workers.max(1);
+        let state = AppState::open(config).await?;
+        let (tx, rx) = watch::channel(false);
+        let workers = Runner::new(state.clone()).spawn(n, rx);
+        println!("aorta-ssm worker running {n} workers");
+        shutdown_signal().await;
+        tracing::info!("stopping workers");
+        let _ = tx.send(true);
+        for w in workers {
+            let _ = w.await;
+        }
+        state.db.close().await;
+        Ok(())
+    })
+}
