@@ -29,6 +29,7 @@ impl AppState {
     pub async fn open(config: Config) -> Result<AppState, StoreError> {
         std::fs::create_dir_all(&config.data_dir)?;
         std::fs::create_dir_all(config.spool_dir())?;
+        clear_spool(&config.spool_dir());
         let db = Db::connect(&config.database_url()).await?;
         let blobs = BlobStore::local(&config.blob_dir())?;
         Ok(AppState {
@@ -39,6 +40,18 @@ impl AppState {
             jobs: Arc::new(JobRegistry::standard()),
             wake: Arc::new(Notify::new()),
         })
+    }
+}
+
+/// Removes uploads a killed process left half-spooled (they were never referenced).
+fn clear_spool(dir: &std::path::Path) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        if entry.file_name().to_string_lossy().starts_with("upload-") {
+            let _ = std::fs::remove_file(entry.path());
+        }
     }
 }
 

@@ -134,3 +134,15 @@ async fn over_the_size_limit_is_413() {
     assert!(spool.is_empty(), "spool not cleaned: {spool:?}");
     app.assert_alive().await;
 }
+
+#[tokio::test]
+async fn a_restart_clears_half_spooled_uploads() {
+    let app = TestApp::spawn().await;
+    let leftover = app.data_dir.join("tmp/upload-0123456789abcdef");
+    std::fs::write(&leftover, b"half an upload").unwrap();
+    let dir = app.stop().await.unwrap();
+    let app = TestApp::spawn_in(dir.path(), |_| {}).await;
+    assert!(!leftover.exists());
+    app.assert_alive().await;
+    app.stop().await;
+}
