@@ -187,9 +187,42 @@ impl Topology {
     /// Vertices whose incident faces do not form a single fan (bow-tie vertices), or that lie on a
     /// non-manifold edge. Isolated vertices (no faces) are not counted.
     pub fn non_manifold_vertices(&self) -> Vec<usize> {
+        // One reused union-find buffer: this runs on every vertex of every uploaded mesh.
+        let mut parent = Vec::new();
         (0..self.n_vertices)
-            .filter(|&v| self.vertex_fans(v).is_some_and(|fans| fans.len() > 1))
+            .filter(|&v| self.fan_count(v, &mut parent) > 1)
             .collect()
+    }
+
+    /// How many fans the faces around `v` form (0 for an isolated vertex); `parent` is scratch.
+    fn fan_count(&self, v: usize, parent: &mut Vec<usize>) -> usize {
+        let vfaces = self.vertex_faces(v);
+        parent.clear();
+        parent.extend(0..vfaces.len());
+        let mut fans = vfaces.len();
+        for &e in self.vertex_edges(v) {
+            match self.edges[e].faces[..] {
+                [f, g] => {
+                    let i = vfaces
+                        .iter()
+                        .position(|&x| x == f)
+                        .expect("edge face is at v");
+                    let j = vfaces
+                        .iter()
+                        .position(|&x| x == g)
+                        .expect("edge face is at v");
+                    let (ri, rj) = (root(parent, i), root(parent, j));
+                    if ri != rj {
+                        parent[ri.max(rj)] = ri.min(rj);
+                        fans -= 1;
+                    }
+                }
+                // Faces are never joined across a non-manifold edge (see `vertex_fans`).
+                [_] => {}
+                _ => return fans.max(2),
+            }
+        }
+        fans
     }
 
     /// The faces around `v` grouped into fans (faces joined through manifold edges at `v`),
@@ -203,13 +236,6 @@ impl Topology {
         }
         // Union-find over the positions in `vfaces`, joined across each manifold edge at v.
         let mut parent: Vec<usize> = (0..vfaces.len()).collect();
-        fn root(parent: &mut [usize], mut i: usize) -> usize {
-            while parent[i] != i {
-                parent[i] = parent[parent[i]];
-                i = parent[i];
-            }
-            i
-        }
         for &e in self.vertex_edges(v) {
             if let [f, g] = self.edges[e].faces[..] {
                 let i = vfaces
@@ -320,6 +346,15 @@ impl Topology {
         }
         loops
     }
+}
+
+/// Union-find root with path halving.
+fn root(parent: &mut [usize], mut i: usize) -> usize {
+    while parent[i] != i {
+        parent[i] = parent[parent[i]];
+        i = parent[i];
+    }
+    i
 }
 
 /// Builds a compressed-sparse-row adjacency from (row, value) pairs.
@@ -434,5 +469,47 @@ mod tests {
         assert_eq!(d.face_edges(0)[0], None);
         assert_eq!(d.face_edges(0)[1], d.face_edges(0)[2]);
         assert_eq!(d.edges()[d.face_edges(0)[1].unwrap()].faces, vec![0, 1]);
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+        /// The bucketed build agrees with a plain map from vertex pairs to faces, and fans
+        /// partition the faces around each vertex.
+        #[test]
+        fn build_matches_a_naive_edge_map(
+            faces in proptest::collection::vec([0usize..12, 0usize..12, 0usize..12], 1..50)
+        ) {
+            let t = Topology::from_faces(12, &faces);
+            let mut naive: std::collections::BTreeMap<[usize; 2], Vec<usize>> = Default::default();
+            for (fi, f) in faces.iter().enumerate() {
+                for k in 0..3 {
+                    let (a, b) = (f[k], f[(k + 1) % 3]);
+                    if a != b {
+                        let e = naive.entry([a.min(b), a.max(b)]).or_default();
+                        if !e.contains(&fi) {
+                            e.push(fi);
+                        }
+                    }
+                }
+            }
+            let built: Vec<([usize; 2], Vec<usize>)> =
+                t.edges().iter().map(|e| (e.v, e.faces.clone())).collect();
+            let want: Vec<([usize; 2], Vec<usize>)> = naive.into_iter().collect();
+            proptest::prop_assert_eq!(built, want);
+            for v in 0..12 {
+                let mut around: Vec<usize> = t.vertex_faces(v).to_vec();
+                around.sort_unstable();
+                match t.vertex_fans(v) {
+                    None => proptest::prop_assert!(around.is_empty()),
+                    Some(fans) => {
+                        let mut all: Vec<usize> = fans.concat();
+                        all.sort_unstable();
+                        proptest::prop_assert_eq!(all, around);
+                        let non_manifold = t.non_manifold_vertices().contains(&v);
+                        proptest::prop_assert_eq!(non_manifold, fans.len() > 1);
+                    }
+                }
+            }
+        }
     }
 }
