@@ -294,3 +294,53 @@ async fn download_converts_to_every_format_and_json() {
     .await;
     assert_eq!(p["code"], "bad_encoding");
 }
+
+#[tokio::test]
+async fn rows_of_another_tenant_are_invisible() {
+    use aorta_ssm::service::store;
+    let app = TestApp::spawn().await;
+    let (_, m) = app
+        .upload_ok(tube_bytes(Format::Obj, Encoding::Ascii), None, "")
+        .await;
+    let id = m["id"].as_str().unwrap();
+    let db = &app.state().db;
+    assert!(
+        store::meshes::get(db, "default", id)
+            .await
+            .unwrap()
+            .is_some()
+    );
+    assert!(store::meshes::get(db, "other", id).await.unwrap().is_none());
+    let page = store::meshes::list(db, "other", 10, None).await.unwrap();
+    assert!(page.items.is_empty());
+    assert!(
+        store::meshes::delete(db, "other", id)
+            .await
+            .unwrap()
+            .is_none()
+    );
+    let job = store::jobs::insert(
+        db,
+        "default",
+        "report",
+        &serde_json::json!({"mesh_id": id}),
+        3,
+    )
+    .await
+    .unwrap();
+    assert!(
+        store::jobs::get(db, "other", &job.id)
+            .await
+            .unwrap()
+            .is_none()
+    );
+    let cancelled = store::jobs::request_cancel(db, "other", &job.id)
+        .await
+        .unwrap();
+    assert!(cancelled.is_none());
+    assert_eq!(
+        app.job(&job.id).await["state"],
+        "queued",
+        "untouched by the other tenant"
+    );
+}
