@@ -160,6 +160,10 @@ async fn cancelling_a_running_job_stops_it_at_a_checkpoint() {
         assert!(Instant::now() < deadline, "no progress seen: {job}");
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
+    // Follow it as events while it runs.
+    let events = app.get(&format!("/v1/jobs/{id}/events")).await;
+    let events = tokio::spawn(async move { events.text().await.unwrap() });
+    tokio::time::sleep(Duration::from_millis(400)).await;
     let resp = app.post(&format!("/v1/jobs/{id}/cancel")).await;
     assert_eq!(resp.status(), 200);
     let started = Instant::now();
@@ -171,4 +175,20 @@ async fn cancelling_a_running_job_stops_it_at_a_checkpoint() {
     let job = app.job(&id).await;
     assert_eq!(job["state"], "cancelled", "{job}");
     assert_eq!(job["attempts"], 1);
+    let text = tokio::time::timeout(Duration::from_secs(5), events)
+        .await
+        .expect("the event stream ends with the job")
+        .unwrap();
+    let jobs: Vec<Value> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("data:"))
+        .map(|d| serde_json::from_str(d.trim()).unwrap())
+        .collect();
+    assert!(jobs.len() >= 2, "progress events while running: {text}");
+    let progress: Vec<f64> = jobs
+        .iter()
+        .map(|j| j["progress"].as_f64().unwrap())
+        .collect();
+    assert!(progress.windows(2).all(|w| w[0] <= w[1]), "{progress:?}");
+    assert_eq!(jobs.last().unwrap()["state"], "cancelled");
 }
