@@ -3,7 +3,9 @@
 
 pub mod bench;
 pub mod serve;
+pub mod store_args;
 pub mod synth;
+pub mod worker;
 
 use clap::{Parser, Subcommand};
 
@@ -23,6 +25,8 @@ pub enum Command {
     Synth(synth::SynthArgs),
     /// Run benchmark workloads; one JSON object per line.
     Bench(bench::BenchArgs),
+    /// Run job workers only (no HTTP), sharing the queue with `serve`.
+    Worker(worker::WorkerArgs),
     /// Print the OpenAPI 3.1 document (regenerate the committed copy with
     /// `cargo run -- openapi > openapi/openapi.json`).
     Openapi,
@@ -35,6 +39,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Serve(args) => serve::run(args),
         Command::Synth(args) => synth::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Worker(args) => worker::run(args),
         Command::Openapi => {
             let doc = crate::service::api::openapi();
             println!("{}", doc.to_pretty_json()?);
