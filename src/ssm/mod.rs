@@ -2,5 +2,6 @@
 
 pub mod description_length;
 pub mod jacobian;
+pub mod model;
 pub mod pca;
 pub mod reparam;
