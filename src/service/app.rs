@@ -68,9 +68,15 @@ pub struct Server {
 impl Server {
     /// Opens the stores, binds, and starts serving and working.
     pub async fn start(config: Config) -> anyhow::Result<Server> {
+        Self::start_with_jobs(config, JobRegistry::standard()).await
+    }
+
+    /// Like `start`, with the job kinds given (tests register kinds of their own).
+    pub async fn start_with_jobs(config: Config, jobs: JobRegistry) -> anyhow::Result<Server> {
         let bind = config.bind;
         let workers = config.workers;
-        let state = AppState::open(config).await?;
+        let mut state = AppState::open(config).await?;
+        state.jobs = Arc::new(jobs);
         let listener = tokio::net::TcpListener::bind(bind).await?;
         let addr = listener.local_addr()?;
         let (shutdown, rx) = watch::channel(false);
@@ -94,13 +100,23 @@ impl Server {
         })
     }
 
-    /// Stops accepting requests and claiming jobs, waits for in-flight requests and running
-    /// jobs to finish, and closes the database.
+    /// Stops accepting requests and claiming jobs, waits for in-flight requests and (up to
+    /// `shutdown_grace`) for running jobs, and closes the database. A job still running after
+    /// the grace period is abandoned: its lease expires and the next worker runs it again.
     pub async fn shutdown(self) {
         let _ = self.shutdown.send(true);
         let _ = self.http.await;
-        for w in self.workers {
-            let _ = w.await;
+        let grace = self.state.config.shutdown_grace;
+        let workers = self.workers;
+        let aborts: Vec<_> = workers.iter().map(|w| w.abort_handle()).collect();
+        if tokio::time::timeout(grace, futures::future::join_all(workers))
+            .await
+            .is_err()
+        {
+            tracing::warn!(
+                "jobs still running after the grace period; leaving them to their leases"
+            );
+            aborts.iter().for_each(|a| a.abort());
         }
         self.state.db.close().await;
     }

@@ -32,6 +32,8 @@ pub struct Config {
     pub job_max_attempts: u32,
     /// A transiently failed job waits `attempts x retry_backoff` before it is claimable again.
     pub retry_backoff: Duration,
+    /// How long shutdown waits for running jobs before leaving them to lease expiry.
+    pub shutdown_grace: Duration,
 }
 
 impl Config {
@@ -53,6 +55,7 @@ impl Config {
             poll_interval: Duration::from_millis(500),
             job_max_attempts: 3,
             retry_backoff: Duration::from_secs(1),
+            shutdown_grace: Duration::from_secs(30),
         }
     }
 

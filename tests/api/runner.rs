@@ -192,3 +192,43 @@ async fn cancelling_a_running_job_stops_it_at_a_checkpoint() {
     assert!(progress.windows(2).all(|w| w[0] <= w[1]), "{progress:?}");
     assert_eq!(jobs.last().unwrap()["state"], "cancelled");
 }
+
+#[tokio::test]
+async fn shutdown_leaves_a_long_job_to_its_lease_and_a_restart_takes_it_up() {
+    // A server whose own worker runs a job that outlives the shutdown grace period.
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = aorta_ssm::service::Config::new(dir.path());
+    config.bind = "127.0.0.1:0".parse().unwrap();
+    config.workers = 1;
+    config.poll_interval = Duration::from_millis(20);
+    config.job_lease = Duration::from_millis(300);
+    config.shutdown_grace = Duration::from_millis(100);
+    let registry = JobRegistry::default().with(Sleepy);
+    let server = aorta_ssm::service::Server::start_with_jobs(config, registry)
+        .await
+        .unwrap();
+    let id = store::jobs::insert(&server.state.db, "default", "sleepy", &json!({}), 3)
+        .await
+        .unwrap()
+        .id;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let started = Instant::now();
+    server.shutdown().await;
+    assert!(
+        started.elapsed() < Duration::from_secs(2),
+        "shutdown waits only the grace period"
+    );
+
+    let app = TestApp::spawn_in(dir.path(), |c| c.job_lease = Duration::from_millis(300)).await;
+    let job = app.job(&id).await;
+    assert_eq!(job["state"], "running", "left to its lease: {job}");
+    assert!(job["progress"].as_f64().unwrap() > 0.0);
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let claimed =
+        aorta_ssm::service::jobs::queue::claim(&app.state().db, "next", Duration::from_secs(5))
+            .await
+            .unwrap()
+            .expect("the expired lease makes it claimable");
+    assert_eq!(claimed.id, id);
+    assert_eq!(claimed.attempts, 2);
+}

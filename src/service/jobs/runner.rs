@@ -83,31 +83,32 @@ impl Runner {
             cancel: Arc::new(AtomicBool::new(job.cancel_requested)),
         };
         let (done_tx, done_rx) = watch::channel(false);
-        let lease_task = tokio::spawn(keep_lease(
+        let mut lease_task = AbortOnDrop(tokio::spawn(keep_lease(
             self.state.clone(),
             job.id.clone(),
             owner.to_string(),
             ctx.clone(),
             done_rx,
-        ));
+        )));
 
         // The job runs in its own task so that a panic is caught as a failed attempt instead
         // of taking the worker down.
         let registry = self.state.jobs.clone();
         let (kind, payload) = (job.kind.clone(), job.payload.clone());
         let run_ctx = ctx.clone();
-        let result = tokio::spawn(async move { registry.run(&kind, run_ctx, payload).await })
-            .await
-            .unwrap_or_else(|e| {
-                let why = if e.is_panic() {
-                    "panicked"
-                } else {
-                    "was aborted"
-                };
-                Err(JobError::transient("internal", format!("the job {why}")))
-            });
+        let mut job_task = AbortOnDrop(tokio::spawn(async move {
+            registry.run(&kind, run_ctx, payload).await
+        }));
+        let result = (&mut job_task.0).await.unwrap_or_else(|e| {
+            let why = if e.is_panic() {
+                "panicked"
+            } else {
+                "was aborted"
+            };
+            Err(JobError::transient("internal", format!("the job {why}")))
+        });
         let _ = done_tx.send(true);
-        let _ = lease_task.await;
+        let _ = (&mut lease_task.0).await;
 
         let outcome = match result {
             Ok(value) => Outcome::Succeeded(value),
@@ -155,6 +156,16 @@ impl Runner {
     }
 }
 
+/// Aborts the task when dropped: if a worker is aborted (shutdown past its grace period), the
+/// job and its lease renewal stop with it, and the lease is left to expire.
+struct AbortOnDrop<T>(JoinHandle<T>);
+
+impl<T> Drop for AbortOnDrop<T> {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
 /// Renews the lease every third of its length (sooner when progress changes, so events are
 /// live), and raises the cancel flag when cancellation is requested or the lease is lost.
 async fn keep_lease(
@@ -171,7 +182,12 @@ async fn keep_lease(
     let mut last_write = Instant::now();
     loop {
         tokio::select! {
-            _ = done.changed() => {}
+            changed = done.changed() => {
+                // The runner is gone without a word: stop renewing, let the lease expire.
+                if changed.is_err() && !*done.borrow() {
+                    return;
+                }
+            }
             _ = ctx.progress_changed.notified() => {
                 let since = last_write.elapsed();
                 if since < min_gap {
