@@ -401,6 +401,33 @@ fn obj_variants() {
     check_err(b"v 0 0 0 0\n", Format::Obj, "syntax", Location::Line(1));
 }
 
+/// Why OBJ is not read with tobj (see obj.rs): it renumbers by first use and drops unused
+/// vertices. If a tobj release stops doing so, this fails and the choice can be revisited.
+#[test]
+fn tobj_renumbers_vertices_so_the_file_order_needs_our_reader() {
+    let text = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 9 9 9\nf 3 2 1\n";
+    let opts = tobj::LoadOptions {
+        triangulate: true,
+        ..Default::default()
+    };
+    let (models, _) = tobj::load_obj_buf(&mut std::io::Cursor::new(&text[..]), &opts, |_| {
+        Err(tobj::LoadError::OpenFileFailed)
+    })
+    .unwrap();
+    assert_eq!(
+        models[0].mesh.positions,
+        vec![0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    );
+    let ours = read(text, Format::Obj, &LIMITS).unwrap();
+    assert_eq!(ours.vertices()[3], [9.0, 9.0, 9.0]);
+    assert_eq!(ours.faces(), &[[2, 1, 0]]);
+    // A byte order mark does not hide the first line.
+    let mut bom = b"\xef\xbb\xbf".to_vec();
+    bom.extend_from_slice(text);
+    assert_eq!(detect(&bom), Some(Format::Obj));
+    assert_eq!(read(&bom, Format::Obj, &LIMITS).unwrap(), ours);
+}
+
 #[test]
 fn obj_reader_agrees_with_tobj_up_to_its_renumbering() {
     let text = std::str::from_utf8(&write(&awkward_mesh(), Format::Obj, Encoding::Ascii))
@@ -608,36 +635,45 @@ fn real_meshes_parse_with_the_published_counts() {
     }
 }
 
-/// `cargo test --release --lib mesh::io::tests::speed -- --ignored --nocapture`
+/// A tube of `n_around` x `n_along` quads split into triangles (radius 12 mm, 1 mm rings).
+fn tube(n_around: usize, n_along: usize) -> Mesh {
+    let mut v = Vec::new();
+    for j in 0..=n_along {
+        for i in 0..n_around {
+            let a = std::f64::consts::TAU * i as f64 / n_around as f64;
+            v.push([12.0 * a.cos(), 12.0 * a.sin(), j as f64]);
+        }
+    }
+    let mut f = Vec::new();
+    for j in 0..n_along {
+        for i in 0..n_around {
+            let (a, b) = (j * n_around + i, j * n_around + (i + 1) % n_around);
+            let (c, d) = (a + n_around, b + n_around);
+            f.push([a, b, d]);
+            f.push([a, d, c]);
+        }
+    }
+    Mesh::new(v, f).unwrap()
+}
+
+/// `CARGO_PROFILE_DEV_OPT_LEVEL=3 cargo test --lib mesh::io::tests::speed -- --ignored --nocapture`
+/// (or `--release`).
 #[test]
 #[ignore]
 fn speed_of_a_70k_face_binary_stl() {
-    let Some(m) = check_real("aorta_lib/V2_aorta.stl", Format::Stl, 20000, 39789) else {
-        return;
-    };
-    // Two copies side by side: 79,578 faces, 40,000 distinct positions.
-    let mut v = m.vertices().to_vec();
-    let mut f = m.faces().to_vec();
-    let n = v.len();
-    v.extend(m.vertices().iter().map(|p| [p[0] + 200.0, p[1], p[2]]));
-    f.extend(m.faces().iter().map(|t| t.map(|i| i + n)));
-    let big = write(&Mesh::new(v, f).unwrap(), Format::Stl, Encoding::Binary);
+    let m = tube(180, 195); // 70,200 faces, 35,280 distinct positions
     let runs = 20;
-    let t = std::time::Instant::now();
-    for _ in 0..runs {
-        let r = read(&big, Format::Stl, &LIMITS).unwrap();
-        assert_eq!(r.n_faces(), 79578);
+    for (format, encoding) in ALL_WRITERS {
+        let bytes = write(&m, format, encoding);
+        let t = std::time::Instant::now();
+        for _ in 0..runs {
+            let r = read(&bytes, format, &LIMITS).unwrap();
+            assert_eq!(r.n_faces(), 70_200);
+        }
+        let ms = t.elapsed().as_secs_f64() * 1e3 / runs as f64;
+        println!(
+            "{format:?} {encoding:?}, 70200 faces, {} bytes: {ms:.2} ms per read",
+            bytes.len()
+        );
     }
-    let ms = t.elapsed().as_secs_f64() * 1e3 / runs as f64;
-    println!(
-        "binary STL, 79578 faces, {} bytes: {ms:.2} ms per read",
-        big.len()
-    );
-    let obj = write(&m, Format::Obj, Encoding::Ascii);
-    let t = std::time::Instant::now();
-    for _ in 0..runs {
-        read(&obj, Format::Obj, &LIMITS).unwrap();
-    }
-    let ms = t.elapsed().as_secs_f64() * 1e3 / runs as f64;
-    println!("OBJ, 39789 faces, {} bytes: {ms:.2} ms per read", obj.len());
 }
