@@ -12,9 +12,9 @@ use crate::mesh::smooth::{self, SmoothReport};
 use crate::mesh::trim::{self, Plane, TrimReport};
 use crate::mesh::{Mesh, Point3, Topology};
 use crate::param::{self, BottomLoop, ParamReport, SeedRule};
+use crate::spline::GridOrder;
 use crate::spline::fit::{self, FitReport};
 use crate::spline::project::{ProjectOptions, Projector};
-use crate::spline::GridOrder;
 use crate::spline::surface::BSplineSurface;
 use std::time::Instant;
 
@@ -190,17 +190,22 @@ pub fn preprocess(
     let (_, grid) = chain.run(Stage::Sampled, || {
         // `param` samples with v slowest; the spline floor and everything above it number grids
         // with u slowest (`i * nv + j`), so the landmark numbering is one convention.
-        let v_slowest = param::sample_grid(&parametrization, nu, nv).map_err(PreprocessError::Sample)?;
-        let grid: Vec<Point3> =
-            (0..nu * nv).map(|k| v_slowest[GridOrder::VSlowest.index(k / nv, k % nv, nu, nv)]).collect();
+        let v_slowest =
+            param::sample_grid(&parametrization, nu, nv).map_err(PreprocessError::Sample)?;
+        let grid: Vec<Point3> = (0..nu * nv)
+            .map(|k| v_slowest[GridOrder::VSlowest.index(k / nv, k % nv, nu, nv)])
+            .collect();
         let mesh = crate::spline::surface::grid_mesh_from_points(grid.clone(), nu, nv)
             .map_err(|e| PreprocessError::Internal(e.to_string()))?;
         Ok((mesh, grid))
     })?;
     let (_, (surface, fit_report)) = chain.run(Stage::Fitted, || {
-        let (surface, rep) = fit::fit_uniform_grid(&grid, [nu, nv], GridOrder::USlowest, &options.fit)
-            .map_err(PreprocessError::Fit)?;
-        let mesh = surface.grid_mesh(nu, nv).map_err(|e| PreprocessError::Internal(e.to_string()))?;
+        let (surface, rep) =
+            fit::fit_uniform_grid(&grid, [nu, nv], GridOrder::USlowest, &options.fit)
+                .map_err(PreprocessError::Fit)?;
+        let mesh = surface
+            .grid_mesh(nu, nv)
+            .map_err(|e| PreprocessError::Internal(e.to_string()))?;
         Ok((mesh, (surface, rep)))
     })?;
 

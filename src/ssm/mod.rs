@@ -2,5 +2,7 @@
 
 pub mod description_length;
 pub mod jacobian;
+pub mod landmarks;
+pub mod objective;
 pub mod pca;
 pub mod reparam;

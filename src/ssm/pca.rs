@@ -142,6 +142,90 @@ pub fn pca(shapes: &[Vec<Point3>], weights: Option<&[f64]>) -> Result<Pca, PcaEr
     })
 }
 
+/// How landmarks are weighted in the covariance.
+///
+/// `Area` (the default) is the discretized continuous covariance of eq. 4: each landmark counts
+/// with the mean shape's surface area it stands for. The uniform sum of eq. 5 lets an optimizer
+/// lower the description length by crowding landmarks into regions of little variation (every
+/// landmark there counts fully although it covers almost no surface); with area weights a
+/// crowded region's landmarks share that region's small area, so crowding buys nothing.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Weighting {
+    #[default]
+    Area,
+    Uniform,
+}
+
+/// Grid triangles of a landmark grid `[nu, nv]` (u slowest): each quad
+/// `(i, j), (i+1, j), (i+1, j+1), (i, j+1)` split along its diagonal.
+pub fn grid_triangles(grid: [usize; 2]) -> impl Iterator<Item = [usize; 3]> {
+    let [nu, nv] = grid;
+    (0..nu.saturating_sub(1)).flat_map(move |i| {
+        (0..nv.saturating_sub(1)).flat_map(move |j| {
+            let (a, b, c, d) = (
+                i * nv + j,
+                (i + 1) * nv + j,
+                (i + 1) * nv + j + 1,
+                i * nv + j + 1,
+            );
+            [[a, b, c], [a, c, d]]
+        })
+    })
+}
+
+/// Area element of each landmark of `mean` (mm^2): a third of the area of every incident grid
+/// triangle, so the weights sum to the area of the landmark mesh.
+pub fn area_weights(mean: &[Point3], grid: [usize; 2]) -> Vec<f64> {
+    let mut a = vec![0.0; mean.len()];
+    for t in grid_triangles(grid) {
+        let area = crate::mesh::vec3::triangle_area(mean[t[0]], mean[t[1]], mean[t[2]]) / 3.0;
+        for &v in &t {
+            a[v] += area;
+        }
+    }
+    a
+}
+
+/// Back-propagation through [`area_weights`] followed by [`normalized_weights`]: given
+/// `df/dw_l` for the normalized weights `w_l = n_P a_l / sum(a)`, returns `df/dmean_p`
+/// (mm^-1 times f's unit), `n_P` long. Degenerate (zero-area) triangles contribute nothing.
+pub fn area_weights_backward(mean: &[Point3], grid: [usize; 2], df_dw: &[f64]) -> Vec<Point3> {
+    use crate::mesh::vec3::{cross, norm, scale, sub};
+    let np = mean.len();
+    let a = area_weights(mean, grid);
+    let total: f64 = a.iter().sum();
+    let mut out = vec![[0.0; 3]; np];
+    if !(total > 0.0) {
+        return out;
+    }
+    // w_l = n a_l / A: df/da_m = n / A (df/dw_m - sum_l df/dw_l a_l / A).
+    let avg: f64 = df_dw.iter().zip(&a).map(|(g, a)| g * a).sum::<f64>() / total;
+    let k = np as f64 / total;
+    for t in grid_triangles(grid) {
+        let s = k * (df_dw[t[0]] + df_dw[t[1]] + df_dw[t[2]] - 3.0 * avg) / 3.0;
+        let (pa, pb, pc) = (mean[t[0]], mean[t[1]], mean[t[2]]);
+        let n = cross(sub(pb, pa), sub(pc, pa));
+        let len = norm(n);
+        if !(len > 0.0) {
+            continue;
+        }
+        let nh = scale(n, 1.0 / len);
+        // dA/da = n^ x (c - b) / 2 and cyclically.
+        for (v, e) in [
+            (t[0], sub(pc, pb)),
+            (t[1], sub(pa, pc)),
+            (t[2], sub(pb, pa)),
+        ] {
+            let g = cross(nh, e);
+            for d in 0..3 {
+                out[v][d] += 0.5 * s * g[d];
+            }
+        }
+    }
+    out
+}
+
 /// Weights scaled to mean 1, so eigenvalues keep the units and size of eq. 5's.
 pub fn normalized_weights(weights: Option<&[f64]>, np: usize) -> Result<Vec<f64>, PcaError> {
     match weights {

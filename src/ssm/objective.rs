@@ -1,0 +1,518 @@
+//! The correspondence objective (SPEC 1.3, eq. 14a): the description length of the SSM built
+//! from the landmarks `S_i(D_i(u_l))`, and its analytic gradient with respect to the free
+//! coefficients of every non-reference `D_i`.
+//!
+//! Gradient structure (SPEC 1.3): with `E = c Xc^T W Xc` and `v_k` orthogonal to the ones
+//! vector, `d lambda_k / d x_(i,l) = 2 c w_l v_(k,i) y_(k,l)` where `y_(k,l) = sum_j v_(k,j)
+//! (x_(j,l) - mean_l)` is mode k at landmark l, so `g_(i,l) = df/dx_(i,l) = sum_k f'(lambda_k)
+//! 2 c w_l v_(k,i) y_(k,l)`. With the area weights of eq. 4 the weights depend on the mean
+//! shape, which adds `(1/n_S) df/dmean_l` to every shape's `g_(i,l)` (the same vector for all
+//! shapes, so still linear in shapes x landmarks). Each coefficient's derivative is then
+//! `sum_l (g_(i,l) . dS_i/du_c(D_i(u_l))) B(u_l)` over the `(p+1)(q+1)` support of each
+//! landmark: `O(n_S^2 n_P + n_S n_P (p+1)(q+1))`, no `n_P x n_P` matrix anywhere.
+
+use crate::mesh::Point3;
+use crate::spline::BSplineSurface;
+use crate::ssm::description_length::{description_length, lambda_cut, mode_length_derivative};
+use crate::ssm::landmarks::{LandmarkError, LandmarkGrid};
+use crate::ssm::pca::{PcaError, Weighting, area_weights, area_weights_backward, pca};
+use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
+use rayon::prelude::*;
+
+/// Why the objective could not be set up or evaluated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ObjectiveError {
+    #[error("the reference shape index {reference} is out of range for {n} shapes")]
+    BadReference { reference: usize, n: usize },
+    #[error("expected {expected} parameters ((n_S - 1) x free coefficients), got {got}")]
+    WrongLength { expected: usize, got: usize },
+    #[error("lambda_cut must be positive and finite, got {0}")]
+    BadLambdaCut(f64),
+    #[error(transparent)]
+    Pca(#[from] PcaError),
+    #[error(transparent)]
+    Reparam(#[from] ReparamError),
+    #[error(transparent)]
+    Landmarks(#[from] LandmarkError),
+}
+
+/// Description length of a landmark set and its gradient in the landmarks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DlGradient {
+    /// f (dimensionless).
+    pub value: f64,
+    /// lambda_k (mm^2), descending.
+    pub eigenvalues: Vec<f64>,
+    /// `g_(i,l) = df / dx_(i,l)` (mm^-1), `n_S x n_P`.
+    pub gradient: Vec<Vec<Point3>>,
+}
+
+/// The description length of `shapes` (`n_S` landmark sets on the `grid`) and its gradient in
+/// every landmark, with `weighting` (area weights from the mean shape, or uniform).
+pub fn dl_landmark_gradient(
+    shapes: &[Vec<Point3>],
+    grid: [usize; 2],
+    weighting: Weighting,
+    lambda_cut: f64,
+) -> Result<DlGradient, PcaError> {
+    let n = shapes.len();
+    if n < 2 {
+        return Err(PcaError::TooFewShapes(n));
+    }
+    let np = shapes[0].len();
+    let mean = crate::ssm::pca::mean_shape(shapes);
+    let raw = match weighting {
+        Weighting::Area => {
+            if grid[0] * grid[1] != np {
+                return Err(PcaError::WeightCount {
+                    expected: np,
+                    got: grid[0] * grid[1],
+                });
+            }
+            Some(area_weights(&mean, grid))
+        }
+        Weighting::Uniform => None,
+    };
+    let p = pca(shapes, raw.as_deref())?;
+    let value = description_length(&p.eigenvalues, lambda_cut);
+    let fp: Vec<f64> = p
+        .eigenvalues
+        .iter()
+        .map(|&l| mode_length_derivative(l, lambda_cut))
+        .collect();
+    // y_(k,l) = sum_j v_(k,j) (x_(j,l) - mean_l), in parallel over modes (independent).
+    let y: Vec<Vec<Point3>> = p
+        .gram_vectors
+        .par_iter()
+        .map(|v| {
+            (0..np)
+                .map(|l| {
+                    let mut acc = [0.0; 3];
+                    for (j, s) in shapes.iter().enumerate() {
+                        for d in 0..3 {
+                            acc[d] += v[j] * (s[l][d] - mean[l][d]);
+                        }
+                    }
+                    acc
+                })
+                .collect()
+        })
+        .collect();
+    // Through the mean's area weights: df/dw_l = c sum_k f'_k |y_(k,l)|^2.
+    let through_mean: Option<Vec<Point3>> = match weighting {
+        Weighting::Area => {
+            let h: Vec<f64> = (0..np)
+                .map(|l| {
+                    p.c * y
+                        .iter()
+                        .zip(&fp)
+                        .map(|(yk, f)| f * crate::mesh::vec3::dot(yk[l], yk[l]))
+                        .sum::<f64>()
+                })
+                .collect();
+            let mut dm = area_weights_backward(&mean, grid, &h);
+            dm.iter_mut()
+                .for_each(|g| *g = crate::mesh::vec3::scale(*g, 1.0 / n as f64));
+            Some(dm)
+        }
+        Weighting::Uniform => None,
+    };
+    let gradient = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            // a_k = 2 c f'_k v_(k,i): shape i's coefficient of each mode.
+            let a: Vec<f64> = p
+                .gram_vectors
+                .iter()
+                .zip(&fp)
+                .map(|(v, f)| 2.0 * p.c * f * v[i])
+                .collect();
+            (0..np)
+                .map(|l| {
+                    let mut g = [0.0; 3];
+                    for (yk, ak) in y.iter().zip(&a) {
+                        for d in 0..3 {
+                            g[d] += ak * yk[l][d];
+                        }
+                    }
+                    let w = p.weights[l];
+                    let mut g = g.map(|x| x * w);
+                    if let Some(dm) = &through_mean {
+                        for d in 0..3 {
+                            g[d] += dm[l][d];
+                        }
+                    }
+                    g
+                })
+                .collect()
+        })
+        .collect();
+    Ok(DlGradient {
+        value,
+        eigenvalues: p.eigenvalues,
+        gradient,
+    })
+}
+
+/// The objective over a fixed shape set: parameters are the free coefficients of every
+/// non-reference `D_i`, concatenated in shape order (the reference's `D` is the identity).
+#[derive(Debug, Clone)]
+pub struct Objective<'a> {
+    surfaces: &'a [BSplineSurface],
+    reference: usize,
+    layout: Reparam,
+    opts: ReparamOptions,
+    grid: LandmarkGrid,
+    weighting: Weighting,
+    lambda_cut: f64,
+}
+
+/// One evaluation: value, spectrum and the landmarks it was computed from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evaluation {
+    pub value: f64,
+    pub eigenvalues: Vec<f64>,
+}
+
+impl<'a> Objective<'a> {
+    /// Sets up the objective; `lambda_cut` `None` fixes it from the identity landmarks (SPEC
+    /// 1.3: l_min is not differentiable, so it is fixed once per run and recorded).
+    pub fn new(
+        surfaces: &'a [BSplineSurface],
+        reference: usize,
+        opts: &ReparamOptions,
+        grid: [usize; 2],
+        weighting: Weighting,
+        lambda_cut_value: Option<f64>,
+    ) -> Result<Self, ObjectiveError> {
+        let n = surfaces.len();
+        if n < 2 {
+            return Err(PcaError::TooFewShapes(n).into());
+        }
+        if reference >= n {
+            return Err(ObjectiveError::BadReference { reference, n });
+        }
+        let layout = Reparam::identity(opts)?;
+        let grid = LandmarkGrid::new(&layout, grid)?;
+        let mut me = Self {
+            surfaces,
+            reference,
+            layout,
+            opts: opts.clone(),
+            grid,
+            weighting,
+            lambda_cut: 1.0,
+        };
+        let cut = match lambda_cut_value {
+            Some(c) => c,
+            None => {
+                let x0 = me.initial_params();
+                let lm = me.landmarks(&x0)?;
+                let xs: Vec<Vec<Point3>> = lm.into_iter().map(|l| l.x).collect();
+                lambda_cut(&xs, me.grid.size)
+            }
+        };
+        if !(cut.is_finite() && cut > 0.0) {
+            return Err(ObjectiveError::BadLambdaCut(cut));
+        }
+        me.lambda_cut = cut;
+        Ok(me)
+    }
+
+    pub fn lambda_cut(&self) -> f64 {
+        self.lambda_cut
+    }
+
+    pub fn n_shapes(&self) -> usize {
+        self.surfaces.len()
+    }
+
+    pub fn reference(&self) -> usize {
+        self.reference
+    }
+
+    pub fn grid(&self) -> &LandmarkGrid {
+        &self.grid
+    }
+
+    pub fn weighting(&self) -> Weighting {
+        self.weighting
+    }
+
+    pub fn reparam_options(&self) -> &ReparamOptions {
+        &self.opts
+    }
+
+    /// Free parameters per shape.
+    pub fn n_free(&self) -> usize {
+        self.layout.n_free()
+    }
+
+    /// Total parameters, `(n_S - 1) n_free`.
+    pub fn n_params(&self) -> usize {
+        (self.n_shapes() - 1) * self.n_free()
+    }
+
+    /// The identity correspondence.
+    pub fn initial_params(&self) -> Vec<f64> {
+        let id = self.layout.params();
+        (0..self.n_shapes() - 1).flat_map(|_| id.clone()).collect()
+    }
+
+    /// The parameter block of shape `i` (`None` for the reference).
+    pub fn block(&self, i: usize) -> Option<std::ops::Range<usize>> {
+        use std::cmp::Ordering::*;
+        let nf = self.n_free();
+        match i.cmp(&self.reference) {
+            Less => Some(i * nf..(i + 1) * nf),
+            Equal => None,
+            Greater => Some((i - 1) * nf..i * nf),
+        }
+    }
+
+    /// Every shape's `D_i` (the reference's is the identity).
+    pub fn reparams(&self, x: &[f64]) -> Result<Vec<Reparam>, ObjectiveError> {
+        if x.len() != self.n_params() {
+            return Err(ObjectiveError::WrongLength {
+                expected: self.n_params(),
+                got: x.len(),
+            });
+        }
+        (0..self.n_shapes())
+            .map(|i| {
+                let mut r = self.layout.clone();
+                if let Some(b) = self.block(i) {
+                    r.set_params(&x[b])?;
+                }
+                Ok(r)
+            })
+            .collect()
+    }
+
+    /// Every shape's landmarks and tangents at `x`.
+    pub fn landmarks(&self, x: &[f64]) -> Result<Vec<Landmarks>, ObjectiveError> {
+        let r = self.reparams(x)?;
+        Ok(self.grid.landmarks_all(self.surfaces, &r)?)
+    }
+
+    /// f(x).
+    pub fn value(&self, x: &[f64]) -> Result<Evaluation, ObjectiveError> {
+        let xs: Vec<Vec<Point3>> = self.landmarks(x)?.into_iter().map(|l| l.x).collect();
+        let mut raw = None;
+        if self.weighting == Weighting::Area {
+            raw = Some(area_weights(
+                &crate::ssm::pca::mean_shape(&xs),
+                self.grid.size,
+            ));
+        }
+        let p = pca(&xs, raw.as_deref())?;
+        Ok(Evaluation {
+            value: description_length(&p.eigenvalues, self.lambda_cut),
+            eigenvalues: p.eigenvalues,
+        })
+    }
+
+    /// f(x) and df/dx into `grad` (`n_params` long, overwritten). Parallel over shapes, with
+    /// no cross-shape reduction, so the result is bitwise the same for any thread count.
+    pub fn value_and_gradient(
+        &self,
+        x: &[f64],
+        grad: &mut [f64],
+    ) -> Result<Evaluation, ObjectiveError> {
+        if grad.len() != self.n_params() {
+            return Err(ObjectiveError::WrongLength {
+                expected: self.n_params(),
+                got: grad.len(),
+            });
+        }
+        let lm = self.landmarks(x)?;
+        let (tangents, xs): (Vec<Landmarks>, Vec<Vec<Point3>>) = lm
+            .into_iter()
+            .map(|mut l| {
+                let x = std::mem::take(&mut l.x);
+                (l, x)
+            })
+            .unzip();
+        let dl = dl_landmark_gradient(&xs, self.grid.size, self.weighting, self.lambda_cut)?;
+        let nf = self.n_free();
+        let shapes: Vec<usize> = (0..self.n_shapes())
+            .filter(|&i| i != self.reference)
+            .collect();
+        grad.par_chunks_mut(nf)
+            .zip(shapes.par_iter())
+            .for_each(|(g, &i)| {
+                g.iter_mut().for_each(|v| *v = 0.0);
+                self.grid
+                    .basis()
+                    .landmark_gradient(&tangents[i], &dl.gradient[i], g);
+            });
+        Ok(Evaluation {
+            value: dl.value,
+            eigenvalues: dl.eigenvalues,
+        })
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::spline::BSplineSurface;
+
+    /// A tube of varying radius with a bulge, as a degree-2 `n x n` B-spline surface (u around,
+    /// v along; the control net is closed up to the seam so u = 0 and u = 1 coincide).
+    pub(crate) fn tube(
+        n: usize,
+        radius: f64,
+        bulge: f64,
+        bulge_at: f64,
+        tilt: f64,
+    ) -> BSplineSurface {
+        let mut control = Vec::with_capacity(n * n);
+        for i in 0..n {
+            let th = std::f64::consts::TAU * i as f64 / (n - 1) as f64;
+            for j in 0..n {
+                let t = j as f64 / (n - 1) as f64;
+                let r = radius
+                    * (1.0
+                        + bulge
+                            * (-((t - bulge_at) / 0.15).powi(2)).exp()
+                            * (1.0 + 0.3 * th.cos()));
+                control.push([r * th.cos() + tilt * t * t * 20.0, r * th.sin(), 100.0 * t]);
+            }
+        }
+        BSplineSurface::clamped([2, 2], [n, n], control).unwrap()
+    }
+
+    pub(crate) fn tube_set() -> Vec<BSplineSurface> {
+        vec![
+            tube(12, 12.0, 0.2, 0.4, 0.0),
+            tube(12, 11.0, 0.5, 0.6, 0.3),
+            tube(12, 13.0, 0.1, 0.5, -0.2),
+            tube(12, 12.5, 0.35, 0.3, 0.1),
+        ]
+    }
+
+    fn lcg(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        }
+    }
+
+    fn check_landmark_gradient(weighting: Weighting) {
+        let mut r = lcg(5);
+        let grid = [5, 6];
+        let shapes: Vec<Vec<Point3>> = (0..5)
+            .map(|_| {
+                (0..30)
+                    .map(|l| {
+                        let (i, j) = ((l / 6) as f64, (l % 6) as f64);
+                        [i + 0.2 * r(), j + 0.2 * r(), 0.3 * r()]
+                    })
+                    .collect()
+            })
+            .collect();
+        // A cut among the eigenvalues so both branches of f' are exercised.
+        let ev = dl_landmark_gradient(&shapes, grid, weighting, 1.0)
+            .unwrap()
+            .eigenvalues;
+        let cut = 0.5 * (ev[1] + ev[2]);
+        let dl = dl_landmark_gradient(&shapes, grid, weighting, cut).unwrap();
+        let h = 1e-6;
+        let mut worst = 0.0f64;
+        let scale = dl
+            .gradient
+            .iter()
+            .flatten()
+            .flat_map(|g| g.iter())
+            .fold(0.0f64, |a, x| a.max(x.abs()));
+        for i in 0..5 {
+            for l in 0..30 {
+                for d in 0..3 {
+                    let mut sp = shapes.clone();
+                    sp[i][l][d] += h;
+                    let fp = dl_landmark_gradient(&sp, grid, weighting, cut)
+                        .unwrap()
+                        .value;
+                    sp[i][l][d] -= 2.0 * h;
+                    let fm = dl_landmark_gradient(&sp, grid, weighting, cut)
+                        .unwrap()
+                        .value;
+                    let fd = (fp - fm) / (2.0 * h);
+                    worst = worst.max((fd - dl.gradient[i][l][d]).abs() / scale);
+                }
+            }
+        }
+        assert!(worst < 1e-6, "{weighting:?}: relative error {worst}");
+    }
+
+    #[test]
+    fn landmark_gradient_matches_central_differences_uniform() {
+        check_landmark_gradient(Weighting::Uniform);
+    }
+
+    #[test]
+    fn landmark_gradient_matches_central_differences_area() {
+        check_landmark_gradient(Weighting::Area);
+    }
+
+    #[test]
+    fn parameter_gradient_matches_central_differences() {
+        let surfaces = tube_set();
+        let opts = ReparamOptions {
+            control: [7, 7],
+            degree: [2, 2],
+        };
+        for weighting in [Weighting::Area, Weighting::Uniform] {
+            let obj = Objective::new(&surfaces, 1, &opts, [13, 13], weighting, None).unwrap();
+            assert!(obj.lambda_cut() > 0.0);
+            let mut r = lcg(11);
+            let x: Vec<f64> = obj
+                .initial_params()
+                .iter()
+                .map(|v| v + 0.01 * r())
+                .collect();
+            let mut g = vec![0.0; obj.n_params()];
+            let e = obj.value_and_gradient(&x, &mut g).unwrap();
+            assert!((e.value - obj.value(&x).unwrap().value).abs() < 1e-12);
+            let h = 1e-6;
+            let gmax = g.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let mut worst = 0.0f64;
+            for k in 0..x.len() {
+                let mut xp = x.clone();
+                xp[k] += h;
+                let fp = obj.value(&xp).unwrap().value;
+                xp[k] -= 2.0 * h;
+                let fm = obj.value(&xp).unwrap().value;
+                let fd = (fp - fm) / (2.0 * h);
+                worst = worst.max((fd - g[k]).abs() / gmax);
+            }
+            assert!(
+                worst < 1e-5,
+                "{weighting:?}: relative gradient error {worst}"
+            );
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let surfaces = tube_set();
+        let opts = ReparamOptions::default();
+        assert!(matches!(
+            Objective::new(&surfaces, 9, &opts, [11, 11], Weighting::Area, None),
+            Err(ObjectiveError::BadReference { .. })
+        ));
+        assert!(matches!(
+            Objective::new(&surfaces[..1], 0, &opts, [11, 11], Weighting::Area, None),
+            Err(ObjectiveError::Pca(PcaError::TooFewShapes(1)))
+        ));
+        let obj = Objective::new(&surfaces, 0, &opts, [11, 11], Weighting::Area, None).unwrap();
+        assert!(matches!(
+            obj.value(&[0.5]),
+            Err(ObjectiveError::WrongLength { .. })
+        ));
+    }
+}
