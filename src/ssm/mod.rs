@@ -4,5 +4,6 @@ pub mod description_length;
 pub mod jacobian;
 pub mod landmarks;
 pub mod objective;
+pub mod optimize;
 pub mod pca;
 pub mod reparam;

@@ -196,7 +196,7 @@ pub fn area_weights_backward(mean: &[Point3], grid: [usize; 2], df_dw: &[f64]) -
     let a = area_weights(mean, grid);
     let total: f64 = a.iter().sum();
     let mut out = vec![[0.0; 3]; np];
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return out;
     }
     // w_l = n a_l / A: df/da_m = n / A (df/dw_m - sum_l df/dw_l a_l / A).
@@ -207,7 +207,7 @@ pub fn area_weights_backward(mean: &[Point3], grid: [usize; 2], df_dw: &[f64]) -
         let (pa, pb, pc) = (mean[t[0]], mean[t[1]], mean[t[2]]);
         let n = cross(sub(pb, pa), sub(pc, pa));
         let len = norm(n);
-        if !(len > 0.0) {
+        if len.is_nan() || len <= 0.0 {
             continue;
         }
         let nh = scale(n, 1.0 / len);

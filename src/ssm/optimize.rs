@@ -1,0 +1,472 @@
+//! The constrained optimizer of the correspondence (SPEC 1.3, eq. 14): minimize the description
+//! length over the free coefficients of every non-reference `D_i`, keeping each `D_i` a
+//! diffeomorphism certified by the Bernstein coefficients of its `det J`.
+//!
+//! Method: an interior-point (barrier) method with L-BFGS, not SLSQP. Each shape contributes
+//! `(spans) x 4pq` constraints (1,600 for 12 x 12, degree 2) and 200 variables; SLSQP would
+//! solve a dense quadratic subproblem over all `(n_S - 1) 200` variables and all constraints at
+//! every iteration (O(n^3), hopeless at 100 shapes), while here an iteration is one objective
+//! gradient (linear in shapes x landmarks, see `objective`), one sparse constraint gradient per
+//! shape, and an L-BFGS two-loop recursion (O(memory x variables)): linear in shapes.
+//!
+//! The barrier acts on every Bernstein coefficient `c` of `det J_i`, two-sided:
+//! `det_min < c < det_max`. `c > det_min > 0` certifies `det J > 0` everywhere (no fold) and at
+//! most `1 / det_min` local area compression; `c < det_max` bounds expansion. Both guard the
+//! landmark-crowding degeneracy (SPEC 1.3) together with the area-weighted covariance. The
+//! barrier term `mu phi(s)` with `phi(s) = s - 1 - ln s` for `s < 1` and 0 above (C1 at `s = 1`)
+//! is zero unless a coefficient comes within a band of its bound, so the optimum in the
+//! interior is the DL optimum itself, and it goes to infinity at the bound: the backtracking
+//! line search (which rejects any trial outside the bounds) never leaves the feasible set.
+
+use crate::ssm::jacobian::DetBernstein;
+use crate::ssm::objective::{Objective, ObjectiveError};
+use crate::ssm::reparam::Reparam;
+use rayon::prelude::*;
+use std::collections::VecDeque;
+use std::time::Instant;
+
+/// Settings of the optimizer.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct OptimizeOptions {
+    /// Iteration cap (default 200).
+    pub max_iterations: usize,
+    /// Stop when |DL_k - DL_(k-1)| / DL_0 < tolerance (default 1e-6).
+    pub tolerance: f64,
+    /// Lower bound of every Bernstein coefficient of det J (default 0.2: no fold, at most 5x
+    /// local area compression).
+    pub det_min: f64,
+    /// Upper bound of every Bernstein coefficient of det J (default 5: at most 5x expansion).
+    pub det_max: f64,
+    /// Barrier weight mu (DL units, default 0.01).
+    pub barrier_weight: f64,
+    /// Width of the barrier band as a share of the distance from the bound to 1 (the
+    /// identity's value), default 0.5: no barrier for c in [0.6, 3] with the default bounds.
+    pub barrier_band: f64,
+    /// Largest change of any coefficient in one iteration (parameter units, default 0.02,
+    /// a fifth of the default coefficient spacing), so a step cannot jump over a region.
+    pub max_step: f64,
+    /// L-BFGS memory (default 10).
+    pub memory: usize,
+}
+
+impl Default for OptimizeOptions {
+    fn default() -> Self {
+        Self {
+            max_iterations: 200,
+            tolerance: 1e-6,
+            det_min: 0.2,
+            det_max: 5.0,
+            barrier_weight: 0.01,
+            barrier_band: 0.5,
+            max_step: 0.02,
+            memory: 10,
+        }
+    }
+}
+
+/// Why the optimizer could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum OptimizeError {
+    #[error(
+        "need 0 < det_min < 1 < det_max, 0 < barrier_band <= 1, positive barrier_weight, \
+         max_step and tolerance, memory >= 1; got {0}"
+    )]
+    BadOptions(String),
+    #[error(
+        "the starting point violates the det J bounds (smallest Bernstein coefficient {min}, \
+         largest {max}); start from the identity or widen det_min / det_max"
+    )]
+    InfeasibleStart { min: f64, max: f64 },
+    #[error(transparent)]
+    Objective(#[from] ObjectiveError),
+}
+
+/// How the run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OptimizeStatus {
+    /// The relative DL change fell below the tolerance.
+    Converged,
+    /// `max_iterations` reached.
+    MaxIterations,
+    /// No descent step found (the gradient of the barrier objective vanishes numerically).
+    Stalled,
+    /// The cancellation callback asked to stop; the state is the last accepted iterate.
+    Cancelled,
+}
+
+/// One progress report (after each iteration).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Progress {
+    pub iteration: usize,
+    pub max_iterations: usize,
+    pub description_length: f64,
+    pub elapsed_seconds: f64,
+}
+
+/// Hooks the training job provides: progress after every iteration, cancellation checked
+/// between iterations.
+pub trait Callbacks {
+    fn progress(&mut self, _progress: &Progress) {}
+    fn cancelled(&self) -> bool {
+        false
+    }
+}
+
+/// No progress reports, never cancelled.
+pub struct NoCallbacks;
+impl Callbacks for NoCallbacks {}
+
+/// What the optimizer did.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct OptimizeReport {
+    pub status: OptimizeStatus,
+    pub iterations: usize,
+    /// DL at the start and after every iteration (`iterations + 1` values).
+    pub dl_history: Vec<f64>,
+    /// Objective + barrier evaluations (each with its gradient).
+    pub evaluations: usize,
+    /// Smallest and largest Bernstein coefficient of det J per shape at the end.
+    pub bernstein_min: Vec<f64>,
+    pub bernstein_max: Vec<f64>,
+    /// Norm of the final gradient of DL + barrier.
+    pub gradient_norm: f64,
+    pub seconds: f64,
+}
+
+/// The barrier and its derivative in `c` for one coefficient; `None` outside the bounds.
+fn barrier(c: f64, o: &OptimizeOptions) -> Option<(f64, f64)> {
+    if c.is_nan() || c <= o.det_min || c >= o.det_max {
+        return None;
+    }
+    let lo_band = o.barrier_band * (1.0 - o.det_min);
+    let hi_band = o.barrier_band * (o.det_max - 1.0);
+    let mut v = 0.0;
+    let mut d = 0.0;
+    let s = (c - o.det_min) / lo_band;
+    if s < 1.0 {
+        v += s - 1.0 - s.ln();
+        d += (1.0 - 1.0 / s) / lo_band;
+    }
+    let s = (o.det_max - c) / hi_band;
+    if s < 1.0 {
+        v += s - 1.0 - s.ln();
+        d -= (1.0 - 1.0 / s) / hi_band;
+    }
+    Some((o.barrier_weight * v, o.barrier_weight * d))
+}
+
+struct Point {
+    x: Vec<f64>,
+    dl: f64,
+    phi: f64,
+    grad: Vec<f64>,
+    bmin: Vec<f64>,
+    bmax: Vec<f64>,
+}
+
+/// One shape's barrier value, its gradient in that shape's parameters, and the smallest and
+/// largest Bernstein coefficient.
+type ShapeBarrier = (f64, Vec<f64>, f64, f64);
+
+/// DL + barrier and its gradient at `x`; `None` if some `D_i` is outside the bounds.
+fn evaluate(
+    obj: &Objective,
+    det: &DetBernstein,
+    reps: &[Reparam],
+    x: &[f64],
+    o: &OptimizeOptions,
+) -> Result<Option<Point>, ObjectiveError> {
+    let shapes: Vec<usize> = (0..obj.n_shapes())
+        .filter(|&i| i != obj.reference())
+        .collect();
+    let nf = obj.n_free();
+    // Constraints first: a trial outside the bounds costs no objective evaluation.
+    let parts: Vec<Option<ShapeBarrier>> = shapes
+        .par_iter()
+        .map(|&i| {
+            let (vals, rows) = det.values_and_gradient(&reps[i]);
+            let mut g = vec![0.0; nf];
+            let mut b = 0.0;
+            let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            for (k, &c) in vals.iter().enumerate() {
+                let (v, d) = barrier(c, o)?;
+                lo = lo.min(c);
+                hi = hi.max(c);
+                b += v;
+                if d != 0.0 {
+                    for (col, w) in rows.row(k) {
+                        g[col] += d * w;
+                    }
+                }
+            }
+            Some((b, g, lo, hi))
+        })
+        .collect();
+    let Some(parts) = parts.into_iter().collect::<Option<Vec<_>>>() else {
+        return Ok(None);
+    };
+    let mut grad = vec![0.0; x.len()];
+    let e = obj.value_and_gradient(x, &mut grad)?;
+    let mut phi = e.value;
+    let mut bmin = vec![1.0; obj.n_shapes()];
+    let mut bmax = vec![1.0; obj.n_shapes()];
+    for (&i, (b, g, lo, hi)) in shapes.iter().zip(parts) {
+        phi += b;
+        let blk = obj.block(i).expect("non-reference shape");
+        for (a, v) in grad[blk].iter_mut().zip(&g) {
+            *a += v;
+        }
+        bmin[i] = lo;
+        bmax[i] = hi;
+    }
+    Ok(Some(Point {
+        x: x.to_vec(),
+        dl: e.value,
+        phi,
+        grad,
+        bmin,
+        bmax,
+    }))
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Minimizes DL over the free parameters from `x0` (e.g. `obj.initial_params()`), returning
+/// the final parameters and the report.
+pub fn optimize(
+    obj: &Objective,
+    x0: &[f64],
+    o: &OptimizeOptions,
+    callbacks: &mut dyn Callbacks,
+) -> Result<(Vec<f64>, OptimizeReport), OptimizeError> {
+    let ok = o.det_min > 0.0
+        && o.det_min < 1.0
+        && o.det_max > 1.0
+        && o.barrier_band > 0.0
+        && o.barrier_band <= 1.0
+        && o.barrier_weight > 0.0
+        && o.max_step > 0.0
+        && o.tolerance > 0.0
+        && o.memory >= 1;
+    if !ok {
+        return Err(OptimizeError::BadOptions(format!("{o:?}")));
+    }
+    let start = Instant::now();
+    let layout = Reparam::identity(obj.reparam_options()).map_err(ObjectiveError::from)?;
+    let det = DetBernstein::new(&layout);
+    let reps = obj.reparams(x0)?;
+    let Some(mut cur) = evaluate(obj, &det, &reps, x0, o)? else {
+        let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
+        for r in &reps {
+            for c in det.values(r) {
+                min = min.min(c);
+                max = max.max(c);
+            }
+        }
+        return Err(OptimizeError::InfeasibleStart { min, max });
+    };
+    let mut evaluations = 1;
+    let dl0 = cur.dl.abs().max(f64::MIN_POSITIVE);
+    let mut history = vec![cur.dl];
+    let mut mem: VecDeque<(Vec<f64>, Vec<f64>, f64)> = VecDeque::new();
+    let mut status = OptimizeStatus::MaxIterations;
+    let mut iterations = 0;
+    while iterations < o.max_iterations {
+        if callbacks.cancelled() {
+            status = OptimizeStatus::Cancelled;
+            break;
+        }
+        // L-BFGS two-loop recursion: d = -H g.
+        let mut q: Vec<f64> = cur.grad.clone();
+        let mut alphas = Vec::with_capacity(mem.len());
+        for (s, y, rho) in mem.iter().rev() {
+            let a = rho * dot(s, &q);
+            q.iter_mut().zip(y).for_each(|(qi, yi)| *qi -= a * yi);
+            alphas.push(a);
+        }
+        if let Some((s, y, _)) = mem.back() {
+            let gamma = dot(s, y) / dot(y, y);
+            q.iter_mut().for_each(|v| *v *= gamma);
+        }
+        for ((s, y, rho), a) in mem.iter().zip(alphas.iter().rev()) {
+            let b = rho * dot(y, &q);
+            q.iter_mut().zip(s).for_each(|(qi, si)| *qi += (a - b) * si);
+        }
+        let mut d: Vec<f64> = q.iter().map(|v| -v).collect();
+        let mut slope = dot(&d, &cur.grad);
+        if slope.is_nan() || slope >= 0.0 || mem.is_empty() {
+            // Not a descent direction (or no curvature yet): steepest descent.
+            mem.clear();
+            d = cur.grad.iter().map(|v| -v).collect();
+            slope = dot(&d, &cur.grad);
+        }
+        let dmax = d.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        if dmax.is_nan() || dmax <= 0.0 || slope.is_nan() || slope >= 0.0 {
+            status = OptimizeStatus::Stalled;
+            break;
+        }
+        // Step 1 for quasi-Newton directions, capped by max_step per coefficient.
+        let mut alpha = if mem.is_empty() {
+            o.max_step / dmax
+        } else {
+            1.0f64.min(o.max_step / dmax)
+        };
+        let mut accepted = None;
+        for _ in 0..30 {
+            let xt: Vec<f64> = cur.x.iter().zip(&d).map(|(x, d)| x + alpha * d).collect();
+            let reps = obj.reparams(&xt)?;
+            evaluations += 1;
+            if let Some(p) = evaluate(obj, &det, &reps, &xt, o)? {
+                if p.phi <= cur.phi + 1e-4 * alpha * slope {
+                    accepted = Some(p);
+                    break;
+                }
+            }
+            alpha *= 0.5;
+        }
+        let Some(next) = accepted else {
+            if mem.is_empty() {
+                status = OptimizeStatus::Stalled;
+                break;
+            }
+            // Stale curvature pairs can give a poor direction: restart from steepest descent.
+            mem.clear();
+            continue;
+        };
+        let s: Vec<f64> = next.x.iter().zip(&cur.x).map(|(a, b)| a - b).collect();
+        let y: Vec<f64> = next
+            .grad
+            .iter()
+            .zip(&cur.grad)
+            .map(|(a, b)| a - b)
+            .collect();
+        let sy = dot(&s, &y);
+        if sy > 1e-12 * dot(&y, &y).sqrt() * dot(&s, &s).sqrt() {
+            if mem.len() == o.memory {
+                mem.pop_front();
+            }
+            mem.push_back((s, y, 1.0 / sy));
+        }
+        cur = next;
+        iterations += 1;
+        history.push(cur.dl);
+        callbacks.progress(&Progress {
+            iteration: iterations,
+            max_iterations: o.max_iterations,
+            description_length: cur.dl,
+            elapsed_seconds: start.elapsed().as_secs_f64(),
+        });
+        let n = history.len();
+        if (history[n - 1] - history[n - 2]).abs() / dl0 < o.tolerance {
+            status = OptimizeStatus::Converged;
+            break;
+        }
+    }
+    let gradient_norm = dot(&cur.grad, &cur.grad).sqrt();
+    let report = OptimizeReport {
+        status,
+        iterations,
+        dl_history: history,
+        evaluations,
+        bernstein_min: cur.bmin,
+        bernstein_max: cur.bmax,
+        gradient_norm,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    Ok((cur.x, report))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ssm::jacobian::{CertificateStatus, CertifyOptions};
+    use crate::ssm::objective::tests::tube_set;
+    use crate::ssm::pca::Weighting;
+    use crate::ssm::reparam::ReparamOptions;
+
+    #[test]
+    fn barrier_is_c1_and_zero_inside() {
+        let o = OptimizeOptions::default();
+        assert_eq!(barrier(1.0, &o), Some((0.0, 0.0)));
+        assert_eq!(barrier(0.2, &o), None);
+        assert_eq!(barrier(5.0, &o), None);
+        for c in [0.25, 0.45, 0.59999, 0.61, 3.5, 4.9] {
+            let h = 1e-7;
+            let fd = (barrier(c + h, &o).unwrap().0 - barrier(c - h, &o).unwrap().0) / (2.0 * h);
+            assert!((fd - barrier(c, &o).unwrap().1).abs() < 1e-6, "{c}");
+        }
+    }
+
+    struct Count(usize, usize);
+    impl Callbacks for Count {
+        fn progress(&mut self, _p: &Progress) {
+            self.0 += 1;
+        }
+        fn cancelled(&self) -> bool {
+            self.0 >= self.1
+        }
+    }
+
+    #[test]
+    fn dl_decreases_and_every_map_stays_certified() {
+        let surfaces = tube_set();
+        let opts = ReparamOptions {
+            control: [8, 8],
+            degree: [2, 2],
+        };
+        let obj = Objective::new(&surfaces, 0, &opts, [21, 21], Weighting::Area, None).unwrap();
+        let o = OptimizeOptions {
+            max_iterations: 40,
+            ..Default::default()
+        };
+        let (x, rep) = optimize(&obj, &obj.initial_params(), &o, &mut NoCallbacks).unwrap();
+        println!(
+            "{:?} {} it, DL {:?}",
+            rep.status, rep.iterations, rep.dl_history
+        );
+        let h = &rep.dl_history;
+        assert_eq!(h.len(), rep.iterations + 1);
+        assert!(rep.iterations > 0);
+        assert!(h.last().unwrap() < &(h[0] - 1e-3), "DL {h:?}");
+        let det = DetBernstein::new(&Reparam::identity(&opts).unwrap());
+        for r in obj.reparams(&x).unwrap() {
+            let c = det.certify(&r, &CertifyOptions::default());
+            assert_eq!(c.status, CertificateStatus::Positive);
+            assert!(c.bernstein_min > o.det_min);
+        }
+        // Cancellation is honoured between iterations.
+        let mut cb = Count(0, 3);
+        let (_, rep) = optimize(&obj, &obj.initial_params(), &o, &mut cb).unwrap();
+        assert_eq!(rep.status, OptimizeStatus::Cancelled);
+        assert_eq!(rep.iterations, 3);
+    }
+
+    #[test]
+    fn bad_options_and_infeasible_starts_are_errors() {
+        let surfaces = tube_set();
+        let opts = ReparamOptions {
+            control: [6, 6],
+            degree: [2, 2],
+        };
+        let obj = Objective::new(&surfaces, 0, &opts, [11, 11], Weighting::Area, None).unwrap();
+        let bad = OptimizeOptions {
+            det_min: 1.5,
+            ..Default::default()
+        };
+        assert!(matches!(
+            optimize(&obj, &obj.initial_params(), &bad, &mut NoCallbacks),
+            Err(OptimizeError::BadOptions(_))
+        ));
+        // Swap the u of coefficients (1, 1) and (2, 1) of one map: a fold.
+        let mut x = obj.initial_params();
+        x.swap(0, 8);
+        assert!(matches!(
+            optimize(&obj, &x, &OptimizeOptions::default(), &mut NoCallbacks),
+            Err(OptimizeError::InfeasibleStart { .. })
+        ));
+    }
+}
