@@ -1,5 +1,6 @@
 //! Correspondence optimization and the statistical shape model (SPEC 1.3).
 
+pub mod correspond;
 pub mod description_length;
 pub mod jacobian;
 pub mod landmarks;
