@@ -2,6 +2,7 @@
 
 pub mod correspond;
 pub mod description_length;
+pub mod evaluate;
 pub mod jacobian;
 pub mod landmarks;
 pub mod objective;

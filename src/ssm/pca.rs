@@ -238,7 +238,7 @@ pub fn normalized_weights(weights: Option<&[f64]>, np: usize) -> Result<Vec<f64>
                 });
             }
             let sum: f64 = w.iter().sum();
-            if w.iter().any(|x| !(x.is_finite() && *x >= 0.0)) || !(sum > 0.0) {
+            if w.iter().any(|x| !(x.is_finite() && *x >= 0.0)) || sum.is_nan() || sum <= 0.0 {
                 return Err(PcaError::BadWeights);
             }
             Ok(w.iter().map(|x| x * np as f64 / sum).collect())
