@@ -266,23 +266,25 @@ impl Quadric {
                 return x;
             }
         }
-        // f(t) = Q(p + t e) = Q(p) + 2 t (A p + b).e + t^2 e.A e
-        let slope = dot(add(self.a_times(p), self.b()), e);
+        // f(t) = Q(p + t e) = Q(p) + 2 t (A p + b).e + t^2 e.A e: one pass over the quadric,
+        // then each candidate is three flops (this runs for most edges of a tube).
+        let ap = self.a_times(p);
+        let f0 = dot(p, ap) + 2.0 * dot(self.b(), p) + self.a[9];
+        let slope = dot(add(ap, self.b()), e);
         let curv = dot(e, self.a_times(e));
-        let mut best = (mid, self.eval(mid));
-        let mut consider = |t: f64| {
-            let x = add(p, scale(e, t));
-            let c = self.eval(x);
-            if c < best.1 {
-                best = (x, c);
-            }
+        let f = |t: f64| f0 + t * (2.0 * slope + t * curv);
+        let mut best = (0.5, f(0.5));
+        let t_min = if curv > 0.0 {
+            (-slope / curv).clamp(0.0, 1.0)
+        } else {
+            0.5
         };
-        consider(0.0);
-        consider(1.0);
-        if curv > 0.0 {
-            consider((-slope / curv).clamp(0.0, 1.0));
+        for t in [0.0, 1.0, t_min] {
+            if f(t) < best.1 {
+                best = (t, f(t));
+            }
         }
-        best.0
+        add(p, scale(e, best.0))
     }
 }
 
@@ -857,7 +859,18 @@ mod tests {
     /// Open cylinder along z, `n_around` x `n_along` vertices, rings staggered by half a step,
     /// outward-facing, with optional radial noise (mm).
     fn cylinder(n_around: usize, n_along: usize, radius: f64, length: f64, noise: f64) -> Mesh {
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        cylinder_seeded(n_around, n_along, radius, length, noise, 1)
+    }
+
+    fn cylinder_seeded(
+        n_around: usize,
+        n_along: usize,
+        radius: f64,
+        length: f64,
+        noise: f64,
+        seed: u64,
+    ) -> Mesh {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut vertices = Vec::new();
         for j in 0..n_along {
             for i in 0..n_around {
@@ -1047,6 +1060,29 @@ mod tests {
         assert_eq!(out.n_faces(), target, "{report:?}");
         // Noise of +-0.05 mm; measured 0.17 mm.
         assert!(h < 0.3, "Hausdorff {h} mm, {report:?}");
+    }
+
+    #[test]
+    fn random_tubes_keep_every_invariant() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for seed in 0..6 {
+            let n_around = rng.random_range(16..60);
+            let n_along = rng.random_range(8..30);
+            let input = cylinder_seeded(n_around, n_along, 5.0, 12.0, 0.1, seed);
+            let target = rng.random_range(input.n_faces() / 10..input.n_faces() / 2);
+            let options = DecimateOptions {
+                target_faces: target,
+                ..Default::default()
+            };
+            let (out, report, _, _) = check(&input, &options);
+            match report.status {
+                DecimateStatus::Reached => assert_eq!(out.n_faces(), target),
+                DecimateStatus::ParityOneBelow => assert_eq!(out.n_faces() + 1, target),
+                DecimateStatus::NoValidCollapse => assert!(out.n_faces() > target),
+                DecimateStatus::AlreadyAtTarget => unreachable!("target is below the input"),
+            }
+            assert_eq!(report.collapses * 2, input.n_faces() - out.n_faces());
+        }
     }
 
     #[test]

@@ -5,6 +5,7 @@ pub mod description_length;
 pub mod evaluate;
 pub mod jacobian;
 pub mod landmarks;
+pub mod model;
 pub mod objective;
 pub mod optimize;
 pub mod pca;

@@ -2,8 +2,11 @@
 //! SQLite and blob directory in a temp dir, and jobs run to completion on demand.
 
 mod errors;
+mod fuzz;
 mod health;
 mod helpers;
 mod jobs;
 mod meshes;
 mod openapi;
+mod real_meshes;
+mod runner;
