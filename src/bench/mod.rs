@@ -2,13 +2,14 @@
 //! machine, the inputs and the figures. Sits beside the floors it drives; it only times them.
 
 mod io;
+mod optimize;
 mod preprocess;
 
 use serde_json::{Value, json};
 use std::time::Instant;
 
 /// The workloads this build knows, in the order `--workload all` runs them.
-pub const WORKLOADS: &[&str] = &["io", "preprocess"];
+pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale"];
 
 /// Why a benchmark could not run.
 #[derive(Debug, thiserror::Error)]
@@ -19,10 +20,15 @@ pub enum BenchError {
     Failed(String),
 }
 
-/// Runs one workload (or `all`) and returns its JSON lines.
+/// Runs one workload (or `all`: every one but `scale`, which builds 100 shapes and takes
+/// minutes) and returns its JSON lines.
 pub fn run(workload: &str) -> Result<Vec<Value>, BenchError> {
     let names: Vec<&str> = if workload == "all" {
-        WORKLOADS.to_vec()
+        WORKLOADS
+            .iter()
+            .copied()
+            .filter(|w| *w != "scale")
+            .collect()
     } else {
         vec![workload]
     };
@@ -32,6 +38,8 @@ pub fn run(workload: &str) -> Result<Vec<Value>, BenchError> {
         let mut lines = match name {
             "io" => io::run()?,
             "preprocess" => preprocess::run()?,
+            "optimize" => optimize::optimize()?,
+            "scale" => optimize::scale()?,
             other => return Err(BenchError::UnknownWorkload(other.to_string())),
         };
         let seconds = started.elapsed().as_secs_f64();
