@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod cli;
+pub mod export;
 pub mod linalg;
 pub mod mesh;
 pub mod param;

@@ -1,6 +1,7 @@
 //! Correspondence optimization and the statistical shape model (SPEC 1.3).
 
 pub mod description_length;
+pub mod fit;
 pub mod jacobian;
 pub mod model;
 pub mod pca;
