@@ -3,6 +3,7 @@
 pub mod correspond;
 pub mod description_length;
 pub mod evaluate;
+pub mod fit;
 pub mod jacobian;
 pub mod landmarks;
 pub mod model;
