@@ -32,11 +32,14 @@ pub struct Config {
     pub job_max_attempts: u32,
     /// A transiently failed job waits `attempts x retry_backoff` before it is claimable again.
     pub retry_backoff: Duration,
+    /// Most meshes one model may be trained from (400 beyond).
+    pub max_shapes: usize,
 }
 
 impl Config {
     pub const DEFAULT_MAX_UPLOAD_BYTES: u64 = 256 * 1024 * 1024;
     pub const DEFAULT_MAX_FACES: usize = 5_000_000;
+    pub const DEFAULT_MAX_SHAPES: usize = 200;
 
     /// Defaults of SPEC 3, rooted at `data_dir`.
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
@@ -53,6 +56,7 @@ impl Config {
             poll_interval: Duration::from_millis(500),
             job_max_attempts: 3,
             retry_backoff: Duration::from_secs(1),
+            max_shapes: Self::DEFAULT_MAX_SHAPES,
         }
     }
 

@@ -89,6 +89,14 @@ impl BlobStore {
         }
     }
 
+    /// Removes an artifact; absent is fine.
+    pub async fn delete(&self, key: &str) -> Result<(), StoreError> {
+        match self.inner.delete(&ObjectPath::from(key)).await {
+            Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+            Err(e) => Err(e.into()),
+        }
+    }
+
     /// Readiness: a listing round trip (an empty store is fine).
     pub async fn ping(&self) -> Result<(), StoreError> {
         self.inner
