@@ -5,3 +5,4 @@ pub mod jacobian;
 pub mod model;
 pub mod pca;
 pub mod reparam;
+pub mod train;

@@ -6,6 +6,7 @@ pub mod health;
 pub mod jobs;
 pub mod meshes;
 pub mod middleware;
+pub mod models;
 pub mod surfaces;
 pub mod tenant;
 mod upload;
@@ -30,6 +31,7 @@ use error::ApiError;
         (name = "health", description = "Liveness, readiness and metrics"),
         (name = "meshes", description = "Uploaded triangle meshes and their reports"),
         (name = "surfaces", description = "Preprocessing: meshes to fitted B-spline surfaces"),
+        (name = "models", description = "Statistical shape models: training, mean, modes, scores"),
         (name = "jobs", description = "Durable background jobs")
     )
 )]
@@ -41,6 +43,7 @@ pub fn router() -> OpenApiRouter<AppState> {
         .merge(health::router())
         .merge(meshes::router())
         .merge(surfaces::router())
+        .merge(models::router())
         .merge(jobs::router())
 }
 

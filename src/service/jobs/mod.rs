@@ -9,6 +9,7 @@ pub mod preprocess;
 pub mod queue;
 pub mod report;
 pub mod runner;
+pub mod train;
 
 use std::collections::BTreeMap;
 use std::future::Future;
@@ -114,6 +115,7 @@ impl JobRegistry {
         JobRegistry::default()
             .with(report::ReportJob)
             .with(preprocess::PreprocessJob)
+            .with(train::TrainJob)
     }
 
     pub fn with<J: Job>(mut self, job: J) -> JobRegistry {

@@ -5,6 +5,7 @@ pub mod blobs;
 pub mod db;
 pub mod jobs;
 pub mod meshes;
+pub mod models;
 pub mod surfaces;
 
 pub use blobs::BlobStore;

@@ -1,0 +1,599 @@
+//! `/v1/models`: queue training of a shape model from stored meshes (SPEC 1.3), then read the
+//! model (status, eigenvalues, DL record, evaluation, provenance), its mean, its modes and the
+//! training shapes' scores; delete it.
+
+use axum::Json;
+use axum::body::Bytes;
+use axum::extract::rejection::{PathRejection, QueryRejection};
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use super::error::{ApiError, Problem};
+use super::jobs::JobDto;
+use super::meshes::{file_response, out_format, page_params, parse_id};
+use super::tenant::Tenant;
+use crate::mesh::io::Format;
+use crate::preprocess::PreprocessOptions;
+use crate::service::app::AppState;
+use crate::service::jobs::train::{TrainJob, TrainPayload};
+use crate::service::mesh_files;
+use crate::service::store::models::{self, ModelRecord, ModelStatus, ModelSummary};
+use crate::service::store::{self, to_datetime};
+use crate::ssm::model::ShapeModel;
+use crate::ssm::train::{CorrespondenceOptions, TrainOptions};
+
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(create_model, list_models))
+        .routes(routes!(get_model, delete_model))
+        .routes(routes!(model_mean))
+        .routes(routes!(model_mode))
+        .routes(routes!(model_scores))
+}
+
+/// Body of `POST /v1/models`.
+#[derive(Debug, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateModel {
+    pub name: String,
+    /// At least 3 stored meshes of this tenant (at most the configured maximum).
+    pub mesh_ids: Vec<String>,
+    /// The mesh every other is aligned to; default the first of `mesh_ids`.
+    pub reference_mesh_id: Option<String>,
+    /// Preprocessing options of SPEC 1.2 (all defaulted).
+    #[schema(value_type = Option<Object>)]
+    pub preprocess: Option<serde_json::Value>,
+    /// `{method: "mdl"|"none", reparam_control, reparam_degree, landmarks, tolerance,
+    /// max_iterations}`, all defaulted.
+    #[schema(value_type = Option<Object>)]
+    pub correspondence: Option<serde_json::Value>,
+}
+
+/// One point of a quality curve: the measure at `modes` modes (mm; compactness mm^2).
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct MeasurePointDto {
+    pub modes: usize,
+    pub value: f64,
+    pub std_error: f64,
+}
+
+/// Model quality by number of modes (paper section 4).
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct MeasuresDto {
+    pub generalization: Vec<MeasurePointDto>,
+    pub specificity: Vec<MeasurePointDto>,
+    pub compactness: Vec<MeasurePointDto>,
+}
+
+/// Quality of the initial (identity) and of the optimized correspondence.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct EvaluationDto {
+    pub initial: MeasuresDto,
+    pub optimized: MeasuresDto,
+    /// Seed of the specificity samples.
+    pub seed: u64,
+    /// Random samples per mode count behind specificity.
+    pub specificity_samples: usize,
+}
+
+/// The description length record of a run (eqs. 10-11).
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct DescriptionLengthDto {
+    pub initial: f64,
+    #[serde(rename = "final")]
+    pub final_: f64,
+    pub iterations: usize,
+    /// DL at every iteration, the initial value first.
+    pub history: Vec<f64>,
+}
+
+/// One training stage's wall time.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct TimingDto {
+    pub stage: String,
+    pub seconds: f64,
+}
+
+/// A shape model (SPEC 2). The numeric fields are present once `status` is `ready`.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct ModelDto {
+    pub id: String,
+    pub name: String,
+    /// `training`, `ready` or `failed`.
+    pub status: String,
+    pub job_id: String,
+    pub n_shapes: usize,
+    pub mesh_ids: Vec<String>,
+    /// Landmark grid [nu, nv].
+    pub grid: Option<[usize; 2]>,
+    /// lambda_k, descending (mm^2).
+    pub eigenvalues: Option<Vec<f64>>,
+    /// Share of the total variance per mode.
+    pub explained_variance: Option<Vec<f64>>,
+    pub description_length: Option<DescriptionLengthDto>,
+    pub evaluation: Option<EvaluationDto>,
+    /// Smallest Jacobian determinant of each shape's reparameterization.
+    pub min_jacobian: Option<Vec<f64>>,
+    pub timings: Option<Vec<TimingDto>>,
+    /// Inputs (mesh id, sha256), every option with defaults, lambda_cut, seeds, software version.
+    #[schema(value_type = Option<Object>)]
+    pub provenance: Option<serde_json::Value>,
+    /// Per training shape: mesh id and its surface fit distances (mm).
+    #[schema(value_type = Option<Object>)]
+    pub shapes: Option<serde_json::Value>,
+    /// Why training failed.
+    pub error: Option<String>,
+    pub created_at: chrono::DateTime<chrono::Utc>,
+    pub updated_at: chrono::DateTime<chrono::Utc>,
+}
+
+impl TryFrom<ModelRecord> for ModelDto {
+    type Error = ApiError;
+    fn try_from(r: ModelRecord) -> Result<Self, ApiError> {
+        let summary: Option<ModelSummary> = match r.summary {
+            Some(s) => Some(
+                serde_json::from_value(s)
+                    .map_err(|e| ApiError::Internal(format!("model {} summary: {e}", r.id)))?,
+            ),
+            None => None,
+        };
+        let mesh_ids: Vec<String> = r
+            .request
+            .get("mesh_ids")
+            .and_then(|v| serde_json::from_value(v.clone()).ok())
+            .unwrap_or_default();
+        let s = summary.as_ref();
+        let evaluation = match s {
+            Some(s) => Some(
+                serde_json::from_value(s.evaluation.clone())
+                    .map_err(|e| ApiError::Internal(format!("model {} evaluation: {e}", r.id)))?,
+            ),
+            None => None,
+        };
+        Ok(ModelDto {
+            id: r.id,
+            name: r.name,
+            status: r.status.as_str().to_string(),
+            job_id: r.job_id,
+            n_shapes: mesh_ids.len(),
+            mesh_ids,
+            grid: s.map(|s| s.grid),
+            eigenvalues: s.map(|s| s.eigenvalues.clone()),
+            explained_variance: s.map(|s| s.explained_variance.clone()),
+            description_length: s.map(|s| {
+                let d = &s.description_length;
+                DescriptionLengthDto {
+                    initial: d.initial,
+                    final_: d.final_,
+                    iterations: d.iterations,
+                    history: d.history.clone(),
+                }
+            }),
+            evaluation,
+            min_jacobian: s.map(|s| s.min_jacobian.clone()),
+            timings: s.map(|s| {
+                s.timings
+                    .iter()
+                    .map(|t| TimingDto {
+                        stage: t.stage.clone(),
+                        seconds: t.seconds,
+                    })
+                    .collect()
+            }),
+            provenance: s.map(|s| s.provenance.clone()),
+            shapes: s.map(|s| s.shapes.clone()),
+            error: r.error,
+            created_at: to_datetime(r.created_at),
+            updated_at: to_datetime(r.updated_at),
+        })
+    }
+}
+
+/// Answer of `POST /v1/models`.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct ModelAccepted {
+    pub model: ModelDto,
+    pub job: JobDto,
+}
+
+/// A page of models.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct ModelList {
+    pub items: Vec<ModelDto>,
+    pub next_cursor: Option<String>,
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct ModelListParams {
+    /// Items per page, 1..=200 (default 50).
+    pub limit: Option<u32>,
+    /// `next_cursor` of the previous page.
+    pub cursor: Option<String>,
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct ModelMeshParams {
+    /// `obj`, `stl`, `ply`, `vtk` or `json` (default `ply`).
+    pub format: Option<String>,
+    /// `binary` (default) or `ascii`, for STL and PLY.
+    pub encoding: Option<String>,
+    /// Standard deviations along the mode (modes only; default 3, within -10..=10).
+    pub sd: Option<f64>,
+}
+
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct ScoresParams {
+    /// `json` (default) or `csv`.
+    pub format: Option<String>,
+}
+
+/// Each training shape's mode coefficients (standard deviations).
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct ScoresDto {
+    pub mesh_ids: Vec<String>,
+    /// n_shapes rows of n_modes coefficients, in the order of `mesh_ids`.
+    pub scores: Vec<Vec<f64>>,
+}
+
+/// Queue training of a shape model (SPEC 1.3).
+#[utoipa::path(post, path = "/v1/models", tag = "models", request_body = CreateModel,
+    responses(
+        (status = 202, description = "Queued: the model (status `training`) and its job", body = ModelAccepted,
+            headers(("Location" = String, description = "/v1/jobs/{id}"))),
+        (status = 400, description = "Bad body or options, too few or too many meshes", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "A mesh does not exist", body = Problem, content_type = "application/problem+json")))]
+async fn create_model(
+    State(st): State<AppState>,
+    tenant: Tenant,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    let req: CreateModel = serde_json::from_slice(&body)
+        .map_err(|e| ApiError::bad_request("bad_request", format!("model request: {e}")))?;
+    if req.name.trim().is_empty() || req.name.len() > 200 {
+        return Err(ApiError::bad_request(
+            "bad_name",
+            "name must be 1 to 200 characters",
+        ));
+    }
+    let max = st.config.max_shapes;
+    if req.mesh_ids.len() < 3 || req.mesh_ids.len() > max {
+        return Err(ApiError::bad_request(
+            "bad_mesh_count",
+            format!(
+                "a model needs 3 to {max} meshes, not {}",
+                req.mesh_ids.len()
+            ),
+        ));
+    }
+    let mut ids = Vec::with_capacity(req.mesh_ids.len());
+    for id in &req.mesh_ids {
+        let u = uuid::Uuid::parse_str(id).map_err(|_| ApiError::not_found("mesh", id.clone()))?;
+        let id = u.to_string();
+        if ids.contains(&id) {
+            return Err(ApiError::bad_request(
+                "duplicate_mesh",
+                format!("mesh {id} is listed twice; each shape must be a distinct mesh"),
+            ));
+        }
+        store::meshes::get(&st.db, tenant.id(), &id)
+            .await?
+            .ok_or_else(|| ApiError::not_found("mesh", &id))?;
+        ids.push(id);
+    }
+    let reference = match &req.reference_mesh_id {
+        None => 0,
+        Some(r) => ids.iter().position(|i| i == r).ok_or_else(|| {
+            ApiError::bad_request(
+                "bad_reference",
+                format!("reference_mesh_id {r} is not one of mesh_ids"),
+            )
+        })?,
+    };
+    let preprocess: PreprocessOptions = match req.preprocess {
+        None => PreprocessOptions::default(),
+        Some(v) => serde_json::from_value(v)
+            .map_err(|e| ApiError::bad_request("bad_options", format!("preprocess: {e}")))?,
+    };
+    let correspondence: CorrespondenceOptions = match req.correspondence {
+        None => CorrespondenceOptions::default(),
+        Some(v) => serde_json::from_value(v)
+            .map_err(|e| ApiError::bad_request("bad_options", format!("correspondence: {e}")))?,
+    };
+    crate::ssm::train::validate(&correspondence)
+        .map_err(|e| ApiError::bad_request("bad_options", e.to_string()))?;
+    if correspondence.method == crate::ssm::train::Method::Mdl && !crate::ssm::train::MDL_AVAILABLE
+    {
+        return Err(ApiError::bad_request(
+            "mdl_unavailable",
+            crate::ssm::train::TrainError::MdlUnavailable.to_string(),
+        ));
+    }
+    let options = TrainOptions {
+        preprocess,
+        correspondence,
+        reference,
+    };
+    let model_id = uuid::Uuid::new_v4().to_string();
+    let now = store::now_ms();
+    let record = ModelRecord {
+        id: model_id.clone(),
+        tenant_id: tenant.id().to_string(),
+        name: req.name,
+        status: ModelStatus::Training,
+        job_id: String::new(),
+        request: serde_json::json!({
+            "mesh_ids": ids,
+            "reference_mesh_id": ids[reference],
+            "options": options,
+        }),
+        summary: None,
+        error: None,
+        created_at: now,
+        updated_at: now,
+    };
+    // The row first, so a worker that claims the job at once always finds its model.
+    models::insert(&st.db, &record).await?;
+    let payload = TrainPayload {
+        model_id: model_id.clone(),
+        mesh_ids: ids,
+        options,
+    };
+    let job = crate::service::jobs::enqueue::<TrainJob>(&st, tenant.id(), &payload).await?;
+    models::set_job(&st.db, tenant.id(), &model_id, &job.id).await?;
+    let record = ModelRecord {
+        job_id: job.id.clone(),
+        ..record
+    };
+    let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id))
+        .unwrap_or_else(|_| HeaderValue::from_static("/v1/jobs"));
+    Ok((
+        StatusCode::ACCEPTED,
+        [(header::LOCATION, location)],
+        Json(ModelAccepted {
+            model: ModelDto::try_from(record)?,
+            job: JobDto::from(job),
+        }),
+    )
+        .into_response())
+}
+
+/// List models, newest first.
+#[utoipa::path(get, path = "/v1/models", tag = "models", params(ModelListParams),
+    responses(
+        (status = 200, description = "A page of models", body = ModelList),
+        (status = 400, description = "Bad limit or cursor", body = Problem, content_type = "application/problem+json")))]
+async fn list_models(
+    State(st): State<AppState>,
+    tenant: Tenant,
+    query: Result<Query<ModelListParams>, QueryRejection>,
+) -> Result<Json<ModelList>, ApiError> {
+    let Query(q) = query?;
+    let (limit, cursor) = page_params(q.limit, q.cursor.as_deref())?;
+    let page = models::list(&st.db, tenant.id(), limit, cursor.as_ref()).await?;
+    Ok(Json(ModelList {
+        items: page
+            .items
+            .into_iter()
+            .map(ModelDto::try_from)
+            .collect::<Result<_, _>>()?,
+        next_cursor: page.next_cursor.map(|c| c.encode()),
+    }))
+}
+
+/// Show one model.
+#[utoipa::path(get, path = "/v1/models/{id}", tag = "models",
+    params(("id" = String, Path, description = "Model id")),
+    responses(
+        (status = 200, description = "The model", body = ModelDto),
+        (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json")))]
+async fn get_model(
+    State(st): State<AppState>,
+    tenant: Tenant,
+    id: Result<Path<String>, PathRejection>,
+) -> Result<Json<ModelDto>, ApiError> {
+    let id = parse_id("model", id)?;
+    let r = models::get(&st.db, tenant.id(), &id)
+        .await?
+        .ok_or_else(|| ApiError::not_found("model", &id))?;
+    Ok(Json(ModelDto::try_from(r)?))
+}
+
+/// Delete a model (its row, then its blob). A model still training stops being visible; its job
+/// then fails at the commit point.
+#[utoipa::path(delete, path = "/v1/models/{id}", tag = "models",
+    params(("id" = String, Path, description = "Model id")),
+    responses(
+        (status = 204, description = "Deleted"),
+        (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json")))]
+async fn delete_model(
+    State(st): State<AppState>,
+    tenant: Tenant,
+    id: Result<Path<String>, PathRejection>,
+) -> Result<StatusCode, ApiError> {
+    let id = parse_id("model", id)?;
+    if !models::delete(&st.db, tenant.id(), &id).await? {
+        return Err(ApiError::not_found("model", &id));
+    }
+    st.blobs.delete(&models::model_key(&id)).await?;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// The ready model's arrays from the blob store (409 while training or after a failure).
+async fn load_model(
+    st: &AppState,
+    tenant: &Tenant,
+    id: &str,
+) -> Result<(ModelRecord, ShapeModel), ApiError> {
+    let r = models::get(&st.db, tenant.id(), id)
+        .await?
+        .ok_or_else(|| ApiError::not_found("model", id))?;
+    if r.status != ModelStatus::Ready {
+        return Err(ApiError::Conflict {
+            code: "model_not_ready",
+            detail: format!(
+                "model {id} is {}; wait for its job to succeed",
+                r.status.as_str()
+            ),
+        });
+    }
+    let bytes = st
+        .blobs
+        .get(&models::model_key(id))
+        .await?
+        .ok_or_else(|| ApiError::Internal(format!("the arrays of model {id} are missing")))?;
+    let model: ShapeModel = serde_json::from_slice(&bytes)
+        .map_err(|e| ApiError::Internal(format!("stored model {id} does not parse: {e}")))?;
+    Ok((r, model))
+}
+
+/// The mean shape as a mesh of the landmark grid.
+#[utoipa::path(get, path = "/v1/models/{id}/mean", tag = "models",
+    params(("id" = String, Path, description = "Model id"), ModelMeshParams),
+    responses(
+        (status = 200, description = "The mesh file, or `{vertices, faces}` for json",
+            content((Vec<u8> = "model/obj"), (Vec<u8> = "model/stl"), (Vec<u8> = "application/x-ply"),
+                (Vec<u8> = "application/vnd.vtk"), ("application/json"))),
+        (status = 400, description = "Unknown format or encoding", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json")))]
+async fn model_mean(
+    State(st): State<AppState>,
+    tenant: Tenant,
+    id: Result<Path<String>, PathRejection>,
+    query: Result<Query<ModelMeshParams>, QueryRejection>,
+) -> Result<Response, ApiError> {
+    let id = parse_id("model", id)?;
+    let Query(q) = query?;
+    let out = out_format(q.format.as_deref(), q.encoding.as_deref(), Format::Ply)?;
+    let (_, model) = load_model(&st, &tenant, &id).await?;
+    let mesh = model
+        .mesh(model.mean.clone())
+        .map_err(|e| ApiError::Internal(format!("meshing the mean of {id}: {e}")))?;
+    let (body, content_type) = mesh_files::render(&mesh, out);
+    Ok(file_response(
+        &format!("{id}-mean"),
+        body,
+        content_type,
+        out,
+    ))
+}
+
+/// Mode k (from 0) at `sd` standard deviations: mean + sd sqrt(lambda_k) phi_k.
+#[utoipa::path(get, path = "/v1/models/{id}/modes/{k}", tag = "models",
+    params(("id" = String, Path, description = "Model id"),
+        ("k" = usize, Path, description = "Mode index, from 0"), ModelMeshParams),
+    responses(
+        (status = 200, description = "The mesh file, or `{vertices, faces}` for json",
+            content((Vec<u8> = "model/obj"), (Vec<u8> = "model/stl"), (Vec<u8> = "application/x-ply"),
+                (Vec<u8> = "application/vnd.vtk"), ("application/json"))),
+        (status = 400, description = "Unknown format, bad sd, or no such mode", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json")))]
+async fn model_mode(
+    State(st): State<AppState>,
+    tenant: Tenant,
+    path: Result<Path<(String, String)>, PathRejection>,
+    query: Result<Query<ModelMeshParams>, QueryRejection>,
+) -> Result<Response, ApiError> {
+    let Path((id, k)) = path?;
+    let id = uuid::Uuid::parse_str(&id)
+        .map(|u| u.to_string())
+        .map_err(|_| ApiError::not_found("model", id))?;
+    let k: usize = k.parse().map_err(|_| {
+        ApiError::bad_request(
+            "bad_mode",
+            format!("mode must be an index from 0, not `{k}`"),
+        )
+    })?;
+    let Query(q) = query?;
+    let out = out_format(q.format.as_deref(), q.encoding.as_deref(), Format::Ply)?;
+    let sd = q.sd.unwrap_or(3.0);
+    if !(sd.is_finite() && (-10.0..=10.0).contains(&sd)) {
+        return Err(ApiError::bad_request(
+            "bad_sd",
+            format!("sd must be within -10..=10, not {sd}"),
+        ));
+    }
+    let (_, model) = load_model(&st, &tenant, &id).await?;
+    let points = model
+        .mode(k, sd)
+        .map_err(|e| ApiError::bad_request("bad_mode", e.to_string()))?;
+    let mesh = model
+        .mesh(points)
+        .map_err(|e| ApiError::Internal(format!("meshing mode {k} of {id}: {e}")))?;
+    let (body, content_type) = mesh_files::render(&mesh, out);
+    Ok(file_response(
+        &format!("{id}-mode{k}"),
+        body,
+        content_type,
+        out,
+    ))
+}
+
+/// Each training shape's mode coefficients, in standard deviations.
+#[utoipa::path(get, path = "/v1/models/{id}/scores", tag = "models",
+    params(("id" = String, Path, description = "Model id"), ScoresParams),
+    responses(
+        (status = 200, description = "`{mesh_ids, scores}`, or CSV with a header row",
+            content((ScoresDto = "application/json"), (String = "text/csv"))),
+        (status = 400, description = "Unknown format", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
+        (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json")))]
+async fn model_scores(
+    State(st): State<AppState>,
+    tenant: Tenant,
+    id: Result<Path<String>, PathRejection>,
+    query: Result<Query<ScoresParams>, QueryRejection>,
+) -> Result<Response, ApiError> {
+    let id = parse_id("model", id)?;
+    let Query(q) = query?;
+    let csv = match q.format.as_deref() {
+        None | Some("json") => false,
+        Some("csv") => true,
+        Some(f) => {
+            return Err(ApiError::bad_request(
+                "bad_format",
+                format!("format must be json or csv, not `{f}`"),
+            ));
+        }
+    };
+    let (record, model) = load_model(&st, &tenant, &id).await?;
+    let mesh_ids: Vec<String> = record
+        .request
+        .get("mesh_ids")
+        .and_then(|v| serde_json::from_value(v.clone()).ok())
+        .unwrap_or_default();
+    if !csv {
+        return Ok(Json(ScoresDto {
+            mesh_ids,
+            scores: model.scores,
+        })
+        .into_response());
+    }
+    let mut text = String::from("mesh_id");
+    for k in 0..model.n_modes() {
+        text.push_str(&format!(",mode_{k}"));
+    }
+    text.push('\n');
+    for (mesh_id, row) in mesh_ids.iter().zip(&model.scores) {
+        text.push_str(mesh_id);
+        for b in row {
+            // `{:?}` prints the shortest string that parses back to the same f64.
+            text.push_str(&format!(",{b:?}"));
+        }
+        text.push('\n');
+    }
+    Ok((
+        [(header::CONTENT_TYPE, HeaderValue::from_static("text/csv"))],
+        text,
+    )
+        .into_response())
+}
