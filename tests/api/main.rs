@@ -7,6 +7,7 @@ mod health;
 mod helpers;
 mod jobs;
 mod meshes;
+mod models;
 mod openapi;
 mod real_meshes;
 mod runner;

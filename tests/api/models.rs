@@ -1,0 +1,164 @@
+//! `/v1/models`: train a model (identity correspondence) from three small synthetic meshes end
+//! to end, read it, its mean, modes and scores, delete it; bad requests answer problem+json.
+
+use aorta_ssm::mesh::io::{self, Encoding, Format};
+use aorta_ssm::synth::{SynthOptions, generate};
+use serde_json::{Value, json};
+
+use crate::helpers::{TestApp, problem};
+
+fn synth_obj(seed: u64) -> Vec<u8> {
+    let opts = SynthOptions {
+        target_faces: 20_000,
+        ..SynthOptions::with_seed(seed)
+    };
+    io::write(
+        &generate(&opts).expect("synth").mesh,
+        Format::Obj,
+        Encoding::Ascii,
+    )
+}
+
+async fn post_model(app: &TestApp, body: Value) -> reqwest::Response {
+    app.client
+        .post(app.url("/v1/models"))
+        .json(&body)
+        .send()
+        .await
+        .expect("POST /v1/models")
+}
+
+#[tokio::test]
+async fn identity_model_trains_end_to_end() {
+    let app = TestApp::spawn().await;
+    let mut ids = Vec::new();
+    for seed in 1..=3 {
+        let (_, mesh) = app.upload_ok(synth_obj(seed), Some("model/obj"), "").await;
+        ids.push(mesh["id"].as_str().unwrap().to_string());
+    }
+    let resp = post_model(
+        &app,
+        json!({"name": "three", "mesh_ids": ids, "reference_mesh_id": ids[1],
+               "correspondence": {"method": "none", "landmarks": 21}}),
+    )
+    .await;
+    assert_eq!(resp.status(), 202);
+    let accepted: Value = resp.json().await.unwrap();
+    assert_eq!(accepted["model"]["status"], "training");
+    assert_eq!(accepted["job"]["kind"], "train");
+    let id = accepted["model"]["id"].as_str().unwrap().to_string();
+    let resp = app.get(&format!("/v1/models/{id}/mean")).await;
+    assert_eq!(resp.status(), 409, "not ready yet");
+
+    assert_eq!(app.run_pending_jobs().await, 1);
+    let job = app.job(accepted["job"]["id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    assert_eq!(job["result"]["model_id"], id.as_str());
+
+    let m: Value = app
+        .get(&format!("/v1/models/{id}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(m["status"], "ready", "{m}");
+    assert_eq!(m["n_shapes"], 3);
+    assert_eq!(m["grid"], json!([21, 21]));
+    assert_eq!(m["eigenvalues"].as_array().unwrap().len(), 2);
+    assert_eq!(m["min_jacobian"], json!([1.0, 1.0, 1.0]));
+    let dl = &m["description_length"];
+    assert_eq!(dl["initial"], dl["final"]);
+    for side in ["initial", "optimized"] {
+        for measure in ["generalization", "specificity", "compactness"] {
+            let pts = m["evaluation"][side][measure].as_array().unwrap();
+            assert!(!pts.is_empty(), "{side}.{measure}");
+            assert!(pts[0]["value"].as_f64().unwrap() >= 0.0);
+            assert!(pts[0]["std_error"].as_f64().unwrap().is_finite());
+        }
+    }
+    let prov = &m["provenance"];
+    assert_eq!(prov["inputs"].as_array().unwrap().len(), 3);
+    assert_eq!(prov["reference_mesh_id"], ids[1].as_str());
+    assert_eq!(prov["options"]["correspondence"]["reparam_control"], 12);
+    assert!(prov["lambda_cut"].as_f64().unwrap() > 0.0);
+
+    let mean: Value = app
+        .get(&format!("/v1/models/{id}/mean?format=json"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(mean["vertices"].as_array().unwrap().len(), 441);
+    let resp = app
+        .get(&format!("/v1/models/{id}/modes/0?sd=2&format=json"))
+        .await;
+    assert_eq!(resp.status(), 200);
+    let mode: Value = resp.json().await.unwrap();
+    assert_ne!(mode["vertices"], mean["vertices"]);
+    problem(app.get(&format!("/v1/models/{id}/modes/7")).await, 400).await;
+    problem(
+        app.get(&format!("/v1/models/{id}/modes/0?sd=99")).await,
+        400,
+    )
+    .await;
+
+    let scores: Value = app
+        .get(&format!("/v1/models/{id}/scores"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(scores["scores"].as_array().unwrap().len(), 3);
+    let csv = app
+        .get(&format!("/v1/models/{id}/scores?format=csv"))
+        .await
+        .text()
+        .await
+        .unwrap();
+    assert_eq!(csv.lines().count(), 4, "{csv}");
+    assert!(csv.starts_with("mesh_id,mode_0,mode_1"));
+
+    let list: Value = app.get("/v1/models?limit=1").await.json().await.unwrap();
+    assert_eq!(list["items"][0]["id"], id.as_str());
+    assert_eq!(app.delete(&format!("/v1/models/{id}")).await.status(), 204);
+    problem(app.get(&format!("/v1/models/{id}")).await, 404).await;
+}
+
+#[tokio::test]
+async fn bad_model_requests_are_problems() {
+    let app = TestApp::spawn().await;
+    let (_, mesh) = app.upload_ok(synth_obj(4), Some("model/obj"), "").await;
+    let a = mesh["id"].as_str().unwrap().to_string();
+    let unknown = uuid::Uuid::new_v4().to_string();
+    let p = problem(
+        post_model(&app, json!({"name": "x", "mesh_ids": [a, a]})).await,
+        400,
+    )
+    .await;
+    assert!(p["detail"].as_str().unwrap().contains("3 to 200"), "{p}");
+    problem(
+        post_model(
+            &app,
+            json!({"name": "x", "mesh_ids": [a, unknown, uuid::Uuid::new_v4()]}),
+        )
+        .await,
+        404,
+    )
+    .await;
+    problem(
+        post_model(&app, json!({"name": "x", "mesh_ids": [a, a, a]})).await,
+        400,
+    )
+    .await;
+    problem(
+        post_model(
+            &app,
+            json!({"name": "x", "mesh_ids": [a], "correspondence": {"landmarks": 1}}),
+        )
+        .await,
+        400,
+    )
+    .await;
+    problem(post_model(&app, json!({"mesh_ids": []})).await, 400).await;
+    problem(app.get(&format!("/v1/models/{unknown}")).await, 404).await;
+}
