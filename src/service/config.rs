@@ -34,11 +34,14 @@ pub struct Config {
     pub retry_backoff: Duration,
     /// How long shutdown waits for running jobs before leaving them to lease expiry.
     pub shutdown_grace: Duration,
+    /// Most meshes one model may be trained from (400 beyond).
+    pub max_shapes: usize,
 }
 
 impl Config {
     pub const DEFAULT_MAX_UPLOAD_BYTES: u64 = 256 * 1024 * 1024;
     pub const DEFAULT_MAX_FACES: usize = 5_000_000;
+    pub const DEFAULT_MAX_SHAPES: usize = 200;
 
     /// Defaults of SPEC 3, rooted at `data_dir`.
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
@@ -56,6 +59,7 @@ impl Config {
             job_max_attempts: 3,
             retry_backoff: Duration::from_secs(1),
             shutdown_grace: Duration::from_secs(30),
+            max_shapes: Self::DEFAULT_MAX_SHAPES,
         }
     }
 

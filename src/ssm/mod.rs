@@ -11,3 +11,4 @@ pub mod objective;
 pub mod optimize;
 pub mod pca;
 pub mod reparam;
+pub mod train;
