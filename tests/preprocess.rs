@@ -1,0 +1,257 @@
+//! The whole SPEC 1.2 chain with no manual step: synthetic raw aortas (thresholds of issue 3),
+//! the real meshes of `../shared/data/aorta/` (figures printed), and bad input that must fail
+//! with a `PreprocessError` rather than a panic or a wrong surface.
+//!
+//! Fast set (dev profile): `cargo test --test preprocess`. The full-size sweep of seeds 2..6 is
+//! `#[ignore]`d: `cargo test --release --test preprocess -- --ignored --nocapture`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use aorta_ssm::mesh::io::{self, Format, ReadLimits};
+use aorta_ssm::mesh::{Mesh, Topology};
+use aorta_ssm::preprocess::{PreprocessError, PreprocessOptions, Preprocessed, Stage, preprocess};
+use aorta_ssm::synth::{self, SynthOptions};
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/aorta");
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipping: no test meshes at {}", dir.display());
+        None
+    }
+}
+
+fn run(mesh: &Mesh) -> Result<Preprocessed, PreprocessError> {
+    preprocess(mesh, None, &PreprocessOptions::default(), &mut |_, _| true)
+}
+
+/// One line of figures per case: loops after filling, flips, fit distances, stage times.
+fn figures(name: &str, p: &Preprocessed, seconds: f64) -> usize {
+    let filled_loops = p
+        .meshes
+        .iter()
+        .find(|(s, _)| *s == Stage::Filled)
+        .map(|(_, m)| Topology::build(m).boundary_loops().len())
+        .unwrap_or(usize::MAX);
+    let stages: Vec<String> = p
+        .stages
+        .iter()
+        .map(|s| format!("{} {:.3}s", s.name, s.seconds))
+        .collect();
+    let r = &p.report;
+    eprintln!(
+        "{name}: {seconds:.2} s; filled loops {filled_loops}; holes filled {}; flipped {}; \
+         surface->mesh rms {:.4} max {:.4} mm; mesh->surface rms {:.4} max {:.4} mm; \
+         stretch {:?}; [{}]",
+        r.holes.holes.len(),
+        r.param.flipped_triangles,
+        r.surface_to_mesh.rms,
+        r.surface_to_mesh.max,
+        r.mesh_to_surface.rms,
+        r.mesh_to_surface.max,
+        r.param.stretch.status,
+        stages.join(", ")
+    );
+    filled_loops
+}
+
+fn synthetic(seed: u64, faces: usize) {
+    let aorta = synth::generate(&SynthOptions {
+        seed,
+        target_faces: faces,
+        ..SynthOptions::default()
+    })
+    .expect("synthetic aorta");
+    let t = Instant::now();
+    let p = run(&aorta.mesh).unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+    let loops = figures(
+        &format!("synth seed {seed} ({faces} faces)"),
+        &p,
+        t.elapsed().as_secs_f64(),
+    );
+    assert_eq!(loops, 2, "seed {seed}: boundary loops after filling");
+    assert_eq!(p.report.param.flipped_triangles, 0, "seed {seed}: flips");
+    assert!(
+        p.report.surface_to_mesh.rms < 0.1,
+        "seed {seed}: fit rms {}",
+        p.report.surface_to_mesh.rms
+    );
+    assert!(
+        p.report.surface_to_mesh.max < 0.5,
+        "seed {seed}: fit max {}",
+        p.report.surface_to_mesh.max
+    );
+}
+
+#[test]
+fn synthetic_seed1_full_size() {
+    synthetic(1, 70_000);
+}
+
+#[test]
+fn synthetic_seeds_2_to_6_reduced() {
+    for seed in 2..=6 {
+        synthetic(seed, 30_000);
+    }
+}
+
+/// Full size for every seed; slow in the dev profile.
+/// `cargo test --release --test preprocess -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn synthetic_seeds_2_to_6_full_size() {
+    for seed in 2..=6 {
+        synthetic(seed, 70_000);
+    }
+}
+
+fn real(dir: &std::path::Path, name: &str, format: Format) -> Result<(), String> {
+    let bytes = std::fs::read(dir.join(name)).map_err(|e| format!("{name}: {e}"))?;
+    let mesh = io::read(&bytes, format, &ReadLimits::default()).map_err(|e| format!("{e}"))?;
+    let t = Instant::now();
+    match run(&mesh) {
+        Ok(p) => {
+            let loops = figures(name, &p, t.elapsed().as_secs_f64());
+            if loops != 2 {
+                return Err(format!("{loops} loops after filling"));
+            }
+            if p.report.param.flipped_triangles != 0 {
+                return Err(format!("{} flipped", p.report.param.flipped_triangles));
+            }
+            Ok(())
+        }
+        Err(e) => {
+            eprintln!(
+                "{name}: FAILED after {:.2} s: {e}",
+                t.elapsed().as_secs_f64()
+            );
+            Err(e.to_string())
+        }
+    }
+}
+
+/// Every real mesh must go through (two loops, no flips); the figures are printed.
+#[test]
+fn real_meshes_go_through() {
+    let Some(dir) = data_dir() else { return };
+    let mut cases = vec![
+        ("aorta_lib/V2_aorta.stl".to_string(), Format::Stl),
+        ("med_lib/aorta.stl".to_string(), Format::Stl),
+        ("vmtk/aorta-surface-open-ends.stl".to_string(), Format::Stl),
+    ];
+    for k in 1..=20 {
+        cases.push((format!("synthaorta/synthaorta_case{k:03}.obj"), Format::Obj));
+    }
+    let failures: Vec<String> = cases
+        .iter()
+        .filter_map(|(name, f)| real(&dir, name, *f).err().map(|e| format!("{name}: {e}")))
+        .collect();
+    assert!(failures.is_empty(), "failed: {failures:#?}");
+}
+
+/// A UV sphere (closed, no boundary), radius `r`, centred at `c`.
+fn sphere(r: f64, c: [f64; 3], n: usize) -> (Vec<[f64; 3]>, Vec<[usize; 3]>) {
+    let mut v = vec![[c[0], c[1], c[2] + r]];
+    for i in 1..n {
+        let th = std::f64::consts::PI * i as f64 / n as f64;
+        for j in 0..2 * n {
+            let ph = std::f64::consts::PI * j as f64 / n as f64;
+            v.push([
+                c[0] + r * th.sin() * ph.cos(),
+                c[1] + r * th.sin() * ph.sin(),
+                c[2] + r * th.cos(),
+            ]);
+        }
+    }
+    v.push([c[0], c[1], c[2] - r]);
+    let m = 2 * n;
+    let ring = |i: usize, j: usize| 1 + (i - 1) * m + j % m;
+    let mut f = Vec::new();
+    for j in 0..m {
+        f.push([0, ring(1, j), ring(1, j + 1)]);
+    }
+    for i in 1..n - 1 {
+        for j in 0..m {
+            f.push([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)]);
+            f.push([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)]);
+        }
+    }
+    let south = v.len() - 1;
+    for j in 0..m {
+        f.push([south, ring(n - 1, j + 1), ring(n - 1, j)]);
+    }
+    (v, f)
+}
+
+/// An open tube along z, radius `r`, length `len`, `n` around and `k` along.
+fn tube(r: f64, len: f64, x0: f64, n: usize, k: usize) -> (Vec<[f64; 3]>, Vec<[usize; 3]>) {
+    let mut v = Vec::new();
+    for i in 0..=k {
+        for j in 0..n {
+            let ph = 2.0 * std::f64::consts::PI * j as f64 / n as f64;
+            v.push([x0 + r * ph.cos(), r * ph.sin(), len * i as f64 / k as f64]);
+        }
+    }
+    let id = |i: usize, j: usize| i * n + j % n;
+    let mut f = Vec::new();
+    for i in 0..k {
+        for j in 0..n {
+            f.push([id(i, j), id(i, j + 1), id(i + 1, j + 1)]);
+            f.push([id(i, j), id(i + 1, j + 1), id(i + 1, j)]);
+        }
+    }
+    (v, f)
+}
+
+fn expect_error(name: &str, v: Vec<[f64; 3]>, f: Vec<[usize; 3]>) -> PreprocessError {
+    let mesh = Mesh::new(v, f).expect("valid mesh");
+    match std::panic::catch_unwind(|| run(&mesh)) {
+        Ok(Ok(p)) => panic!(
+            "{name}: preprocessed into a surface (rms {}), expected an error",
+            p.report.surface_to_mesh.rms
+        ),
+        Ok(Err(e)) => {
+            eprintln!("{name}: {} ({e})", e.code());
+            e
+        }
+        Err(_) => panic!("{name}: panicked instead of returning a PreprocessError"),
+    }
+}
+
+#[test]
+fn closed_sphere_is_refused() {
+    let (v, f) = sphere(15.0, [0.0; 3], 40);
+    expect_error("sphere", v, f);
+}
+
+#[test]
+fn two_equal_components_are_refused() {
+    let (mut v, mut f) = tube(12.0, 150.0, 0.0, 60, 120);
+    let (v2, f2) = tube(12.0, 150.0, 60.0, 60, 120);
+    let off = v.len();
+    v.extend(v2);
+    f.extend(f2.into_iter().map(|t| [t[0] + off, t[1] + off, t[2] + off]));
+    expect_error("two tubes", v, f);
+}
+
+#[test]
+fn flat_sheet_is_refused() {
+    let n = 80;
+    let mut v = Vec::new();
+    for i in 0..=n {
+        for j in 0..=n {
+            v.push([i as f64, j as f64, 0.0]);
+        }
+    }
+    let id = |i: usize, j: usize| i * (n + 1) + j;
+    let mut f = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+            f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    expect_error("flat sheet", v, f);
+}
