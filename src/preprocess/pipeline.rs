@@ -114,6 +114,7 @@ pub fn preprocess(
         progress,
         done: 0,
     };
+    refuse_ambiguous_components(raw)?;
     let (repaired, repair_report) = chain.run(Stage::Repaired, || {
         repair::repair(raw, &options.repair).map_err(PreprocessError::Repair)
     })?;
@@ -276,4 +277,28 @@ fn end_loops(
     } else {
         Ok((b.clone(), a.clone()))
     }
+}
+
+/// Repair keeps the largest component; when the two largest are of about equal area (within
+/// 20 %) there is no telling which one is the aorta, so the choice is left to the caller rather
+/// than made silently.
+fn refuse_ambiguous_components(raw: &Mesh) -> Result<(), PreprocessError> {
+    let (label, count) = Topology::build(raw).face_components();
+    if count < 2 {
+        return Ok(());
+    }
+    let mut area = vec![0.0; count];
+    for (f, &l) in raw.faces().iter().zip(&label) {
+        let [a, b, c] = f.map(|v| raw.vertices()[v]);
+        area[l] += crate::mesh::vec3::triangle_area(a, b, c);
+    }
+    area.sort_by(|a, b| b.total_cmp(a));
+    if area[1] >= 0.8 * area[0] {
+        return Err(PreprocessError::NotATube(format!(
+            "{count} components, the two largest of about equal area ({:.0} and {:.0} mm^2); \
+             upload one aorta per mesh",
+            area[0], area[1]
+        )));
+    }
+    Ok(())
 }

@@ -42,7 +42,11 @@ impl ShapeModel {
     pub fn from_pca(pca: &Pca, grid: [usize; 2]) -> Result<Self, ModelError> {
         let [nu, nv] = grid;
         if nu * nv != pca.mean.len() || nu < 2 || nv < 2 {
-            return Err(ModelError::GridMismatch { nu, nv, n: pca.mean.len() });
+            return Err(ModelError::GridMismatch {
+                nu,
+                nv,
+                n: pca.mean.len(),
+            });
         }
         Ok(Self {
             grid,
@@ -66,13 +70,19 @@ impl ShapeModel {
     /// Share of the total variance of each mode (sums to 1).
     pub fn explained_variance(&self) -> Vec<f64> {
         let total: f64 = self.eigenvalues.iter().sum();
-        self.eigenvalues.iter().map(|l| if total > 0.0 { l / total } else { 0.0 }).collect()
+        self.eigenvalues
+            .iter()
+            .map(|l| if total > 0.0 { l / total } else { 0.0 })
+            .collect()
     }
 
     /// mean + sum_m beta_m sqrt(lambda_m) phi_m (beta in standard deviations; missing ones are 0).
     pub fn sample(&self, beta: &[f64]) -> Result<Vec<Point3>, ModelError> {
         if beta.len() > self.n_modes() {
-            return Err(ModelError::TooManyCoefficients { given: beta.len(), modes: self.n_modes() });
+            return Err(ModelError::TooManyCoefficients {
+                given: beta.len(),
+                modes: self.n_modes(),
+            });
         }
         if let Some(index) = beta.iter().position(|b| !b.is_finite()) {
             return Err(ModelError::NonFiniteCoefficient { index });
@@ -94,7 +104,10 @@ impl ShapeModel {
     /// Mode k at `sd` standard deviations: mean + sd sqrt(lambda_k) phi_k.
     pub fn mode(&self, k: usize, sd: f64) -> Result<Vec<Point3>, ModelError> {
         if k >= self.n_modes() {
-            return Err(ModelError::NoSuchMode { k, modes: self.n_modes() });
+            return Err(ModelError::NoSuchMode {
+                k,
+                modes: self.n_modes(),
+            });
         }
         let mut beta = vec![0.0; k + 1];
         beta[k] = sd;
@@ -113,7 +126,12 @@ pub fn grid_faces(nu: usize, nv: usize) -> Vec<Face> {
     let mut faces = Vec::with_capacity(2 * (nu - 1) * (nv - 1));
     for i in 0..nu - 1 {
         for j in 0..nv - 1 {
-            let (a, b, c, d) = (i * nv + j, (i + 1) * nv + j, (i + 1) * nv + j + 1, i * nv + j + 1);
+            let (a, b, c, d) = (
+                i * nv + j,
+                (i + 1) * nv + j,
+                (i + 1) * nv + j + 1,
+                i * nv + j + 1,
+            );
             faces.push([a, b, c]);
             faces.push([a, c, d]);
         }
@@ -128,7 +146,17 @@ mod tests {
 
     fn model() -> ShapeModel {
         let shapes: Vec<Vec<Point3>> = (0..5)
-            .map(|s| (0..12).map(|l| [l as f64 + 0.1 * s as f64, (l * l) as f64 * 0.01 * s as f64, (s * l) as f64 * 0.02]).collect())
+            .map(|s| {
+                (0..12)
+                    .map(|l| {
+                        [
+                            l as f64 + 0.1 * s as f64,
+                            (l * l) as f64 * 0.01 * s as f64,
+                            (s * l) as f64 * 0.02,
+                        ]
+                    })
+                    .collect()
+            })
             .collect();
         ShapeModel::from_pca(&pca(&shapes, None).unwrap(), [3, 4]).unwrap()
     }
@@ -145,7 +173,12 @@ mod tests {
         let m = model();
         for k in 0..m.n_modes() {
             let p = m.mode(k, 3.0).unwrap();
-            let ms: f64 = p.iter().zip(&m.mean).map(|(a, b)| crate::mesh::vec3::dist(*a, *b).powi(2)).sum::<f64>() / 12.0;
+            let ms: f64 = p
+                .iter()
+                .zip(&m.mean)
+                .map(|(a, b)| crate::mesh::vec3::dist(*a, *b).powi(2))
+                .sum::<f64>()
+                / 12.0;
             assert!((ms.sqrt() - 3.0 * m.eigenvalues[k].sqrt()).abs() < 1e-9);
         }
     }
@@ -153,8 +186,14 @@ mod tests {
     #[test]
     fn bad_coefficients_are_refused() {
         let m = model();
-        assert!(matches!(m.sample(&[0.0; 9]), Err(ModelError::TooManyCoefficients { .. })));
-        assert!(matches!(m.sample(&[f64::NAN]), Err(ModelError::NonFiniteCoefficient { index: 0 })));
+        assert!(matches!(
+            m.sample(&[0.0; 9]),
+            Err(ModelError::TooManyCoefficients { .. })
+        ));
+        assert!(matches!(
+            m.sample(&[f64::NAN]),
+            Err(ModelError::NonFiniteCoefficient { index: 0 })
+        ));
         assert!(matches!(m.mode(7, 1.0), Err(ModelError::NoSuchMode { .. })));
         assert_eq!(grid_faces(3, 4).len(), 12);
     }
