@@ -93,6 +93,8 @@ pub enum TrainError {
         "correspondence method `mdl` is not available in this build yet; use `none` (the identity correspondence)"
     )]
     MdlUnavailable,
+    #[error("the correspondence optimization failed: {0}")]
+    Correspondence(String),
     #[error(transparent)]
     Pca(#[from] PcaError),
     #[error(transparent)]
@@ -110,6 +112,7 @@ impl TrainError {
             TrainError::BadOptions(_) => "bad_options".into(),
             TrainError::Preprocess { source, .. } => format!("preprocess.{}", source.code()),
             TrainError::MdlUnavailable => "mdl_unavailable".into(),
+            TrainError::Correspondence(_) => "correspondence".into(),
             TrainError::Pca(_) => "pca".into(),
             TrainError::Model(_) => "model".into(),
             TrainError::Cancelled => "cancelled".into(),
@@ -170,7 +173,7 @@ pub struct Trained {
 pub type TrainProgress<'a> = dyn Fn(&str, f64) -> bool + Sync + 'a;
 
 /// Whether `Method::Mdl` is implemented in this build (the API refuses it early when not).
-pub const MDL_AVAILABLE: bool = false;
+pub const MDL_AVAILABLE: bool = true;
 
 /// Checks the options before any work (the API calls this too, to answer 400 early).
 pub fn validate(options: &CorrespondenceOptions) -> Result<(), TrainError> {
@@ -221,9 +224,6 @@ pub fn train(
         });
     }
     validate(&options.correspondence)?;
-    if options.correspondence.method == Method::Mdl {
-        return Err(TrainError::MdlUnavailable);
-    }
     let mut timings = Vec::new();
 
     // The reference alone first: everything else aligns to its aligned mesh and takes its seed.
@@ -298,12 +298,64 @@ pub fn train(
         return Err(TrainError::Cancelled);
     }
 
+    // The correspondence: identity landmarks (`none`), or the MDL optimization of the D_i
+    // (eq. 14) started from them, with lambda_cut fixed from the identity landmarks.
     let t = Instant::now();
-    let p = pca(&landmarks, None)?;
-    let dl = description_length(&p.eigenvalues, cut);
+    let c = &options.correspondence;
+    let (final_landmarks, p, dl_record, min_jacobian) = match c.method {
+        Method::None => {
+            let p = pca(&landmarks, None)?;
+            let dl = description_length(&p.eigenvalues, cut);
+            let record = DlRecord {
+                initial: dl,
+                final_: dl,
+                iterations: 0,
+                history: vec![dl],
+            };
+            // The identity map has det J = 1 everywhere.
+            (landmarks.clone(), p, record, vec![1.0; n])
+        }
+        Method::Mdl => {
+            let copts = crate::ssm::correspond::CorrespondenceOptions {
+                landmarks: grid,
+                reparam: crate::ssm::reparam::ReparamOptions {
+                    control: [c.reparam_control, c.reparam_control],
+                    degree: [c.reparam_degree, c.reparam_degree],
+                },
+                optimizer: crate::ssm::optimize::OptimizeOptions {
+                    max_iterations: c.max_iterations,
+                    tolerance: c.tolerance,
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
+            let shapes: Vec<crate::spline::BSplineSurface> =
+                surfaces.iter().map(|s| s.surface.clone()).collect();
+            let mut callbacks = MdlCallbacks {
+                progress,
+                max: c.max_iterations.max(1),
+                cancelled: false,
+            };
+            let (result, rep) =
+                crate::ssm::correspond::optimize_correspondence(&shapes, r, &copts, &mut callbacks)
+                    .map_err(|e| TrainError::Correspondence(e.to_string()))?;
+            if callbacks.cancelled {
+                return Err(TrainError::Cancelled);
+            }
+            let d = &rep.description_length;
+            let record = DlRecord {
+                initial: d.initial,
+                final_: d.final_,
+                iterations: d.iterations,
+                history: d.history.clone(),
+            };
+            let min_j = rep.min_jacobian.iter().map(|j| j.lower_bound).collect();
+            (result.landmarks, result.pca, record, min_j)
+        }
+    };
     let model = ShapeModel::from_pca(&p, grid)?;
     timings.push(Timing {
-        stage: "pca".into(),
+        stage: "correspondence".into(),
         seconds: t.elapsed().as_secs_f64(),
     });
     if !progress("evaluate", 0.93) {
@@ -312,8 +364,11 @@ pub fn train(
 
     let t = Instant::now();
     let initial = measures(&landmarks, EVAL_SEED)?;
-    // With the identity correspondence the optimized landmarks are the initial ones.
-    let optimized = initial.clone();
+    let optimized = if c.method == Method::None {
+        initial.clone()
+    } else {
+        measures(&final_landmarks, EVAL_SEED)?
+    };
     timings.push(Timing {
         stage: "evaluate".into(),
         seconds: t.elapsed().as_secs_f64(),
@@ -324,14 +379,8 @@ pub fn train(
         n_shapes: n,
         reference: r,
         lambda_cut: cut,
-        description_length: DlRecord {
-            initial: dl,
-            final_: dl,
-            iterations: 0,
-            history: vec![dl],
-        },
-        // The identity map has det J = 1 everywhere.
-        min_jacobian: vec![1.0; n],
+        description_length: dl_record,
+        min_jacobian,
         shapes: surfaces
             .iter()
             .map(|s| ShapeFit {
@@ -349,9 +398,28 @@ pub fn train(
     };
     Ok(Trained {
         model,
-        landmarks,
+        landmarks: final_landmarks,
         report,
     })
+}
+
+/// Reports optimizer iterations as job progress (0.8..0.9) and passes cancellation through.
+struct MdlCallbacks<'a, 'b> {
+    progress: &'a TrainProgress<'b>,
+    max: usize,
+    cancelled: bool,
+}
+
+impl crate::ssm::optimize::Callbacks for MdlCallbacks<'_, '_> {
+    fn progress(&mut self, p: &crate::ssm::optimize::Progress) {
+        let f = 0.8 + 0.1 * (p.iteration as f64 / self.max as f64).min(1.0);
+        if !(self.progress)("correspondence", f) {
+            self.cancelled = true;
+        }
+    }
+    fn cancelled(&self) -> bool {
+        self.cancelled
+    }
 }
 
 /// Seed of the specificity samples (recorded in the provenance).
