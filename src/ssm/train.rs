@@ -649,6 +649,26 @@ mod tests {
     }
 
     #[test]
+    fn mdl_training_lowers_the_description_length_with_certified_maps() {
+        let meshes: Vec<Mesh> = (1..=3).map(synth).collect();
+        let mut o = none_options();
+        o.correspondence.method = Method::Mdl;
+        o.correspondence.reparam_control = 6;
+        o.correspondence.max_iterations = 30;
+        let t = train(&meshes, &o, &|_, _| true).expect("train");
+        let d = &t.report.description_length;
+        assert!(d.final_ < d.initial, "DL {} -> {}", d.initial, d.final_);
+        assert_eq!(d.history.len(), d.iterations + 1);
+        assert_eq!(t.report.min_jacobian.len(), 3);
+        assert!(
+            t.report.min_jacobian.iter().all(|&j| j > 0.0),
+            "{:?}",
+            t.report.min_jacobian
+        );
+        assert_eq!(t.model.n_landmarks(), 441);
+    }
+
+    #[test]
     fn too_few_shapes_and_bad_options_are_errors() {
         let m = synth(1);
         let err = train(&[m.clone(), m.clone()], &none_options(), &|_, _| true).unwrap_err();
