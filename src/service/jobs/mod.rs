@@ -163,6 +163,47 @@ pub async fn enqueue<J: Job>(
     Ok(job)
 }
 
+/// A stored mesh as a job reads it: its row, the original bytes, their format and units.
+pub(crate) struct StoredMesh {
+    pub record: store::meshes::MeshRecord,
+    pub bytes: bytes::Bytes,
+    pub format: crate::mesh::io::Format,
+    pub units: crate::service::mesh_files::Units,
+}
+
+/// Loads mesh `mesh_id` of the job's tenant; a missing row, blob or format is bad input
+/// (`Invalid`: the job fails once with the reason), a storage error is `Transient`.
+pub(crate) async fn load_stored_mesh(
+    ctx: &JobContext,
+    mesh_id: &str,
+) -> Result<StoredMesh, JobError> {
+    let st = &ctx.state;
+    let record = store::meshes::get(&st.db, &ctx.tenant_id, mesh_id)
+        .await?
+        .ok_or_else(|| {
+            JobError::invalid(
+                "mesh_not_found",
+                format!("mesh {mesh_id} does not exist (deleted?)"),
+            )
+        })?;
+    let bytes = st.blobs.get_mesh(&record.sha256).await?.ok_or_else(|| {
+        JobError::invalid(
+            "blob_missing",
+            format!("the stored file of mesh {mesh_id} is missing"),
+        )
+    })?;
+    let format = crate::mesh::io::Format::from_name(&record.format).ok_or_else(|| {
+        JobError::invalid("bad_format", format!("stored format `{}`", record.format))
+    })?;
+    let units = crate::service::mesh_files::Units::parse(&record.units).unwrap_or_default();
+    Ok(StoredMesh {
+        record,
+        bytes,
+        format,
+        units,
+    })
+}
+
 /// Progress as last reported by the job (fraction 0..1, stage name).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub(crate) struct Progress {

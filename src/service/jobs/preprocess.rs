@@ -5,10 +5,10 @@
 use bytes::Bytes;
 use serde::{Deserialize, Serialize};
 
-use super::{Job, JobContext, JobError};
+use super::{Job, JobContext, JobError, StoredMesh, load_stored_mesh};
 use crate::mesh::io::{self, Encoding, Format};
 use crate::preprocess::{self, PreprocessError, PreprocessOptions};
-use crate::service::mesh_files::{self, Units};
+use crate::service::mesh_files;
 use crate::service::store::{self, surfaces};
 
 /// Payload of a `preprocess` job.
@@ -33,24 +33,12 @@ impl Job for PreprocessJob {
     ) -> Result<serde_json::Value, JobError> {
         let st = ctx.state.clone();
         ctx.progress(0.0, "load");
-        let mesh = store::meshes::get(&st.db, &ctx.tenant_id, &payload.mesh_id)
-            .await?
-            .ok_or_else(|| {
-                JobError::invalid(
-                    "mesh_not_found",
-                    format!("mesh {} does not exist (deleted?)", payload.mesh_id),
-                )
-            })?;
-        let bytes = st.blobs.get_mesh(&mesh.sha256).await?.ok_or_else(|| {
-            JobError::invalid(
-                "blob_missing",
-                format!("the stored file of mesh {} is missing", mesh.id),
-            )
-        })?;
-        let format = Format::from_name(&mesh.format).ok_or_else(|| {
-            JobError::invalid("bad_format", format!("stored format `{}`", mesh.format))
-        })?;
-        let units = Units::parse(&mesh.units).unwrap_or_default();
+        let StoredMesh {
+            record: mesh,
+            bytes,
+            format,
+            units,
+        } = load_stored_mesh(&ctx, &payload.mesh_id).await?;
         let limits = st.config.read_limits();
         let options = payload.options.clone();
         let job_ctx = ctx.clone();

@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Job, JobContext, JobError};
-use crate::service::mesh_files::{self, Units};
+use super::{Job, JobContext, JobError, StoredMesh, load_stored_mesh};
+use crate::service::mesh_files;
 use crate::service::store;
 
 /// Payload of a `report` job.
@@ -26,24 +26,12 @@ impl Job for ReportJob {
     ) -> Result<serde_json::Value, JobError> {
         let st = &ctx.state;
         ctx.progress(0.0, "load");
-        let mesh = store::meshes::get(&st.db, &ctx.tenant_id, &payload.mesh_id)
-            .await?
-            .ok_or_else(|| {
-                JobError::invalid(
-                    "mesh_not_found",
-                    format!("mesh {} does not exist (deleted?)", payload.mesh_id),
-                )
-            })?;
-        let bytes = st.blobs.get_mesh(&mesh.sha256).await?.ok_or_else(|| {
-            JobError::invalid(
-                "blob_missing",
-                format!("the stored file of mesh {} is missing", mesh.id),
-            )
-        })?;
-        let format = crate::mesh::io::Format::from_name(&mesh.format).ok_or_else(|| {
-            JobError::invalid("bad_format", format!("stored format `{}`", mesh.format))
-        })?;
-        let units = Units::parse(&mesh.units).unwrap_or_default();
+        let StoredMesh {
+            record: mesh,
+            bytes,
+            format,
+            units,
+        } = load_stored_mesh(&ctx, &payload.mesh_id).await?;
         let limits = st.config.read_limits();
         ctx.checkpoint()?;
         ctx.progress(0.2, "measure");

@@ -6,10 +6,9 @@
 use bytes::Bytes;
 use serde::{Deserialize, Serialize};
 
-use super::{Job, JobContext, JobError};
-use crate::mesh::io::Format;
-use crate::service::mesh_files::{self, Units};
-use crate::service::store::{self, models};
+use super::{Job, JobContext, JobError, StoredMesh, load_stored_mesh};
+use crate::service::mesh_files;
+use crate::service::store::models;
 use crate::ssm::train::{self, TrainError, TrainOptions};
 
 /// Payload of a `train` job.
@@ -70,25 +69,14 @@ async fn run(ctx: &JobContext, payload: &TrainPayload) -> Result<serde_json::Val
     let mut inputs = Vec::with_capacity(payload.mesh_ids.len());
     for id in &payload.mesh_ids {
         ctx.checkpoint()?;
-        let mesh = store::meshes::get(&st.db, &ctx.tenant_id, id)
-            .await?
-            .ok_or_else(|| {
-                JobError::invalid(
-                    "mesh_not_found",
-                    format!("mesh {id} does not exist (deleted?)"),
-                )
-            })?;
-        let bytes = st.blobs.get_mesh(&mesh.sha256).await?.ok_or_else(|| {
-            JobError::invalid(
-                "blob_missing",
-                format!("the stored file of mesh {id} is missing"),
-            )
-        })?;
-        let format = Format::from_name(&mesh.format).ok_or_else(|| {
-            JobError::invalid("bad_format", format!("stored format `{}`", mesh.format))
-        })?;
+        let StoredMesh {
+            record: mesh,
+            bytes,
+            format,
+            units,
+        } = load_stored_mesh(&ctx, id).await?;
         inputs.push(serde_json::json!({ "mesh_id": mesh.id, "sha256": mesh.sha256 }));
-        stored.push((bytes, format, Units::parse(&mesh.units).unwrap_or_default()));
+        stored.push((bytes, format, units));
     }
     let options = payload.options.clone();
     let job_ctx = ctx.clone();

@@ -208,20 +208,11 @@ pub async fn list(
     .bind(i64::from(limit) + 1)
     .fetch_all(&db.pool)
     .await?;
-    let mut items = rows
+    let items = rows
         .into_iter()
         .map(decode_row)
         .collect::<Result<Vec<_>, _>>()?;
-    let next_cursor = if items.len() > limit as usize {
-        items.truncate(limit as usize);
-        items.last().map(|j| Cursor {
-            created_at: j.created_at,
-            id: j.id.clone(),
-        })
-    } else {
-        None
-    };
-    Ok(Page { items, next_cursor })
+    Ok(Page::from_rows(items, limit, |x| (x.created_at, &x.id)))
 }
 
 /// Cancels a queued job at once, or flags a running one so it stops at its next checkpoint.

@@ -140,20 +140,11 @@ pub async fn list(
     .bind(i64::from(limit) + 1)
     .fetch_all(&db.pool)
     .await?;
-    let mut items = rows
+    let items = rows
         .into_iter()
         .map(MeshRecord::try_from)
         .collect::<Result<Vec<_>, _>>()?;
-    let next_cursor = if items.len() > limit as usize {
-        items.truncate(limit as usize);
-        items.last().map(|m| Cursor {
-            created_at: m.created_at,
-            id: m.id.clone(),
-        })
-    } else {
-        None
-    };
-    Ok(Page { items, next_cursor })
+    Ok(Page::from_rows(items, limit, |x| (x.created_at, &x.id)))
 }
 
 /// Replaces the stored report (the `report` job).

@@ -69,6 +69,26 @@ pub struct Page<T> {
     pub next_cursor: Option<Cursor>,
 }
 
+impl<T> Page<T> {
+    /// A page from up to `limit + 1` rows fetched in order: the extra row, when present, only
+    /// says that another page exists, and the cursor is the sort key of the last item kept.
+    pub fn from_rows(mut items: Vec<T>, limit: u32, key: impl Fn(&T) -> (i64, &str)) -> Page<T> {
+        let next_cursor = if items.len() > limit as usize {
+            items.truncate(limit as usize);
+            items.last().map(|x| {
+                let (created_at, id) = key(x);
+                Cursor {
+                    created_at,
+                    id: id.to_string(),
+                }
+            })
+        } else {
+            None
+        };
+        Page { items, next_cursor }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

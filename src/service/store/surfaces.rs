@@ -96,20 +96,11 @@ pub async fn list(
     .bind(i64::from(limit) + 1)
     .fetch_all(&db.pool)
     .await?;
-    let mut items = rows
+    let items = rows
         .into_iter()
         .map(SurfaceRecord::try_from)
         .collect::<Result<Vec<_>, _>>()?;
-    let next_cursor = if items.len() > limit as usize {
-        items.truncate(limit as usize);
-        items.last().map(|s| Cursor {
-            created_at: s.created_at,
-            id: s.id.clone(),
-        })
-    } else {
-        None
-    };
-    Ok(Page { items, next_cursor })
+    Ok(Page::from_rows(items, limit, |x| (x.created_at, &x.id)))
 }
 
 /// What a surface row's `summary` holds: the API's surface fields (SPEC 2) and the full report.
