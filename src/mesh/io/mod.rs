@@ -148,11 +148,18 @@ pub enum ParseErrorKind {
 
 /// A failed read: the format tried, what is wrong, and where.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{format:?} {}: {kind}", location_text(.location))]
+#[error("{}{}: {kind}", format_text(.format), location_text(.location))]
 pub struct ParseError {
     pub format: Option<Format>,
     pub kind: ParseErrorKind,
     pub location: Location,
+}
+
+/// `STL ` (upper-case name and a space), or nothing when the format is unknown.
+fn format_text(format: &Option<Format>) -> String {
+    format
+        .map(|f| format!("{} ", f.name().to_ascii_uppercase()))
+        .unwrap_or_default()
 }
 
 fn location_text(location: &Location) -> String {
