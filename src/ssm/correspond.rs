@@ -66,7 +66,7 @@ pub struct CorrespondenceResult {
 }
 
 /// The DL record in the SPEC's model fields.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DescriptionLengthRecord {
     pub initial: f64,
     #[serde(rename = "final")]
@@ -77,7 +77,7 @@ pub struct DescriptionLengthRecord {
 }
 
 /// What a correspondence run did.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CorrespondenceReport {
     pub status: OptimizeStatus,
     pub reference: usize,

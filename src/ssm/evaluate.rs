@@ -29,6 +29,8 @@ pub struct EvaluateOptions {
     /// Distances use every `landmark_stride`-th landmark (default 1: all), to bound the cost
     /// of specificity (`samples x modes x shapes x landmarks` projections).
     pub landmark_stride: usize,
+    /// Curves stop at this many modes (default 20), bounding the cost for large sets.
+    pub max_modes: usize,
     pub project: ProjectOptions,
 }
 
@@ -38,6 +40,7 @@ impl Default for EvaluateOptions {
             specificity_samples: 100,
             seed: 0,
             landmark_stride: 1,
+            max_modes: 20,
             project: ProjectOptions::default(),
         }
     }
@@ -50,7 +53,7 @@ pub enum EvaluateError {
     TooFewShapes(usize),
     #[error("{surfaces} surfaces but {landmarks} landmark sets; give one per shape")]
     CountMismatch { surfaces: usize, landmarks: usize },
-    #[error("specificity_samples and landmark_stride must be at least 1")]
+    #[error("specificity_samples, landmark_stride and max_modes must be at least 1")]
     BadOptions,
     #[error(transparent)]
     Pca(#[from] PcaError),
@@ -148,7 +151,8 @@ pub fn evaluate(
     if n < 3 {
         return Err(EvaluateError::TooFewShapes(n));
     }
-    if options.specificity_samples == 0 || options.landmark_stride == 0 {
+    if options.specificity_samples == 0 || options.landmark_stride == 0 || options.max_modes == 0
+    {
         return Err(EvaluateError::BadOptions);
     }
     let stride = options.landmark_stride;
@@ -158,6 +162,7 @@ pub fn evaluate(
         .collect::<Result<Vec<_>, _>>()?;
 
     // Generalization: errors[i][m - 1] for left-out shape i with m modes.
+    let m_loo = (n - 2).min(options.max_modes);
     let loo: Vec<Result<Vec<f64>, PcaError>> = (0..n)
         .into_par_iter()
         .map(|i| {
@@ -166,14 +171,14 @@ pub fn evaluate(
                 .map(|j| landmarks[j].clone())
                 .collect();
             let p = model(&rest, grid, weighting)?;
-            let beta = project_on_modes(&p, &landmarks[i], n - 2);
-            Ok((1..=n - 2)
+            let beta = project_on_modes(&p, &landmarks[i], m_loo);
+            Ok((1..=m_loo)
                 .map(|m| mean_distance(&projectors[i], &p.synthesize(&beta[..m]), stride))
                 .collect())
         })
         .collect();
     let loo = loo.into_iter().collect::<Result<Vec<_>, _>>()?;
-    let generalization = (1..=n - 2)
+    let generalization = (1..=m_loo)
         .map(|m| {
             let v: Vec<f64> = loo.iter().map(|e| e[m - 1]).collect();
             let (value, std_error) = mean_and_se(&v);
@@ -188,7 +193,7 @@ pub fn evaluate(
     // Specificity: the draws are made up front in a fixed order, so results do not depend on
     // the thread count; sample s with m modes uses the first m entries of draw s.
     let full = model(landmarks, grid, weighting)?;
-    let nm = full.modes.len();
+    let nm = full.modes.len().min(options.max_modes);
     let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
     let draws: Vec<Vec<f64>> = (0..options.specificity_samples)
         .map(|_| (0..nm).map(|_| StandardNormal.sample(&mut rng)).collect())
@@ -224,6 +229,7 @@ pub fn evaluate(
     let compactness = full
         .eigenvalues
         .iter()
+        .take(nm)
         .enumerate()
         .map(|(m, l)| {
             acc += l;

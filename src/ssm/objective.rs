@@ -15,7 +15,10 @@ use crate::mesh::Point3;
 use crate::spline::BSplineSurface;
 use crate::ssm::description_length::{description_length, lambda_cut, mode_length_derivative};
 use crate::ssm::landmarks::{LandmarkError, LandmarkGrid};
-use crate::ssm::pca::{PcaError, Weighting, area_weights, area_weights_backward, pca};
+use crate::ssm::pca::{
+    PcaError, Weighting, area_weights, area_weights_backward, area_weights_into, pca, sorted_eigen,
+};
+use nalgebra::DMatrix;
 use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
 use rayon::prelude::*;
 
@@ -165,6 +168,39 @@ pub struct Objective<'a> {
     grid: LandmarkGrid,
     weighting: Weighting,
     lambda_cut: f64,
+    scratch: Scratch,
+}
+
+/// Buffers reused from one evaluation to the next, so an evaluation allocates (almost)
+/// nothing: landmarks as one column per shape (`3 n_P x n_S`, column-major, so a shape's
+/// landmarks are contiguous), tangents, the centred and weighted matrices, the Gram matrix,
+/// the modes `y_k` and the landmark gradient.
+#[derive(Debug, Default)]
+struct Workspace {
+    reparams: Vec<Reparam>,
+    x: DMatrix<f64>,
+    su: Vec<Point3>,
+    sv: Vec<Point3>,
+    mean: Vec<Point3>,
+    area: Vec<f64>,
+    w: Vec<f64>,
+    xc: DMatrix<f64>,
+    wxc: DMatrix<f64>,
+    gram: DMatrix<f64>,
+    v: DMatrix<f64>,
+    y: DMatrix<f64>,
+    coeff: DMatrix<f64>,
+    g: DMatrix<f64>,
+}
+
+/// A lock around the workspace; cloning an objective gives the clone its own empty one.
+#[derive(Debug, Default)]
+struct Scratch(std::sync::Mutex<Workspace>);
+
+impl Clone for Scratch {
+    fn clone(&self) -> Self {
+        Scratch::default()
+    }
 }
 
 /// One evaluation: value, spectrum and the landmarks it was computed from.
@@ -202,6 +238,7 @@ impl<'a> Objective<'a> {
             grid,
             weighting,
             lambda_cut: 1.0,
+            scratch: Scratch::default(),
         };
         let cut = match lambda_cut_value {
             Some(c) => c,
@@ -297,23 +334,144 @@ impl<'a> Objective<'a> {
 
     /// f(x).
     pub fn value(&self, x: &[f64]) -> Result<Evaluation, ObjectiveError> {
-        let xs: Vec<Vec<Point3>> = self.landmarks(x)?.into_iter().map(|l| l.x).collect();
-        let mut raw = None;
-        if self.weighting == Weighting::Area {
-            raw = Some(area_weights(
-                &crate::ssm::pca::mean_shape(&xs),
-                self.grid.size,
-            ));
+        let mut ws = self.workspace();
+        self.spectrum(&mut ws, x)
+    }
+
+    fn workspace(&self) -> std::sync::MutexGuard<'_, Workspace> {
+        // A panic elsewhere cannot leave the buffers inconsistent: each evaluation overwrites
+        // everything it reads.
+        self.scratch.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Landmarks, mean, weights, centred matrices, Gram matrix and its spectrum at `x`, into
+    /// `ws`; the Gram eigenvectors are left in `ws.v` (`n_S x (n_S - 1)`).
+    fn spectrum(&self, ws: &mut Workspace, x: &[f64]) -> Result<Evaluation, ObjectiveError> {
+        let n = self.n_shapes();
+        let np = self.grid.n_points();
+        if x.len() != self.n_params() {
+            return Err(ObjectiveError::WrongLength {
+                expected: self.n_params(),
+                got: x.len(),
+            });
         }
-        let p = pca(&xs, raw.as_deref())?;
+        if ws.reparams.len() != n || ws.x.shape() != (3 * np, n) {
+            ws.reparams = vec![self.layout.clone(); n];
+            ws.x = DMatrix::zeros(3 * np, n);
+            ws.xc = DMatrix::zeros(3 * np, n);
+            ws.wxc = DMatrix::zeros(3 * np, n);
+            ws.g = DMatrix::zeros(3 * np, n);
+            ws.y = DMatrix::zeros(3 * np, n - 1);
+            ws.v = DMatrix::zeros(n, n - 1);
+            ws.coeff = DMatrix::zeros(n - 1, n);
+            ws.gram = DMatrix::zeros(n, n);
+            ws.su = vec![[0.0; 3]; n * np];
+            ws.sv = vec![[0.0; 3]; n * np];
+        }
+        for i in 0..n {
+            if let Some(b) = self.block(i) {
+                ws.reparams[i].set_params(&x[b])?;
+            }
+        }
+        // Landmarks and tangents, in parallel over shapes; each shape writes its own slices.
+        let basis = self.grid.basis();
+        let Workspace {
+            reparams,
+            x: xm,
+            su,
+            sv,
+            ..
+        } = &mut *ws;
+        xm.as_mut_slice()
+            .par_chunks_mut(3 * np)
+            .zip(su.par_chunks_mut(np))
+            .zip(sv.par_chunks_mut(np))
+            .zip(self.surfaces.par_iter().zip(reparams.par_iter()))
+            .for_each(|(((xc, su), sv), (s, r))| basis.landmarks_into(s, r, xc, su, sv));
+        // Mean (shape order fixed) and weights.
+        ws.mean.clear();
+        ws.mean.resize(np, [0.0; 3]);
+        let inv_n = 1.0 / n as f64;
+        for i in 0..n {
+            let col = ws.x.column(i);
+            let col = col.as_slice();
+            for (l, m) in ws.mean.iter_mut().enumerate() {
+                m[0] += col[3 * l];
+                m[1] += col[3 * l + 1];
+                m[2] += col[3 * l + 2];
+            }
+        }
+        ws.mean
+            .iter_mut()
+            .for_each(|m| *m = m.map(|v| v * inv_n));
+        match self.weighting {
+            Weighting::Area => {
+                let Workspace { mean, area, .. } = &mut *ws;
+                area_weights_into(mean, self.grid.size, area);
+                let sum: f64 = area.iter().sum();
+                if !(sum.is_finite() && sum > 0.0) {
+                    return Err(PcaError::BadWeights.into());
+                }
+                let k = np as f64 / sum;
+                ws.w = ws.area.iter().map(|a| a * k).collect();
+            }
+            Weighting::Uniform => {
+                ws.w.clear();
+                ws.w.resize(np, 1.0);
+            }
+        }
+        {
+            let Workspace {
+                x: xm,
+                xc,
+                wxc,
+                mean,
+                w,
+                ..
+            } = &mut *ws;
+            for i in 0..n {
+                let src = xm.column(i);
+                let src = src.as_slice();
+                let mut c = xc.column_mut(i);
+                let c = c.as_mut_slice();
+                let mut wc = wxc.column_mut(i);
+                let wc = wc.as_mut_slice();
+                for l in 0..np {
+                    for d in 0..3 {
+                        let v = src[3 * l + d] - mean[l][d];
+                        c[3 * l + d] = v;
+                        wc[3 * l + d] = w[l] * v;
+                    }
+                }
+            }
+        }
+        // E = c Xc^T W Xc, symmetrized (the two triangles round differently).
+        {
+            let Workspace { gram, xc, wxc, .. } = &mut *ws;
+            gram.gemm_tr(1.0, xc, wxc, 0.0);
+        }
+        let c = 1.0 / ((n - 1) as f64 * np as f64);
+        let mut e = DMatrix::zeros(n, n);
+        for i in 0..n {
+            for j in 0..n {
+                e[(i, j)] = 0.5 * c * (ws.gram[(i, j)] + ws.gram[(j, i)]);
+            }
+        }
+        let (eigenvalues, vectors) = sorted_eigen(e, n);
+        for (k, v) in vectors.iter().enumerate() {
+            for i in 0..n {
+                ws.v[(i, k)] = v[i];
+            }
+        }
         Ok(Evaluation {
-            value: description_length(&p.eigenvalues, self.lambda_cut),
-            eigenvalues: p.eigenvalues,
+            value: description_length(&eigenvalues, self.lambda_cut),
+            eigenvalues,
         })
     }
 
-    /// f(x) and df/dx into `grad` (`n_params` long, overwritten). Parallel over shapes, with
-    /// no cross-shape reduction, so the result is bitwise the same for any thread count.
+    /// f(x) and df/dx into `grad` (`n_params` long, overwritten). Parallel over shapes where
+    /// shapes are independent; every cross-shape sum runs in a fixed order on one thread, so
+    /// the result is bitwise the same for any thread count.
     pub fn value_and_gradient(
         &self,
         x: &[f64],
@@ -325,31 +483,84 @@ impl<'a> Objective<'a> {
                 got: grad.len(),
             });
         }
-        let lm = self.landmarks(x)?;
-        let (tangents, xs): (Vec<Landmarks>, Vec<Vec<Point3>>) = lm
-            .into_iter()
-            .map(|mut l| {
-                let x = std::mem::take(&mut l.x);
-                (l, x)
-            })
-            .unzip();
-        let dl = dl_landmark_gradient(&xs, self.grid.size, self.weighting, self.lambda_cut)?;
-        let nf = self.n_free();
-        let shapes: Vec<usize> = (0..self.n_shapes())
-            .filter(|&i| i != self.reference)
+        let mut guard = self.workspace();
+        let ws = &mut *guard;
+        let e = self.spectrum(ws, x)?;
+        let n = self.n_shapes();
+        let np = self.grid.n_points();
+        let c = 1.0 / ((n - 1) as f64 * np as f64);
+        let fp: Vec<f64> = e
+            .eigenvalues
+            .iter()
+            .map(|&l| mode_length_derivative(l, self.lambda_cut))
             .collect();
+        // y_k = Xc v_k (mode k at every landmark, 3 n_P x (n_S - 1)).
+        {
+            let Workspace { y, xc, v, .. } = &mut *ws;
+            y.gemm(1.0, xc, v, 0.0);
+        }
+        // g_i = w_l sum_k (2 c f'_k v_(k,i)) y_(k,l): one product Y C, C = 2c F V^T.
+        for k in 0..n - 1 {
+            for i in 0..n {
+                ws.coeff[(k, i)] = 2.0 * c * fp[k] * ws.v[(i, k)];
+            }
+        }
+        {
+            let Workspace { g, y, coeff, .. } = &mut *ws;
+            g.gemm(1.0, y, coeff, 0.0);
+        }
+        // Through the mean's area weights: df/dw_l = c sum_k f'_k |y_(k,l)|^2, back to the
+        // mean, shared by every shape with weight 1/n.
+        let through_mean = match self.weighting {
+            Weighting::Area => {
+                let mut h = vec![0.0; np];
+                for (k, f) in fp.iter().enumerate() {
+                    let yk = ws.y.column(k);
+                    let yk = yk.as_slice();
+                    for (l, hl) in h.iter_mut().enumerate() {
+                        let a = &yk[3 * l..3 * l + 3];
+                        *hl += c * f * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+                    }
+                }
+                Some(area_weights_backward(&ws.mean, self.grid.size, &h))
+            }
+            Weighting::Uniform => None,
+        };
+        let inv_n = 1.0 / n as f64;
+        {
+            let Workspace { g, w, .. } = &mut *ws;
+            g.as_mut_slice()
+                .par_chunks_mut(3 * np)
+                .for_each(|col| {
+                    for l in 0..np {
+                        for d in 0..3 {
+                            let mut v = w[l] * col[3 * l + d];
+                            if let Some(dm) = &through_mean {
+                                v += inv_n * dm[l][d];
+                            }
+                            col[3 * l + d] = v;
+                        }
+                    }
+                });
+        }
+        // Chain rule to each non-reference shape's parameters.
+        let nf = self.n_free();
+        let shapes: Vec<usize> = (0..n).filter(|&i| i != self.reference).collect();
+        let basis = self.grid.basis();
+        let ws = &*ws;
         grad.par_chunks_mut(nf)
             .zip(shapes.par_iter())
-            .for_each(|(g, &i)| {
-                g.iter_mut().for_each(|v| *v = 0.0);
-                self.grid
-                    .basis()
-                    .landmark_gradient(&tangents[i], &dl.gradient[i], g);
+            .for_each(|(gb, &i)| {
+                gb.iter_mut().for_each(|v| *v = 0.0);
+                let col = ws.g.column(i);
+                basis.landmark_gradient_flat(
+                    &ws.su[i * np..(i + 1) * np],
+                    &ws.sv[i * np..(i + 1) * np],
+                    col.as_slice(),
+                    gb,
+                );
             });
-        Ok(Evaluation {
-            value: dl.value,
-            eigenvalues: dl.eigenvalues,
-        })
+        Ok(e)
     }
 }
 

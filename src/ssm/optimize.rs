@@ -119,7 +119,7 @@ pub struct NoCallbacks;
 impl Callbacks for NoCallbacks {}
 
 /// What the optimizer did.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct OptimizeReport {
     pub status: OptimizeStatus,
     pub iterations: usize,

@@ -187,6 +187,18 @@ pub fn area_weights(mean: &[Point3], grid: [usize; 2]) -> Vec<f64> {
     a
 }
 
+/// [`area_weights`] into `out` (resized to `mean.len()`), allocating nothing once sized.
+pub fn area_weights_into(mean: &[Point3], grid: [usize; 2], out: &mut Vec<f64>) {
+    out.clear();
+    out.resize(mean.len(), 0.0);
+    for t in grid_triangles(grid) {
+        let area = crate::mesh::vec3::triangle_area(mean[t[0]], mean[t[1]], mean[t[2]]) / 3.0;
+        for &v in &t {
+            out[v] += area;
+        }
+    }
+}
+
 /// Back-propagation through [`area_weights`] followed by [`normalized_weights`]: given
 /// `df/dw_l` for the normalized weights `w_l = n_P a_l / sum(a)`, returns `df/dmean_p`
 /// (mm^-1 times f's unit), `n_P` long. Degenerate (zero-area) triangles contribute nothing.

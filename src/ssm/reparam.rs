@@ -428,6 +428,50 @@ impl PointBasis {
         }
     }
 
+    /// Like [`PointBasis::landmarks`] into flat slices: `x` is `3 n_points` long (x, y, z per
+    /// landmark), `su` and `sv` `n_points` long. Allocates nothing.
+    pub fn landmarks_into(
+        &self,
+        surface: &BSplineSurface,
+        reparam: &Reparam,
+        x: &mut [f64],
+        su: &mut [Point3],
+        sv: &mut [Point3],
+    ) {
+        let c = reparam.coefficients();
+        let (coef, weight) = (&self.coef[..], &self.weight[..]);
+        for l in 0..self.n_points {
+            let mut d = [0.0; 2];
+            for e in l * self.stride..(l + 1) * self.stride {
+                let b = c[coef[e] as usize];
+                d[0] += weight[e] * b[0];
+                d[1] += weight[e] * b[1];
+            }
+            let (p, pu, pv) = surface.d1(d[0], d[1]);
+            x[3 * l..3 * l + 3].copy_from_slice(&p);
+            su[l] = pu;
+            sv[l] = pv;
+        }
+    }
+
+    /// [`PointBasis::landmark_gradient`] with `g` flat (`3 n_points`: x, y, z per landmark).
+    pub fn landmark_gradient_flat(&self, su: &[Point3], sv: &[Point3], g: &[f64], grad: &mut [f64]) {
+        let n = self.n_points.min(g.len() / 3);
+        for l in 0..n {
+            let gl = &g[3 * l..3 * l + 3];
+            let gu = gl[0] * su[l][0] + gl[1] * su[l][1] + gl[2] * su[l][2];
+            let gv = gl[0] * sv[l][0] + gl[1] * sv[l][1] + gl[2] * sv[l][2];
+            for e in l * self.stride..(l + 1) * self.stride {
+                let m = self.cell[e];
+                if m != u32::MAX {
+                    let w = self.weight[e];
+                    grad[2 * m as usize] += w * gu;
+                    grad[2 * m as usize + 1] += w * gv;
+                }
+            }
+        }
+    }
+
     /// Chain rule from the landmarks to the free parameters: given `g_l = df/dx_l` (3-vectors,
     /// `n_points`), adds `df/dparams[2 m + c] = sum_l (g_l . dS/du_c(D(u_l))) B_i(u_l) B_j(v_l)`
     /// into `grad` (`n_free` long). `O(n_points (p+1)(q+1))`, no matrix anywhere (SPEC 1.3).

@@ -9,10 +9,15 @@ use std::time::Instant;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::description_length::{description_length, lambda_cut};
+use super::correspond::{CorrespondenceReport, optimize_correspondence};
+use super::evaluate::{EvaluateOptions, ModelEvaluation, evaluate};
+use super::landmarks::LandmarkGrid;
 use super::model::{ModelError, ShapeModel};
-use super::pca::{PcaError, pca};
+use super::optimize::OptimizeOptions;
+use super::pca::{PcaError, Weighting};
+use super::reparam::{Reparam, ReparamOptions};
 use crate::mesh::{Mesh, Point3};
+use crate::spline::BSplineSurface;
 use crate::preprocess::{self, PreprocessError, PreprocessOptions, Preprocessed, Reference, Stage};
 
 /// How landmarks are put into correspondence.
@@ -39,6 +44,9 @@ pub struct CorrespondenceOptions {
     /// Stop when |DL_k - DL_(k-1)| / DL_0 falls below this.
     pub tolerance: f64,
     pub max_iterations: usize,
+    /// Covariance weighting: `area` (eq. 4, the default guard against landmark crowding) or
+    /// `uniform` (eq. 5).
+    pub weighting: Weighting,
 }
 
 impl Default for CorrespondenceOptions {
@@ -50,6 +58,7 @@ impl Default for CorrespondenceOptions {
             landmarks: 51,
             tolerance: 1e-6,
             max_iterations: 200,
+            weighting: Weighting::Area,
         }
     }
 }
@@ -95,6 +104,8 @@ pub enum TrainError {
     MdlUnavailable,
     #[error("the correspondence optimization failed: {0}")]
     Correspondence(String),
+    #[error("the model evaluation failed: {0}")]
+    Evaluate(String),
     #[error(transparent)]
     Pca(#[from] PcaError),
     #[error(transparent)]
@@ -113,6 +124,7 @@ impl TrainError {
             TrainError::Preprocess { source, .. } => format!("preprocess.{}", source.code()),
             TrainError::MdlUnavailable => "mdl_unavailable".into(),
             TrainError::Correspondence(_) => "correspondence".into(),
+            TrainError::Evaluate(_) => "evaluate".into(),
             TrainError::Pca(_) => "pca".into(),
             TrainError::Model(_) => "model".into(),
             TrainError::Cancelled => "cancelled".into(),
@@ -158,12 +170,19 @@ pub struct TrainReport {
     pub shapes: Vec<ShapeFit>,
     pub timings: Vec<Timing>,
     pub evaluation: Evaluation,
+    /// The correspondence run: status, lambda_cut, the det J certificate of each D_i,
+    /// evaluations, the optimizer's record.
+    pub correspondence: CorrespondenceReport,
 }
 
 /// A trained model with its report.
 #[derive(Debug, Clone)]
 pub struct Trained {
     pub model: ShapeModel,
+    /// The preprocessed, aligned training surfaces.
+    pub surfaces: Vec<BSplineSurface>,
+    /// The final `D_i` of every shape.
+    pub reparams: Vec<Reparam>,
     /// The landmarks of every shape as used for the PCA (n_S x n_P, mm): for evaluation.
     pub landmarks: Vec<Vec<Point3>>,
     pub report: TrainReport,
@@ -282,105 +301,16 @@ pub fn train(
         return Err(TrainError::Cancelled);
     }
 
-    let t = Instant::now();
-    let l = options.correspondence.landmarks;
-    let grid = [l, l];
-    let landmarks: Vec<Vec<Point3>> = surfaces
-        .par_iter()
-        .map(|s| s.surface.sample_grid(l, l))
-        .collect();
-    let cut = lambda_cut(&landmarks, grid);
-    timings.push(Timing {
-        stage: "landmarks".into(),
-        seconds: t.elapsed().as_secs_f64(),
-    });
-    if !progress("pca", 0.9) {
-        return Err(TrainError::Cancelled);
-    }
-
-    // The correspondence: identity landmarks (`none`), or the MDL optimization of the D_i
-    // (eq. 14) started from them, with lambda_cut fixed from the identity landmarks.
-    let t = Instant::now();
-    let c = &options.correspondence;
-    let (final_landmarks, p, dl_record, min_jacobian) = match c.method {
-        Method::None => {
-            let p = pca(&landmarks, None)?;
-            let dl = description_length(&p.eigenvalues, cut);
-            let record = DlRecord {
-                initial: dl,
-                final_: dl,
-                iterations: 0,
-                history: vec![dl],
-            };
-            // The identity map has det J = 1 everywhere.
-            (landmarks.clone(), p, record, vec![1.0; n])
-        }
-        Method::Mdl => {
-            let copts = crate::ssm::correspond::CorrespondenceOptions {
-                landmarks: grid,
-                reparam: crate::ssm::reparam::ReparamOptions {
-                    control: [c.reparam_control, c.reparam_control],
-                    degree: [c.reparam_degree, c.reparam_degree],
-                },
-                optimizer: crate::ssm::optimize::OptimizeOptions {
-                    max_iterations: c.max_iterations,
-                    tolerance: c.tolerance,
-                    ..Default::default()
-                },
-                ..Default::default()
-            };
-            let shapes: Vec<crate::spline::BSplineSurface> =
-                surfaces.iter().map(|s| s.surface.clone()).collect();
-            let mut callbacks = MdlCallbacks {
-                progress,
-                max: c.max_iterations.max(1),
-                cancelled: false,
-            };
-            let (result, rep) =
-                crate::ssm::correspond::optimize_correspondence(&shapes, r, &copts, &mut callbacks)
-                    .map_err(|e| TrainError::Correspondence(e.to_string()))?;
-            if callbacks.cancelled {
-                return Err(TrainError::Cancelled);
-            }
-            let d = &rep.description_length;
-            let record = DlRecord {
-                initial: d.initial,
-                final_: d.final_,
-                iterations: d.iterations,
-                history: d.history.clone(),
-            };
-            let min_j = rep.min_jacobian.iter().map(|j| j.lower_bound).collect();
-            (result.landmarks, result.pca, record, min_j)
-        }
-    };
-    let model = ShapeModel::from_pca(&p, grid)?;
-    timings.push(Timing {
-        stage: "correspondence".into(),
-        seconds: t.elapsed().as_secs_f64(),
-    });
-    if !progress("evaluate", 0.93) {
-        return Err(TrainError::Cancelled);
-    }
-
-    let t = Instant::now();
-    let initial = measures(&landmarks, EVAL_SEED)?;
-    let optimized = if c.method == Method::None {
-        initial.clone()
-    } else {
-        measures(&final_landmarks, EVAL_SEED)?
-    };
-    timings.push(Timing {
-        stage: "evaluate".into(),
-        seconds: t.elapsed().as_secs_f64(),
-    });
+    let shapes: Vec<BSplineSurface> = surfaces.iter().map(|s| s.surface.clone()).collect();
+    let run = build_model(shapes, r, &options.correspondence, progress)?;
     progress("done", 1.0);
-
+    timings.extend(run.timings.iter().cloned());
     let report = TrainReport {
         n_shapes: n,
         reference: r,
-        lambda_cut: cut,
-        description_length: dl_record,
-        min_jacobian,
+        lambda_cut: run.correspondence.lambda_cut,
+        description_length: run.description_length.clone(),
+        min_jacobian: run.min_jacobian.clone(),
         shapes: surfaces
             .iter()
             .map(|s| ShapeFit {
@@ -389,18 +319,181 @@ pub fn train(
             })
             .collect(),
         timings,
+        evaluation: run.evaluation.clone(),
+        correspondence: run.correspondence.clone(),
+    };
+    Ok(Trained {
+        model: run.model,
+        surfaces: run.surfaces,
+        reparams: run.reparams,
+        landmarks: run.landmarks,
+        report,
+    })
+}
+
+/// A model built from preprocessed surfaces: what [`build_model`] returns.
+#[derive(Debug, Clone)]
+pub struct ModelRun {
+    pub model: ShapeModel,
+    /// The training surfaces (aligned), as given.
+    pub surfaces: Vec<BSplineSurface>,
+    /// `D_i` per shape (identity for the reference, and for all under `none`).
+    pub reparams: Vec<Reparam>,
+    /// The identity landmarks `S_i(u_l)` (n_S x n_P, mm).
+    pub initial_landmarks: Vec<Vec<Point3>>,
+    /// The landmarks of the model, `S_i(D_i(u_l))`.
+    pub landmarks: Vec<Vec<Point3>>,
+    pub description_length: DlRecord,
+    /// Certified lower bound of det J per shape.
+    pub min_jacobian: Vec<f64>,
+    pub evaluation: Evaluation,
+    pub correspondence: CorrespondenceReport,
+    pub timings: Vec<Timing>,
+}
+
+/// Correspondence, PCA and evaluation of already preprocessed, aligned `surfaces` with shape
+/// `reference` fixed (training after preprocessing; the cohort tests call it directly).
+/// Progress runs 0.8..0.93 of the training job; `false` from `progress` cancels.
+pub fn build_model(
+    surfaces: Vec<BSplineSurface>,
+    reference: usize,
+    c: &CorrespondenceOptions,
+    progress: &TrainProgress<'_>,
+) -> Result<ModelRun, TrainError> {
+    let n = surfaces.len();
+    if n < 3 {
+        return Err(TrainError::TooFewShapes(n));
+    }
+    if reference >= n {
+        return Err(TrainError::BadReference {
+            index: reference,
+            n,
+        });
+    }
+    validate(c)?;
+    let mut timings = Vec::new();
+    let grid = [c.landmarks, c.landmarks];
+    // The correspondence: the identity (`none`), or the MDL optimization of the D_i (eq. 14)
+    // started from it. Both go through `optimize_correspondence`, so the weighting, lambda_cut
+    // (fixed from the identity landmarks) and the det J certificates are the same code.
+    let t = Instant::now();
+    let copts = correspondence_options(c, grid);
+    let mut callbacks = MdlCallbacks {
+        progress,
+        max: c.max_iterations.max(1),
+        cancelled: false,
+    };
+    let (result, rep) = optimize_correspondence(&surfaces, reference, &copts, &mut callbacks)
+        .map_err(|e| TrainError::Correspondence(e.to_string()))?;
+    if callbacks.cancelled {
+        return Err(TrainError::Cancelled);
+    }
+    let d = &rep.description_length;
+    let description_length = DlRecord {
+        initial: d.initial,
+        final_: d.final_,
+        iterations: d.iterations,
+        history: d.history.clone(),
+    };
+    let min_jacobian: Vec<f64> = rep.min_jacobian.iter().map(|j| j.lower_bound).collect();
+    let model = ShapeModel::from_pca(&result.pca, grid)?;
+    timings.push(Timing {
+        stage: "correspondence".into(),
+        seconds: t.elapsed().as_secs_f64(),
+    });
+    if !progress("evaluate", 0.93) {
+        return Err(TrainError::Cancelled);
+    }
+
+    // Section 4's measures with landmark-to-surface distances (`ssm::evaluate`), for the
+    // identity landmarks and for the optimized ones, against the same training surfaces.
+    let t = Instant::now();
+    let layout = Reparam::identity(&copts.reparam).map_err(|e| TrainError::BadOptions(e.to_string()))?;
+    let lgrid = LandmarkGrid::new(&layout, grid).map_err(|e| TrainError::BadOptions(e.to_string()))?;
+    let initial_landmarks: Vec<Vec<Point3>> = surfaces
+        .par_iter()
+        .map(|s| lgrid.landmarks(s, &layout).x)
+        .collect();
+    let eval_options = evaluate_options(grid);
+    let ev = |lm: &[Vec<Point3>]| {
+        evaluate(&surfaces, lm, grid, c.weighting, &eval_options)
+            .map_err(|e| TrainError::Evaluate(e.to_string()))
+    };
+    let initial = ev(&initial_landmarks)?;
+    let optimized = if c.method == Method::None {
+        initial.clone()
+    } else {
+        ev(&result.landmarks)?
+    };
+    timings.push(Timing {
+        stage: "evaluate".into(),
+        seconds: t.elapsed().as_secs_f64(),
+    });
+    Ok(ModelRun {
+        model,
+        surfaces,
+        reparams: result.reparams,
+        initial_landmarks,
+        landmarks: result.landmarks,
+        description_length,
+        min_jacobian,
         evaluation: Evaluation {
             initial,
             optimized,
-            seed: EVAL_SEED,
-            specificity_samples: SPECIFICITY_SAMPLES,
+            seed: eval_options.seed,
+            specificity_samples: eval_options.specificity_samples,
+            landmark_stride: eval_options.landmark_stride,
+            max_modes: eval_options.max_modes,
+            distance: "landmark_to_surface".into(),
         },
-    };
-    Ok(Trained {
-        model,
-        landmarks: final_landmarks,
-        report,
+        correspondence: rep,
+        timings,
     })
+}
+
+/// The `ssm::correspond` settings of the API's correspondence options on a `grid`.
+pub fn correspondence_options(
+    c: &CorrespondenceOptions,
+    grid: [usize; 2],
+) -> crate::ssm::correspond::CorrespondenceOptions {
+    crate::ssm::correspond::CorrespondenceOptions {
+        landmarks: grid,
+        reparam: ReparamOptions {
+            control: [c.reparam_control, c.reparam_control],
+            degree: [c.reparam_degree, c.reparam_degree],
+        },
+        weighting: c.weighting,
+        optimize: c.method == Method::Mdl,
+        optimizer: OptimizeOptions {
+            max_iterations: c.max_iterations,
+            tolerance: c.tolerance,
+            ..Default::default()
+        },
+        ..Default::default()
+    }
+}
+
+/// The evaluation settings training uses: `SPECIFICITY_SAMPLES` seeded samples, at most
+/// `MAX_EVAL_MODES` modes, and a landmark stride that keeps about `EVAL_LANDMARKS` landmarks
+/// per distance (coprime with the grid's row length, so the subset covers every row and
+/// column instead of a few columns).
+pub fn evaluate_options(grid: [usize; 2]) -> EvaluateOptions {
+    let np = grid[0] * grid[1];
+    let mut stride = np.div_ceil(EVAL_LANDMARKS).max(1);
+    while stride > 1 && gcd(stride, grid[1]) != 1 {
+        stride += 1;
+    }
+    EvaluateOptions {
+        specificity_samples: SPECIFICITY_SAMPLES,
+        seed: EVAL_SEED,
+        landmark_stride: stride,
+        max_modes: MAX_EVAL_MODES,
+        ..Default::default()
+    }
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 { a } else { gcd(b, a % b) }
 }
 
 /// Reports optimizer iterations as job progress (0.8..0.9) and passes cancellation through.
@@ -427,162 +520,24 @@ pub const EVAL_SEED: u64 = 20_260_101;
 /// Random model samples per mode count for specificity.
 pub const SPECIFICITY_SAMPLES: usize = 100;
 /// Mode counts evaluated: 1..=min(available, this), bounding the cost for large training sets.
-pub const MAX_EVAL_MODES: usize = 20;
+pub const MAX_EVAL_MODES: usize = 10;
+/// About this many landmarks enter each landmark-to-surface distance (see [`evaluate_options`]).
+pub const EVAL_LANDMARKS: usize = 400;
 
-/// One point of a model-quality curve (section 4): value at `modes` modes, mm or mm^2.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct MeasurePoint {
-    pub modes: usize,
-    pub value: f64,
-    pub std_error: f64,
-}
-
-/// Generalization (mm), specificity (mm) and compactness (mm^2) by number of modes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Measures {
-    pub generalization: Vec<MeasurePoint>,
-    pub specificity: Vec<MeasurePoint>,
-    pub compactness: Vec<MeasurePoint>,
-}
-
-/// The measures for the initial (identity) and the optimized correspondence.
+/// The measures for the initial (identity) and the optimized correspondence (SPEC 2
+/// `evaluation {initial, optimized}`), with the settings behind them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
-    pub initial: Measures,
-    pub optimized: Measures,
+    pub initial: ModelEvaluation,
+    pub optimized: ModelEvaluation,
     pub seed: u64,
     pub specificity_samples: usize,
-}
-
-/// Mean landmark distance between two corresponding point sets (mm).
-fn shape_distance(a: &[Point3], b: &[Point3]) -> f64 {
-    let n = a.len().max(1) as f64;
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| crate::mesh::vec3::dist(*p, *q))
-        .sum::<f64>()
-        / n
-}
-
-/// Mean and standard error of the mean.
-fn mean_se(x: &[f64]) -> (f64, f64) {
-    let n = x.len() as f64;
-    let m = x.iter().sum::<f64>() / n;
-    let var = if x.len() > 1 {
-        x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / (n - 1.0)
-    } else {
-        0.0
-    };
-    (m, (var / n).sqrt())
-}
-
-/// Section 4's measures on landmark shapes (uniform PCA, as the model). Compactness C(M) =
-/// sum of the first M eigenvalues with standard error sum sqrt(2 / n_S) lambda_m; generalization:
-/// leave-one-out reconstruction error of each shape by the model of the others; specificity: mean
-/// distance of `SPECIFICITY_SAMPLES` seeded random samples to their nearest training shape.
-/// Written here until `ssm::evaluate` lands on main; deterministic (fixed seed, ordered sums).
-pub fn measures(shapes: &[Vec<Point3>], seed: u64) -> Result<Measures, PcaError> {
-    use rand::SeedableRng;
-    use rand_distr::{Distribution, StandardNormal};
-    let n = shapes.len();
-    let full = pca(shapes, None)?;
-    let m_all = full.eigenvalues.len().min(MAX_EVAL_MODES);
-    let se_factor = (2.0 / n as f64).sqrt();
-    let mut acc = 0.0;
-    let mut acc_se = 0.0;
-    let compactness = (1..=m_all)
-        .map(|m| {
-            acc += full.eigenvalues[m - 1];
-            acc_se += se_factor * full.eigenvalues[m - 1];
-            MeasurePoint {
-                modes: m,
-                value: acc,
-                std_error: acc_se,
-            }
-        })
-        .collect();
-
-    // Leave-one-out: n - 1 shapes give n - 2 modes.
-    let m_loo = n.saturating_sub(2).min(MAX_EVAL_MODES);
-    let errors: Vec<Vec<f64>> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            let others: Vec<Vec<Point3>> = (0..n)
-                .filter(|&j| j != i)
-                .map(|j| shapes[j].clone())
-                .collect();
-            let p = pca(&others, None)?;
-            let y = &shapes[i];
-            let np = y.len() as f64;
-            let mut recon = p.mean.clone();
-            let mut out = Vec::with_capacity(m_loo);
-            for k in 0..m_loo {
-                // Coefficient in mm: the modes are orthonormal in the mean-square inner product.
-                let phi = &p.modes[k];
-                let a = y
-                    .iter()
-                    .zip(&p.mean)
-                    .zip(phi)
-                    .map(|((yl, ml), f)| {
-                        (yl[0] - ml[0]) * f[0] + (yl[1] - ml[1]) * f[1] + (yl[2] - ml[2]) * f[2]
-                    })
-                    .sum::<f64>()
-                    / np;
-                for (r, f) in recon.iter_mut().zip(phi) {
-                    for d in 0..3 {
-                        r[d] += a * f[d];
-                    }
-                }
-                out.push(shape_distance(y, &recon));
-            }
-            Ok(out)
-        })
-        .collect::<Result<_, PcaError>>()?;
-    let generalization = (0..m_loo)
-        .map(|k| {
-            let col: Vec<f64> = errors.iter().map(|e| e[k]).collect();
-            let (value, std_error) = mean_se(&col);
-            MeasurePoint {
-                modes: k + 1,
-                value,
-                std_error,
-            }
-        })
-        .collect();
-
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let betas: Vec<Vec<f64>> = (0..SPECIFICITY_SAMPLES)
-        .map(|_| {
-            (0..m_all)
-                .map(|_| StandardNormal.sample(&mut rng))
-                .collect()
-        })
-        .collect();
-    let specificity = (1..=m_all)
-        .map(|m| {
-            let d: Vec<f64> = betas
-                .par_iter()
-                .map(|b| {
-                    let s = full.synthesize(&b[..m]);
-                    shapes
-                        .iter()
-                        .map(|t| shape_distance(&s, t))
-                        .fold(f64::INFINITY, f64::min)
-                })
-                .collect();
-            let (value, std_error) = mean_se(&d);
-            MeasurePoint {
-                modes: m,
-                value,
-                std_error,
-            }
-        })
-        .collect();
-    Ok(Measures {
-        generalization,
-        specificity,
-        compactness,
-    })
+    /// Every `landmark_stride`-th landmark enters the distances.
+    pub landmark_stride: usize,
+    /// Mode counts evaluated: 1..=min(n_S - 1, max_modes).
+    pub max_modes: usize,
+    /// What generalization and specificity measure: `landmark_to_surface`.
+    pub distance: String,
 }
 
 /// Preprocesses mesh `index`, reporting through the shared progress and stopping on cancel.
@@ -619,33 +574,6 @@ mod tests {
         o.correspondence.method = Method::None;
         o.correspondence.landmarks = 21;
         o
-    }
-
-    #[test]
-    fn measures_of_a_one_mode_family_are_exact() {
-        // Shapes x_i = base + t_i * dir: one mode carries all variance, so leave-one-out with
-        // one mode reconstructs every shape exactly and compactness is the sample variance.
-        let base: Vec<Point3> = (0..50)
-            .map(|k| [k as f64, (k * k) as f64 * 0.01, 1.0])
-            .collect();
-        let ts = [-1.0, 0.0, 0.5, 2.0];
-        let shapes: Vec<Vec<Point3>> = ts
-            .iter()
-            .map(|t| base.iter().map(|p| [p[0], p[1], p[2] + t]).collect())
-            .collect();
-        let m = measures(&shapes, 1).unwrap();
-        let g = &m.generalization[0];
-        assert!(g.value < 1e-9, "{g:?}");
-        let mean = ts.iter().sum::<f64>() / 4.0;
-        let var = ts.iter().map(|t| (t - mean) * (t - mean)).sum::<f64>() / 3.0;
-        assert!(
-            (m.compactness[0].value - var).abs() < 1e-9,
-            "{:?} vs {var}",
-            m.compactness
-        );
-        // Samples of a one-mode model lie on the line; their nearest shape is closer than the span.
-        assert!(m.specificity[0].value > 0.0 && m.specificity[0].value < 3.0);
-        assert_eq!(m, measures(&shapes, 1).unwrap());
     }
 
     #[test]
