@@ -5,6 +5,7 @@ pub mod bench;
 pub mod serve;
 pub mod store_args;
 pub mod synth;
+pub mod train;
 pub mod worker;
 
 use clap::{Parser, Subcommand};
@@ -23,6 +24,8 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Write a synthetic raw aorta (tube, sinuses, coronary stumps, holes, noise, ragged ends).
     Synth(synth::SynthArgs),
+    /// Train a shape model from mesh files or folders into a native model file.
+    Train(train::TrainArgs),
     /// Run benchmark workloads; one JSON object per line.
     Bench(bench::BenchArgs),
     /// Run job workers only (no HTTP), sharing the queue with `serve`.
@@ -38,6 +41,7 @@ pub fn run() -> anyhow::Result<()> {
     match cli.command {
         Command::Serve(args) => serve::run(args),
         Command::Synth(args) => synth::run(args),
+        Command::Train(args) => train::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Worker(args) => worker::run(args),
         Command::Openapi => {
