@@ -129,8 +129,8 @@ pub fn optimize_correspondence(
         Weighting::Uniform => None,
     };
     let model = pca(&landmarks, weights.as_deref())?;
-    let final_dl =
-        crate::ssm::description_length::description_length(&model.eigenvalues, obj.lambda_cut());
+    // The same evaluation path as the history, so `final` equals the last history entry.
+    let final_dl = obj.value(&x)?.value;
     let det = DetBernstein::new(&reparams[reference]);
     let min_jacobian = reparams
         .iter()
@@ -321,6 +321,27 @@ pub(crate) mod tests {
             std::hint::black_box(obj.value_and_gradient(&x, &mut g).unwrap());
         }
         let ms = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
+        // Breakdown: value alone (landmarks, weights, Gram, spectrum), and the barrier.
+        let t = std::time::Instant::now();
+        for _ in 0..reps {
+            std::hint::black_box(obj.value(&x).unwrap());
+        }
+        let ms_value = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
+        let layout = Reparam::identity(&options.reparam).unwrap();
+        let det = DetBernstein::new(&layout);
+        let t = std::time::Instant::now();
+        for _ in 0..reps {
+            for _ in 0..5 {
+                std::hint::black_box(det.values_and_gradient(&layout));
+            }
+        }
+        let ms_barrier = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
+        println!("value {ms_value:.3} ms, value+gradient {ms:.3} ms, 5 det J gradients {ms_barrier:.3} ms");
+        if std::env::var_os("AORTA_SSM_PROFILE_LOOP").is_some() {
+            for _ in 0..2000 {
+                std::hint::black_box(obj.value_and_gradient(&x, &mut g).unwrap());
+            }
+        }
         let (_, rep) = optimize_correspondence(&surfaces, 0, &options, &mut NoCallbacks).unwrap();
         println!(
             "{{\"workload\":\"optimize\",\"ms_per_eval\":{ms:.3},\"dl_initial\":{},\"dl_final\":{},\

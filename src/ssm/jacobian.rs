@@ -460,6 +460,66 @@ impl DetBernstein {
         }
     }
 
+    /// `grad += sum_k weights[k] d c_k / d params` (`weights` one per constraint, `grad`
+    /// `n_free` long) without forming the constraint Jacobian: only spans with a non-zero
+    /// weight are visited, so a barrier that is active on a few spans costs a few spans. Equal
+    /// to the row sums of [`DetBernstein::values_and_gradient`].
+    pub fn accumulate_weighted_gradient(&self, reparam: &Reparam, weights: &[f64], grad: &mut [f64]) {
+        let (p, q) = (self.p, self.q);
+        let ps = self.per_span();
+        let (da, db) = ((p - 1, q), (p, q - 1));
+        let (mut f, mut t) = self.workspace();
+        let mut eu = vec![0.0; p * (q + 1)];
+        let mut ev = vec![0.0; (p + 1) * q];
+        let mut gu = vec![0.0; ps];
+        let mut gv = vec![0.0; ps];
+        let mut k = 0;
+        for su in &self.spans_u {
+            for sv in &self.spans_v {
+                let w = &weights[k * ps..(k + 1) * ps];
+                k += 1;
+                if w.iter().all(|&x| x == 0.0) {
+                    continue;
+                }
+                self.span_fields(reparam, su, sv, &mut f, &mut t);
+                for r in 0..=p {
+                    for s in 0..=q {
+                        let m = self.cells[(su.first + r) * self.nb2 + sv.first + s];
+                        if m == usize::MAX {
+                            continue;
+                        }
+                        for kk in 0..p {
+                            for l in 0..=q {
+                                eu[kk * (q + 1) + l] =
+                                    su.dext[kk * (p + 1) + r] * sv.ext[l * (q + 1) + s];
+                            }
+                        }
+                        for kk in 0..=p {
+                            for l in 0..q {
+                                ev[kk * q + l] =
+                                    su.ext[kk * (p + 1) + r] * sv.dext[l * (q + 1) + s];
+                            }
+                        }
+                        gu.iter_mut().for_each(|x| *x = 0.0);
+                        gv.iter_mut().for_each(|x| *x = 0.0);
+                        conv2(&eu, da, &f.dv[1], db, 1.0, &mut gu);
+                        conv2(&f.du[1], da, &ev, db, -1.0, &mut gu);
+                        conv2(&f.du[0], da, &ev, db, 1.0, &mut gv);
+                        conv2(&eu, da, &f.dv[0], db, -1.0, &mut gv);
+                        let (mut au, mut av) = (0.0, 0.0);
+                        for c in 0..ps {
+                            let wc = w[c] * self.out_scale[c];
+                            au += wc * gu[c];
+                            av += wc * gv[c];
+                        }
+                        grad[2 * m] += au;
+                        grad[2 * m + 1] += av;
+                    }
+                }
+            }
+        }
+    }
+
     /// Proves `det J > 0` on the whole square, or finds a point where it is not: spans whose
     /// Bernstein coefficients are not all positive are halved (de Casteljau) until every
     /// piece's coefficients are positive, a piece's corner (an exact value) is `<= 0`, or
@@ -600,6 +660,29 @@ pub fn sampled_min_det(reparam: &Reparam, n: usize) -> (f64, [f64; 2]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn weighted_gradient_equals_the_weighted_row_sums() {
+        let r = crate::ssm::reparam::tests::perturbed(&ReparamOptions::default(), 0.02, 21);
+        let det = DetBernstein::new(&r);
+        let (_, rows) = det.values_and_gradient(&r);
+        // Weights on a scattering of constraints only (most spans inactive).
+        let w: Vec<f64> = (0..det.n_constraints())
+            .map(|k| if k % 37 == 3 { (k % 5) as f64 - 2.5 } else { 0.0 })
+            .collect();
+        let mut want = vec![0.0; r.n_free()];
+        for (k, wk) in w.iter().enumerate() {
+            for (col, v) in rows.row(k) {
+                want[col] += wk * v;
+            }
+        }
+        let mut got = vec![0.0; r.n_free()];
+        det.accumulate_weighted_gradient(&r, &w, &mut got);
+        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() <= 1e-12 * scale, "{a} vs {b}");
+        }
+    }
     use crate::ssm::reparam::ReparamOptions;
     use crate::ssm::reparam::tests::perturbed;
 

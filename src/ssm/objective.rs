@@ -178,6 +178,8 @@ pub struct Objective<'a> {
 #[derive(Debug, Default)]
 struct Workspace {
     reparams: Vec<Reparam>,
+    /// The reference's landmarks and tangents are in place (they never change).
+    reference_ready: bool,
     x: DMatrix<f64>,
     su: Vec<Point3>,
     sv: Vec<Point3>,
@@ -367,6 +369,7 @@ impl<'a> Objective<'a> {
             ws.gram = DMatrix::zeros(n, n);
             ws.su = vec![[0.0; 3]; n * np];
             ws.sv = vec![[0.0; 3]; n * np];
+            ws.reference_ready = false;
         }
         for i in 0..n {
             if let Some(b) = self.block(i) {
@@ -380,14 +383,24 @@ impl<'a> Objective<'a> {
             x: xm,
             su,
             sv,
+            reference_ready,
             ..
         } = &mut *ws;
+        // The reference's D is the identity for good: its landmarks are computed once.
+        let skip_reference = *reference_ready;
+        let reference = self.reference;
         xm.as_mut_slice()
             .par_chunks_mut(3 * np)
             .zip(su.par_chunks_mut(np))
             .zip(sv.par_chunks_mut(np))
             .zip(self.surfaces.par_iter().zip(reparams.par_iter()))
-            .for_each(|(((xc, su), sv), (s, r))| basis.landmarks_into(s, r, xc, su, sv));
+            .enumerate()
+            .for_each(|(i, (((xc, su), sv), (s, r)))| {
+                if !(skip_reference && i == reference) {
+                    basis.landmarks_into(s, r, xc, su, sv);
+                }
+            });
+        *reference_ready = true;
         // Mean (shape order fixed) and weights.
         ws.mean.clear();
         ws.mean.resize(np, [0.0; 3]);

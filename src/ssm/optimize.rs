@@ -182,24 +182,27 @@ fn evaluate(
         .filter(|&i| i != obj.reference())
         .collect();
     let nf = obj.n_free();
-    // Constraints first: a trial outside the bounds costs no objective evaluation.
+    // Constraints first: a trial outside the bounds costs no objective evaluation. The
+    // barrier gradient visits only the spans where the barrier is non-zero.
     let parts: Vec<Option<ShapeBarrier>> = shapes
         .par_iter()
         .map(|&i| {
-            let (vals, rows) = det.values_and_gradient(&reps[i]);
+            let vals = det.values(&reps[i]);
             let mut g = vec![0.0; nf];
+            let mut dphi = vec![0.0; vals.len()];
             let mut b = 0.0;
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            let mut active = false;
             for (k, &c) in vals.iter().enumerate() {
                 let (v, d) = barrier(c, o)?;
                 lo = lo.min(c);
                 hi = hi.max(c);
                 b += v;
-                if d != 0.0 {
-                    for (col, w) in rows.row(k) {
-                        g[col] += d * w;
-                    }
-                }
+                dphi[k] = d;
+                active |= d != 0.0;
+            }
+            if active {
+                det.accumulate_weighted_gradient(&reps[i], &dphi, &mut g);
             }
             Some((b, g, lo, hi))
         })

@@ -395,7 +395,16 @@ pub fn build_model(
         iterations: d.iterations,
         history: d.history.clone(),
     };
-    let min_jacobian: Vec<f64> = rep.min_jacobian.iter().map(|j| j.lower_bound).collect();
+    // The certified lower bound per shape; a map that is exactly the identity (the reference,
+    // every shape under `none`) has det J = 1 everywhere, which its Bernstein coefficients
+    // only reproduce up to rounding.
+    let layout = Reparam::identity(&copts.reparam).map_err(|e| TrainError::BadOptions(e.to_string()))?;
+    let min_jacobian: Vec<f64> = rep
+        .min_jacobian
+        .iter()
+        .zip(&result.reparams)
+        .map(|(j, d)| if *d == layout { 1.0 } else { j.lower_bound })
+        .collect();
     let model = ShapeModel::from_pca(&result.pca, grid)?;
     timings.push(Timing {
         stage: "correspondence".into(),
@@ -408,7 +417,6 @@ pub fn build_model(
     // Section 4's measures with landmark-to-surface distances (`ssm::evaluate`), for the
     // identity landmarks and for the optimized ones, against the same training surfaces.
     let t = Instant::now();
-    let layout = Reparam::identity(&copts.reparam).map_err(|e| TrainError::BadOptions(e.to_string()))?;
     let lgrid = LandmarkGrid::new(&layout, grid).map_err(|e| TrainError::BadOptions(e.to_string()))?;
     let initial_landmarks: Vec<Vec<Point3>> = surfaces
         .par_iter()

@@ -1,5 +1,6 @@
-//! `/v1/models`: train a model (identity correspondence) from three small synthetic meshes end
-//! to end, read it, its mean, modes and scores, delete it; bad requests answer problem+json.
+//! `/v1/models`: train a model from three small synthetic meshes end to end (identity and MDL
+//! correspondence), read it, its mean, modes and scores, delete it; bad requests answer
+//! problem+json.
 
 use aorta_ssm::mesh::io::{self, Encoding, Format};
 use aorta_ssm::synth::{SynthOptions, generate};
@@ -161,4 +162,74 @@ async fn bad_model_requests_are_problems() {
     .await;
     problem(post_model(&app, json!({"mesh_ids": []})).await, 400).await;
     problem(app.get(&format!("/v1/models/{unknown}")).await, 404).await;
+}
+
+#[tokio::test]
+async fn mdl_model_lowers_dl_with_positive_jacobians_and_is_evaluated() {
+    let app = TestApp::spawn().await;
+    let mut ids = Vec::new();
+    for seed in 1..=3 {
+        let (_, mesh) = app.upload_ok(synth_obj(seed), Some("model/obj"), "").await;
+        ids.push(mesh["id"].as_str().unwrap().to_string());
+    }
+    let resp = post_model(
+        &app,
+        json!({"name": "mdl", "mesh_ids": ids,
+               "correspondence": {"method": "mdl", "landmarks": 15, "reparam_control": 6,
+                                  "max_iterations": 20}}),
+    )
+    .await;
+    assert_eq!(resp.status(), 202);
+    let accepted: Value = resp.json().await.unwrap();
+    let id = accepted["model"]["id"].as_str().unwrap().to_string();
+    assert_eq!(app.run_pending_jobs().await, 1);
+    let job = app.job(accepted["job"]["id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+
+    let m: Value = app
+        .get(&format!("/v1/models/{id}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(m["status"], "ready", "{m}");
+    assert_eq!(m["grid"], json!([15, 15]));
+    let dl = &m["description_length"];
+    let history: Vec<f64> = dl["history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let iterations = dl["iterations"].as_u64().unwrap() as usize;
+    assert!(iterations > 0, "{dl}");
+    assert_eq!(history.len(), iterations + 1);
+    assert_eq!(history[0], dl["initial"].as_f64().unwrap());
+    assert!(
+        (history[iterations] - dl["final"].as_f64().unwrap()).abs() < 1e-9,
+        "{dl}"
+    );
+    // The barrier is zero away from the det J bounds, so DL itself falls at every step.
+    for w in history.windows(2) {
+        assert!(w[1] <= w[0] + 1e-9 * history[0].abs(), "{history:?}");
+    }
+    assert!(history[iterations] < history[0], "{history:?}");
+    let mj = m["min_jacobian"].as_array().unwrap();
+    assert_eq!(mj.len(), 3);
+    assert!(mj.iter().all(|j| j.as_f64().unwrap() > 0.0), "{mj:?}");
+    assert_eq!(mj[0], json!(1.0), "the reference keeps the identity");
+    for side in ["initial", "optimized"] {
+        for measure in ["generalization", "specificity", "compactness"] {
+            let pts = m["evaluation"][side][measure].as_array().unwrap();
+            assert!(!pts.is_empty(), "{side}.{measure}");
+            assert_eq!(pts[0]["modes"], 1);
+            assert!(pts[0]["value"].as_f64().unwrap() >= 0.0);
+            assert!(pts[0]["std_error"].as_f64().unwrap().is_finite());
+        }
+    }
+    assert_ne!(
+        m["evaluation"]["initial"]["compactness"],
+        m["evaluation"]["optimized"]["compactness"]
+    );
+    assert_eq!(m["provenance"]["options"]["correspondence"]["method"], "mdl");
 }
