@@ -113,16 +113,16 @@ fn synthaorta() -> Option<&'static SynthAorta> {
         .as_ref()
 }
 
-fn at(curve: &[ModeValue], modes: usize) -> f64 {
-    curve
+fn at(curve: &[ModeValue], modes: usize) -> ModeValue {
+    *curve
         .iter()
         .find(|p| p.modes == modes)
         .unwrap_or_else(|| panic!("no value at {modes} modes"))
-        .value
 }
 
-/// Prints the must-show figures of a run and checks its clauses; returns how many of the
-/// three measures improved at 1-3 modes.
+/// Prints the must-show figures of a run and checks its clauses. "No worse" is exact for
+/// generalization and compactness (deterministic); specificity is a sampled estimate, so it
+/// may exceed the initial value by at most one standard error of the difference.
 fn check_must_show(name: &str, run: &ModelRun) {
     let d = &run.description_length;
     let ev = run.model.explained_variance();
@@ -142,29 +142,39 @@ fn check_must_show(name: &str, run: &ModelRun) {
         100.0 * (ev[0] + ev.get(1).copied().unwrap_or(0.0))
     );
     let measures = [
-        ("generalization mm", &e.initial.generalization, &e.optimized.generalization),
-        ("specificity mm", &e.initial.specificity, &e.optimized.specificity),
-        ("compactness mm^2", &e.initial.compactness, &e.optimized.compactness),
+        ("generalization mm", &e.initial.generalization, &e.optimized.generalization, false),
+        ("specificity mm", &e.initial.specificity, &e.optimized.specificity, true),
+        ("compactness mm^2", &e.initial.compactness, &e.optimized.compactness, false),
     ];
     let mut better = 0;
-    for (what, a, b) in measures {
+    let mut worse = Vec::new();
+    for (what, a, b, sampled) in measures {
         let row: Vec<String> = (1..=3)
-            .map(|m| format!("{m}: {:.4} -> {:.4}", at(a, m), at(b, m)))
+            .map(|m| {
+                let (x, y) = (at(a, m), at(b, m));
+                format!(
+                    "{m}: {:.4} +- {:.4} -> {:.4} +- {:.4}",
+                    x.value, x.std_error, y.value, y.std_error
+                )
+            })
             .collect();
         println!("  {what}: {}", row.join(", "));
-        // No worse at every mode count (a relative slack of 1e-9 for rounding only).
         for m in 1..=3 {
-            assert!(
-                at(b, m) <= at(a, m) * (1.0 + 1e-9),
-                "{name}: {what} at {m} modes got worse: {} -> {}",
-                at(a, m),
-                at(b, m)
-            );
+            let (x, y) = (at(a, m), at(b, m));
+            let slack = if sampled {
+                x.std_error.hypot(y.std_error)
+            } else {
+                1e-9 * x.value
+            };
+            if y.value > x.value + slack {
+                worse.push(format!("{what} at {m} modes: {} -> {}", x.value, y.value));
+            }
         }
-        if (1..=3).all(|m| at(b, m) < at(a, m)) {
+        if (1..=3).all(|m| at(b, m).value < at(a, m).value) {
             better += 1;
         }
     }
+    assert!(worse.is_empty(), "{name}: worse after optimization: {worse:?}");
     assert!(d.final_ < d.initial, "{name}: DL {} -> {}", d.initial, d.final_);
     assert_eq!(d.history.len(), d.iterations + 1);
     assert!(
@@ -172,7 +182,7 @@ fn check_must_show(name: &str, run: &ModelRun) {
         "{name}: min det J {:?}",
         run.min_jacobian
     );
-    assert!(better >= 2, "{name}: only {better} of the three measures improved");
+    assert!(better >= 2, "{name}: only {better} of the three measures improved at 1-3 modes");
 }
 
 #[test]

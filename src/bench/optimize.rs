@@ -84,7 +84,8 @@ fn objective_ms(surfaces: &[BSplineSurface], options: &CorrespondenceOptions) ->
             .unwrap_or(f64::NAN)
     };
     once();
-    let (pool_ms, _) = best_ms(20, &mut once);
+    // Timed from a pool thread, as the optimizer calls it (see `optimize_correspondence`).
+    let (pool_ms, _) = rayon::scope(|_| best_ms(20, &mut once));
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()

@@ -105,6 +105,22 @@ pub fn optimize_correspondence(
     options: &CorrespondenceOptions,
     callbacks: &mut dyn Callbacks,
 ) -> Result<(CorrespondenceResult, CorrespondenceReport), CorrespondError> {
+    if rayon::current_thread_index().is_none() {
+        // Called from outside the rayon pool, every parallel region of every evaluation would
+        // wake a pool thread and put this one to sleep until it is done: on a busy machine
+        // that wake-up costs more than the evaluation. Run the whole run on a pool thread
+        // instead (`scope` moves it there), where parallel regions start without a hand-off.
+        return rayon::scope(|_| run(surfaces, reference, options, callbacks));
+    }
+    run(surfaces, reference, options, callbacks)
+}
+
+fn run(
+    surfaces: &[BSplineSurface],
+    reference: usize,
+    options: &CorrespondenceOptions,
+    callbacks: &mut dyn Callbacks,
+) -> Result<(CorrespondenceResult, CorrespondenceReport), CorrespondError> {
     let start = std::time::Instant::now();
     let obj = Objective::new(
         surfaces,

@@ -541,10 +541,13 @@ impl<'a> Objective<'a> {
         };
         let inv_n = 1.0 / n as f64;
         {
+            // Sequential: a few multiply-adds per landmark, cheaper than a parallel region.
             let Workspace { g, w, .. } = &mut *ws;
             g.as_mut_slice()
-                .par_chunks_mut(3 * np)
-                .for_each(|col| {
+                .chunks_mut(3 * np)
+                .enumerate()
+                .filter(|(i, _)| *i != self.reference)
+                .for_each(|(_, col)| {
                     for l in 0..np {
                         for d in 0..3 {
                             let mut v = w[l] * col[3 * l + d];

@@ -107,7 +107,7 @@ pub struct Progress {
 
 /// Hooks the training job provides: progress after every iteration, cancellation checked
 /// between iterations.
-pub trait Callbacks {
+pub trait Callbacks: Send {
     fn progress(&mut self, _progress: &Progress) {}
     fn cancelled(&self) -> bool {
         false
