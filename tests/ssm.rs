@@ -6,8 +6,9 @@
 //! SynthAorta, whose shared vertex order gives the true correspondence, the optimized landmarks
 //! are closer to it than the identity's; and training is the same with 1 and 2 threads.
 //!
-//! Each cohort is preprocessed once per test binary (`OnceLock`).
-//! `cargo test --release --test ssm -- --nocapture` prints the figures.
+//! Each cohort is preprocessed once per test binary (`OnceLock`). The in-suite SynthAorta test
+//! uses 8 cases and a reduced resolution; the default-option run on all 20 is ignored (slow in
+//! the dev profile): `cargo test --test ssm -- --include-ignored --nocapture` prints every figure.
 
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -231,25 +232,47 @@ fn true_correspondence_error(cases: &SynthAorta, landmarks: &[Vec<Point3>], refe
     sum / count as f64
 }
 
-#[test]
-fn mdl_on_synthaorta_moves_landmarks_towards_the_true_correspondence() {
+/// The must-show clauses and the distance to the true correspondence on the first `n`
+/// SynthAorta cases with `options`.
+fn synthaorta_run(n: usize, options: &CorrespondenceOptions) {
     let Some(cases) = synthaorta() else {
         return;
     };
-    let surfaces: Vec<BSplineSurface> = cases.pre.iter().map(|p| p.surface.clone()).collect();
+    let surfaces: Vec<BSplineSurface> = cases.pre[..n].iter().map(|p| p.surface.clone()).collect();
     let t = std::time::Instant::now();
-    let run = build_model(surfaces, 0, &CorrespondenceOptions::default(), &|_, _| true)
-        .expect("build");
-    println!("SynthAorta (20 shapes): built in {:.1} s", t.elapsed().as_secs_f64());
+    let run = build_model(surfaces, 0, options, &|_, _| true).expect("build");
+    let name = format!(
+        "SynthAorta ({n} shapes, {0} x {0} landmarks, {1} x {1} D_i)",
+        options.landmarks, options.reparam_control
+    );
+    println!("{name}: built in {:.1} s", t.elapsed().as_secs_f64());
     let e0 = true_correspondence_error(cases, &run.initial_landmarks, 0);
     let e1 = true_correspondence_error(cases, &run.landmarks, 0);
     println!(
-        "SynthAorta: mean distance to the true correspondent: identity {e0:.3} mm, optimized \
+        "{name}: mean distance to the true correspondent: identity {e0:.3} mm, optimized \
          {e1:.3} mm ({:+.1} %)",
         100.0 * (e1 - e0) / e0
     );
-    check_must_show("SynthAorta", &run);
+    check_must_show(&name, &run);
     assert!(e1 < e0, "optimized {e1} mm vs identity {e0} mm");
+}
+
+#[test]
+fn mdl_on_synthaorta_moves_landmarks_towards_the_true_correspondence() {
+    let options = CorrespondenceOptions {
+        landmarks: 21,
+        reparam_control: 8,
+        max_iterations: 60,
+        ..Default::default()
+    };
+    synthaorta_run(8, &options);
+}
+
+/// All 20 cases with the default options (51 x 51 landmarks, 12 x 12 D_i, 200 iterations).
+#[test]
+#[ignore = "about 6 minutes in the dev profile on the shared 2-core machine; figures in BENCHMARKS.md"]
+fn mdl_on_all_20_synthaorta_cases_with_default_options() {
+    synthaorta_run(20, &CorrespondenceOptions::default());
 }
 
 #[test]

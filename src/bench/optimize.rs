@@ -14,10 +14,14 @@ use rayon::prelude::*;
 use serde_json::{Value, json};
 use std::time::Instant;
 
-/// `n` preprocessed synthetic shapes (seeds 1..=n), the first the alignment reference.
+/// `n` preprocessed synthetic shapes (seeds 1, 2, ...), the first the alignment reference.
 /// `faces` sets the raw size: the scale workload uses smaller raw meshes so that building 100
 /// shapes does not dominate the run (the surfaces are the same 30 x 30 size either way).
-pub(crate) fn surfaces(n: usize, faces: usize) -> Result<Vec<BSplineSurface>, BenchError> {
+pub(crate) fn surfaces(
+    n: usize,
+    faces: usize,
+    skip_failures: bool,
+) -> Result<(Vec<BSplineSurface>, Vec<(u64, String)>), BenchError> {
     let fail = |e: String| BenchError::Failed(e);
     let raw = |seed: u64| {
         synth::generate(&SynthOptions {
@@ -51,21 +55,39 @@ pub(crate) fn surfaces(n: usize, faces: usize) -> Result<Vec<BSplineSurface>, Be
         anchors: first.report.anchors,
         seed_point: first.report.seed_point,
     };
-    let rest: Result<Vec<BSplineSurface>, BenchError> = (2..=n as u64)
+    // Seeds in order; a seed whose raw mesh the preprocessing refuses is skipped (and
+    // reported) when `skip_failures`, else it fails the workload. Spare seeds are tried in
+    // the same parallel batch so that n shapes are found.
+    let spare = if skip_failures { n / 5 + 5 } else { 0 };
+    let tried: Vec<(u64, Result<BSplineSurface, BenchError>)> = (2..=(n + spare) as u64)
         .into_par_iter()
         .map(|seed| {
-            preprocess(&raw(seed)?, Some(&reference), &options, &mut |_, _| true)
-                .map(|p| p.surface)
-                .map_err(|e| fail(format!("seed {seed}: {e}")))
+            let out = raw(seed).and_then(|m| {
+                preprocess(&m, Some(&reference), &options, &mut |_, _| true)
+                    .map(|p| p.surface)
+                    .map_err(|e| fail(format!("seed {seed}: {e}")))
+            });
+            (seed, out)
         })
         .collect();
     let mut out = vec![first.surface];
-    out.extend(rest?);
-    Ok(out)
+    let mut skipped = Vec::new();
+    for (seed, r) in tried {
+        if out.len() == n {
+            break;
+        }
+        match r {
+            Ok(s) => out.push(s),
+            Err(e) if skip_failures => skipped.push((seed, e.to_string())),
+            Err(e) => return Err(e),
+        }
+    }
+    if out.len() < n {
+        return Err(fail(format!("only {} of {n} seeds preprocessed", out.len())));
+    }
+    Ok((out, skipped))
 }
 
-/// Best-of-`repeats` milliseconds of one objective + gradient at the identity, in the current
-/// rayon pool and on one thread.
 fn objective_ms(surfaces: &[BSplineSurface], options: &CorrespondenceOptions) -> Result<(f64, f64), BenchError> {
     let obj = Objective::new(
         surfaces,
@@ -162,14 +184,22 @@ fn run_one(surfaces: &[BSplineSurface], evaluate_model: bool) -> Result<Value, B
 }
 
 pub fn optimize() -> Result<Vec<Value>, BenchError> {
-    let s = surfaces(6, SynthOptions::default().target_faces)?;
+    let (s, _) = surfaces(6, SynthOptions::default().target_faces, false)?;
     Ok(vec![run_one(&s, true)?])
 }
 
 pub fn scale() -> Result<Vec<Value>, BenchError> {
-    let all = surfaces(100, 20_000)?;
+    let (all, skipped) = surfaces(100, 20_000, true)?;
+    let skipped: Vec<Value> = skipped
+        .into_iter()
+        .map(|(seed, reason)| json!({"seed": seed, "reason": reason}))
+        .collect();
     [6, 12, 25, 50, 100]
         .iter()
-        .map(|&n| run_one(&all[..n], false))
+        .map(|&n| {
+            let mut line = run_one(&all[..n], false)?;
+            line["skipped_seeds"] = json!(skipped);
+            Ok(line)
+        })
         .collect()
 }
