@@ -85,7 +85,10 @@ fn synth_cohort() -> &'static [BSplineSurface] {
                 .mesh
             })
             .collect();
-        preprocess_all(&meshes).into_iter().map(|p| p.surface).collect()
+        preprocess_all(&meshes)
+            .into_iter()
+            .map(|p| p.surface)
+            .collect()
     })
 }
 
@@ -143,9 +146,24 @@ fn check_must_show(name: &str, run: &ModelRun) {
         100.0 * (ev[0] + ev.get(1).copied().unwrap_or(0.0))
     );
     let measures = [
-        ("generalization mm", &e.initial.generalization, &e.optimized.generalization, false),
-        ("specificity mm", &e.initial.specificity, &e.optimized.specificity, true),
-        ("compactness mm^2", &e.initial.compactness, &e.optimized.compactness, false),
+        (
+            "generalization mm",
+            &e.initial.generalization,
+            &e.optimized.generalization,
+            false,
+        ),
+        (
+            "specificity mm",
+            &e.initial.specificity,
+            &e.optimized.specificity,
+            true,
+        ),
+        (
+            "compactness mm^2",
+            &e.initial.compactness,
+            &e.optimized.compactness,
+            false,
+        ),
     ];
     let mut better = 0;
     let mut worse = Vec::new();
@@ -175,24 +193,38 @@ fn check_must_show(name: &str, run: &ModelRun) {
             better += 1;
         }
     }
-    assert!(worse.is_empty(), "{name}: worse after optimization: {worse:?}");
-    assert!(d.final_ < d.initial, "{name}: DL {} -> {}", d.initial, d.final_);
+    assert!(
+        worse.is_empty(),
+        "{name}: worse after optimization: {worse:?}"
+    );
+    assert!(
+        d.final_ < d.initial,
+        "{name}: DL {} -> {}",
+        d.initial,
+        d.final_
+    );
     assert_eq!(d.history.len(), d.iterations + 1);
     assert!(
         run.min_jacobian.iter().all(|&j| j > 0.0),
         "{name}: min det J {:?}",
         run.min_jacobian
     );
-    assert!(better >= 2, "{name}: only {better} of the three measures improved at 1-3 modes");
+    assert!(
+        better >= 2,
+        "{name}: only {better} of the three measures improved at 1-3 modes"
+    );
 }
 
 #[test]
 fn mdl_on_the_synthetic_cohort_lowers_dl_and_improves_the_model() {
     let surfaces = synth_cohort().to_vec();
     let t = std::time::Instant::now();
-    let run = build_model(surfaces, 0, &CorrespondenceOptions::default(), &|_, _| true)
-        .expect("build");
-    println!("synthetic cohort (6 shapes): built in {:.1} s", t.elapsed().as_secs_f64());
+    let run =
+        build_model(surfaces, 0, &CorrespondenceOptions::default(), &|_, _| true).expect("build");
+    println!(
+        "synthetic cohort (6 shapes): built in {:.1} s",
+        t.elapsed().as_secs_f64()
+    );
     check_must_show("synthetic cohort", &run);
 }
 
@@ -200,7 +232,11 @@ fn mdl_on_the_synthetic_cohort_lowers_dl_and_improves_the_model() {
 /// true correspondent: the reference's landmark located on the reference's raw mesh (face and
 /// barycentric coordinates, after undoing its alignment), carried to shape i's raw mesh by the
 /// shared vertex order, and aligned with shape i's transform. Mean over landmarks and shapes.
-fn true_correspondence_error(cases: &SynthAorta, landmarks: &[Vec<Point3>], reference: usize) -> f64 {
+fn true_correspondence_error(
+    cases: &SynthAorta,
+    landmarks: &[Vec<Point3>],
+    reference: usize,
+) -> f64 {
     let pre = &cases.pre;
     let back = pre[reference].report.transform.inverse();
     let locator = MeshLocator::new(&cases.raw[reference]);
@@ -295,9 +331,17 @@ fn training_is_the_same_with_one_and_two_threads() {
     };
     let (a, b) = (run(1), run(2));
     assert!(a.description_length.iterations > 0);
-    assert_eq!(a.description_length.history.len(), b.description_length.history.len());
+    assert_eq!(
+        a.description_length.history.len(),
+        b.description_length.history.len()
+    );
     let close = |x: f64, y: f64| (x - y).abs() <= 1e-9 * (1.0 + x.abs());
-    for (x, y) in a.description_length.history.iter().zip(&b.description_length.history) {
+    for (x, y) in a
+        .description_length
+        .history
+        .iter()
+        .zip(&b.description_length.history)
+    {
         assert!(close(*x, *y), "DL {x} vs {y}");
     }
     for (p, q) in a.model.mean.iter().zip(&b.model.mean) {

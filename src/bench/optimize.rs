@@ -83,12 +83,18 @@ pub(crate) fn surfaces(
         }
     }
     if out.len() < n {
-        return Err(fail(format!("only {} of {n} seeds preprocessed", out.len())));
+        return Err(fail(format!(
+            "only {} of {n} seeds preprocessed",
+            out.len()
+        )));
     }
     Ok((out, skipped))
 }
 
-fn objective_ms(surfaces: &[BSplineSurface], options: &CorrespondenceOptions) -> Result<(f64, f64), BenchError> {
+fn objective_ms(
+    surfaces: &[BSplineSurface],
+    options: &CorrespondenceOptions,
+) -> Result<(f64, f64), BenchError> {
     let obj = Objective::new(
         surfaces,
         0,
@@ -158,7 +164,10 @@ fn run_one(surfaces: &[BSplineSurface], evaluate_model: bool) -> Result<Value, B
             .map_err(|e| BenchError::Failed(e.to_string()))?;
         let lg = crate::ssm::landmarks::LandmarkGrid::new(&layout, grid)
             .map_err(|e| BenchError::Failed(e.to_string()))?;
-        let initial: Vec<_> = surfaces.iter().map(|s| lg.landmarks(s, &layout).x).collect();
+        let initial: Vec<_> = surfaces
+            .iter()
+            .map(|s| lg.landmarks(s, &layout).x)
+            .collect();
         let ev = |lm: &[Vec<crate::mesh::Point3>]| {
             evaluate(surfaces, lm, grid, options.weighting, &eo)
                 .map_err(|e| BenchError::Failed(e.to_string()))

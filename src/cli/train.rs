@@ -62,7 +62,10 @@ fn mesh_files(inputs: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
                 .collect();
             found.sort();
             if found.is_empty() {
-                bail!("folder {} holds no .obj, .stl, .ply or .vtk file", p.display());
+                bail!(
+                    "folder {} holds no .obj, .stl, .ply or .vtk file",
+                    p.display()
+                );
             }
             out.extend(found);
         } else {
@@ -171,8 +174,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "software": { "name": env!("CARGO_PKG_NAME"), "version": env!("CARGO_PKG_VERSION") },
     });
     let bytes = crate::export::native::export_native(&trained.model, &metadata);
-    std::fs::write(&args.out, &bytes)
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    std::fs::write(&args.out, &bytes).with_context(|| format!("writing {}", args.out.display()))?;
     let report_path = PathBuf::from(format!("{}.report.json", args.out.display()));
     let report = serde_json::json!({
         "inputs": inputs,

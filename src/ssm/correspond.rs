@@ -352,7 +352,9 @@ pub(crate) mod tests {
             }
         }
         let ms_barrier = t.elapsed().as_secs_f64() * 1e3 / reps as f64;
-        println!("value {ms_value:.3} ms, value+gradient {ms:.3} ms, 5 det J gradients {ms_barrier:.3} ms");
+        println!(
+            "value {ms_value:.3} ms, value+gradient {ms:.3} ms, 5 det J gradients {ms_barrier:.3} ms"
+        );
         if std::env::var_os("AORTA_SSM_PROFILE_LOOP").is_some() {
             for _ in 0..2000 {
                 std::hint::black_box(obj.value_and_gradient(&x, &mut g).unwrap());

@@ -151,8 +151,7 @@ pub fn evaluate(
     if n < 3 {
         return Err(EvaluateError::TooFewShapes(n));
     }
-    if options.specificity_samples == 0 || options.landmark_stride == 0 || options.max_modes == 0
-    {
+    if options.specificity_samples == 0 || options.landmark_stride == 0 || options.max_modes == 0 {
         return Err(EvaluateError::BadOptions);
     }
     let stride = options.landmark_stride;

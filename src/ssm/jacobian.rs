@@ -464,7 +464,12 @@ impl DetBernstein {
     /// `n_free` long) without forming the constraint Jacobian: only spans with a non-zero
     /// weight are visited, so a barrier that is active on a few spans costs a few spans. Equal
     /// to the row sums of [`DetBernstein::values_and_gradient`].
-    pub fn accumulate_weighted_gradient(&self, reparam: &Reparam, weights: &[f64], grad: &mut [f64]) {
+    pub fn accumulate_weighted_gradient(
+        &self,
+        reparam: &Reparam,
+        weights: &[f64],
+        grad: &mut [f64],
+    ) {
         let (p, q) = (self.p, self.q);
         let ps = self.per_span();
         let (da, db) = ((p - 1, q), (p, q - 1));
@@ -668,7 +673,13 @@ mod tests {
         let (_, rows) = det.values_and_gradient(&r);
         // Weights on a scattering of constraints only (most spans inactive).
         let w: Vec<f64> = (0..det.n_constraints())
-            .map(|k| if k % 37 == 3 { (k % 5) as f64 - 2.5 } else { 0.0 })
+            .map(|k| {
+                if k % 37 == 3 {
+                    (k % 5) as f64 - 2.5
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let mut want = vec![0.0; r.n_free()];
         for (k, wk) in w.iter().enumerate() {

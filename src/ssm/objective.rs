@@ -18,8 +18,8 @@ use crate::ssm::landmarks::{LandmarkError, LandmarkGrid};
 use crate::ssm::pca::{
     PcaError, Weighting, area_weights, area_weights_backward, area_weights_into, pca, sorted_eigen,
 };
-use nalgebra::DMatrix;
 use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
+use nalgebra::DMatrix;
 use rayon::prelude::*;
 
 /// Why the objective could not be set up or evaluated.
@@ -414,9 +414,7 @@ impl<'a> Objective<'a> {
                 m[2] += col[3 * l + 2];
             }
         }
-        ws.mean
-            .iter_mut()
-            .for_each(|m| *m = m.map(|v| v * inv_n));
+        ws.mean.iter_mut().for_each(|m| *m = m.map(|v| v * inv_n));
         match self.weighting {
             Weighting::Area => {
                 let Workspace { mean, area, .. } = &mut *ws;

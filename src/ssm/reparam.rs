@@ -455,7 +455,13 @@ impl PointBasis {
     }
 
     /// [`PointBasis::landmark_gradient`] with `g` flat (`3 n_points`: x, y, z per landmark).
-    pub fn landmark_gradient_flat(&self, su: &[Point3], sv: &[Point3], g: &[f64], grad: &mut [f64]) {
+    pub fn landmark_gradient_flat(
+        &self,
+        su: &[Point3],
+        sv: &[Point3],
+        g: &[f64],
+        grad: &mut [f64],
+    ) {
         let n = self.n_points.min(g.len() / 3);
         for l in 0..n {
             let gl = &g[3 * l..3 * l + 3];

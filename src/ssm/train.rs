@@ -17,8 +17,8 @@ use super::optimize::OptimizeOptions;
 use super::pca::{PcaError, Weighting};
 use super::reparam::{Reparam, ReparamOptions};
 use crate::mesh::{Mesh, Point3};
-use crate::spline::BSplineSurface;
 use crate::preprocess::{self, PreprocessError, PreprocessOptions, Preprocessed, Reference, Stage};
+use crate::spline::BSplineSurface;
 
 /// How landmarks are put into correspondence.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -398,7 +398,8 @@ pub fn build_model(
     // The certified lower bound per shape; a map that is exactly the identity (the reference,
     // every shape under `none`) has det J = 1 everywhere, which its Bernstein coefficients
     // only reproduce up to rounding.
-    let layout = Reparam::identity(&copts.reparam).map_err(|e| TrainError::BadOptions(e.to_string()))?;
+    let layout =
+        Reparam::identity(&copts.reparam).map_err(|e| TrainError::BadOptions(e.to_string()))?;
     let min_jacobian: Vec<f64> = rep
         .min_jacobian
         .iter()
@@ -417,7 +418,8 @@ pub fn build_model(
     // Section 4's measures with landmark-to-surface distances (`ssm::evaluate`), for the
     // identity landmarks and for the optimized ones, against the same training surfaces.
     let t = Instant::now();
-    let lgrid = LandmarkGrid::new(&layout, grid).map_err(|e| TrainError::BadOptions(e.to_string()))?;
+    let lgrid =
+        LandmarkGrid::new(&layout, grid).map_err(|e| TrainError::BadOptions(e.to_string()))?;
     let initial_landmarks: Vec<Vec<Point3>> = surfaces
         .par_iter()
         .map(|s| lgrid.landmarks(s, &layout).x)

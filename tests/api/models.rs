@@ -231,5 +231,8 @@ async fn mdl_model_lowers_dl_with_positive_jacobians_and_is_evaluated() {
         m["evaluation"]["initial"]["compactness"],
         m["evaluation"]["optimized"]["compactness"]
     );
-    assert_eq!(m["provenance"]["options"]["correspondence"]["method"], "mdl");
+    assert_eq!(
+        m["provenance"]["options"]["correspondence"]["method"],
+        "mdl"
+    );
 }
