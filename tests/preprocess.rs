@@ -42,16 +42,25 @@ fn figures(name: &str, p: &Preprocessed, seconds: f64) -> usize {
         .collect();
     let r = &p.report;
     eprintln!(
-        "{name}: {seconds:.2} s; filled loops {filled_loops}; holes filled {}; flipped {}; \
-         surface->mesh rms {:.4} max {:.4} mm; mesh->surface rms {:.4} max {:.4} mm; \
-         stretch {:?}; [{}]",
+        "{name}: {seconds:.2} s; caps opened {}; filled loops {filled_loops}; holes filled {} \
+         ({} stumps); flipped {}; surface->mesh rms {:.4} max {:.4} mm; mesh->surface rms {:.4} \
+         max {:.4} mm; stretch {:?} after {} iterations, {:.4} -> {:.4}; [{}]",
+        r.holes.caps.opened,
         r.holes.holes.len(),
+        r.holes
+            .holes
+            .iter()
+            .filter(|h| h.kind == aorta_ssm::mesh::holes::HoleKind::Stump)
+            .count(),
         r.param.flipped_triangles,
         r.surface_to_mesh.rms,
         r.surface_to_mesh.max,
         r.mesh_to_surface.rms,
         r.mesh_to_surface.max,
         r.param.stretch.status,
+        r.param.stretch.iterations,
+        r.param.stretch.history[0],
+        r.param.stretch.stretch,
         stages.join(", ")
     );
     filled_loops

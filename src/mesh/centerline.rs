@@ -436,7 +436,7 @@ pub fn centerline(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// An open tube bent into a quarter arc of radius `bend` (mm) in the x-z plane.

@@ -68,6 +68,18 @@ impl PartialOrd for Entry {
 /// Dijkstra on the edge graph with Euclidean edge lengths. Sources are always expanded, whatever
 /// their role; `roles` has one entry per vertex.
 pub fn dijkstra(mesh: &Mesh, topo: &Topology, sources: &[usize], roles: &[Role]) -> ShortestPaths {
+    dijkstra_within(mesh, topo, sources, roles, f64::INFINITY)
+}
+
+/// `dijkstra`, stopping once the nearest unsettled vertex is farther than `limit` (mm): vertices
+/// beyond it may keep a tentative (too large) distance or infinity.
+pub fn dijkstra_within(
+    mesh: &Mesh,
+    topo: &Topology,
+    sources: &[usize],
+    roles: &[Role],
+    limit: f64,
+) -> ShortestPaths {
     let n = mesh.n_vertices();
     let p = mesh.vertices();
     let mut dist = vec![f64::INFINITY; n];
@@ -87,6 +99,9 @@ pub fn dijkstra(mesh: &Mesh, topo: &Topology, sources: &[usize], roles: &[Role])
     while let Some(Entry { dist: d, vertex: v }) = heap.pop() {
         if done[v] || d > dist[v] {
             continue;
+        }
+        if d > limit {
+            break;
         }
         done[v] = true;
         if roles[v] != Role::Free && !is_source(v) {

@@ -75,6 +75,13 @@ struct Chain<'a, 'b> {
 }
 
 impl Chain<'_, '_> {
+    /// Adds work done outside `run` to a recorded stage's time.
+    fn add_seconds(&mut self, stage: Stage, seconds: f64) {
+        if let Some(r) = self.stages.iter_mut().find(|r| r.name == stage.name()) {
+            r.seconds += seconds;
+        }
+    }
+
     fn run<T>(
         &mut self,
         stage: Stage,
@@ -119,22 +126,36 @@ pub fn preprocess(
         repair::repair(raw, &options.repair).map_err(PreprocessError::Repair)
     })?;
 
+    // Flat caps (of the tube's ends and of branches) are opened first, so they become loops
+    // like any open end; the time counts towards hole filling.
+    let caps_started = Instant::now();
+    let (opened, cap_report) = holes::open_caps(&repaired, &options.holes);
+    let caps_seconds = caps_started.elapsed().as_secs_f64();
     // A tube open at both ends has its holes filled first, so the trimming planes never cross
     // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
-    let open_ends = Topology::build(&repaired).boundary_loops().len() >= 2;
-    let fill = |m: &Mesh| holes::fill_holes(m, &options.holes).map_err(PreprocessError::Holes);
+    let open_ends = Topology::build(&opened).boundary_loops().len() >= 2;
+    let fill = |m: &Mesh| {
+        holes::fill_holes(m, &options.holes)
+            .map(|(m, mut r)| {
+                r.caps = cap_report.clone();
+                (m, r)
+            })
+            .map_err(PreprocessError::Holes)
+    };
     let cut = |m: &Mesh| {
         trim::trim(m, &options.trim)
             .map(|(t, r, _)| (t, r))
             .map_err(PreprocessError::Trim)
     };
     let (trimmed, hole_report, trim_report) = if open_ends {
-        let (filled, h) = chain.run(Stage::Filled, || fill(&repaired))?;
+        let (filled, h) = chain.run(Stage::Filled, || fill(&opened))?;
+        chain.add_seconds(Stage::Filled, caps_seconds);
         let (trimmed, t) = chain.run(Stage::Trimmed, || cut(&filled))?;
         (trimmed, h, t)
     } else {
-        let (opened, t) = chain.run(Stage::Trimmed, || cut(&repaired))?;
-        let (filled, h) = chain.run(Stage::Filled, || fill(&opened))?;
+        let (cut_open, t) = chain.run(Stage::Trimmed, || cut(&opened))?;
+        let (filled, h) = chain.run(Stage::Filled, || fill(&cut_open))?;
+        chain.add_seconds(Stage::Filled, caps_seconds);
         (filled, h, t)
     };
 

@@ -88,8 +88,21 @@ pub fn classify_loop(
     loop_vertices: &[usize],
     rule: &ProtrusionRule,
 ) -> (Protrusion, Vec<f64>) {
+    classify_loop_within(mesh, topo, loop_vertices, rule, None)
+}
+
+/// `classify_loop` with the vertices flagged in `blocked` taken out of the surface (the fronts
+/// never enter them), for a loop that is not yet a boundary: the rim of a cap still in place.
+/// The fronts are followed `rule.max_radii` loop radii; the returned distances are finite only
+/// that far.
+pub fn classify_loop_within(
+    mesh: &Mesh,
+    topo: &Topology,
+    loop_vertices: &[usize],
+    rule: &ProtrusionRule,
+    blocked: Option<&[bool]>,
+) -> (Protrusion, Vec<f64>) {
     let vertices = mesh.vertices();
-    let phi = geodesic_distance(mesh, topo, loop_vertices);
     let pts: Vec<Point3> = loop_vertices.iter().map(|&v| vertices[v]).collect();
     let radius = (norm(vector_area(&pts)) / std::f64::consts::PI).sqrt();
     let loop_length: f64 = (0..pts.len())
@@ -99,6 +112,22 @@ pub fn classify_loop(
     let radius = radius.max(loop_length / (2.0 * std::f64::consts::PI) * 1e-3);
     let step = radius / LEVELS_PER_RADIUS;
     let n_levels = (rule.max_radii * LEVELS_PER_RADIUS).ceil() as usize;
+    let roles: Vec<Role> = match blocked {
+        Some(b) => b
+            .iter()
+            .map(|&x| if x { Role::Blocked } else { Role::Free })
+            .collect(),
+        None => vec![Role::Free; mesh.n_vertices()],
+    };
+    // A little past the last level, so every face the last level crosses has its distances.
+    let limit = (n_levels + 2) as f64 * step;
+    let mut phi = crate::mesh::geodesic::dijkstra_within(mesh, topo, loop_vertices, &roles, limit)
+        .dist;
+    for d in &mut phi {
+        if *d > limit {
+            *d = f64::INFINITY;
+        }
+    }
     let perimeter = front_lengths(vertices, topo.faces(), &phi, step, n_levels);
     let (rejoin, narrowest) = widening(&perimeter, step, radius, rule.beta);
     let reached = perimeter

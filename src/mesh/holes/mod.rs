@@ -8,6 +8,7 @@
 //! thin-plate solve (`fair.rs`). A type-1 patch meets its loop exactly; a stump's cut loop is
 //! moved with the fairing, since it is an iso-line across the flare rather than data.
 
+pub mod caps;
 pub mod classify;
 pub mod ends;
 pub mod fair;
@@ -21,6 +22,7 @@ pub(crate) mod testmesh;
 
 use std::collections::HashSet;
 
+pub use caps::{CapReport, CapRule};
 pub use classify::{HoleKind, Protrusion, ProtrusionRule};
 pub use ends::EndLoops;
 pub use fair::FairReport;
@@ -51,6 +53,8 @@ pub struct HoleOptions {
     pub fair_rings: usize,
     /// Cap on the vertices refinement may add to one patch (default 200,000).
     pub max_patch_vertices: usize,
+    /// Which flat caps are opened before filling (`caps.rs`; the pipeline runs `open_caps`).
+    pub caps: CapRule,
 }
 
 impl Default for HoleOptions {
@@ -63,6 +67,7 @@ impl Default for HoleOptions {
             fair: true,
             fair_rings: 1,
             max_patch_vertices: 200_000,
+            caps: CapRule::default(),
         }
     }
 }
@@ -113,6 +118,9 @@ pub struct HoleReport {
     /// The two loops kept open (input vertex indices, loop order).
     pub end_loops: [Vec<usize>; 2],
     pub holes: Vec<HoleFill>,
+    /// Flat caps found and opened before filling (by `open_caps`; empty when it did not run).
+    #[serde(default)]
+    pub caps: CapReport,
 }
 
 /// Why holes could not be filled.
@@ -168,6 +176,12 @@ pub enum HoleError {
         components: usize,
         non_manifold: usize,
     },
+}
+
+/// Opens the flat caps of `mesh` by `opts.caps` (see `caps.rs`), measuring each opened rim with
+/// `opts.rule`: run it before `fill_holes` on a closed or capped mesh.
+pub fn open_caps(mesh: &Mesh, opts: &HoleOptions) -> (Mesh, CapReport) {
+    caps::open_caps(mesh, &opts.caps, &opts.rule)
 }
 
 /// Fills every hole of a repaired, single-component, manifold tube; the two end loops stay open.
@@ -333,6 +347,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
         faces_out: out.n_faces(),
         end_loops: [loops[e0].clone(), loops[e1].clone()],
         holes,
+        caps: CapReport::default(),
     };
     Ok((out, report))
 }

@@ -1,0 +1,460 @@
+//! Flat caps (CFD-ready models close the tube's ends and every branch end with a planar disk):
+//! found as planar regions of the surface and opened into boundary loops, so that the ends and
+//! the branches they close are handled like open ones (stump removal, trimming).
+//!
+//! The rule. Faces are grown into regions of one plane: a face joins a region across an edge when
+//! its unit normal is within `normal_deg` of the region seed's and its corners lie within
+//! `plane_tol` mean edge lengths of the seed's plane. A region is a *cap* when
+//! 1. it is a disk (one rim loop, Euler characteristic 1, no mesh boundary inside it) of at least
+//!    `min_faces` faces whose rim has at least 6 vertices;
+//! 2. its rim is a crease: the mean angle, weighted by rim edge length, between the region's
+//!    normal and the normals of the wall faces just outside the rim is at least `crease_deg`
+//!    (a cap meets its tube at about 90 degrees; a flat spot on a smooth wall has no crease);
+//! 3. it is round: `4 pi A / L^2 >= min_roundness` (area A, rim length L; 1 for a circle);
+//! 4. the surface leaving the rim is a tube: with the region removed, the rim is a loop that the
+//!    protrusion rule of `classify.rs` calls type 2 (its geodesic front keeps the loop's girth
+//!    for at least `tau` loop radii). A stair-step terrace of a voxel surface passes 1-3, but the
+//!    front from its rim widens at once, so it stays.
+//! Every cap is removed (its faces only; vertices keep their indices), leaving one loop each.
+
+use super::classify::{self, HoleKind, Protrusion, ProtrusionRule};
+use crate::mesh::topology::Topology;
+use crate::mesh::vec3::{add, dist, dot, norm, normalize, scale, sub, triangle_normal};
+use crate::mesh::{Face, Mesh, Point3};
+
+/// Thresholds of the cap rule (see the module comment).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct CapRule {
+    /// Open caps at all (default true).
+    pub open: bool,
+    /// Largest angle between a region face's normal and the seed's, degrees (default 10: the
+    /// caps of a deformed model are planar only to a few degrees).
+    pub normal_deg: f64,
+    /// Largest distance of a region corner from the seed's plane, in mean edge lengths
+    /// (default 0.5).
+    pub plane_tol: f64,
+    /// Fewest faces of a cap (default 4).
+    pub min_faces: usize,
+    /// Smallest mean rim crease, degrees (default 60; a cap meets its tube at about 90).
+    pub crease_deg: f64,
+    /// Smallest isoperimetric quotient `4 pi A / L^2` (default 0.5).
+    pub min_roundness: f64,
+}
+
+impl Default for CapRule {
+    fn default() -> Self {
+        Self {
+            open: true,
+            normal_deg: 10.0,
+            plane_tol: 0.5,
+            min_faces: 4,
+            crease_deg: 60.0,
+            min_roundness: 0.5,
+        }
+    }
+}
+
+/// One planar region that passed conditions 1-3, with the measures of the rule.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Cap {
+    /// Faces of the region (input face indices).
+    pub faces: usize,
+    /// Area, mm^2, and equivalent radius `sqrt(A / pi)`, mm.
+    pub area: f64,
+    pub radius: f64,
+    /// Centroid (mm) and unit outward normal of the region.
+    pub centroid: Point3,
+    pub normal: Point3,
+    /// Rim vertices, rim length (mm), mean rim crease (degrees), roundness `4 pi A / L^2`.
+    pub rim_vertices: usize,
+    pub rim_length: f64,
+    pub crease_deg: f64,
+    pub roundness: f64,
+    /// The protrusion rule measured on the rim with the region removed.
+    pub protrusion: Protrusion,
+    /// Whether it was opened (condition 4 held).
+    pub opened: bool,
+}
+
+/// What cap opening did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CapReport {
+    /// Every planar region that passed conditions 1-3, opened or not.
+    pub caps: Vec<Cap>,
+    pub opened: usize,
+    pub faces_removed: usize,
+}
+
+/// Opens the flat caps of `mesh` (see the module comment for the rule). The result has the same
+/// vertices (cap interiors become unused) and the faces without the caps'; when nothing is
+/// opened it is the input.
+pub fn open_caps(mesh: &Mesh, rule: &CapRule, protrusion: &ProtrusionRule) -> (Mesh, CapReport) {
+    let mut report = CapReport::default();
+    if !rule.open {
+        return (mesh.clone(), report);
+    }
+    let topo = Topology::build(mesh);
+    let normals = face_normals(mesh);
+    let (regions, region_of) = planar_regions(mesh, &topo, &normals, rule);
+    let mut remove = vec![false; mesh.n_faces()];
+    for (id, region) in regions {
+        let Some(cap) = measure(mesh, &topo, &normals, id, &region, &region_of, rule, protrusion)
+        else {
+            continue;
+        };
+        if cap.opened {
+            for &f in &region {
+                remove[f] = true;
+            }
+            report.opened += 1;
+            report.faces_removed += region.len();
+        }
+        report.caps.push(cap);
+    }
+    if report.opened == 0 || report.faces_removed == mesh.n_faces() {
+        return (mesh.clone(), report);
+    }
+    let faces: Vec<Face> = mesh
+        .faces()
+        .iter()
+        .zip(&remove)
+        .filter(|(_, r)| !**r)
+        .map(|(f, _)| *f)
+        .collect();
+    let out = Mesh::new(mesh.vertices().to_vec(), faces).expect("a subset of valid faces");
+    (out, report)
+}
+
+/// Unit normal of every face (zero for a degenerate face).
+fn face_normals(mesh: &Mesh) -> Vec<Point3> {
+    let p = mesh.vertices();
+    mesh.faces()
+        .iter()
+        .map(|f| normalize(triangle_normal(p[f[0]], p[f[1]], p[f[2]])))
+        .collect()
+}
+
+/// Regions of one plane, seeded in face order (so the result is deterministic): those of at
+/// least `min_faces` faces with their ids, and the region id of every face.
+fn planar_regions(
+    mesh: &Mesh,
+    topo: &Topology,
+    normals: &[Point3],
+    rule: &CapRule,
+) -> (Vec<(usize, Vec<usize>)>, Vec<usize>) {
+    let p = mesh.vertices();
+    let mean_edge = {
+        let sum: f64 = topo.edges().iter().map(|e| dist(p[e.v[0]], p[e.v[1]])).sum();
+        sum / topo.edges().len().max(1) as f64
+    };
+    let tol = rule.plane_tol * mean_edge;
+    let cos_max = rule.normal_deg.to_radians().cos();
+    let mut region_of = vec![usize::MAX; mesh.n_faces()];
+    let mut out = Vec::new();
+    let mut stack = Vec::new();
+    let mut next_id = 0;
+    for seed in 0..mesh.n_faces() {
+        if region_of[seed] != usize::MAX || norm(normals[seed]) == 0.0 {
+            continue;
+        }
+        let (n0, p0) = (normals[seed], p[mesh.faces()[seed][0]]);
+        let id = next_id;
+        next_id += 1;
+        let mut region = vec![seed];
+        region_of[seed] = id;
+        stack.push(seed);
+        while let Some(f) = stack.pop() {
+            for e in topo.face_edges(f).into_iter().flatten() {
+                for &g in &topo.edges()[e].faces {
+                    if region_of[g] != usize::MAX
+                        || dot(normals[g], n0) < cos_max
+                        || mesh.faces()[g]
+                            .iter()
+                            .any(|&v| dot(sub(p[v], p0), n0).abs() > tol)
+                    {
+                        continue;
+                    }
+                    region_of[g] = id;
+                    region.push(g);
+                    stack.push(g);
+                }
+            }
+        }
+        if region.len() >= rule.min_faces {
+            out.push((id, region));
+        }
+    }
+    (out, region_of)
+}
+
+/// Measures region `id` against the rule; `None` when it fails conditions 1-3. Cheap tests
+/// first (size, crease, roundness, one rim loop), the geodesic fronts last.
+#[allow(clippy::too_many_arguments)]
+fn measure(
+    mesh: &Mesh,
+    topo: &Topology,
+    normals: &[Point3],
+    id: usize,
+    region: &[usize],
+    region_of: &[usize],
+    rule: &CapRule,
+    protrusion: &ProtrusionRule,
+) -> Option<Cap> {
+    let p = mesh.vertices();
+    let faces = mesh.faces();
+    let mut area = 0.0;
+    let mut normal_sum = [0.0; 3];
+    let mut centroid_sum = [0.0; 3];
+    for &f in region {
+        let [a, b, c] = faces[f].map(|v| p[v]);
+        let n = triangle_normal(a, b, c);
+        let da = 0.5 * norm(n);
+        area += da;
+        normal_sum = add(normal_sum, n);
+        centroid_sum = add(centroid_sum, scale(add(add(a, b), c), da / 3.0));
+    }
+    let normal = normalize(normal_sum);
+    let centroid = scale(centroid_sum, 1.0 / area.max(1e-300));
+    // Rim edges (directed as in the region's faces) and the crease across each.
+    let mut rim_next: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
+    let (mut rim_length, mut crease) = (0.0, 0.0);
+    let mut inner_edges = 0usize;
+    for &f in region {
+        let fv = faces[f];
+        for (k, e) in topo.face_edges(f).into_iter().enumerate() {
+            let e = e?;
+            let fs = &topo.edges()[e].faces;
+            if fs.len() != 2 {
+                // A mesh boundary (or a non-manifold edge) inside: not a closed cap.
+                return None;
+            }
+            let other = if fs[0] == f { fs[1] } else { fs[0] };
+            if region_of[other] == id {
+                inner_edges += 1;
+                continue;
+            }
+            let (a, b) = (fv[k], fv[(k + 1) % 3]);
+            if rim_next.insert(a, b).is_some() {
+                return None; // two rim edges leave one vertex: a pinched rim
+            }
+            let len = dist(p[a], p[b]);
+            rim_length += len;
+            crease += len * dot(normals[other], normal).clamp(-1.0, 1.0).acos().to_degrees();
+        }
+    }
+    let crease_deg = crease / rim_length.max(1e-300);
+    let roundness = 4.0 * std::f64::consts::PI * area / (rim_length * rim_length).max(1e-300);
+    if crease_deg < rule.crease_deg || roundness < rule.min_roundness || rim_next.len() < 6 {
+        return None;
+    }
+    // Condition 1: the rim edges form one loop and the region is a disk (V - E + F = 1).
+    let start = *rim_next.keys().min()?;
+    let mut rim = vec![start];
+    let mut v = rim_next[&start];
+    while v != start {
+        if rim.len() > rim_next.len() {
+            return None;
+        }
+        rim.push(v);
+        v = *rim_next.get(&v)?;
+    }
+    if rim.len() != rim_next.len() {
+        return None;
+    }
+    let mut used: Vec<usize> = region.iter().flat_map(|&f| faces[f]).collect();
+    used.sort_unstable();
+    used.dedup();
+    let n_edges = inner_edges / 2 + rim.len();
+    if used.len() as i64 - n_edges as i64 + region.len() as i64 != 1 {
+        return None;
+    }
+    // Condition 4: the fronts from the rim, with the cap's interior taken out. A short search
+    // (just past `tau` radii) settles most candidates; a cap gets the full measurement.
+    let mut blocked = vec![false; mesh.n_vertices()];
+    for &v in &used {
+        blocked[v] = true;
+    }
+    for &v in &rim {
+        blocked[v] = false;
+    }
+    let short = ProtrusionRule {
+        max_radii: protrusion.tau + 1.0,
+        ..*protrusion
+    };
+    let (mut pr, _) = classify::classify_loop_within(mesh, topo, &rim, &short, Some(&blocked));
+    if pr.kind == HoleKind::Stump {
+        pr = classify::classify_loop_within(mesh, topo, &rim, protrusion, Some(&blocked)).0;
+    }
+    Some(Cap {
+        faces: region.len(),
+        area,
+        radius: (area / std::f64::consts::PI).sqrt(),
+        centroid,
+        normal,
+        rim_vertices: rim.len(),
+        rim_length,
+        crease_deg,
+        roundness,
+        opened: pr.kind == HoleKind::Stump,
+        protrusion: pr,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A closed tube along z (radius `r`, length `len`) with flat caps fanned to a centre vertex;
+    /// with `bump`, a flat-topped shallow dome spot on the wall (a plateau, not a cap).
+    fn capped_tube(r: f64, len: f64, n: usize, k: usize) -> Mesh {
+        let mut v = Vec::new();
+        for i in 0..=k {
+            for j in 0..n {
+                let a = std::f64::consts::TAU * j as f64 / n as f64;
+                v.push([r * a.cos(), r * a.sin(), len * i as f64 / k as f64]);
+            }
+        }
+        let id = |i: usize, j: usize| i * n + j % n;
+        let mut f = Vec::new();
+        for i in 0..k {
+            for j in 0..n {
+                f.push([id(i, j), id(i, j + 1), id(i + 1, j + 1)]);
+                f.push([id(i, j), id(i + 1, j + 1), id(i + 1, j)]);
+            }
+        }
+        // Caps: an inner ring at half radius, then a centre, so each cap has 3n faces.
+        for (ring, z, outward) in [(0, 0.0, -1.0), (k, len, 1.0)] {
+            let base = v.len();
+            for j in 0..n {
+                let a = std::f64::consts::TAU * j as f64 / n as f64;
+                v.push([0.5 * r * a.cos(), 0.5 * r * a.sin(), z]);
+            }
+            let c = v.len();
+            v.push([0.0, 0.0, z]);
+            for j in 0..n {
+                let (o0, o1) = (id(ring, j), id(ring, j + 1));
+                let (i0, i1) = (base + j, base + (j + 1) % n);
+                let tris = [[o0, i1, o1], [o0, i0, i1], [i0, c, i1]];
+                for t in tris {
+                    f.push(if outward > 0.0 { t } else { [t[0], t[2], t[1]] });
+                }
+            }
+        }
+        Mesh::new(v, f).unwrap()
+    }
+
+    #[test]
+    fn both_caps_of_a_closed_tube_are_opened() {
+        let m = capped_tube(10.0, 80.0, 48, 40);
+        assert!(Topology::build(&m).boundary_loops().is_empty());
+        let (opened, report) = open_caps(&m, &CapRule::default(), &ProtrusionRule::default());
+        assert_eq!(report.opened, 2, "{report:#?}");
+        assert_eq!(report.faces_removed, 2 * 3 * 48);
+        for cap in &report.caps {
+            assert!((cap.crease_deg - 90.0).abs() < 1.0, "{cap:?}");
+            assert!(cap.roundness > 0.95, "{cap:?}");
+            assert!((cap.normal[2].abs() - 1.0).abs() < 1e-12, "{cap:?}");
+        }
+        let loops = Topology::build(&opened).boundary_loops();
+        assert_eq!(loops.len(), 2);
+        assert!(loops.iter().all(|l| l.len() == 48));
+    }
+
+    #[test]
+    fn a_capped_side_branch_is_opened_into_a_stump_loop() {
+        let (m, info) = crate::mesh::holes::testmesh::cylinder_with_side_tube(10.0, 60.0, 3.0, 8.0);
+        let (mut v, mut f) = m.into_parts();
+        let l = &info.stump_loop;
+        let c = scale(
+            l.iter().fold([0.0; 3], |s, &k| add(s, v[k])),
+            1.0 / l.len() as f64,
+        );
+        v.push(c);
+        let ci = v.len() - 1;
+        for k in 0..l.len() {
+            f.push([l[(k + 1) % l.len()], l[k], ci]);
+        }
+        let capped = Mesh::new(v, f).unwrap();
+        assert_eq!(Topology::build(&capped).boundary_loops().len(), 2);
+        let (opened, report) = open_caps(&capped, &CapRule::default(), &ProtrusionRule::default());
+        assert_eq!(report.opened, 1, "{report:#?}");
+        assert_eq!(report.caps[0].protrusion.kind, HoleKind::Stump);
+        assert!((report.caps[0].radius - 3.0).abs() < 0.3, "{report:#?}");
+        assert_eq!(Topology::build(&opened).boundary_loops().len(), 3);
+        // With the rule switched off nothing changes.
+        let off = CapRule {
+            open: false,
+            ..CapRule::default()
+        };
+        let (same, r) = open_caps(&capped, &off, &ProtrusionRule::default());
+        assert_eq!((same.n_faces(), r.opened), (capped.n_faces(), 0));
+    }
+
+    #[test]
+    fn a_smooth_open_tube_has_no_caps() {
+        let m = crate::mesh::centerline::tests::bent_tube(12.0, 60.0, 48, 80);
+        let (out, report) = open_caps(&m, &CapRule::default(), &ProtrusionRule::default());
+        assert_eq!(report.opened, 0, "{report:#?}");
+        assert_eq!(out.n_faces(), m.n_faces());
+    }
+
+    #[test]
+    fn a_flat_terrace_on_a_wall_is_not_a_cap() {
+        // A plane with a square plateau raised by a vertical step: planar, creased and round
+        // enough, but the front from its rim widens at once (the rim is not a tube's end).
+        let n = 40;
+        let mut v = Vec::new();
+        for j in 0..=n {
+            for i in 0..=n {
+                let (x, y) = (i as f64 - 20.0, j as f64 - 20.0);
+                let z = if x.abs() <= 5.0 && y.abs() <= 5.0 { 3.0 } else { 0.0 };
+                v.push([x, y, z]);
+            }
+        }
+        let id = |i: usize, j: usize| j * (n + 1) + i;
+        let mut f = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                f.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+                f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+            }
+        }
+        let m = Mesh::new(v, f).unwrap();
+        let (_, report) = open_caps(&m, &CapRule::default(), &ProtrusionRule::default());
+        assert_eq!(report.opened, 0, "{report:#?}");
+    }
+}
+
+#[cfg(test)]
+mod probe {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn probe_real() {
+        let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/aorta");
+        for (name, fmt) in [
+            ("med_lib/aorta.stl", crate::mesh::io::Format::Stl),
+            ("aorta_lib/V2_aorta.stl", crate::mesh::io::Format::Stl),
+            ("synthaorta/synthaorta_case002.obj", crate::mesh::io::Format::Obj),
+        ] {
+            let bytes = std::fs::read(dir.join(name)).unwrap();
+            let m = crate::mesh::io::read(&bytes, fmt, &Default::default()).unwrap();
+            let (m, _) = crate::mesh::repair::repair(&m, &Default::default()).unwrap();
+            let topo = Topology::build(&m);
+            let rule = CapRule::default();
+            let normals = face_normals(&m);
+            let (regions, region_of) = planar_regions(&m, &topo, &normals, &rule);
+            eprintln!("{name}: {} regions", regions.len());
+            let t = std::time::Instant::now();
+            let mut n = 0;
+            for (id, r) in &regions {
+                if let Some(c) = measure(&m, &topo, &normals, *id, r, &region_of, &rule, &ProtrusionRule::default()) {
+                    n += 1;
+                    eprintln!("  faces {} r {:.2} crease {:.1} round {:.2} ratio {:.2} rejoined {} opened {} n {:?} c {:?}", c.faces, c.radius, c.crease_deg, c.roundness, c.protrusion.ratio, c.protrusion.rejoined, c.opened, c.normal, c.centroid);
+                }
+            }
+            eprintln!("  {n} candidates in {:.2}s", t.elapsed().as_secs_f64());
+        }
+    }
+}
