@@ -66,6 +66,25 @@ fn figures(name: &str, p: &Preprocessed, seconds: f64) -> usize {
     filled_loops
 }
 
+/// The stretch report describes the returned parametrization: its value is the lowest of the
+/// history (the kept iterate), the iterates up to it decrease, and when the loop stopped because
+/// E rose, the rejected iterate is the last entry and is higher.
+fn check_stretch_report(name: &str, p: &Preprocessed) {
+    use aorta_ssm::param::StretchStatus;
+    let s = &p.report.param.stretch;
+    assert_eq!(s.stretch, s.history[s.best_iteration], "{name}: {s:?}");
+    assert!(s.history.iter().all(|&e| e >= s.stretch), "{name}: {s:?}");
+    assert!(
+        s.history[..=s.best_iteration].windows(2).all(|w| w[1] <= w[0]),
+        "{name}: {s:?}"
+    );
+    if s.status == StretchStatus::Increased {
+        assert_eq!(s.best_iteration + 2, s.history.len(), "{name}: {s:?}");
+        assert!(s.history.last().unwrap() > &s.stretch, "{name}: {s:?}");
+        assert!(s.stretch < s.history[0] || s.best_iteration == 0, "{name}: {s:?}");
+    }
+}
+
 fn synthetic(seed: u64, faces: usize) {
     let aorta = synth::generate(&SynthOptions {
         seed,
@@ -81,6 +100,7 @@ fn synthetic(seed: u64, faces: usize) {
         t.elapsed().as_secs_f64(),
     );
     assert_eq!(loops, 2, "seed {seed}: boundary loops after filling");
+    check_stretch_report(&format!("seed {seed}"), &p);
     assert_eq!(p.report.param.flipped_triangles, 0, "seed {seed}: flips");
     assert!(
         p.report.surface_to_mesh.rms < 0.1,
@@ -229,15 +249,12 @@ fn expect_error(name: &str, v: Vec<[f64; 3]>, f: Vec<[usize; 3]>) -> PreprocessE
     }
 }
 
-/// Known weakness: a closed sphere is taken for a capped tube, trimmed into a band and fitted
-/// (rms 0.004 mm) instead of refused; the chain needs a tube-shape check (length against
-/// diameter) that still passes the closed SynthAorta cases.
-/// `cargo test --test preprocess closed_sphere -- --ignored`
+/// A closed sphere has two extremities but no tube between them: its end caps (the geodesic
+/// disks about the extremities) leave a band far shorter than its diameter.
 #[test]
-#[ignore]
 fn closed_sphere_is_refused() {
     let (v, f) = sphere(15.0, [0.0; 3], 40);
-    expect_error("sphere", v, f);
+    assert_eq!(expect_error("sphere", v, f).code(), "not_a_tube");
 }
 
 #[test]
@@ -247,7 +264,7 @@ fn two_equal_components_are_refused() {
     let off = v.len();
     v.extend(v2);
     f.extend(f2.into_iter().map(|t| [t[0] + off, t[1] + off, t[2] + off]));
-    expect_error("two tubes", v, f);
+    assert_eq!(expect_error("two tubes", v, f).code(), "not_a_tube");
 }
 
 #[test]
@@ -267,5 +284,5 @@ fn flat_sheet_is_refused() {
             f.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
         }
     }
-    expect_error("flat sheet", v, f);
+    assert_eq!(expect_error("flat sheet", v, f).code(), "not_a_tube");
 }

@@ -164,7 +164,11 @@ pub fn find_ends(
             if a == b {
                 return Err(CenterlineError::NoEnds);
             }
-            let (bottom, top) = order_ends(mesh, vec![a], vec![b]);
+            let (ca, cb) = (end_cap(mesh, topo, a), end_cap(mesh, topo, b));
+            if ca.iter().any(|v| cb.contains(v)) {
+                return Err(CenterlineError::NoEnds);
+            }
+            let (bottom, top) = order_ends(mesh, ca, cb);
             Ok(TubeEnds {
                 bottom,
                 top,
@@ -178,10 +182,11 @@ pub fn find_ends(
                 .filter(|&v| d[v].is_finite())
                 .max_by(|&a, &b| d[a].total_cmp(&d[b]))
                 .unwrap_or(l[0]);
-            if l.contains(&far) {
+            let cap = end_cap(mesh, topo, far);
+            if cap.iter().any(|v| l.contains(v)) {
                 return Err(CenterlineError::NoEnds);
             }
-            let (bottom, top) = order_ends(mesh, l, vec![far]);
+            let (bottom, top) = order_ends(mesh, l, cap);
             Ok(TubeEnds {
                 bottom,
                 top,
@@ -197,6 +202,39 @@ pub fn find_ends(
                 source: EndSource::Loops,
             })
         }
+    }
+}
+
+/// The capped end around an extremity `apex`: the geodesic disk about it, grown until its
+/// boundary stops growing like a disk's. On a cap (flat or domed) the front at geodesic distance
+/// `d` has length `P(d) ~ 2 pi d` until it reaches the tube wall, where it levels off at the
+/// girth; the disk ends at the first `d` (past three mean edges) with `P(d) < 0.7 * 2 pi d`
+/// (a flat cap of radius R: `d = 1.43 R`, just onto the wall; a hemisphere: 80 degrees of its
+/// 90). With the whole cap held at the end's value, the harmonic field's level sets are tube
+/// cross-sections from the rim on, instead of rings around one vertex. When the front never
+/// levels off the apex alone is returned.
+fn end_cap(mesh: &Mesh, topo: &Topology, apex: usize) -> Vec<usize> {
+    let d = dijkstra(mesh, topo, &[apex]);
+    let p = mesh.vertices();
+    // The scale of the fronts: the edges at the apex (the cap's own density).
+    let (sum, count) = topo
+        .neighbors(apex)
+        .fold((0.0, 0usize), |(s, n), w| (s + dist(p[apex], p[w]), n + 1));
+    let h = sum / count.max(1) as f64;
+    let reach = d.iter().copied().filter(|x| x.is_finite()).fold(0.0, f64::max);
+    if h <= 0.0 || reach <= 0.0 {
+        return vec![apex];
+    }
+    let step = 0.5 * h;
+    let n_levels = ((reach / step).ceil() as usize).min(4_000);
+    let perimeter = super::holes::classify::front_lengths(p, mesh.faces(), &d, step, n_levels);
+    let radius = (6..perimeter.len()).find_map(|k| {
+        let dk = k as f64 * step;
+        (perimeter[k] > 0.0 && perimeter[k] < 0.7 * std::f64::consts::TAU * dk).then_some(dk)
+    });
+    match radius {
+        Some(r) => (0..mesh.n_vertices()).filter(|&v| d[v] < r).collect(),
+        None => vec![apex],
     }
 }
 
@@ -312,33 +350,51 @@ pub fn harmonic_field(
         .collect())
 }
 
-/// Centroid, mean radius and length of the level set `phi = level`, restricted to the largest
-/// connected piece of the contour (so a branch whose field happens to cross the level is ignored).
-fn cross_section(
+/// Centroid, mean radius and length of each level set `phi = levels[k]` (ascending), each
+/// restricted to the largest connected piece of its contour (so a branch whose field happens to
+/// cross the level is ignored). One pass over the faces serves every level.
+fn cross_sections(
     mesh: &Mesh,
     topo: &Topology,
     field: &[f64],
-    level: f64,
-) -> Option<(Point3, f64, f64)> {
+    levels: &[f64],
+) -> Vec<Option<(Point3, f64, f64)>> {
     let p = mesh.vertices();
-    // Each face crossed by the level contributes one segment; segments join across shared edges.
-    let mut segments: Vec<(Point3, Point3, [usize; 2])> = Vec::new();
-    for f in mesh.faces() {
-        let mut pts = Vec::with_capacity(2);
-        let mut edges = Vec::with_capacity(2);
-        for k in 0..3 {
-            let (i, j) = (f[k], f[(k + 1) % 3]);
-            let (a, b) = (field[i] - level, field[j] - level);
-            if (a < 0.0) != (b < 0.0) {
-                let t = a / (a - b);
-                pts.push(add(p[i], scale(sub(p[j], p[i]), t)));
-                edges.push(topo.find_edge(i, j).unwrap_or(usize::MAX));
+    // Each face crossed by a level contributes one segment; segments join across shared edges.
+    type Segment = (Point3, Point3, [usize; 2]);
+    let mut per_level: Vec<Vec<Segment>> = vec![Vec::new(); levels.len()];
+    for (fi, f) in mesh.faces().iter().enumerate() {
+        let d = f.map(|v| field[v]);
+        let lo = d[0].min(d[1]).min(d[2]);
+        let hi = d[0].max(d[1]).max(d[2]);
+        // A level crosses the face when some corner is below it and some at or above it.
+        let k0 = levels.partition_point(|&l| l <= lo);
+        let k1 = levels.partition_point(|&l| l <= hi);
+        let fe = topo.face_edges(fi);
+        for (k, &level) in levels.iter().enumerate().take(k1).skip(k0) {
+            let mut pts = [[0.0; 3]; 2];
+            let mut edges = [usize::MAX; 2];
+            let mut n = 0;
+            for side in 0..3 {
+                let (i, j) = (f[side], f[(side + 1) % 3]);
+                let (a, b) = (field[i] - level, field[j] - level);
+                if (a < 0.0) != (b < 0.0) && n < 2 {
+                    let t = a / (a - b);
+                    pts[n] = add(p[i], scale(sub(p[j], p[i]), t));
+                    edges[n] = fe[side].unwrap_or(usize::MAX);
+                    n += 1;
+                }
+            }
+            if n == 2 {
+                per_level[k].push((pts[0], pts[1], edges));
             }
         }
-        if pts.len() == 2 {
-            segments.push((pts[0], pts[1], [edges[0], edges[1]]));
-        }
     }
+    per_level.iter().map(|segments| largest_piece(segments)).collect()
+}
+
+/// Centroid, mean radius and length of the largest connected piece of a contour.
+fn largest_piece(segments: &[(Point3, Point3, [usize; 2])]) -> Option<(Point3, f64, f64)> {
     if segments.is_empty() {
         return None;
     }
@@ -357,9 +413,13 @@ fn cross_section(
         }
         r
     }
-    let mut by_edge: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
+    let mut by_edge: std::collections::HashMap<usize, usize> =
+        std::collections::HashMap::with_capacity(2 * segments.len());
     for (si, s) in segments.iter().enumerate() {
         for &e in &s.2 {
+            if e == usize::MAX {
+                continue;
+            }
             if let Some(&other) = by_edge.get(&e) {
                 let (ra, rb) = (find(&mut parent, si), find(&mut parent, other));
                 parent[ra] = rb;
@@ -410,11 +470,11 @@ pub fn centerline(
     let mut points = Vec::new();
     let mut radii = Vec::new();
     let n = n_sections.max(3);
-    for k in 0..n {
-        // Levels strictly inside (0, 1): the ends themselves are not cross-sections of the tube.
-        let level = (k as f64 + 0.5) / n as f64;
-        if let Some((c, r, _)) = cross_section(mesh, topo, &field, level) {
-            levels.push(level);
+    // Levels strictly inside (0, 1): the ends themselves are not cross-sections of the tube.
+    let wanted: Vec<f64> = (0..n).map(|k| (k as f64 + 0.5) / n as f64).collect();
+    for (level, section) in wanted.iter().zip(cross_sections(mesh, topo, &field, &wanted)) {
+        if let Some((c, r, _)) = section {
+            levels.push(*level);
             points.push(c);
             radii.push(r);
         }
@@ -467,6 +527,27 @@ pub(crate) mod tests {
         Mesh::new(v, f).unwrap()
     }
 
+    /// A straight open tube along z from 0 to `length`.
+    fn ragged_free_tube(radius: f64, length: f64, n_t: usize, n_z: usize) -> Mesh {
+        let mut v = Vec::new();
+        for j in 0..n_z {
+            for i in 0..n_t {
+                let th = std::f64::consts::TAU * i as f64 / n_t as f64;
+                let z = length * j as f64 / (n_z - 1) as f64;
+                v.push([radius * th.cos(), radius * th.sin(), z]);
+            }
+        }
+        let mut f = Vec::new();
+        for j in 0..n_z - 1 {
+            for i in 0..n_t {
+                let (a, b) = (j * n_t + i, j * n_t + (i + 1) % n_t);
+                f.push([a, b, b + n_t]);
+                f.push([a, b + n_t, a + n_t]);
+            }
+        }
+        Mesh::new(v, f).unwrap()
+    }
+
     #[test]
     fn centerline_of_a_bent_tube_follows_the_arc() {
         let (r, bend) = (12.0, 60.0);
@@ -501,8 +582,9 @@ pub(crate) mod tests {
 
     #[test]
     fn a_closed_tube_finds_its_extremities() {
-        // Cap both ends with a fan to a centre vertex: no boundary left.
-        let open = bent_tube(10.0, 1e6, 24, 30);
+        // A straight tube (r 10, 100 mm, 3 mm rings), both ends fanned to a centre vertex: no
+        // boundary left.
+        let open = ragged_free_tube(10.0, 100.0, 24, 34);
         let (mut v, mut f) = open.into_parts();
         let n = v.len();
         let c0 = v.len();
@@ -519,10 +601,18 @@ pub(crate) mod tests {
         assert!(topo.boundary_loops().is_empty());
         let ends = find_ends(&m, &topo, None).unwrap();
         assert_eq!(ends.source, EndSource::Extremities);
-        let zs = [
-            m.vertices()[ends.bottom[0]][2],
-            m.vertices()[ends.top[0]][2],
-        ];
-        assert!(zs[0] < 1.0 && zs[1] > top_z - 1.0, "ends at z {zs:?}");
+        // Each end is the cap disk around its extremity, reaching just onto the wall.
+        let zs = [centroid(&m, &ends.bottom)[2], centroid(&m, &ends.top)[2]];
+        // (The extremity may be a rim vertex, whose disk reaches about a radius further.)
+        assert!(zs[0] < 8.0 && zs[1] > top_z - 8.0, "ends at z {zs:?}");
+        for (end, z_cap) in [(&ends.bottom, 0.0), (&ends.top, top_z)] {
+            let reach = end
+                .iter()
+                .map(|&v| (m.vertices()[v][2] - z_cap).abs())
+                .fold(0.0, f64::max);
+            assert!(reach > 1.0 && reach < 25.0, "the cap disk reaches {reach} mm down the wall");
+        }
+        let cl = centerline(&m, &topo, &ends, 40).unwrap();
+        assert!(cl.length() > 0.8 * top_z, "length {}", cl.length());
     }
 }

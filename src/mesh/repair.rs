@@ -377,7 +377,7 @@ fn non_manifold_drops(topo: &Topology, vertices: &[Point3]) -> Vec<bool> {
     for e in bad {
         let edge = &topo.edges()[e];
         let [lo, hi] = edge.v;
-        let mut ranked = edge.faces.clone();
+        let mut ranked = edge.faces.to_vec();
         // Largest piece first, then lowest face index: deterministic.
         ranked.sort_by(|&a, &b| {
             piece_area[piece[b]]

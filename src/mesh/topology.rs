@@ -8,7 +8,51 @@ use super::{Face, Mesh};
 #[derive(Debug, Clone, PartialEq)]
 pub struct Edge {
     pub v: [usize; 2],
-    pub faces: Vec<usize>,
+    pub faces: EdgeFaces,
+}
+
+/// The faces of one edge, read as a slice. Up to two are stored inline, so building the
+/// topology of a manifold mesh allocates nothing per edge (a `Vec` per edge was a third of the
+/// build time on 70,000 faces).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct EdgeFaces {
+    inline: [usize; 2],
+    len: usize,
+    /// All faces, once there are more than two (a non-manifold edge).
+    spill: Vec<usize>,
+}
+
+impl EdgeFaces {
+    pub fn push(&mut self, face: usize) {
+        if self.len < 2 {
+            self.inline[self.len] = face;
+        } else {
+            if self.len == 2 {
+                self.spill.extend_from_slice(&self.inline);
+            }
+            self.spill.push(face);
+        }
+        self.len += 1;
+    }
+}
+
+impl std::ops::Deref for EdgeFaces {
+    type Target = [usize];
+    fn deref(&self) -> &[usize] {
+        if self.len > 2 {
+            &self.spill
+        } else {
+            &self.inline[..self.len]
+        }
+    }
+}
+
+impl<'a> IntoIterator for &'a EdgeFaces {
+    type Item = &'a usize;
+    type IntoIter = std::slice::Iter<'a, usize>;
+    fn into_iter(self) -> Self::IntoIter {
+        self[..].iter()
+    }
 }
 
 /// Marks a face side without an edge (its two vertices are one index).
@@ -30,6 +74,29 @@ pub struct Topology {
     /// CSR: edges (indices into `edges`) around each vertex.
     ve_start: Vec<usize>,
     ve: Vec<usize>,
+}
+
+/// Indices of the faces touching a vertex within `rings` edges of `seeds` (`n_vertices` bounds
+/// every index): the faces whose local topology gives those vertices their whole one-rings, so
+/// a patch operation need not build the topology of the whole mesh.
+pub fn faces_near(n_vertices: usize, faces: &[Face], seeds: &[usize], rings: usize) -> Vec<usize> {
+    let mut mark = vec![false; n_vertices];
+    for &s in seeds {
+        mark[s] = true;
+    }
+    let mut near: Vec<usize> = Vec::new();
+    for round in 0..=rings {
+        near.clear();
+        near.extend((0..faces.len()).filter(|&f| faces[f].iter().any(|&v| mark[v])));
+        if round < rings {
+            for &f in &near {
+                for &v in &faces[f] {
+                    mark[v] = true;
+                }
+            }
+        }
+    }
+    near
 }
 
 impl Topology {
@@ -77,7 +144,7 @@ impl Topology {
             while i < sides.len() {
                 let hi = sides[i].0;
                 let ei = edges.len();
-                let mut efaces = Vec::with_capacity(2);
+                let mut efaces = EdgeFaces::default();
                 while i < sides.len() && sides[i].0 == hi {
                     let (_, fi, k) = sides[i];
                     // A face repeating a vertex may use one edge twice: list it once.

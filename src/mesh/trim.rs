@@ -36,6 +36,9 @@ pub struct TrimOptions {
     pub margin_mm: f64,
     /// Cross-sections sampled for the centerline.
     pub sections: usize,
+    /// A tube is at least this many times as long as its typical diameter (the median over the
+    /// cross-sections); anything stubbier (a closed sphere, a blob) is refused.
+    pub min_aspect: f64,
 }
 
 impl Default for TrimOptions {
@@ -46,6 +49,7 @@ impl Default for TrimOptions {
             ends: None,
             margin_mm: 1.0,
             sections: 64,
+            min_aspect: 2.0,
         }
     }
 }
@@ -82,6 +86,15 @@ pub enum TrimError {
     EndNotClean { which: &'static str, loops: usize },
     #[error("nothing is left between the two planes")]
     Empty,
+    #[error(
+        "the surface is not a tube: its centerline is {length_mm:.1} mm long but its typical \
+         diameter is {diameter_mm:.1} mm (a tube is at least {min_aspect} times as long)"
+    )]
+    NotATube {
+        length_mm: f64,
+        diameter_mm: f64,
+        min_aspect: f64,
+    },
 }
 
 /// Trims the tube; returns the trimmed mesh, the report and the centerline of the input.
@@ -97,6 +110,16 @@ pub fn trim(
     let ends = centerline::find_ends(mesh, &topo, options.ends)?;
     let cl = centerline::centerline(mesh, &topo, &ends, options.sections)?;
     let length = cl.length();
+    let mut radii = cl.radii.clone();
+    radii.sort_by(f64::total_cmp);
+    let diameter = 2.0 * radii[radii.len() / 2];
+    if length < options.min_aspect * diameter {
+        return Err(TrimError::NotATube {
+            length_mm: length,
+            diameter_mm: diameter,
+            min_aspect: options.min_aspect,
+        });
+    }
     // Arc-length coordinate of every vertex, through its harmonic value.
     let s: Vec<f64> = cl
         .field

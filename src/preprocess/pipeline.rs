@@ -9,7 +9,8 @@ use crate::mesh::decimate::{self, DecimateReport};
 use crate::mesh::holes::{self, HoleReport};
 use crate::mesh::repair::{self, RepairReport};
 use crate::mesh::smooth::{self, SmoothReport};
-use crate::mesh::trim::{self, Plane, TrimReport};
+use crate::mesh::centerline::CenterlineError;
+use crate::mesh::trim::{self, Plane, TrimError, TrimReport};
 use crate::mesh::{Mesh, Point3, Topology};
 use crate::param::{self, BottomLoop, ParamReport, SeedRule};
 use crate::spline::GridOrder;
@@ -145,7 +146,13 @@ pub fn preprocess(
     let cut = |m: &Mesh| {
         trim::trim(m, &options.trim)
             .map(|(t, r, _)| (t, r))
-            .map_err(PreprocessError::Trim)
+            .map_err(|e| match e {
+                // Not a shape this pipeline is for: say so, not which stage noticed.
+                TrimError::NotATube { .. } | TrimError::Centerline(CenterlineError::NoEnds) => {
+                    PreprocessError::NotATube(e.to_string())
+                }
+                other => PreprocessError::Trim(other),
+            })
     };
     let (trimmed, hole_report, trim_report) = if open_ends {
         let (filled, h) = chain.run(Stage::Filled, || fill(&opened))?;

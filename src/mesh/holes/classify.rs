@@ -215,7 +215,7 @@ pub fn vector_area(pts: &[Point3]) -> Point3 {
 
 /// Length of the iso-line `phi = k * step` for k = 0..=n_levels, mm, with `phi` linear on
 /// each face.
-fn front_lengths(
+pub(crate) fn front_lengths(
     vertices: &[Point3],
     faces: &[Face],
     phi: &[f64],

@@ -48,7 +48,19 @@ pub fn fair_patch(
             energy_after: 0.0,
         });
     }
-    let topo = Topology::from_faces(vertices.len(), faces);
+    // Rows reach `rings` rings out and each row of L^k needs the one-rings `k - 1` further:
+    // only the faces around those vertices enter, not the whole mesh.
+    let order = rings.max(1);
+    let near: Vec<Face> = crate::mesh::topology::faces_near(
+        vertices.len(),
+        faces,
+        free,
+        rings + order - 1,
+    )
+    .into_iter()
+    .map(|f| faces[f])
+    .collect();
+    let topo = Topology::from_faces(vertices.len(), &near);
     let mut col = vec![usize::MAX; vertices.len()];
     for (k, &v) in free.iter().enumerate() {
         col[v] = k;
@@ -78,7 +90,6 @@ pub fn fair_patch(
     let mut entries: Vec<(usize, usize, f64)> = Vec::new();
     let mut b = vec![vec![0.0; n_free]; 3];
     let mut row_terms: Vec<(Vec<(usize, f64)>, Point3)> = Vec::with_capacity(rows.len());
-    let order = rings.max(1);
     for &s in &rows {
         let row = laplacian_power_row(&topo, s, order);
         let mut coefs: Vec<(usize, f64)> = Vec::with_capacity(row.len());

@@ -135,14 +135,22 @@ pub(super) struct Quality {
 }
 
 pub(super) fn quality(verts: &[Point3], faces: &[Face], first_new: usize) -> Quality {
-    let topo = Topology::from_faces(verts.len(), faces);
+    // Only the new faces and those around their corners matter (local indices, `global` maps
+    // them back).
+    let corners: Vec<usize> = faces[first_new..].iter().flatten().copied().collect();
+    let global = crate::mesh::topology::faces_near(verts.len(), faces, &corners, 0);
+    let local: Vec<Face> = global.iter().map(|&f| faces[f]).collect();
+    let topo = Topology::from_faces(verts.len(), &local);
     let normal = |f: &Face| triangle_normal(verts[f[0]], verts[f[1]], verts[f[2]]);
     let mut q = Quality {
         flipped: Vec::new(),
         inner_deg: 0.0,
         seam_deg: 0.0,
     };
-    for fi in first_new..faces.len() {
+    for (li, &fi) in global.iter().enumerate() {
+        if fi < first_new {
+            continue;
+        }
         let f = faces[fi];
         let n = normal(&f);
         let mut bad = false;
@@ -150,7 +158,7 @@ pub(super) fn quality(verts: &[Point3], faces: &[Face], first_new: usize) -> Qua
             let Some(e) = topo.find_edge(f[k], f[(k + 1) % 3]) else {
                 continue;
             };
-            for &g in topo.edges()[e].faces.iter().filter(|&&g| g != fi) {
+            for g in topo.edges()[e].faces.iter().filter(|&&g| g != li).map(|&g| global[g]) {
                 let ng = normal(&faces[g]);
                 let c = dot(n, ng) / (norm(n) * norm(ng));
                 bad |= c < 0.0;

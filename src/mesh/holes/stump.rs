@@ -137,7 +137,7 @@ fn trim_ears(topo: &Topology, remove: &mut [bool], protected: &[bool]) -> bool {
         for k in 0..3 {
             let others: Vec<usize> = topo
                 .find_edge(f[k], f[(k + 1) % 3])
-                .map(|e| topo.edges()[e].faces.clone())
+                .map(|e| topo.edges()[e].faces.to_vec())
                 .unwrap_or_default()
                 .into_iter()
                 .filter(|&g| g != fi)
