@@ -119,8 +119,9 @@ pub fn classify_loop_within(
             .collect(),
         None => vec![Role::Free; mesh.n_vertices()],
     };
-    // A little past the last level, so every face the last level crosses has its distances.
-    let limit = (n_levels + 2) as f64 * step;
+    // Past the last level by two loop radii (more than an edge of the loop), so every face the
+    // last level crosses has all its distances.
+    let limit = n_levels as f64 * step + 2.0 * radius;
     let mut phi = crate::mesh::geodesic::dijkstra_within(mesh, topo, loop_vertices, &roles, limit)
         .dist;
     for d in &mut phi {

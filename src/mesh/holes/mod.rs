@@ -215,12 +215,23 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
     for &v in loops[e0].iter().chain(&loops[e1]) {
         protected[v] = true;
     }
+    // The loops are classified on the input, independently of each other: in parallel, in loop
+    // order (the result does not depend on the thread count).
+    let hole_loops: Vec<&Vec<usize>> = loops
+        .iter()
+        .enumerate()
+        .filter(|(li, _)| *li != e0 && *li != e1)
+        .map(|(_, l)| l)
+        .collect();
+    let protrusions: Vec<Protrusion> = {
+        use rayon::prelude::*;
+        hole_loops
+            .par_iter()
+            .map(|l| classify::classify_loop(mesh, &topo, l, &opts.rule).0)
+            .collect()
+    };
     let mut holes: Vec<HoleFill> = Vec::new();
-    for (li, l) in loops.iter().enumerate() {
-        if li == e0 || li == e1 {
-            continue;
-        }
-        let (p, _) = classify::classify_loop(mesh, &topo, l, &opts.rule);
+    for (l, p) in hole_loops.into_iter().zip(protrusions) {
         holes.push(HoleFill {
             loop_vertices: l.clone(),
             kind: p.kind,
@@ -261,7 +272,18 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
             }
             let work = Mesh::new(verts.clone(), faces.clone())
                 .expect("the working faces index the working vertices");
-            let phi = classify::geodesic_distance(&work, &topo, &current[li]);
+            // Only faces whose mean distance is below the cut are removed, so no corner of one
+            // is farther than three cuts: the fronts stop there.
+            let limit = 3.0 * p.cut_distance + 1e-9;
+            let roles = vec![crate::mesh::geodesic::Role::Free; work.n_vertices()];
+            let mut phi =
+                crate::mesh::geodesic::dijkstra_within(&work, &topo, &current[li], &roles, limit)
+                    .dist;
+            for d in &mut phi {
+                if *d > limit {
+                    *d = f64::INFINITY;
+                }
+            }
             let remove = stump::stump_faces(
                 &topo,
                 &phi,
