@@ -8,6 +8,7 @@
 //! thin-plate solve (`fair.rs`). A type-1 patch meets its loop exactly; a stump's cut loop is
 //! moved with the fairing, since it is an iso-line across the flare rather than data.
 
+pub mod caps;
 pub mod classify;
 pub mod ends;
 pub mod fair;
@@ -21,6 +22,7 @@ pub(crate) mod testmesh;
 
 use std::collections::HashSet;
 
+pub use caps::{CapReport, CapRule};
 pub use classify::{HoleKind, Protrusion, ProtrusionRule};
 pub use ends::EndLoops;
 pub use fair::FairReport;
@@ -51,6 +53,8 @@ pub struct HoleOptions {
     pub fair_rings: usize,
     /// Cap on the vertices refinement may add to one patch (default 200,000).
     pub max_patch_vertices: usize,
+    /// Which flat caps are opened before filling (`caps.rs`; the pipeline runs `open_caps`).
+    pub caps: CapRule,
 }
 
 impl Default for HoleOptions {
@@ -63,6 +67,7 @@ impl Default for HoleOptions {
             fair: true,
             fair_rings: 1,
             max_patch_vertices: 200_000,
+            caps: CapRule::default(),
         }
     }
 }
@@ -113,6 +118,9 @@ pub struct HoleReport {
     /// The two loops kept open (input vertex indices, loop order).
     pub end_loops: [Vec<usize>; 2],
     pub holes: Vec<HoleFill>,
+    /// Flat caps found and opened before filling (by `open_caps`; empty when it did not run).
+    #[serde(default)]
+    pub caps: CapReport,
 }
 
 /// Why holes could not be filled.
@@ -170,6 +178,12 @@ pub enum HoleError {
     },
 }
 
+/// Opens the flat caps of `mesh` by `opts.caps` (see `caps.rs`), measuring each opened rim with
+/// `opts.rule`: run it before `fill_holes` on a closed or capped mesh.
+pub fn open_caps(mesh: &Mesh, opts: &HoleOptions) -> (Mesh, CapReport) {
+    caps::open_caps(mesh, &opts.caps, &opts.rule)
+}
+
 /// Fills every hole of a repaired, single-component, manifold tube; the two end loops stay open.
 ///
 /// Holes are classified on the input mesh (type 2 first, so a stump cut swallows nearby small
@@ -201,12 +215,23 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
     for &v in loops[e0].iter().chain(&loops[e1]) {
         protected[v] = true;
     }
+    // The loops are classified on the input, independently of each other: in parallel, in loop
+    // order (the result does not depend on the thread count).
+    let hole_loops: Vec<&Vec<usize>> = loops
+        .iter()
+        .enumerate()
+        .filter(|(li, _)| *li != e0 && *li != e1)
+        .map(|(_, l)| l)
+        .collect();
+    let protrusions: Vec<Protrusion> = {
+        use rayon::prelude::*;
+        hole_loops
+            .par_iter()
+            .map(|l| classify::classify_loop(mesh, &topo, l, &opts.rule).0)
+            .collect()
+    };
     let mut holes: Vec<HoleFill> = Vec::new();
-    for (li, l) in loops.iter().enumerate() {
-        if li == e0 || li == e1 {
-            continue;
-        }
-        let (p, _) = classify::classify_loop(mesh, &topo, l, &opts.rule);
+    for (l, p) in hole_loops.into_iter().zip(protrusions) {
         holes.push(HoleFill {
             loop_vertices: l.clone(),
             kind: p.kind,
@@ -247,7 +272,18 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
             }
             let work = Mesh::new(verts.clone(), faces.clone())
                 .expect("the working faces index the working vertices");
-            let phi = classify::geodesic_distance(&work, &topo, &current[li]);
+            // Only faces whose mean distance is below the cut are removed, so no corner of one
+            // is farther than three cuts: the fronts stop there.
+            let limit = 3.0 * p.cut_distance + 1e-9;
+            let roles = vec![crate::mesh::geodesic::Role::Free; work.n_vertices()];
+            let mut phi =
+                crate::mesh::geodesic::dijkstra_within(&work, &topo, &current[li], &roles, limit)
+                    .dist;
+            for d in &mut phi {
+                if *d > limit {
+                    *d = f64::INFINITY;
+                }
+            }
             let remove = stump::stump_faces(
                 &topo,
                 &phi,
@@ -283,7 +319,13 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
             to_fill.push(current[li].clone());
         }
         for l in to_fill {
-            let topo = Topology::from_faces(verts.len(), &faces);
+            // `fill_loop` reads only the loop's one-rings: the faces around it are enough.
+            let near: Vec<Face> =
+                crate::mesh::topology::faces_near(verts.len(), &faces, &l, 0)
+                    .into_iter()
+                    .map(|f| faces[f])
+                    .collect();
+            let topo = Topology::from_faces(verts.len(), &near);
             let before_v = verts.len();
             let before_f = faces.len();
             // A stump's cut loop is an iso-line across the junction's flare, not data worth
@@ -333,6 +375,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
         faces_out: out.n_faces(),
         end_loops: [loops[e0].clone(), loops[e1].clone()],
         holes,
+        caps: CapReport::default(),
     };
     Ok((out, report))
 }
