@@ -1,6 +1,7 @@
 //! `aorta-ssm bench`: workloads that print one JSON object per line (SPEC 4), each with the
 //! machine, the inputs and the figures. Sits beside the floors it drives; it only times them.
 
+mod fit;
 mod io;
 mod optimize;
 mod preprocess;
@@ -9,7 +10,7 @@ use serde_json::{Value, json};
 use std::time::Instant;
 
 /// The workloads this build knows, in the order `--workload all` runs them.
-pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale"];
+pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale", "fit"];
 
 /// Why a benchmark could not run.
 #[derive(Debug, thiserror::Error)]
@@ -40,6 +41,7 @@ pub fn run(workload: &str) -> Result<Vec<Value>, BenchError> {
             "preprocess" => preprocess::run()?,
             "optimize" => optimize::optimize()?,
             "scale" => optimize::scale()?,
+            "fit" => fit::run()?,
             other => return Err(BenchError::UnknownWorkload(other.to_string())),
         };
         let seconds = started.elapsed().as_secs_f64();

@@ -2,6 +2,8 @@
 //! `cli::run`. Add a command by adding a variant to `Command` and a file beside `serve.rs`.
 
 pub mod bench;
+pub mod fit;
+pub mod sample;
 pub mod serve;
 pub mod store_args;
 pub mod synth;
@@ -25,6 +27,10 @@ pub enum Command {
     Synth(synth::SynthArgs),
     /// Run benchmark workloads; one JSON object per line.
     Bench(bench::BenchArgs),
+    /// Fit a model file to a raw scan; write the fitted surface (and the report).
+    Fit(fit::FitArgs),
+    /// Sample shapes from a model file (given or seeded random coefficients).
+    Sample(sample::SampleArgs),
     /// Run job workers only (no HTTP), sharing the queue with `serve`.
     Worker(worker::WorkerArgs),
     /// Print the OpenAPI 3.1 document (regenerate the committed copy with
@@ -40,6 +46,8 @@ pub fn run() -> anyhow::Result<()> {
         Command::Synth(args) => synth::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Worker(args) => worker::run(args),
+        Command::Fit(args) => fit::run(args),
+        Command::Sample(args) => sample::run(args),
         Command::Openapi => {
             let doc = crate::service::api::openapi();
             println!("{}", doc.to_pretty_json()?);

@@ -1,0 +1,160 @@
+//! `aorta-ssm fit`: fit a model file to a raw scan without the server (SPEC 1.4 and 3), writing
+//! the fitted surface and, on request, the report as JSON.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::export::native::import_native;
+use crate::export::shell::{quad_shell, to_inp};
+use crate::mesh::Point3;
+use crate::mesh::io::{self, Encoding, Format, ReadLimits};
+use crate::ssm::fit::{FitOptions, fit};
+use crate::ssm::model::ShapeModel;
+
+#[derive(Debug, Clone, Args)]
+pub struct FitArgs {
+    /// The model, as a native `.aortassm` file (`GET /v1/models/{id}/export`).
+    #[arg(long)]
+    pub model: PathBuf,
+    /// The raw scan (OBJ, STL, PLY or VTK, recognised from its bytes), in mm.
+    #[arg(long)]
+    pub scan: PathBuf,
+    /// Where to write the fitted surface.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// inp (Abaqus S4 shell), vtk, stl, obj or ply; default from the extension of `--out`.
+    #[arg(long)]
+    pub format: Option<String>,
+    /// Also write the fit report (coefficients, pose, distances both ways) as JSON here.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Weight of the Mahalanobis prior on the coefficients.
+    #[arg(long, default_value_t = FitOptions::default().regularization)]
+    pub regularization: f64,
+    /// Skip the non-rigid refinement: the pure model fit.
+    #[arg(long)]
+    pub no_refine: bool,
+    /// Fit a rigid pose (no scale).
+    #[arg(long)]
+    pub no_scale: bool,
+}
+
+/// An output format: a triangle mesh format, or the FE shell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum OutFormat {
+    Mesh(Format),
+    Inp,
+}
+
+impl OutFormat {
+    /// From `--format`, else from the extension of `out`.
+    pub(crate) fn pick(explicit: Option<&str>, out: &Path) -> anyhow::Result<Self> {
+        let name = match explicit {
+            Some(f) => f.to_string(),
+            // The CLI may read an extension: it is the user's own file name, not uploaded bytes.
+            None => out
+                .extension()
+                .and_then(|e| e.to_str())
+                .unwrap_or("")
+                .to_string(),
+        };
+        Self::from_name(&name)
+    }
+
+    pub(crate) fn from_name(name: &str) -> anyhow::Result<Self> {
+        if name.eq_ignore_ascii_case("inp") {
+            return Ok(Self::Inp);
+        }
+        Format::from_name(name).map(Self::Mesh).with_context(|| {
+            format!("unknown format {name:?}: pass --format inp|vtk|stl|obj|ply")
+        })
+    }
+
+    pub(crate) fn extension(self) -> &'static str {
+        match self {
+            Self::Mesh(f) => f.name(),
+            Self::Inp => "inp",
+        }
+    }
+}
+
+/// Writes landmarks on the model's grid as `format` to `path`.
+pub(crate) fn write_landmarks(
+    model: &ShapeModel,
+    points: Vec<Point3>,
+    format: OutFormat,
+    path: &Path,
+    title: &str,
+) -> anyhow::Result<()> {
+    let bytes = match format {
+        OutFormat::Mesh(f) => io::write(&model.mesh(points)?, f, Encoding::Binary),
+        OutFormat::Inp => to_inp(&quad_shell(&points, model.grid)?, title).into_bytes(),
+    };
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reads a native model file.
+pub(crate) fn read_model(path: &Path) -> anyhow::Result<ShapeModel> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let (model, _) =
+        import_native(&bytes).with_context(|| format!("{} is not a model file", path.display()))?;
+    Ok(model)
+}
+
+pub fn run(args: FitArgs) -> anyhow::Result<()> {
+    let format = OutFormat::pick(args.format.as_deref(), &args.out)?;
+    let model = read_model(&args.model)?;
+    let bytes = std::fs::read(&args.scan).with_context(|| format!("reading {}", args.scan.display()))?;
+    let (scan, _) = io::read_any(&bytes, None, None, &ReadLimits::default())
+        .with_context(|| format!("{} is not a mesh", args.scan.display()))?;
+    if !(args.regularization.is_finite() && args.regularization >= 0.0) {
+        bail!("--regularization must be finite and >= 0");
+    }
+    let opts = FitOptions {
+        regularization: args.regularization,
+        allow_scale: !args.no_scale,
+        refine: if args.no_refine {
+            None
+        } else {
+            FitOptions::default().refine
+        },
+        ..FitOptions::default()
+    };
+    let bar = ProgressBar::new_spinner();
+    bar.set_style(ProgressStyle::with_template("{spinner} {msg} {elapsed}").expect("template"));
+    bar.set_message(format!(
+        "fitting {} ({} faces) to a {}-mode model",
+        args.scan.display(),
+        scan.n_faces(),
+        model.n_modes()
+    ));
+    bar.enable_steady_tick(Duration::from_millis(100));
+    let fitted = fit(&model, &scan, &opts);
+    bar.finish_and_clear();
+    let fitted = fitted?;
+    let r = &fitted.report;
+    write_landmarks(&model, fitted.points.clone(), format, &args.out, "aorta-ssm fit")?;
+    if let Some(path) = &args.report {
+        let json = serde_json::to_string_pretty(r)?;
+        std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
+    }
+    eprintln!(
+        "wrote {}: fit->scan rms {:.3} mm (p95 {:.3}, max {:.3}, within 1 mm {:.1} %); \
+         scan->fit rms {:.3} mm (p95 {:.3}, within 1 mm {:.1} %); {} iterations, {:.2} s",
+        args.out.display(),
+        r.fit_to_scan.rms,
+        r.fit_to_scan.p95,
+        r.fit_to_scan.max,
+        100.0 * r.fit_to_scan.within_1mm,
+        r.scan_to_fit.rms,
+        r.scan_to_fit.p95,
+        100.0 * r.scan_to_fit.within_1mm,
+        r.iterations,
+        r.seconds
+    );
+    Ok(())
+}

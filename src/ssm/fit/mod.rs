@@ -1,0 +1,603 @@
+//! Fitting a shape model to a raw patient scan (SPEC 1.4): several starts (principal axes, flips,
+//! slides), each iterated a little and the best kept by a robust symmetric score; then pairs both
+//! ways with boundary, normal and distance rejection and joint Gauss-Newton steps of pose and
+//! Mahalanobis-regularized mode coefficients; optionally a smooth non-rigid refinement.
+
+mod pairs;
+mod refine;
+mod solve;
+mod start;
+
+use std::time::Instant;
+
+use super::model::{ModelError, ShapeModel};
+use crate::mesh::align::{AlignError, Similarity};
+use crate::mesh::closest::{DistanceStats, MeshLocator, distance_stats};
+use crate::mesh::vec3::{add, dist, scale};
+use crate::mesh::{Mesh, Point3};
+use pairs::{PairRules, Scan, Surface};
+use solve::Step;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FitError {
+    #[error("the scan has {0} vertices; a fit needs at least 4 not in one plane")]
+    ScanTooSmall(usize),
+    #[error("the model has no landmarks or no faces; train or import a complete model")]
+    EmptyModel,
+    #[error("initial alignment failed: {0}")]
+    Align(#[from] AlignError),
+    #[error(
+        "no closest-point pairs survived outlier rejection; check that the scan shows the same anatomy and units (mm)"
+    )]
+    NoPairs,
+    #[error("a fit option is out of range: {0}")]
+    BadOption(&'static str),
+    #[error("the refinement system could not be solved: {0}")]
+    Refine(String),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+}
+
+/// Options of the non-rigid refinement after the model fit.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct RefineOptions {
+    /// Weight of the membrane term sum over grid edges |d_k - d_l|^2 relative to a data pair;
+    /// larger keeps the displacement smoother.
+    pub smoothness: f64,
+    /// Weight of |d_k|^2 pulling the displacement back to the model where the scan has no data.
+    pub stay: f64,
+    /// Pair-and-solve rounds.
+    pub rounds: usize,
+}
+
+impl Default for RefineOptions {
+    fn default() -> Self {
+        Self {
+            smoothness: 4.0,
+            stay: 0.02,
+            rounds: 3,
+        }
+    }
+}
+
+/// Options of `fit`; lengths in mm.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct FitOptions {
+    /// Weight eta of the Mahalanobis prior eta |beta|^2 (beta in standard deviations).
+    pub regularization: f64,
+    /// Expected residual of a good pair, sigma (mm): the data term is
+    /// (n_P / n_pairs) sum |r|^2 / sigma^2, i.e. it counts as one observation per landmark so the
+    /// prior keeps its meaning whatever the scan's resolution.
+    pub noise_mm: f64,
+    pub max_iterations: usize,
+    /// Stop when the pair RMS changes by less than this (mm) between iterations.
+    pub tolerance_mm: f64,
+    /// Pairs farther than this multiple of the median pair distance are dropped ...
+    pub outlier_factor: f64,
+    /// ... but never a pair closer than this (mm).
+    pub min_outlier_mm: f64,
+    /// Pairs whose normals differ by more than this (degrees) are dropped.
+    pub max_normal_angle_deg: f64,
+    /// Scan vertices used per iteration for the scan-to-model pairs (all when fewer).
+    pub samples: usize,
+    /// Estimate a uniform scale in the pose.
+    pub allow_scale: bool,
+    /// The non-rigid refinement; `None` returns the pure model fit.
+    pub refine: Option<RefineOptions>,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        Self {
+            regularization: 1.0,
+            noise_mm: 1.0,
+            max_iterations: 40,
+            tolerance_mm: 1e-3,
+            outlier_factor: 3.0,
+            min_outlier_mm: 2.0,
+            max_normal_angle_deg: 60.0,
+            samples: 4000,
+            allow_scale: true,
+            refine: Some(RefineOptions::default()),
+        }
+    }
+}
+
+/// What the fit did.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct FitReport {
+    /// Mode coefficients in standard deviations, one per model mode.
+    pub coefficients: Vec<f64>,
+    /// Model frame -> scan frame.
+    pub pose: Similarity,
+    /// Distances from the fitted landmarks to the scan surface (includes landmarks over the
+    /// scan's holes and beyond its cut ends, where the scan has no data).
+    pub fit_to_scan: DistanceStats,
+    /// Distances from every scan vertex to the fitted surface (includes scan parts beyond the
+    /// model's ends, which no fit can reach).
+    pub scan_to_fit: DistanceStats,
+    /// Pose-and-coefficient iterations from the chosen start.
+    pub iterations: usize,
+    pub converged: bool,
+    /// Pairs (both directions) kept in the last model iteration.
+    pub pairs: usize,
+    /// RMS (mm) of the pairs kept in the last model iteration.
+    pub pair_rms_mm: f64,
+    /// Robust score (truncated symmetric mean square, mm^2) of every starting pose tried, after
+    /// a few iterations each.
+    pub start_scores: Vec<f64>,
+    /// Which start won (index into `start_scores`).
+    pub chosen_start: usize,
+    /// Whether the non-rigid refinement ran.
+    pub refined: bool,
+    /// RMS (mm) of the refinement displacement from the model fit.
+    pub refinement_rms_mm: f64,
+    pub seconds: f64,
+}
+
+/// A fitted surface: landmarks on the model's grid in the scan's frame (mm).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fit {
+    /// n_P points, scan frame, mm (after the refinement when it ran).
+    pub points: Vec<Point3>,
+    /// The pure model fit (before refinement), scan frame.
+    pub model_points: Vec<Point3>,
+    pub report: FitReport,
+}
+
+/// Iterations every starting pose gets before the starts are compared.
+const START_ITERATIONS: usize = 5;
+/// Scan samples and landmarks per iteration while comparing starts.
+const START_SAMPLES: usize = 800;
+const START_LANDMARKS: usize = 600;
+/// The start score truncates distances at this share of the model's mean radius.
+const SCORE_CAP_SHARE: f64 = 0.2;
+
+/// Fits `model` to `scan` (see the module docs). The scan may be in any pose and have holes,
+/// noise, branch stumps and cut ends; its units must be mm.
+pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, FitError> {
+    let started = Instant::now();
+    check(opts)?;
+    if model.mean.is_empty() || model.faces.is_empty() {
+        return Err(FitError::EmptyModel);
+    }
+    if scan.n_vertices() < 4 {
+        return Err(FitError::ScanTooSmall(scan.n_vertices()));
+    }
+    // Validates the grid against the landmarks.
+    model.mesh(model.mean.clone())?;
+    let sign = pairs::outward_sign(&model.mean, &model.faces);
+    let scan_data = Scan::new(scan);
+    let basis = scaled_basis(model);
+    let np = model.n_landmarks();
+    let engine = Engine {
+        model,
+        scan: &scan_data,
+        sign,
+        step: Step {
+            mean: &model.mean,
+            basis: &basis,
+            centre: centroid(&model.mean),
+            data_weight: np as f64 / (opts.noise_mm * opts.noise_mm),
+            regularization: opts.regularization,
+            allow_scale: opts.allow_scale,
+        },
+        rules: PairRules {
+            cos_max: opts.max_normal_angle_deg.to_radians().cos(),
+            outlier_factor: opts.outlier_factor,
+            min_outlier_mm: opts.min_outlier_mm,
+        },
+        tolerance: opts.tolerance_mm,
+    };
+
+    // Every start gets a few full pose-and-coefficient iterations on a coarse sample; the best
+    // by a robust symmetric score goes on. Comparing after the shape has adapted (not after a
+    // rigid ICP alone) is what tells a flipped or slid tube from the right one.
+    let coarse = Sets {
+        samples: stride(scan.n_vertices(), START_SAMPLES.min(opts.samples)),
+        landmarks: stride(np, START_LANDMARKS),
+    };
+    let cap = (SCORE_CAP_SHARE * mean_radius(model)).max(opts.min_outlier_mm);
+    let mut best: Option<(f64, Similarity, Vec<f64>)> = None;
+    let mut start_scores = Vec::new();
+    let mut chosen_start = 0;
+    for (i, t0) in start::candidates(scan.vertices(), &model.mean, opts.allow_scale)
+        .into_iter()
+        .enumerate()
+    {
+        let score = match engine.iterate(t0, vec![0.0; model.n_modes()], START_ITERATIONS, &coarse)
+        {
+            Ok(run) => {
+                let surface = Surface::new(model.sample(&run.beta)?, &model.faces, model.grid[1], sign);
+                let s = pairs::truncated_score(
+                    &scan_data,
+                    &surface,
+                    &run.t,
+                    &coarse.samples,
+                    &coarse.landmarks,
+                    engine.rules.cos_max,
+                    cap,
+                );
+                if best.as_ref().is_none_or(|b| s < b.0) {
+                    best = Some((s, run.t, run.beta));
+                    chosen_start = i;
+                }
+                s
+            }
+            // A start that loses every pair or diverges is just a bad start.
+            Err(_) => f64::INFINITY,
+        };
+        start_scores.push(score);
+    }
+    let Some((_, t0, beta0)) = best else {
+        return Err(FitError::NoPairs);
+    };
+    let full = Sets {
+        samples: stride(scan.n_vertices(), opts.samples),
+        landmarks: (0..np).collect(),
+    };
+    let run = engine.iterate(t0, beta0, opts.max_iterations, &full)?;
+    let (t, beta) = (run.t, run.beta);
+
+    let model_pts = model.sample(&beta)?;
+    let (points_model_frame, refinement_rms_mm) = match &opts.refine {
+        Some(r) => {
+            let refined = refine::refine(&scan_data, &t, model, &model_pts, sign, opts, r)?;
+            let ms = refined
+                .iter()
+                .zip(&model_pts)
+                .map(|(a, b)| dist(*a, *b).powi(2))
+                .sum::<f64>()
+                / np as f64;
+            (refined, ms.sqrt())
+        }
+        None => (model_pts.clone(), 0.0),
+    };
+    let pose = t.inverse();
+    let points = pose.apply_all(&points_model_frame);
+    let model_points = pose.apply_all(&model_pts);
+    let fitted = model.mesh(points.clone())?;
+    let report = FitReport {
+        coefficients: beta,
+        pose,
+        fit_to_scan: distance_stats(&points, &scan_data.loc),
+        scan_to_fit: distance_stats(scan.vertices(), &MeshLocator::new(&fitted)),
+        iterations: run.iterations,
+        converged: run.converged,
+        pairs: run.pairs,
+        pair_rms_mm: run.rms,
+        start_scores,
+        chosen_start,
+        refined: opts.refine.is_some(),
+        refinement_rms_mm,
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    Ok(Fit {
+        points,
+        model_points,
+        report,
+    })
+}
+
+/// Scan vertices and model landmarks that take part in an iteration.
+struct Sets {
+    samples: Vec<usize>,
+    landmarks: Vec<usize>,
+}
+
+struct Engine<'a> {
+    model: &'a ShapeModel,
+    scan: &'a Scan<'a>,
+    sign: f64,
+    step: Step<'a>,
+    rules: PairRules,
+    tolerance: f64,
+}
+
+struct Run {
+    t: Similarity,
+    beta: Vec<f64>,
+    iterations: usize,
+    converged: bool,
+    pairs: usize,
+    rms: f64,
+}
+
+impl Engine<'_> {
+    /// Pairs, then one joint step of pose and coefficients, until the pair RMS settles.
+    fn iterate(
+        &self,
+        mut t: Similarity,
+        mut beta: Vec<f64>,
+        max_iterations: usize,
+        sets: &Sets,
+    ) -> Result<Run, FitError> {
+        let mut prev = f64::INFINITY;
+        let mut run = Run {
+            t,
+            beta: beta.clone(),
+            iterations: 0,
+            converged: false,
+            pairs: 0,
+            rms: f64::INFINITY,
+        };
+        for it in 1..=max_iterations {
+            let surface = Surface::new(
+                self.model.sample(&beta)?,
+                &self.model.faces,
+                self.model.grid[1],
+                self.sign,
+            );
+            let (pairs, rms) =
+                pairs::collect(self.scan, &surface, &t, &sets.samples, &sets.landmarks, &self.rules);
+            if pairs.is_empty() {
+                return Err(FitError::NoPairs);
+            }
+            if std::env::var_os("AORTA_SSM_FIT_TRACE").is_some() {
+                eprintln!(
+                    "fit it {it}: pairs {} rms {rms:.4} scale {:.4} beta {:?}",
+                    pairs.len(),
+                    t.scale,
+                    beta.iter().map(|b| (b * 100.0).round() / 100.0).collect::<Vec<_>>()
+                );
+            }
+            run.iterations = it;
+            run.pairs = pairs.len();
+            run.rms = rms;
+            if (prev - rms).abs() < self.tolerance {
+                run.converged = true;
+                break;
+            }
+            prev = rms;
+            let (next, b) = solve::step(&self.step, &pairs, &t);
+            if !(next.scale.is_finite() && next.scale > 1e-3 && next.scale < 1e3) {
+                return Err(FitError::Align(AlignError::Diverged(next.scale)));
+            }
+            t = next;
+            beta = b;
+            run.t = t;
+            run.beta = beta.clone();
+        }
+        Ok(run)
+    }
+}
+
+/// Every `step`-th index of 0..n so that about `count` remain (all when fewer).
+fn stride(n: usize, count: usize) -> Vec<usize> {
+    let step = n.div_ceil(count.max(1)).max(1);
+    (0..n).step_by(step).collect()
+}
+
+fn centroid(points: &[Point3]) -> Point3 {
+    let s = points.iter().fold([0.0; 3], |a, &p| add(a, p));
+    scale(s, 1.0 / points.len().max(1) as f64)
+}
+
+/// Mean distance (mm) of the mean's landmarks to their ring's centroid: the tube's radius.
+fn mean_radius(model: &ShapeModel) -> f64 {
+    let [nu, nv] = model.grid;
+    let mut sum = 0.0;
+    for j in 0..nv {
+        let ring: Vec<Point3> = (0..nu).map(|i| model.mean[i * nv + j]).collect();
+        let c = centroid(&ring);
+        sum += ring.iter().map(|p| dist(*p, c)).sum::<f64>() / nu as f64;
+    }
+    sum / nv as f64
+}
+
+fn check(o: &FitOptions) -> Result<(), FitError> {
+    let pos = |x: f64| x.is_finite() && x > 0.0;
+    if !(o.regularization.is_finite() && o.regularization >= 0.0) {
+        return Err(FitError::BadOption(
+            "regularization must be finite and >= 0",
+        ));
+    }
+    if !pos(o.noise_mm) || !pos(o.outlier_factor) || !(o.min_outlier_mm >= 0.0) {
+        return Err(FitError::BadOption(
+            "noise_mm and outlier_factor must be > 0, min_outlier_mm >= 0",
+        ));
+    }
+    if !(o.max_normal_angle_deg > 0.0 && o.max_normal_angle_deg <= 180.0) {
+        return Err(FitError::BadOption(
+            "max_normal_angle_deg must be in (0, 180]",
+        ));
+    }
+    if o.max_iterations == 0 || o.samples == 0 {
+        return Err(FitError::BadOption(
+            "max_iterations and samples must be at least 1",
+        ));
+    }
+    if !(o.tolerance_mm.is_finite() && o.tolerance_mm >= 0.0) {
+        return Err(FitError::BadOption("tolerance_mm must be finite and >= 0"));
+    }
+    if let Some(r) = &o.refine
+        && !(r.smoothness >= 0.0 && r.stay > 0.0 && r.smoothness.is_finite() && r.stay.is_finite())
+    {
+        return Err(FitError::BadOption(
+            "refine.smoothness must be >= 0 and refine.stay > 0",
+        ));
+    }
+    Ok(())
+}
+
+/// sqrt(lambda_m) phi_m, n_modes x n_P: the derivative of every landmark by beta_m.
+fn scaled_basis(model: &ShapeModel) -> Vec<Vec<Point3>> {
+    model
+        .modes
+        .iter()
+        .zip(&model.eigenvalues)
+        .map(|(phi, l)| phi.iter().map(|p| scale(*p, l.max(0.0).sqrt())).collect())
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ssm::pca::pca;
+    use crate::synth::{CorruptOptions, SynthAorta, SynthOptions, TubeShape, corrupt, generate};
+
+    const GRID: [usize; 2] = [33, 41];
+
+    /// Landmarks of a synthetic tube at (fraction of the safe length, angle): corresponding
+    /// points across cases, between the highest root cut and the lowest distal cut.
+    fn raw_landmarks(shape: &TubeShape) -> Vec<Point3> {
+        let lo = shape.root_cut.u_bounds().1 + 1.0;
+        let hi = shape.distal_cut.u_bounds().0 - 1.0;
+        let [nu, nv] = GRID;
+        let mut out = Vec::with_capacity(nu * nv);
+        for i in 0..nu {
+            let theta = std::f64::consts::TAU * i as f64 / (nu - 1) as f64;
+            for j in 0..nv {
+                out.push(shape.point(lo + (hi - lo) * j as f64 / (nv - 1) as f64, theta));
+            }
+        }
+        out
+    }
+
+    /// Landmarks of every case, similarity-aligned to the first (known correspondence), so the
+    /// model's modes hold shape, not pose or size, as a trained model's do.
+    fn landmarks(cases: &[SynthAorta]) -> Vec<Vec<Point3>> {
+        let raw: Vec<Vec<Point3>> = cases.iter().map(|c| raw_landmarks(&c.truth.shape)).collect();
+        let w = vec![1.0; raw[0].len()];
+        raw.iter()
+            .map(|x| crate::mesh::align::umeyama(x, &raw[0], &w, true).apply_all(x))
+            .collect()
+    }
+
+    fn cohort(n: u64) -> Vec<SynthAorta> {
+        (0..n)
+            .map(|seed| {
+                generate(&SynthOptions {
+                    seed,
+                    target_faces: 20_000,
+                    noise_mm: 0.0,
+                    n_holes: 0,
+                    coronary_stumps: false,
+                })
+                .unwrap()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn leave_one_out_fit_of_a_corrupted_scan_follows_the_clean_surface() {
+        let cases = cohort(6);
+        let shapes = landmarks(&cases[..5]);
+        let model = ShapeModel::from_pca(&pca(&shapes, None).unwrap(), GRID).unwrap();
+        let left_out = &cases[5];
+        let scan = corrupt(
+            &left_out.mesh,
+            &CorruptOptions {
+                seed: 7,
+                drop_share: 0.15,
+                n_patches: 4,
+                noise_mm: 0.3,
+                cut_end: true,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        // A pose far from the model frame: rotated about x by 0.5 rad and moved.
+        let (s, c) = 0.5f64.sin_cos();
+        let pose = Similarity {
+            rotation: [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]],
+            translation: [40.0, -25.0, 10.0],
+            scale: 1.0,
+        };
+        let scan = pose.apply_mesh(&scan);
+        let clean = pose.apply_mesh(&left_out.truth.clean);
+        let clean_loc = MeshLocator::new(&clean);
+        let fitted = fit(&model, &scan, &FitOptions::default()).unwrap();
+        let mean_only = distance_stats(&fitted.report.pose.apply_all(&model.mean), &clean_loc);
+        let to_clean = distance_stats(&fitted.points, &clean_loc);
+        let model_to_clean = distance_stats(&fitted.model_points, &clean_loc);
+        eprintln!(
+            "LOO fit: fitted->clean RMS {:.3} mm (p95 {:.3}, max {:.3}); model-only {:.3}; mean in the fitted pose {:.3}; report {:?}",
+            to_clean.rms,
+            to_clean.p95,
+            to_clean.max,
+            model_to_clean.rms,
+            mean_only.rms,
+            fitted.report
+        );
+        assert!(
+            fitted.report.converged
+                || fitted.report.iterations == FitOptions::default().max_iterations
+        );
+        assert!(
+            to_clean.rms < 0.6,
+            "fitted RMS to the clean surface {}",
+            to_clean.rms
+        );
+        assert!(
+            model_to_clean.rms < mean_only.rms,
+            "the modes should explain part of the shape"
+        );
+        assert!(fitted.report.fit_to_scan.within_1mm > 0.8);
+    }
+
+    #[test]
+    fn a_model_sample_in_a_new_pose_is_recovered() {
+        let cases = cohort(5);
+        let shapes = landmarks(&cases);
+        let model = ShapeModel::from_pca(&pca(&shapes, None).unwrap(), GRID).unwrap();
+        let beta = [0.8, -0.5, 0.3];
+        let target = model.mesh(model.sample(&beta).unwrap()).unwrap();
+        let pose = Similarity {
+            rotation: [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+            translation: [5.0, 3.0, -2.0],
+            scale: 1.0,
+        };
+        let scan = pose.apply_mesh(&target);
+        let opts = FitOptions {
+            regularization: 1e-6,
+            refine: None,
+            ..Default::default()
+        };
+        let f = fit(&model, &scan, &opts).unwrap();
+        for (k, b) in beta.iter().enumerate() {
+            assert!(
+                (f.report.coefficients[k] - b).abs() < 0.05,
+                "{:?}",
+                f.report.coefficients
+            );
+        }
+        assert!(
+            f.report.fit_to_scan.rms < 0.05,
+            "{:?}",
+            f.report.fit_to_scan
+        );
+    }
+
+    #[test]
+    fn bad_options_are_refused() {
+        let shapes: Vec<Vec<Point3>> = (0..3)
+            .map(|s| {
+                (0..12)
+                    .map(|l| [l as f64, (s * l) as f64 * 0.1, (l % 3) as f64])
+                    .collect()
+            })
+            .collect();
+        let model = ShapeModel::from_pca(&pca(&shapes, None).unwrap(), [3, 4]).unwrap();
+        let scan = model.mesh(model.mean.clone()).unwrap();
+        let bad = FitOptions {
+            noise_mm: 0.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            fit(&model, &scan, &bad),
+            Err(FitError::BadOption(_))
+        ));
+        let tiny = Mesh::new(
+            vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+            vec![[0, 1, 2]],
+        )
+        .unwrap();
+        assert!(matches!(
+            fit(&model, &tiny, &FitOptions::default()),
+            Err(FitError::ScanTooSmall(3))
+        ));
+    }
+}
