@@ -246,3 +246,153 @@ fn real_meshes_are_fitted_and_reported() {
         }
     }
 }
+
+/// The `fit` and `sample` commands end to end on a model trained here (method none) and
+/// written with `export_native`; bad input fails with a message, not a panic.
+#[test]
+fn cli_fit_and_sample_write_their_outputs() {
+    use aorta_ssm::export::native::export_native;
+    use aorta_ssm::ssm::train::{CorrespondenceOptions, Method, TrainOptions, train};
+    use std::process::Command;
+
+    let meshes: Vec<Mesh> = (1..=4)
+        .map(|seed| {
+            synth::generate(&SynthOptions {
+                target_faces: 20_000,
+                ..SynthOptions::with_seed(seed)
+            })
+            .unwrap()
+            .mesh
+        })
+        .collect();
+    let options = TrainOptions {
+        correspondence: CorrespondenceOptions {
+            method: Method::None,
+            landmarks: 31,
+            ..CorrespondenceOptions::default()
+        },
+        ..TrainOptions::default()
+    };
+    let trained = train(&meshes[..3], &options, &|_, _| true).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let model_path = dir.path().join("model.aortassm");
+    std::fs::write(
+        &model_path,
+        export_native(&trained.model, &serde_json::json!({})),
+    )
+    .unwrap();
+    let scan = synth::corrupt(&meshes[3], &issue_corruption(4)).unwrap();
+    let scan_path = dir.path().join("scan.stl");
+    std::fs::write(&scan_path, io::write(&scan, Format::Stl, io::Encoding::Binary)).unwrap();
+
+    let bin = env!("CARGO_BIN_EXE_aorta-ssm");
+    let run = |args: &[&std::ffi::OsStr]| Command::new(bin).args(args).output().unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let path = |p: &std::path::Path| p.as_os_str().to_owned();
+
+    let fitted = dir.path().join("fitted.vtk");
+    let report = dir.path().join("fit.json");
+    let out = run(&[
+        &os("fit"),
+        &os("--model"),
+        &path(&model_path),
+        &os("--scan"),
+        &path(&scan_path),
+        &os("--out"),
+        &path(&fitted),
+        &os("--report"),
+        &path(&report),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mesh = io::read(&std::fs::read(&fitted).unwrap(), Format::Vtk, &ReadLimits::default())
+        .unwrap();
+    assert_eq!(mesh.n_vertices(), trained.model.n_landmarks());
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let rms = r["fit_to_scan"]["rms"].as_f64().unwrap();
+    assert!(rms.is_finite() && rms < 3.0, "fit->scan rms {rms}");
+    assert_eq!(
+        r["coefficients"].as_array().unwrap().len(),
+        trained.model.n_modes()
+    );
+
+    let inp = dir.path().join("fitted.inp");
+    let out = run(&[
+        &os("fit"),
+        &os("--model"),
+        &path(&model_path),
+        &os("--scan"),
+        &path(&scan_path),
+        &os("--out"),
+        &path(&inp),
+        &os("--no-refine"),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&inp).unwrap();
+    assert!(text.contains("*NODE") && text.contains("TYPE=S4"));
+
+    let one = dir.path().join("one.obj");
+    let out = run(&[
+        &os("sample"),
+        &os("--model"),
+        &path(&model_path),
+        &os("--coefficients"),
+        &os("1,-0.5"),
+        &os("--out"),
+        &path(&one),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let sampled = io::read(&std::fs::read(&one).unwrap(), Format::Obj, &ReadLimits::default())
+        .unwrap();
+    let expected = trained.model.sample(&[1.0, -0.5]).unwrap();
+    assert_eq!(sampled.vertices(), expected.as_slice());
+
+    let many = dir.path().join("many");
+    let out = run(&[
+        &os("sample"),
+        &os("--model"),
+        &path(&model_path),
+        &os("--count"),
+        &os("3"),
+        &os("--seed"),
+        &os("5"),
+        &os("--out"),
+        &path(&many),
+        &os("--format"),
+        &os("ply"),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    for k in 0..3 {
+        assert!(many.join(format!("sample_{k:04}.ply")).is_file());
+    }
+    let c: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(many.join("coefficients.json")).unwrap()).unwrap();
+    assert_eq!(c["coefficients"].as_array().unwrap().len(), 3);
+
+    // Bad input: a scan given as the model, too many coefficients, no coefficients at all.
+    for args in [
+        vec![
+            os("fit"),
+            os("--model"),
+            path(&scan_path),
+            os("--scan"),
+            path(&scan_path),
+            os("--out"),
+            path(&fitted),
+        ],
+        vec![
+            os("sample"),
+            os("--model"),
+            path(&model_path),
+            os("--coefficients"),
+            os("1,2,3,4,5,6,7"),
+            os("--out"),
+            path(&one),
+        ],
+        vec![os("sample"), os("--model"), path(&model_path), os("--out"), path(&one)],
+    ] {
+        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+        let out = run(&refs);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+    }
+}

@@ -435,7 +435,9 @@ fn scaled_basis(model: &ShapeModel) -> Vec<Vec<Point3>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mesh::closest::stats_of;
     use crate::ssm::pca::pca;
+    use crate::ssm::train::measures;
     use crate::synth::{CorruptOptions, SynthAorta, SynthOptions, TubeShape, corrupt, generate};
 
     const GRID: [usize; 2] = [33, 41];
@@ -513,13 +515,41 @@ mod tests {
         let mean_only = distance_stats(&fitted.report.pose.apply_all(&model.mean), &clean_loc);
         let to_clean = distance_stats(&fitted.points, &clean_loc);
         let model_to_clean = distance_stats(&fitted.model_points, &clean_loc);
+        // Where the scan has data (a fitted point within 1 mm of it) and where it has none
+        // (holes, the cut end): the first follows the scan, the second is the model's guess.
+        let scan_loc = MeshLocator::new(&scan);
+        let (mut with, mut without) = (Vec::new(), Vec::new());
+        for p in &fitted.points {
+            let d = clean_loc.closest(*p).distance;
+            if scan_loc.closest(*p).distance <= 1.0 {
+                with.push(d);
+            } else {
+                without.push(d);
+            }
+        }
+        let (with, without) = (stats_of(with), stats_of(without));
+        // The model's generalization error at its mode count (leave-one-out over all six).
+        let g = measures(&landmarks(&cases), 0).unwrap();
+        let g4 = g
+            .generalization
+            .iter()
+            .find(|m| m.modes == model.n_modes())
+            .unwrap()
+            .value;
         eprintln!(
-            "LOO fit: fitted->clean RMS {:.3} mm (p95 {:.3}, max {:.3}); model-only {:.3}; mean in the fitted pose {:.3}; report {:?}",
+            "LOO fit: fitted->clean RMS {:.3} mm (p95 {:.3}, max {:.3}; with data {:.3} on {}, \
+             without {:.3} on {}); model-only {:.3}; mean in the fitted pose {:.3}; \
+             generalization at {} modes {g4:.3}; report {:?}",
             to_clean.rms,
             to_clean.p95,
             to_clean.max,
+            with.rms,
+            with.n_points,
+            without.rms,
+            without.n_points,
             model_to_clean.rms,
             mean_only.rms,
+            model.n_modes(),
             fitted.report
         );
         assert!(
@@ -527,15 +557,16 @@ mod tests {
                 || fitted.report.iterations == FitOptions::default().max_iterations
         );
         assert!(
-            to_clean.rms < 0.6,
-            "fitted RMS to the clean surface {}",
+            to_clean.rms <= 1.5 * g4,
+            "fitted RMS to the clean surface {} vs generalization {g4}",
             to_clean.rms
         );
+        assert!(with.rms < 0.3, "where the scan has data: {with:?}");
         assert!(
             model_to_clean.rms < mean_only.rms,
             "the modes should explain part of the shape"
         );
-        assert!(fitted.report.fit_to_scan.within_1mm > 0.8);
+        assert!(fitted.report.scan_to_fit.within_1mm > 0.9);
     }
 
     #[test]
