@@ -283,7 +283,11 @@ fn cli_fit_and_sample_write_their_outputs() {
     .unwrap();
     let scan = synth::corrupt(&meshes[3], &issue_corruption(4)).unwrap();
     let scan_path = dir.path().join("scan.stl");
-    std::fs::write(&scan_path, io::write(&scan, Format::Stl, io::Encoding::Binary)).unwrap();
+    std::fs::write(
+        &scan_path,
+        io::write(&scan, Format::Stl, io::Encoding::Binary),
+    )
+    .unwrap();
 
     let bin = env!("CARGO_BIN_EXE_aorta-ssm");
     let run = |args: &[&std::ffi::OsStr]| Command::new(bin).args(args).output().unwrap();
@@ -303,9 +307,17 @@ fn cli_fit_and_sample_write_their_outputs() {
         &os("--report"),
         &path(&report),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let mesh = io::read(&std::fs::read(&fitted).unwrap(), Format::Vtk, &ReadLimits::default())
-        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mesh = io::read(
+        &std::fs::read(&fitted).unwrap(),
+        Format::Vtk,
+        &ReadLimits::default(),
+    )
+    .unwrap();
     assert_eq!(mesh.n_vertices(), trained.model.n_landmarks());
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
     let rms = r["fit_to_scan"]["rms"].as_f64().unwrap();
@@ -326,7 +338,11 @@ fn cli_fit_and_sample_write_their_outputs() {
         &path(&inp),
         &os("--no-refine"),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = std::fs::read_to_string(&inp).unwrap();
     assert!(text.contains("*NODE") && text.contains("TYPE=S4"));
 
@@ -340,9 +356,17 @@ fn cli_fit_and_sample_write_their_outputs() {
         &os("--out"),
         &path(&one),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let sampled = io::read(&std::fs::read(&one).unwrap(), Format::Obj, &ReadLimits::default())
-        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let sampled = io::read(
+        &std::fs::read(&one).unwrap(),
+        Format::Obj,
+        &ReadLimits::default(),
+    )
+    .unwrap();
     let expected = trained.model.sample(&[1.0, -0.5]).unwrap();
     assert_eq!(sampled.vertices(), expected.as_slice());
 
@@ -360,7 +384,11 @@ fn cli_fit_and_sample_write_their_outputs() {
         &os("--format"),
         &os("ply"),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     for k in 0..3 {
         assert!(many.join(format!("sample_{k:04}.ply")).is_file());
     }
@@ -388,7 +416,13 @@ fn cli_fit_and_sample_write_their_outputs() {
             os("--out"),
             path(&one),
         ],
-        vec![os("sample"), os("--model"), path(&model_path), os("--out"), path(&one)],
+        vec![
+            os("sample"),
+            os("--model"),
+            path(&model_path),
+            os("--out"),
+            path(&one),
+        ],
     ] {
         let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
         let out = run(&refs);

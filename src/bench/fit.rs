@@ -1,6 +1,7 @@
 //! The `fit` workload (SPEC 4): a 6-shape model (synthetic seeds 1..6, correspondence method
 //! `none`) fitted to a held-out corrupted 70,000-face synthetic scan (seed 7); seconds, and the
-//! distances to the held-out shape's clean preprocessed surface and both ways to the scan.
+//! distances to the held-out case's noise-free whole surface (`rms_mm`, `p95_mm`), to its clean
+//! preprocessed surface, and both ways to the scan.
 
 use std::time::Instant;
 
@@ -41,7 +42,11 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
     let train_seconds = t.elapsed().as_secs_f64();
     let model = trained.model;
 
-    let held_out = raw(7)?;
+    let held_out_case = synth::generate(&SynthOptions::with_seed(7)).map_err(failed)?;
+    let held_out = held_out_case.mesh.clone();
+    // The truth: the held-out case before noise and holes, whole length (what a perfect fit
+    // would lie on, also where the scan has no data).
+    let truth_loc = MeshLocator::new(&held_out_case.truth.clean);
     let scan = synth::corrupt(
         &held_out,
         &CorruptOptions {
@@ -89,6 +94,7 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
         }
     }
     let (seconds, f) = best.expect("ran at least once");
+    let to_truth = distance_stats(&f.points, &truth_loc);
     let to_clean = distance_stats(&f.points, &clean_loc);
     let model_to_clean = distance_stats(&f.model_points, &clean_loc);
     let r = &f.report;
@@ -100,9 +106,10 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
             "scan": {"seed": 7, "vertices": scan.n_vertices(), "faces": scan.n_faces(),
                      "drop_share": 0.15, "noise_mm": 0.3, "cut_end": true},
         },
-        "rms_mm": to_clean.rms,
-        "p95_mm": to_clean.p95,
-        "to_clean": stats(&to_clean),
+        "rms_mm": to_truth.rms,
+        "p95_mm": to_truth.p95,
+        "to_truth": stats(&to_truth),
+        "to_clean_preprocessed": stats(&to_clean),
         "model_only_to_clean": stats(&model_to_clean),
         "fit_to_scan": stats(&r.fit_to_scan),
         "scan_to_fit": stats(&r.scan_to_fit),
@@ -110,5 +117,6 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
         "converged": r.converged,
         "starts": r.start_scores.len(),
         "scale": r.pose.scale,
+        "stage_seconds": r.stage_seconds,
     })])
 }

@@ -69,9 +69,9 @@ impl OutFormat {
         if name.eq_ignore_ascii_case("inp") {
             return Ok(Self::Inp);
         }
-        Format::from_name(name).map(Self::Mesh).with_context(|| {
-            format!("unknown format {name:?}: pass --format inp|vtk|stl|obj|ply")
-        })
+        Format::from_name(name)
+            .map(Self::Mesh)
+            .with_context(|| format!("unknown format {name:?}: pass --format inp|vtk|stl|obj|ply"))
     }
 
     pub(crate) fn extension(self) -> &'static str {
@@ -108,7 +108,8 @@ pub(crate) fn read_model(path: &Path) -> anyhow::Result<ShapeModel> {
 pub fn run(args: FitArgs) -> anyhow::Result<()> {
     let format = OutFormat::pick(args.format.as_deref(), &args.out)?;
     let model = read_model(&args.model)?;
-    let bytes = std::fs::read(&args.scan).with_context(|| format!("reading {}", args.scan.display()))?;
+    let bytes =
+        std::fs::read(&args.scan).with_context(|| format!("reading {}", args.scan.display()))?;
     let (scan, _) = io::read_any(&bytes, None, None, &ReadLimits::default())
         .with_context(|| format!("{} is not a mesh", args.scan.display()))?;
     if !(args.regularization.is_finite() && args.regularization >= 0.0) {
@@ -137,7 +138,13 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let fitted = fitted?;
     let r = &fitted.report;
-    write_landmarks(&model, fitted.points.clone(), format, &args.out, "aorta-ssm fit")?;
+    write_landmarks(
+        &model,
+        fitted.points.clone(),
+        format,
+        &args.out,
+        "aorta-ssm fit",
+    )?;
     if let Some(path) = &args.report {
         let json = serde_json::to_string_pretty(r)?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;

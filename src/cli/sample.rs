@@ -18,7 +18,12 @@ pub struct SampleArgs {
     #[arg(long)]
     pub model: PathBuf,
     /// Coefficients in standard deviations, comma-separated (missing modes are 0).
-    #[arg(long, value_delimiter = ',', allow_hyphen_values = true, conflicts_with = "count")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        conflicts_with = "count"
+    )]
     pub coefficients: Option<Vec<f64>>,
     /// Number of random samples (each coefficient standard normal).
     #[arg(long)]
@@ -66,7 +71,13 @@ pub fn run(args: SampleArgs) -> anyhow::Result<()> {
                 let path = args
                     .out
                     .join(format!("sample_{k:04}.{}", format.extension()));
-                write_landmarks(&model, model.sample(&beta)?, format, &path, "aorta-ssm sample")?;
+                write_landmarks(
+                    &model,
+                    model.sample(&beta)?,
+                    format,
+                    &path,
+                    "aorta-ssm sample",
+                )?;
                 all.push(beta);
                 bar.inc(1);
             }

@@ -72,7 +72,7 @@ pub struct FitOptions {
     /// prior keeps its meaning whatever the scan's resolution.
     pub noise_mm: f64,
     pub max_iterations: usize,
-    /// Stop when the pair RMS changes by less than this (mm) between iterations.
+    /// Stop when the fitted surface moves by less than this RMS distance (mm) in an iteration.
     pub tolerance_mm: f64,
     /// Pairs farther than this multiple of the median pair distance are dropped ...
     pub outlier_factor: f64,
@@ -84,6 +84,11 @@ pub struct FitOptions {
     pub samples: usize,
     /// Estimate a uniform scale in the pose.
     pub allow_scale: bool,
+    /// Standard deviation of log(scale) in a log-normal prior about 1: how much a scan's size
+    /// may differ from the model's (a trained model's shapes are scaled to its reference). It
+    /// breaks the tie between the pose scale and the shape modes where the scan says little
+    /// about length (cut ends); 0 switches it off.
+    pub scale_sd: f64,
     /// The non-rigid refinement; `None` returns the pure model fit.
     pub refine: Option<RefineOptions>,
 }
@@ -94,12 +99,13 @@ impl Default for FitOptions {
             regularization: 1.0,
             noise_mm: 1.0,
             max_iterations: 40,
-            tolerance_mm: 1e-3,
+            tolerance_mm: 2e-3,
             outlier_factor: 3.0,
             min_outlier_mm: 2.0,
             max_normal_angle_deg: 60.0,
             samples: 4000,
             allow_scale: true,
+            scale_sd: 0.1,
             refine: Some(RefineOptions::default()),
         }
     }
@@ -135,6 +141,9 @@ pub struct FitReport {
     /// RMS (mm) of the refinement displacement from the model fit.
     pub refinement_rms_mm: f64,
     pub seconds: f64,
+    /// Seconds by stage: `setup` (scan BVH, topology, normals), `starts`, `iterations`,
+    /// `refine`, `statistics`.
+    pub stage_seconds: Vec<(String, f64)>,
 }
 
 /// A fitted surface: landmarks on the model's grid in the scan's frame (mm).
@@ -152,6 +161,11 @@ const START_ITERATIONS: usize = 5;
 /// Scan samples and landmarks per iteration while comparing starts.
 const START_SAMPLES: usize = 800;
 const START_LANDMARKS: usize = 600;
+/// Scan samples and landmarks per iteration of the first main stage.
+const MEDIUM_SAMPLES: usize = 1500;
+const MEDIUM_LANDMARKS: usize = 1200;
+/// Iterations at least granted to the full sample after the medium stage.
+const FULL_ITERATIONS: usize = 4;
 /// The start score truncates distances at this share of the model's mean radius.
 const SCORE_CAP_SHARE: f64 = 0.2;
 
@@ -169,7 +183,14 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     // Validates the grid against the landmarks.
     model.mesh(model.mean.clone())?;
     let sign = pairs::outward_sign(&model.mean, &model.faces);
+    let mut stages: Vec<(String, f64)> = Vec::new();
+    let mut lap = Instant::now();
+    let mut mark = |name: &str| {
+        stages.push((name.to_string(), lap.elapsed().as_secs_f64()));
+        lap = Instant::now();
+    };
     let scan_data = Scan::new(scan);
+    mark("setup");
     let basis = scaled_basis(model);
     let np = model.n_landmarks();
     let engine = Engine {
@@ -183,6 +204,11 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
             data_weight: np as f64 / (opts.noise_mm * opts.noise_mm),
             regularization: opts.regularization,
             allow_scale: opts.allow_scale,
+            scale_prior: if opts.scale_sd > 0.0 {
+                1.0 / (opts.scale_sd * opts.scale_sd)
+            } else {
+                0.0
+            },
         },
         rules: PairRules {
             cos_max: opts.max_normal_angle_deg.to_radians().cos(),
@@ -210,7 +236,8 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
         let score = match engine.iterate(t0, vec![0.0; model.n_modes()], START_ITERATIONS, &coarse)
         {
             Ok(run) => {
-                let surface = Surface::new(model.sample(&run.beta)?, &model.faces, model.grid[1], sign);
+                let surface =
+                    Surface::new(model.sample(&run.beta)?, &model.faces, model.grid[1], sign);
                 let s = pairs::truncated_score(
                     &scan_data,
                     &surface,
@@ -234,13 +261,27 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let Some((_, t0, beta0)) = best else {
         return Err(FitError::NoPairs);
     };
+    // Most of the way on a medium sample, the last iterations on the full one: the pose and
+    // coefficients settle long before the sample size matters.
+    let medium = Sets {
+        samples: stride(scan.n_vertices(), MEDIUM_SAMPLES.min(opts.samples)),
+        landmarks: stride(np, MEDIUM_LANDMARKS),
+    };
+    mark("starts");
+    let first = engine.iterate(t0, beta0, opts.max_iterations, &medium)?;
     let full = Sets {
         samples: stride(scan.n_vertices(), opts.samples),
         landmarks: (0..np).collect(),
     };
-    let run = engine.iterate(t0, beta0, opts.max_iterations, &full)?;
-    let (t, beta) = (run.t, run.beta);
+    let left = opts
+        .max_iterations
+        .saturating_sub(first.iterations)
+        .max(FULL_ITERATIONS);
+    let mut run = engine.iterate(first.t, first.beta, left, &full)?;
+    run.iterations += first.iterations;
+    let (t, beta) = (run.t, run.beta.clone());
 
+    mark("iterations");
     let model_pts = model.sample(&beta)?;
     let (points_model_frame, refinement_rms_mm) = match &opts.refine {
         Some(r) => {
@@ -258,12 +299,16 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let pose = t.inverse();
     let points = pose.apply_all(&points_model_frame);
     let model_points = pose.apply_all(&model_pts);
+    mark("refine");
     let fitted = model.mesh(points.clone())?;
+    let fit_to_scan = distance_stats(&points, &scan_data.loc);
+    let scan_to_fit = distance_stats(scan.vertices(), &MeshLocator::new(&fitted));
+    mark("statistics");
     let report = FitReport {
         coefficients: beta,
         pose,
-        fit_to_scan: distance_stats(&points, &scan_data.loc),
-        scan_to_fit: distance_stats(scan.vertices(), &MeshLocator::new(&fitted)),
+        fit_to_scan,
+        scan_to_fit,
         iterations: run.iterations,
         converged: run.converged,
         pairs: run.pairs,
@@ -273,6 +318,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
         refined: opts.refine.is_some(),
         refinement_rms_mm,
         seconds: started.elapsed().as_secs_f64(),
+        stage_seconds: stages,
     };
     Ok(Fit {
         points,
@@ -306,7 +352,7 @@ struct Run {
 }
 
 impl Engine<'_> {
-    /// Pairs, then one joint step of pose and coefficients, until the pair RMS settles.
+    /// Pairs, then one joint step of pose and coefficients, until the surface stops moving.
     fn iterate(
         &self,
         mut t: Similarity,
@@ -314,7 +360,6 @@ impl Engine<'_> {
         max_iterations: usize,
         sets: &Sets,
     ) -> Result<Run, FitError> {
-        let mut prev = f64::INFINITY;
         let mut run = Run {
             t,
             beta: beta.clone(),
@@ -330,37 +375,57 @@ impl Engine<'_> {
                 self.model.grid[1],
                 self.sign,
             );
-            let (pairs, rms) =
-                pairs::collect(self.scan, &surface, &t, &sets.samples, &sets.landmarks, &self.rules);
+            let (pairs, rms) = pairs::collect(
+                self.scan,
+                &surface,
+                &t,
+                &sets.samples,
+                &sets.landmarks,
+                &self.rules,
+            );
             if pairs.is_empty() {
                 return Err(FitError::NoPairs);
-            }
-            if std::env::var_os("AORTA_SSM_FIT_TRACE").is_some() {
-                eprintln!(
-                    "fit it {it}: pairs {} rms {rms:.4} scale {:.4} beta {:?}",
-                    pairs.len(),
-                    t.scale,
-                    beta.iter().map(|b| (b * 100.0).round() / 100.0).collect::<Vec<_>>()
-                );
             }
             run.iterations = it;
             run.pairs = pairs.len();
             run.rms = rms;
-            if (prev - rms).abs() < self.tolerance {
-                run.converged = true;
-                break;
-            }
-            prev = rms;
             let (next, b) = solve::step(&self.step, &pairs, &t);
             if !(next.scale.is_finite() && next.scale > 1e-3 && next.scale < 1e3) {
                 return Err(FitError::Align(AlignError::Diverged(next.scale)));
             }
+            // Converged when the fitted surface (scan frame) stops moving: the pair RMS alone
+            // can stall while pose and shape still slide along a flat valley.
+            let moved = self.movement(&t, &surface.points, &next, &b, &sets.landmarks)?;
             t = next;
             beta = b;
             run.t = t;
             run.beta = beta.clone();
+            if moved < self.tolerance {
+                run.converged = true;
+                break;
+            }
         }
         Ok(run)
+    }
+
+    /// RMS distance (mm, scan frame) that the landmarks `landmarks` move from (t, old) to
+    /// (next, beta).
+    fn movement(
+        &self,
+        t: &Similarity,
+        old: &[Point3],
+        next: &Similarity,
+        beta: &[f64],
+        landmarks: &[usize],
+    ) -> Result<f64, FitError> {
+        let new = self.model.sample(beta)?;
+        let (a, b) = (t.inverse(), next.inverse());
+        let ms = landmarks
+            .iter()
+            .map(|&k| dist(a.apply(old[k]), b.apply(new[k])).powi(2))
+            .sum::<f64>()
+            / landmarks.len().max(1) as f64;
+        Ok(ms.sqrt())
     }
 }
 
@@ -409,6 +474,9 @@ fn check(o: &FitOptions) -> Result<(), FitError> {
             "max_iterations and samples must be at least 1",
         ));
     }
+    if !(o.scale_sd.is_finite() && o.scale_sd >= 0.0) {
+        return Err(FitError::BadOption("scale_sd must be finite and >= 0"));
+    }
     if !(o.tolerance_mm.is_finite() && o.tolerance_mm >= 0.0) {
         return Err(FitError::BadOption("tolerance_mm must be finite and >= 0"));
     }
@@ -443,10 +511,14 @@ mod tests {
     const GRID: [usize; 2] = [33, 41];
 
     /// Landmarks of a synthetic tube at (fraction of the safe length, angle): corresponding
-    /// points across cases, between the highest root cut and the lowest distal cut.
+    /// points across cases, `TRIM_MM` inside the highest root cut and the lowest distal cut, as
+    /// preprocessing trims a raw mesh: a model is shorter than the raw scans it is fitted to.
+    /// (With the model reaching the ragged ends, the scan no longer shows where the model ends:
+    /// the fit trades scale against the modes freely in length, 1.45 mm RMS on this case.)
     fn raw_landmarks(shape: &TubeShape) -> Vec<Point3> {
-        let lo = shape.root_cut.u_bounds().1 + 1.0;
-        let hi = shape.distal_cut.u_bounds().0 - 1.0;
+        const TRIM_MM: f64 = 5.0;
+        let lo = shape.root_cut.u_bounds().1 + TRIM_MM;
+        let hi = shape.distal_cut.u_bounds().0 - TRIM_MM;
         let [nu, nv] = GRID;
         let mut out = Vec::with_capacity(nu * nv);
         for i in 0..nu {
@@ -461,7 +533,10 @@ mod tests {
     /// Landmarks of every case, similarity-aligned to the first (known correspondence), so the
     /// model's modes hold shape, not pose or size, as a trained model's do.
     fn landmarks(cases: &[SynthAorta]) -> Vec<Vec<Point3>> {
-        let raw: Vec<Vec<Point3>> = cases.iter().map(|c| raw_landmarks(&c.truth.shape)).collect();
+        let raw: Vec<Vec<Point3>> = cases
+            .iter()
+            .map(|c| raw_landmarks(&c.truth.shape))
+            .collect();
         let w = vec![1.0; raw[0].len()];
         raw.iter()
             .map(|x| crate::mesh::align::umeyama(x, &raw[0], &w, true).apply_all(x))
@@ -551,6 +626,18 @@ mod tests {
             mean_only.rms,
             model.n_modes(),
             fitted.report
+        );
+        // The true scale of the left-out case onto the model frame, for the record.
+        let raw: Vec<Vec<Point3>> = cases
+            .iter()
+            .map(|c| raw_landmarks(&c.truth.shape))
+            .collect();
+        let w = vec![1.0; raw[0].len()];
+        let true_scale = crate::mesh::align::umeyama(&raw[5], &raw[0], &w, true).scale;
+        eprintln!(
+            "LOO scale: true model->scan {:.4}, fitted {:.4}",
+            1.0 / true_scale,
+            fitted.report.pose.scale
         );
         assert!(
             fitted.report.converged

@@ -5,11 +5,11 @@ use rayon::prelude::*;
 
 use super::pairs::{Scan, Surface};
 use super::{FitError, FitOptions, RefineOptions};
-use crate::ssm::model::ShapeModel;
 use crate::linalg::sparse::Triplets;
 use crate::mesh::Point3;
 use crate::mesh::align::Similarity;
 use crate::mesh::vec3::{add, dist, dot, normalize, sub};
+use crate::ssm::model::ShapeModel;
 
 /// Displacements d_k of the landmarks (model frame, mm) minimizing
 /// sum_pairs |x_k + d_k - c_k|^2 + smoothness sum_edges |d_k - d_l|^2 + stay sum |d_k|^2,

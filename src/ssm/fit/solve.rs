@@ -4,14 +4,14 @@
 use nalgebra::{DMatrix, DVector, Rotation3, Vector3};
 
 use super::pairs::Pair;
+use crate::mesh::Point3;
 use crate::mesh::align::Similarity;
 use crate::mesh::vec3::{add, cross, dot, scale, sub};
-use crate::mesh::Point3;
 
 /// Weight of the point-to-point rows relative to the point-to-plane row of a pair: enough to
 /// hold a tube against sliding along itself, small enough to keep point-to-plane's fast
 /// convergence.
-const POINT_WEIGHT: f64 = 0.1;
+const POINT_WEIGHT: f64 = 0.03;
 /// Largest relative scale change per step.
 const MAX_SCALE_STEP: f64 = 0.05;
 /// Largest rotation per step (rad).
@@ -29,6 +29,8 @@ pub(super) struct Step<'a> {
     /// eta of the prior.
     pub regularization: f64,
     pub allow_scale: bool,
+    /// 1 / sd^2 of the log-normal prior on the pose scale about 1 (0: none).
+    pub scale_prior: f64,
 }
 
 fn bary_point(pts: &[Point3], p: &Pair) -> Point3 {
@@ -108,6 +110,11 @@ pub(super) fn step(s: &Step, pairs: &[Pair], t: &Similarity) -> (Similarity, Vec
     for m in 0..nm {
         a[(np + m, np + m)] += s.regularization;
     }
+    // The scale after the step is about t.scale (1 + sigma), so log s ~ log t.scale + sigma.
+    if s.allow_scale && s.scale_prior > 0.0 {
+        a[(6, 6)] += s.scale_prior;
+        b[6] -= s.scale_prior * t.scale.ln();
+    }
     // A whisker of damping on the pose keeps a degenerate pair set (a perfect cylinder spun
     // about its axis) solvable; it is far below any real curvature term.
     let trace: f64 = (0..np).map(|i| a[(i, i)]).sum::<f64>() / np as f64;
@@ -183,6 +190,7 @@ mod tests {
             data_weight: 60.0,
             regularization: 1.0,
             allow_scale: true,
+            scale_prior: 0.0,
         };
         let mut t = Similarity::identity();
         for _ in 0..5 {

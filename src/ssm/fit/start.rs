@@ -18,10 +18,12 @@ const FLIPS: [[f64; 3]; 4] = [
 /// Extent (mm) of `points` along `axis` through `c`: (min, max).
 fn extent(points: &[Point3], c: Point3, axis: Vector3<f64>) -> (f64, f64) {
     let a = [axis[0], axis[1], axis[2]];
-    points.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-        let s = dot(sub(*p, c), a);
-        (lo.min(s), hi.max(s))
-    })
+    points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            let s = dot(sub(*p, c), a);
+            (lo.min(s), hi.max(s))
+        })
 }
 
 /// Scan -> model similarities to try. The scale is the ratio of the spreads across the main
@@ -31,7 +33,11 @@ pub(super) fn candidates(scan: &[Point3], mean: &[Point3], allow_scale: bool) ->
     let (cm, axes_m, var_m) = principal_axes(mean);
     let s0 = if allow_scale {
         let r = ((var_m[1] + var_m[2]) / (var_s[1] + var_s[2]).max(1e-300)).sqrt();
-        if r.is_finite() { r.clamp(0.5, 2.0) } else { 1.0 }
+        if r.is_finite() {
+            r.clamp(0.5, 2.0)
+        } else {
+            1.0
+        }
     } else {
         1.0
     };
@@ -47,7 +53,8 @@ pub(super) fn candidates(scan: &[Point3], mean: &[Point3], allow_scale: bool) ->
     };
     let mut out = Vec::with_capacity(FLIPS.len() * slides.len());
     for f in FLIPS {
-        let r: Matrix3<f64> = axes_m * Matrix3::from_diagonal(&Vector3::from(f)) * axes_s.transpose();
+        let r: Matrix3<f64> =
+            axes_m * Matrix3::from_diagonal(&Vector3::from(f)) * axes_s.transpose();
         for &slide in &slides {
             let t = Vector3::from(cm) + axis_m * slide - r * Vector3::from(cs) * s0;
             out.push(Similarity {
