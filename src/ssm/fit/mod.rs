@@ -99,7 +99,7 @@ impl Default for FitOptions {
             regularization: 1.0,
             noise_mm: 1.0,
             max_iterations: 40,
-            tolerance_mm: 2e-3,
+            tolerance_mm: 1e-2,
             outlier_factor: 3.0,
             min_outlier_mm: 2.0,
             max_normal_angle_deg: 60.0,

@@ -11,7 +11,7 @@ use crate::mesh::vec3::{add, cross, dot, scale, sub};
 /// Weight of the point-to-point rows relative to the point-to-plane row of a pair: enough to
 /// hold a tube against sliding along itself, small enough to keep point-to-plane's fast
 /// convergence.
-const POINT_WEIGHT: f64 = 0.03;
+const POINT_WEIGHT: f64 = 0.1;
 /// Largest relative scale change per step.
 const MAX_SCALE_STEP: f64 = 0.05;
 /// Largest rotation per step (rad).
