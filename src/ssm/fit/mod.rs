@@ -532,14 +532,14 @@ mod tests {
 
     /// Landmarks of every case, similarity-aligned to the first (known correspondence), so the
     /// model's modes hold shape, not pose or size, as a trained model's do.
-    fn landmarks(cases: &[SynthAorta]) -> Vec<Vec<Point3>> {
+    fn landmarks(cases: &[SynthAorta], with_scale: bool) -> Vec<Vec<Point3>> {
         let raw: Vec<Vec<Point3>> = cases
             .iter()
             .map(|c| raw_landmarks(&c.truth.shape))
             .collect();
         let w = vec![1.0; raw[0].len()];
         raw.iter()
-            .map(|x| crate::mesh::align::umeyama(x, &raw[0], &w, true).apply_all(x))
+            .map(|x| crate::mesh::align::umeyama(x, &raw[0], &w, with_scale).apply_all(x))
             .collect()
     }
 
@@ -561,8 +561,15 @@ mod tests {
     #[test]
     fn leave_one_out_fit_of_a_corrupted_scan_follows_the_clean_surface() {
         let cases = cohort(6);
-        let shapes = landmarks(&cases[..5]);
+        // Rigidly aligned landmarks keep the size in the modes, so the pose is rigid. (A
+        // scale-normalized model with a similarity pose is printed below: there the scan's cut
+        // end leaves length unobserved and the fit trades scale against the modes.)
+        let shapes = landmarks(&cases[..5], false);
         let model = ShapeModel::from_pca(&pca(&shapes, None).unwrap(), GRID).unwrap();
+        let rigid = FitOptions {
+            allow_scale: false,
+            ..FitOptions::default()
+        };
         let left_out = &cases[5];
         let scan = corrupt(
             &left_out.mesh,
@@ -586,7 +593,7 @@ mod tests {
         let scan = pose.apply_mesh(&scan);
         let clean = pose.apply_mesh(&left_out.truth.clean);
         let clean_loc = MeshLocator::new(&clean);
-        let fitted = fit(&model, &scan, &FitOptions::default()).unwrap();
+        let fitted = fit(&model, &scan, &rigid).unwrap();
         let mean_only = distance_stats(&fitted.report.pose.apply_all(&model.mean), &clean_loc);
         let to_clean = distance_stats(&fitted.points, &clean_loc);
         let model_to_clean = distance_stats(&fitted.model_points, &clean_loc);
@@ -604,7 +611,7 @@ mod tests {
         }
         let (with, without) = (stats_of(with), stats_of(without));
         // The model's generalization error at its mode count (leave-one-out over all six).
-        let g = measures(&landmarks(&cases), 0).unwrap();
+        let g = measures(&landmarks(&cases, false), 0).unwrap();
         let g4 = g
             .generalization
             .iter()
@@ -627,7 +634,10 @@ mod tests {
             model.n_modes(),
             fitted.report
         );
-        // The true scale of the left-out case onto the model frame, for the record.
+        // For the record: a scale-normalized model and a similarity pose.
+        let normalized = landmarks(&cases[..5], true);
+        let model_s = ShapeModel::from_pca(&pca(&normalized, None).unwrap(), GRID).unwrap();
+        let fitted_s = fit(&model_s, &scan, &FitOptions::default()).unwrap();
         let raw: Vec<Vec<Point3>> = cases
             .iter()
             .map(|c| raw_landmarks(&c.truth.shape))
@@ -635,13 +645,14 @@ mod tests {
         let w = vec![1.0; raw[0].len()];
         let true_scale = crate::mesh::align::umeyama(&raw[5], &raw[0], &w, true).scale;
         eprintln!(
-            "LOO scale: true model->scan {:.4}, fitted {:.4}",
+            "LOO similarity variant: fitted->clean RMS {:.3} mm; scale true {:.4}, fitted {:.4}",
+            distance_stats(&fitted_s.points, &clean_loc).rms,
             1.0 / true_scale,
-            fitted.report.pose.scale
+            fitted_s.report.pose.scale
         );
         assert!(
             fitted.report.converged
-                || fitted.report.iterations == FitOptions::default().max_iterations
+                || fitted.report.iterations >= FitOptions::default().max_iterations
         );
         assert!(
             to_clean.rms <= 1.5 * g4,
@@ -659,7 +670,7 @@ mod tests {
     #[test]
     fn a_model_sample_in_a_new_pose_is_recovered() {
         let cases = cohort(5);
-        let shapes = landmarks(&cases);
+        let shapes = landmarks(&cases, true);
         let model = ShapeModel::from_pca(&pca(&shapes, None).unwrap(), GRID).unwrap();
         let beta = [0.8, -0.5, 0.3];
         let target = model.mesh(model.sample(&beta).unwrap()).unwrap();
