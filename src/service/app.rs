@@ -10,6 +10,7 @@ use tokio::task::JoinHandle;
 use super::config::Config;
 use super::jobs::{JobRegistry, Runner};
 use super::metrics::Metrics;
+use super::model_cache::ModelCache;
 use super::store::{BlobStore, Db, StoreError};
 
 /// What every handler and job can reach. Cheap to clone.
@@ -22,6 +23,8 @@ pub struct AppState {
     pub jobs: Arc<JobRegistry>,
     /// Wakes an idle in-process worker when a job is enqueued.
     pub wake: Arc<Notify>,
+    /// Parsed ready models, bounded by `config.model_cache_bytes`.
+    pub models: Arc<ModelCache>,
 }
 
 impl AppState {
@@ -32,9 +35,11 @@ impl AppState {
         clear_spool(&config.spool_dir());
         let db = Db::connect(&config.database_url()).await?;
         let blobs = BlobStore::local(&config.blob_dir())?;
+        let models = Arc::new(ModelCache::new(config.model_cache_bytes));
         Ok(AppState {
             db,
             blobs,
+            models,
             config: Arc::new(config),
             metrics: Arc::new(Metrics::new()),
             jobs: Arc::new(JobRegistry::standard()),

@@ -36,12 +36,18 @@ pub struct Config {
     pub shutdown_grace: Duration,
     /// Most meshes one model may be trained from (400 beyond).
     pub max_shapes: usize,
+    /// Memory for parsed ready models kept between requests (bytes, estimated; 0 disables).
+    pub model_cache_bytes: usize,
+    /// Most samples one `POST /v1/models/{id}/samples` may ask for (422 beyond).
+    pub max_samples: usize,
 }
 
 impl Config {
     pub const DEFAULT_MAX_UPLOAD_BYTES: u64 = 256 * 1024 * 1024;
     pub const DEFAULT_MAX_FACES: usize = 5_000_000;
     pub const DEFAULT_MAX_SHAPES: usize = 200;
+    pub const DEFAULT_MODEL_CACHE_BYTES: usize = 512 * 1024 * 1024;
+    pub const DEFAULT_MAX_SAMPLES: usize = 100;
 
     /// Defaults of SPEC 3, rooted at `data_dir`.
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
@@ -60,6 +66,8 @@ impl Config {
             retry_backoff: Duration::from_secs(1),
             shutdown_grace: Duration::from_secs(30),
             max_shapes: Self::DEFAULT_MAX_SHAPES,
+            model_cache_bytes: Self::DEFAULT_MODEL_CACHE_BYTES,
+            max_samples: Self::DEFAULT_MAX_SAMPLES,
         }
     }
 

@@ -10,6 +10,7 @@ pub mod config;
 pub mod jobs;
 pub mod mesh_files;
 pub mod metrics;
+pub mod model_cache;
 pub mod store;
 
 pub use app::{AppState, Server};

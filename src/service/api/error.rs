@@ -48,6 +48,9 @@ pub enum ApiError {
     PayloadTooLarge { limit: u64 },
     #[error("{detail}")]
     Conflict { code: &'static str, detail: String },
+    /// Well-formed but not acceptable (too many coefficients, too many samples).
+    #[error("{detail}")]
+    Unprocessable { code: &'static str, detail: String },
     #[error("the request took longer than {seconds} s")]
     Timeout { seconds: u64 },
     #[error("not ready: {0}")]
@@ -63,6 +66,13 @@ impl ApiError {
         ApiError::NotFound {
             what,
             id: id.into(),
+        }
+    }
+
+    pub fn unprocessable(code: &'static str, detail: impl Into<String>) -> ApiError {
+        ApiError::Unprocessable {
+            code,
+            detail: detail.into(),
         }
     }
 
@@ -88,6 +98,7 @@ impl ApiError {
             },
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Conflict { .. } => StatusCode::CONFLICT,
+            ApiError::Unprocessable { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::Timeout { .. } => StatusCode::REQUEST_TIMEOUT,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Store(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -98,9 +109,9 @@ impl ApiError {
         match self {
             ApiError::NotFound { .. } => "not_found".into(),
             ApiError::NoRoute(_) => "no_route".into(),
-            ApiError::BadRequest { code, .. } | ApiError::Conflict { code, .. } => {
-                (*code).to_string()
-            }
+            ApiError::BadRequest { code, .. }
+            | ApiError::Conflict { code, .. }
+            | ApiError::Unprocessable { code, .. } => (*code).to_string(),
             ApiError::Parse(e) => e.code().to_string(),
             ApiError::PayloadTooLarge { .. } => "payload_too_large".into(),
             ApiError::Timeout { .. } => "timeout".into(),

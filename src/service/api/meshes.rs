@@ -261,6 +261,25 @@ async fn upload_mesh(
     request: Request,
 ) -> Result<Response, ApiError> {
     let Query(q) = query?;
+    let (stored, created) = ingest(&st, &tenant, q, &headers, request).await?;
+    let status = if created {
+        StatusCode::CREATED
+    } else {
+        StatusCode::OK
+    };
+    Ok((status, location(&stored.id), Json(MeshDto::from(stored))).into_response())
+}
+
+/// Stores an upload as a mesh of `tenant` (raw body or multipart field `file`, streamed with the
+/// size limit, parsed and measured off the runtime): the stored row and whether it is new (the
+/// same bytes in the same units give the existing mesh). Shared by upload and raw-body fits.
+pub(crate) async fn ingest(
+    st: &AppState,
+    tenant: &Tenant,
+    q: UploadParams,
+    headers: &HeaderMap,
+    request: Request,
+) -> Result<(MeshRecord, bool), ApiError> {
     let units = match q.units.as_deref() {
         None => Units::Mm,
         Some(u) => Units::parse(u).ok_or_else(|| {
@@ -298,7 +317,7 @@ async fn upload_mesh(
     }
     let spool_dir = st.config.spool_dir();
     let (spooled, hint) = if is_multipart {
-        let mut form = Multipart::from_request(request, &st).await?;
+        let mut form = Multipart::from_request(request, st).await?;
         let mut found = None;
         while let Some(field) = form.next_field().await.map_err(multipart_error(limit))? {
             if field.name() != Some("file") {
@@ -324,12 +343,7 @@ async fn upload_mesh(
     if let Some(existing) =
         store::meshes::find_by_hash(&st.db, tenant.id(), &spooled.sha256, units.name()).await?
     {
-        return Ok((
-            StatusCode::OK,
-            location(&existing.id),
-            Json(MeshDto::from(existing)),
-        )
-            .into_response());
+        return Ok((existing, false));
     }
     let bytes = spooled.read().await?;
     let limits = st.config.read_limits();
@@ -354,13 +368,7 @@ async fn upload_mesh(
         report: parsed.report,
         created_at: now_ms(),
     };
-    let (stored, created) = store::meshes::insert_or_get(&st.db, &record).await?;
-    let status = if created {
-        StatusCode::CREATED
-    } else {
-        StatusCode::OK
-    };
-    Ok((status, location(&stored.id), Json(MeshDto::from(stored))).into_response())
+    Ok(store::meshes::insert_or_get(&st.db, &record).await?)
 }
 
 fn location(id: &str) -> [(header::HeaderName, HeaderValue); 1] {

@@ -2,6 +2,8 @@
 //! model (status, eigenvalues, DL record, evaluation, provenance), its mean, its modes and the
 //! training shapes' scores; delete it.
 
+use std::sync::Arc;
+
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::rejection::{PathRejection, QueryRejection};
@@ -22,6 +24,7 @@ use crate::preprocess::PreprocessOptions;
 use crate::service::app::AppState;
 use crate::service::jobs::train::{TrainJob, TrainPayload};
 use crate::service::mesh_files;
+use crate::service::model_cache::{self, ModelLoad};
 use crate::service::store::models::{self, ModelRecord, ModelStatus, ModelSummary};
 use crate::service::store::{self, to_datetime};
 use crate::ssm::model::ShapeModel;
@@ -422,36 +425,29 @@ async fn delete_model(
     if !models::delete(&st.db, tenant.id(), &id).await? {
         return Err(ApiError::not_found("model", &id));
     }
+    st.models.remove(tenant.id(), &id);
     st.blobs.delete(&models::model_key(&id)).await?;
     Ok(StatusCode::NO_CONTENT)
 }
 
-/// The ready model's arrays from the blob store (409 while training or after a failure).
-async fn load_model(
+/// The ready model's arrays (404 unknown, 409 while training or after a failure), cached in
+/// memory after the first use.
+pub(crate) async fn load_model(
     st: &AppState,
     tenant: &Tenant,
     id: &str,
-) -> Result<(ModelRecord, ShapeModel), ApiError> {
-    let r = models::get(&st.db, tenant.id(), id)
-        .await?
-        .ok_or_else(|| ApiError::not_found("model", id))?;
-    if r.status != ModelStatus::Ready {
-        return Err(ApiError::Conflict {
+) -> Result<(ModelRecord, Arc<ShapeModel>), ApiError> {
+    match model_cache::load_ready(st, tenant.id(), id).await? {
+        ModelLoad::Missing => Err(ApiError::not_found("model", id)),
+        ModelLoad::NotReady(r) => Err(ApiError::Conflict {
             code: "model_not_ready",
             detail: format!(
                 "model {id} is {}; wait for its job to succeed",
                 r.status.as_str()
             ),
-        });
+        }),
+        ModelLoad::Ready(r, model) => Ok((r, model)),
     }
-    let bytes = st
-        .blobs
-        .get(&models::model_key(id))
-        .await?
-        .ok_or_else(|| ApiError::Internal(format!("the arrays of model {id} are missing")))?;
-    let model: ShapeModel = serde_json::from_slice(&bytes)
-        .map_err(|e| ApiError::Internal(format!("stored model {id} does not parse: {e}")))?;
-    Ok((r, model))
 }
 
 /// The mean shape as a mesh of the landmark grid.
@@ -574,7 +570,7 @@ async fn model_scores(
     if !csv {
         return Ok(Json(ScoresDto {
             mesh_ids,
-            scores: model.scores,
+            scores: model.scores.clone(),
         })
         .into_response());
     }

@@ -5,6 +5,7 @@
 //! its result, and returns a small JSON result (`{mesh_id}`, later `{surface_id}`, ...). Kinds
 //! must be idempotent: a lease can expire and the same job run again.
 
+pub mod fit;
 pub mod preprocess;
 pub mod queue;
 pub mod report;
@@ -116,6 +117,7 @@ impl JobRegistry {
             .with(report::ReportJob)
             .with(preprocess::PreprocessJob)
             .with(train::TrainJob)
+            .with(fit::FitJob)
     }
 
     pub fn with<J: Job>(mut self, job: J) -> JobRegistry {

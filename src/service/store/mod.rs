@@ -3,6 +3,7 @@
 
 pub mod blobs;
 pub mod db;
+pub mod fits;
 pub mod jobs;
 pub mod meshes;
 pub mod models;
