@@ -6,7 +6,10 @@ pub mod health;
 pub mod jobs;
 pub mod meshes;
 pub mod middleware;
+pub mod fits;
+pub mod model_files;
 pub mod models;
+pub mod samples;
 pub mod surfaces;
 pub mod tenant;
 mod upload;
@@ -31,7 +34,8 @@ use error::ApiError;
         (name = "health", description = "Liveness, readiness and metrics"),
         (name = "meshes", description = "Uploaded triangle meshes and their reports"),
         (name = "surfaces", description = "Preprocessing: meshes to fitted B-spline surfaces"),
-        (name = "models", description = "Statistical shape models: training, mean, modes, scores"),
+        (name = "models", description = "Statistical shape models: training, mean, modes, scores, samples, export and import"),
+        (name = "fits", description = "Fits of a model to patient scans: coefficients, pose, distances, meshes"),
         (name = "jobs", description = "Durable background jobs")
     )
 )]
@@ -44,6 +48,9 @@ pub fn router() -> OpenApiRouter<AppState> {
         .merge(meshes::router())
         .merge(surfaces::router())
         .merge(models::router())
+        .merge(samples::router())
+        .merge(model_files::router())
+        .merge(fits::router())
         .merge(jobs::router())
 }
 

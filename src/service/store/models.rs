@@ -113,6 +113,29 @@ pub async fn insert(db: &Db, r: &ModelRecord) -> Result<(), StoreError> {
     Ok(())
 }
 
+/// Inserts a model that is ready at once (an import): row and summary in one statement, so it
+/// is never seen half-made. Its blob must be stored first.
+pub async fn insert_ready(
+    db: &Db,
+    r: &ModelRecord,
+    summary: &serde_json::Value,
+) -> Result<(), StoreError> {
+    sqlx::query(
+        "INSERT INTO models (id, tenant_id, name, status, job_id, request, summary, error, \
+         created_at, updated_at) VALUES ($1, $2, $3, 'ready', $4, $5, $6, NULL, $7, $7)",
+    )
+    .bind(&r.id)
+    .bind(&r.tenant_id)
+    .bind(&r.name)
+    .bind(&r.job_id)
+    .bind(r.request.to_string())
+    .bind(summary.to_string())
+    .bind(r.created_at)
+    .execute(&db.pool)
+    .await?;
+    Ok(())
+}
+
 /// Records the job that trains the model (known only after enqueueing).
 pub async fn set_job(db: &Db, tenant: &str, id: &str, job_id: &str) -> Result<(), StoreError> {
     sqlx::query("UPDATE models SET job_id = $1 WHERE tenant_id = $2 AND id = $3")
