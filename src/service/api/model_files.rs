@@ -181,7 +181,14 @@ async fn import_model(
         .flatten()
         .and_then(|s| serde_json::from_value::<ModelSummary>(s).ok())
         // A summary that does not describe these arrays is not reused.
-        .filter(|s| s.grid == model.grid && s.eigenvalues == model.eigenvalues)
+        .filter(|s| {
+            s.grid == model.grid
+                && s.eigenvalues.len() == model.eigenvalues.len()
+                && s.eigenvalues
+                    .iter()
+                    .zip(&model.eigenvalues)
+                    .all(|(a, b)| (a - b).abs() <= 1e-12 * b.abs().max(1e-300))
+        })
         .unwrap_or_else(|| bare_summary(&model, &metadata));
     let name = q
         .name
