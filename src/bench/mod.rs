@@ -4,12 +4,13 @@
 mod io;
 mod optimize;
 mod preprocess;
+mod sample;
 
 use serde_json::{Value, json};
 use std::time::Instant;
 
 /// The workloads this build knows, in the order `--workload all` runs them.
-pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale"];
+pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale", "sample"];
 
 /// Why a benchmark could not run.
 #[derive(Debug, thiserror::Error)]
@@ -40,6 +41,7 @@ pub fn run(workload: &str) -> Result<Vec<Value>, BenchError> {
             "preprocess" => preprocess::run()?,
             "optimize" => optimize::optimize()?,
             "scale" => optimize::scale()?,
+            "sample" => sample::run()?,
             other => return Err(BenchError::UnknownWorkload(other.to_string())),
         };
         let seconds = started.elapsed().as_secs_f64();
