@@ -5,12 +5,13 @@ mod fit;
 mod io;
 mod optimize;
 mod preprocess;
+mod sample;
 
 use serde_json::{Value, json};
 use std::time::Instant;
 
 /// The workloads this build knows, in the order `--workload all` runs them.
-pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale", "fit"];
+pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale", "fit", "sample"];
 
 /// Why a benchmark could not run.
 #[derive(Debug, thiserror::Error)]
@@ -42,6 +43,7 @@ pub fn run(workload: &str) -> Result<Vec<Value>, BenchError> {
             "optimize" => optimize::optimize()?,
             "scale" => optimize::scale()?,
             "fit" => fit::run()?,
+            "sample" => sample::run()?,
             other => return Err(BenchError::UnknownWorkload(other.to_string())),
         };
         let seconds = started.elapsed().as_secs_f64();
