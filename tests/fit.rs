@@ -15,7 +15,8 @@ use aorta_ssm::spline::surface::grid_mesh_from_points;
 use aorta_ssm::ssm::fit::{FitOptions, fit};
 use aorta_ssm::ssm::model::ShapeModel;
 use aorta_ssm::ssm::pca::pca;
-use aorta_ssm::ssm::train::measures;
+use aorta_ssm::ssm::evaluate::{EvaluateOptions, evaluate};
+use aorta_ssm::ssm::pca::Weighting;
 use aorta_ssm::synth::{self, CorruptOptions, SynthOptions};
 
 /// Landmarks per direction: the training default.
@@ -62,7 +63,7 @@ struct Loo {
     /// The pure model fit (before the refinement) -> the same surface.
     model_to_clean: DistanceStats,
     /// Mean landmark distance of the left-out shape's leave-one-out reconstruction (mm), at
-    /// the model's number of modes (`ssm::train::measures`, what a trained model reports).
+    /// the model's number of modes (`ssm::evaluate`, landmark to surface, what a trained model reports).
     generalization: f64,
     modes: usize,
     seconds: f64,
@@ -77,7 +78,12 @@ fn leave_last_out(raw: &[Mesh], scan: &Mesh, name: &str) -> Loo {
     let n = shapes.len();
     let model = ShapeModel::from_pca(&pca(&shapes[..n - 1], None).unwrap(), [L, L]).unwrap();
     let modes = model.n_modes();
-    let g = measures(&shapes, 0).unwrap();
+    let surfaces: Vec<_> = pre.iter().map(|p| p.surface.clone()).collect();
+    let options = EvaluateOptions {
+        specificity_samples: 4,
+        ..Default::default()
+    };
+    let g = evaluate(&surfaces, &shapes, [L, L], Weighting::Uniform, &options).unwrap();
     let generalization = g
         .generalization
         .iter()

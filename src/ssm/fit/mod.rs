@@ -505,7 +505,6 @@ mod tests {
     use super::*;
     use crate::mesh::closest::stats_of;
     use crate::ssm::pca::pca;
-    use crate::ssm::train::measures;
     use crate::synth::{CorruptOptions, SynthAorta, SynthOptions, TubeShape, corrupt, generate};
 
     const GRID: [usize; 2] = [33, 41];
@@ -541,6 +540,33 @@ mod tests {
         raw.iter()
             .map(|x| crate::mesh::align::umeyama(x, &raw[0], &w, with_scale).apply_all(x))
             .collect()
+    }
+
+    /// The model's evaluation as training reports it: landmark-to-surface distances
+    /// (`ssm::evaluate`), each shape's surface a B-spline fitted to its landmark grid.
+    fn generalization_of(shapes: &[Vec<Point3>]) -> crate::ssm::evaluate::ModelEvaluation {
+        use crate::spline::GridOrder;
+        use crate::spline::fit::{FitOptions as SplineFit, fit_uniform_grid};
+        let surfaces: Vec<_> = shapes
+            .iter()
+            .map(|x| {
+                fit_uniform_grid(x, GRID, GridOrder::USlowest, &SplineFit::default())
+                    .unwrap()
+                    .0
+            })
+            .collect();
+        let options = crate::ssm::evaluate::EvaluateOptions {
+            specificity_samples: 4,
+            ..Default::default()
+        };
+        crate::ssm::evaluate::evaluate(
+            &surfaces,
+            shapes,
+            GRID,
+            crate::ssm::pca::Weighting::Uniform,
+            &options,
+        )
+        .unwrap()
     }
 
     fn cohort(n: u64) -> Vec<SynthAorta> {
@@ -611,7 +637,7 @@ mod tests {
         }
         let (with, without) = (stats_of(with), stats_of(without));
         // The model's generalization error at its mode count (leave-one-out over all six).
-        let g = measures(&landmarks(&cases, false), 0).unwrap();
+        let g = generalization_of(&landmarks(&cases, false));
         let g4 = g
             .generalization
             .iter()
