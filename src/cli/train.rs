@@ -18,7 +18,8 @@ pub struct TrainArgs {
     /// Mesh files, or folders whose OBJ, STL, PLY and VTK files are all taken (sorted by name).
     #[arg(required = true)]
     pub inputs: Vec<PathBuf>,
-    /// The native model file to write; the report goes beside it as `<out>.report.json`.
+    /// The native model file to write; the report (DL, evaluation, min det J, the final D_i)
+    /// goes beside it as `<out>.report.json`.
     #[arg(long)]
     pub out: PathBuf,
     /// Correspondence: `mdl` (optimize the reparameterizations) or `none` (identity).
@@ -183,6 +184,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "explained_variance": trained.model.explained_variance(),
         "eigenvalues": trained.model.eigenvalues,
         "report": r,
+        // The final D_i of every shape (`{ku, kv, coef}`; the reference's is the identity).
+        "reparams": trained.reparams,
     });
     std::fs::write(&report_path, serde_json::to_vec_pretty(&report)?)
         .with_context(|| format!("writing {}", report_path.display()))?;
