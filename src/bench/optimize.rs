@@ -14,6 +14,9 @@ use rayon::prelude::*;
 use serde_json::{Value, json};
 use std::time::Instant;
 
+/// Seeds skipped because the preprocessing refused them, with the reason.
+type Skipped = Vec<(u64, String)>;
+
 /// `n` preprocessed synthetic shapes (seeds 1, 2, ...), the first the alignment reference.
 /// `faces` sets the raw size: the scale workload uses smaller raw meshes so that building 100
 /// shapes does not dominate the run (the surfaces are the same 30 x 30 size either way).
@@ -21,7 +24,7 @@ pub(crate) fn surfaces(
     n: usize,
     faces: usize,
     skip_failures: bool,
-) -> Result<(Vec<BSplineSurface>, Vec<(u64, String)>), BenchError> {
+) -> Result<(Vec<BSplineSurface>, Skipped), BenchError> {
     let fail = |e: String| BenchError::Failed(e);
     let raw = |seed: u64| {
         synth::generate(&SynthOptions {

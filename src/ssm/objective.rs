@@ -470,8 +470,8 @@ impl<'a> Objective<'a> {
         }
         let (eigenvalues, vectors) = sorted_eigen(e, n);
         for (k, v) in vectors.iter().enumerate() {
-            for i in 0..n {
-                ws.v[(i, k)] = v[i];
+            for (i, &vi) in v.iter().enumerate() {
+                ws.v[(i, k)] = vi;
             }
         }
         Ok(Evaluation {
@@ -511,9 +511,9 @@ impl<'a> Objective<'a> {
             y.gemm(1.0, xc, v, 0.0);
         }
         // g_i = w_l sum_k (2 c f'_k v_(k,i)) y_(k,l): one product Y C, C = 2c F V^T.
-        for k in 0..n - 1 {
+        for (k, f) in fp.iter().enumerate() {
             for i in 0..n {
-                ws.coeff[(k, i)] = 2.0 * c * fp[k] * ws.v[(i, k)];
+                ws.coeff[(k, i)] = 2.0 * c * f * ws.v[(i, k)];
             }
         }
         {
