@@ -535,7 +535,7 @@ mod tests {
         let d = Topology::from_faces(3, &[[0, 0, 1], [0, 1, 2]]);
         assert_eq!(d.face_edges(0)[0], None);
         assert_eq!(d.face_edges(0)[1], d.face_edges(0)[2]);
-        assert_eq!(d.edges()[d.face_edges(0)[1].unwrap()].faces, vec![0, 1]);
+        assert_eq!(d.edges()[d.face_edges(0)[1].unwrap()].faces.to_vec(), vec![0, 1]);
     }
 
     proptest::proptest! {
@@ -560,7 +560,7 @@ mod tests {
                 }
             }
             let built: Vec<([usize; 2], Vec<usize>)> =
-                t.edges().iter().map(|e| (e.v, e.faces.clone())).collect();
+                t.edges().iter().map(|e| (e.v, e.faces.to_vec())).collect();
             let want: Vec<([usize; 2], Vec<usize>)> = naive.into_iter().collect();
             proptest::prop_assert_eq!(built, want);
             for v in 0..12 {
