@@ -149,6 +149,20 @@ fn real(dir: &std::path::Path, name: &str, format: Format) -> Result<(), String>
             if p.report.param.flipped_triangles != 0 {
                 return Err(format!("{} flipped", p.report.param.flipped_triangles));
             }
+            // Regression guard for the capped SynthAorta cases (issue 3): with the flat caps of
+            // the ends and of the three arch vessels opened and the stubs cut, the fit is
+            // 0.06-0.09 mm RMS, 0.46-0.85 mm max (it was 0.28-0.42, 4-6 mm with the stubs kept).
+            let r = &p.report;
+            if name.starts_with("synthaorta/")
+                && (r.holes.caps.opened != 5
+                    || r.surface_to_mesh.rms >= 0.15
+                    || r.surface_to_mesh.max >= 1.5)
+            {
+                return Err(format!(
+                    "{} caps opened, fit rms {:.3} max {:.3} mm",
+                    r.holes.caps.opened, r.surface_to_mesh.rms, r.surface_to_mesh.max
+                ));
+            }
             Ok(())
         }
         Err(e) => {
