@@ -54,9 +54,7 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     let model = ShapeModel::from_pca(&pca(&shapes, None).map_err(fail)?, GRID).map_err(fail)?;
-    let beta: Vec<f64> = (0..model.n_modes())
-        .map(|k| 1.5 - 0.6 * k as f64)
-        .collect();
+    let beta: Vec<f64> = (0..model.n_modes()).map(|k| 1.5 - 0.6 * k as f64).collect();
 
     // Library: many single samples; the best and the median of batches.
     let mut per_call_us = Vec::new();
@@ -103,7 +101,12 @@ async fn http_figures(model: &ShapeModel, beta: &[f64]) -> Result<Vec<Value>, Be
         let file = export_native(model, &Value::Null);
         let mut conn = Conn::open(addr).await?;
         let (status, body) = conn
-            .request("POST", "/v1/models/import?name=bench", "application/octet-stream", &file)
+            .request(
+                "POST",
+                "/v1/models/import?name=bench",
+                "application/octet-stream",
+                &file,
+            )
             .await?;
         if status != 201 {
             return Err(fail(format!(
@@ -112,13 +115,18 @@ async fn http_figures(model: &ShapeModel, beta: &[f64]) -> Result<Vec<Value>, Be
             )));
         }
         let m: Value = serde_json::from_slice(&body).map_err(fail)?;
-        let id = m["id"].as_str().ok_or_else(|| fail("import gave no id"))?.to_string();
+        let id = m["id"]
+            .as_str()
+            .ok_or_else(|| fail("import gave no id"))?
+            .to_string();
         let body = serde_json::to_vec(&json!({ "coefficients": beta })).map_err(fail)?;
         let mut out = Vec::new();
         for format in ["json", "ply"] {
             let path = format!("/v1/models/{id}/samples?format={format}");
             // Warm-up: the first request loads the model into the cache.
-            let (status, bytes) = conn.request("POST", &path, "application/json", &body).await?;
+            let (status, bytes) = conn
+                .request("POST", &path, "application/json", &body)
+                .await?;
             if status != 200 {
                 return Err(fail(format!("samples answered {status}")));
             }
@@ -160,7 +168,9 @@ async fn hammer(
                 let mut latencies = Vec::new();
                 while start.elapsed() < WINDOW {
                     let t = Instant::now();
-                    let (status, _) = conn.request("POST", &path, "application/json", &body).await?;
+                    let (status, _) = conn
+                        .request("POST", &path, "application/json", &body)
+                        .await?;
                     if status != 200 {
                         return Err(fail(format!("samples answered {status}")));
                     }
@@ -176,7 +186,11 @@ async fn hammer(
     }
     let seconds = start.elapsed().as_secs_f64();
     all.sort_by(f64::total_cmp);
-    let pct = |q: f64| all.get(((all.len() as f64 - 1.0) * q) as usize).copied().unwrap_or(0.0);
+    let pct = |q: f64| {
+        all.get(((all.len() as f64 - 1.0) * q) as usize)
+            .copied()
+            .unwrap_or(0.0)
+    };
     Ok((all.len(), seconds, (pct(0.5), pct(0.99))))
 }
 

@@ -404,20 +404,24 @@ mod tests {
         }
         for (p, m) in model.mean.iter().zip(mean.chunks(3)) {
             // serde_json's default float parser may differ from the written value by one ulp.
-            assert!(p.iter().zip(m).all(|(a, b)| (a - b).abs() <= 1e-12 * a.abs().max(1.0)));
+            assert!(
+                p.iter()
+                    .zip(m)
+                    .all(|(a, b)| (a - b).abs() <= 1e-12 * a.abs().max(1.0))
+            );
         }
         let scores = matrix(&resolve(&doc, "/modelinfo/scores")["value"]);
         assert_eq!(scores.len(), k);
         for (i, beta) in model.scores.iter().enumerate() {
             let want = model.sample(beta).unwrap();
             for (l, p) in want.iter().enumerate() {
-                for d in 0..3 {
+                for (d, want_d) in p.iter().enumerate() {
                     let r = 3 * l + d;
                     let got = mean[r]
                         + (0..k)
                             .map(|c| basis[r][c] * var[c].sqrt() * scores[c][i])
                             .sum::<f64>();
-                    assert!((got - p[d]).abs() < 1e-9, "shape {i} landmark {l}");
+                    assert!((got - want_d).abs() < 1e-9, "shape {i} landmark {l}");
                 }
             }
         }

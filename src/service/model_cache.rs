@@ -173,7 +173,10 @@ mod tests {
         cache.insert("t", "c", model(100));
         assert!(cache.get("t", "b").is_none(), "b was least recently used");
         assert!(cache.get("t", "a").is_some() && cache.get("t", "c").is_some());
-        assert!(cache.get("other", "a").is_none(), "tenants do not share entries");
+        assert!(
+            cache.get("other", "a").is_none(),
+            "tenants do not share entries"
+        );
         cache.remove("t", "a");
         assert!(cache.get("t", "a").is_none());
         assert_eq!(cache.usage(), (1, one));

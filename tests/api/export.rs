@@ -123,7 +123,10 @@ async fn statismo_export_has_the_statismo_layout() {
         dims("/model/pcaBasis"),
         serde_json::json!([3 * np, model.n_modes()])
     );
-    assert_eq!(dims("/model/pcaVariance"), serde_json::json!([model.n_modes()]));
+    assert_eq!(
+        dims("/model/pcaVariance"),
+        serde_json::json!([model.n_modes()])
+    );
     assert_eq!(dims("/representer/points"), serde_json::json!([3, np]));
     assert_eq!(
         dims("/representer/cells"),
@@ -144,7 +147,9 @@ async fn statismo_export_has_the_statismo_layout() {
             .any(|a| a["name"] == "datasetType" && a["value"] == "POLYGON_MESH")
     );
     // Uniform weights: pcaVariance = n_P lambda.
-    let var = resolve(&doc, "/model/pcaVariance")["value"][0].as_f64().unwrap();
+    let var = resolve(&doc, "/model/pcaVariance")["value"][0]
+        .as_f64()
+        .unwrap();
     let want = np as f64 * model.eigenvalues[0];
     assert!((var - want).abs() < 1e-9 * want);
 }
@@ -160,10 +165,18 @@ async fn bad_files_and_formats_are_problems() {
     let unknown = uuid::Uuid::new_v4().to_string();
     problem(export(&app, &unknown, "native").await, 404).await;
     problem(export(&app, &id, "h5").await, 400).await;
-    let p = problem(import_bytes(&app, b"definitely not a model".to_vec()).await, 400).await;
+    let p = problem(
+        import_bytes(&app, b"definitely not a model".to_vec()).await,
+        400,
+    )
+    .await;
     assert_eq!(p["code"], "bad_model_file");
     let good = export_native(&model, &Value::Null);
-    problem(import_bytes(&app, good[..good.len() / 2].to_vec()).await, 400).await;
+    problem(
+        import_bytes(&app, good[..good.len() / 2].to_vec()).await,
+        400,
+    )
+    .await;
     problem(import_bytes(&app, Vec::new()).await, 400).await;
     let mut broken = model.clone();
     broken.eigenvalues[0] = f64::NAN;

@@ -142,8 +142,12 @@ async fn a_fit_by_mesh_id_runs_and_its_shell_parses() {
         assert_eq!(resp.status(), 200, "{format}");
         assert_eq!(resp.headers()["content-type"].to_str().unwrap(), ct);
         let bytes = resp.bytes().await.unwrap();
-        let mesh = io::read(&bytes, Format::from_name(format).unwrap(), &ReadLimits::default())
-            .unwrap();
+        let mesh = io::read(
+            &bytes,
+            Format::from_name(format).unwrap(),
+            &ReadLimits::default(),
+        )
+        .unwrap();
         assert_eq!(mesh.n_faces(), model.faces.len(), "{format}");
     }
     let json_mesh: Value = app
@@ -205,11 +209,15 @@ async fn a_fit_by_mesh_id_runs_and_its_shell_parses() {
         .unwrap();
     assert!(none["items"].as_array().unwrap().is_empty());
     problem(
-        app.get(&format!("/v1/fits/{fit_id}/file?format=step")).await,
+        app.get(&format!("/v1/fits/{fit_id}/file?format=step"))
+            .await,
         400,
     )
     .await;
-    assert_eq!(app.delete(&format!("/v1/fits/{fit_id}")).await.status(), 204);
+    assert_eq!(
+        app.delete(&format!("/v1/fits/{fit_id}")).await.status(),
+        204
+    );
     problem(app.get(&format!("/v1/fits/{fit_id}")).await, 404).await;
     problem(app.delete(&format!("/v1/fits/{fit_id}")).await, 404).await;
 }
@@ -332,7 +340,11 @@ async fn bad_fit_requests_are_problems() {
         .await
         .unwrap();
     let tid = training["model"]["id"].as_str().unwrap();
-    let p = problem(post_fit_json(&app, tid, json!({ "mesh_id": mesh_id })).await, 409).await;
+    let p = problem(
+        post_fit_json(&app, tid, json!({ "mesh_id": mesh_id })).await,
+        409,
+    )
+    .await;
     assert_eq!(p["code"], "model_not_ready");
     problem(app.get(&format!("/v1/fits/{unknown}")).await, 404).await;
     problem(app.get(&format!("/v1/fits/{unknown}/file")).await, 404).await;

@@ -37,7 +37,10 @@ async fn zero_coefficients_give_the_mean_and_modes_move_by_three_sqrt_lambda() {
     let samples = s["samples"].as_array().unwrap();
     assert_eq!(samples.len(), 1);
     // Missing coefficients are reported as the zeros they are, one per mode.
-    assert_eq!(samples[0]["coefficients"], json!(vec![0.0; model.n_modes()]));
+    assert_eq!(
+        samples[0]["coefficients"],
+        json!(vec![0.0; model.n_modes()])
+    );
     let mean: Value = app
         .get(&format!("/v1/models/{id}/mean?format=json"))
         .await
@@ -95,13 +98,7 @@ async fn zero_coefficients_give_the_mean_and_modes_move_by_three_sqrt_lambda() {
     let mesh = io::read(&ply, Format::Ply, &ReadLimits::default()).unwrap();
     assert_eq!(mesh.n_vertices(), model.n_landmarks());
     assert_eq!(mesh.n_faces(), model.faces.len());
-    let resp = sample(
-        &app,
-        id,
-        "?format=obj",
-        json!({"count": 1, "seed": 5}),
-    )
-    .await;
+    let resp = sample(&app, id, "?format=obj", json!({"count": 1, "seed": 5})).await;
     assert_eq!(resp.status(), 200);
     assert_eq!(resp.headers()["x-sample-seed"].to_str().unwrap(), "5");
 }
@@ -115,7 +112,11 @@ async fn a_seeded_count_is_reproducible() {
         .unwrap()
         .to_string();
     let body = json!({"count": 7, "seed": 42});
-    let a = sample(&app, &id, "", body.clone()).await.bytes().await.unwrap();
+    let a = sample(&app, &id, "", body.clone())
+        .await
+        .bytes()
+        .await
+        .unwrap();
     let b = sample(&app, &id, "", body).await.bytes().await.unwrap();
     assert_eq!(a, b, "same seed, same bytes");
     let a: Value = serde_json::from_slice(&a).unwrap();
@@ -136,7 +137,10 @@ async fn a_seeded_count_is_reproducible() {
         .json()
         .await
         .unwrap();
-    assert_ne!(other["samples"][0]["coefficients"], samples[0]["coefficients"]);
+    assert_ne!(
+        other["samples"][0]["coefficients"],
+        samples[0]["coefficients"]
+    );
     // Without a seed one is chosen and reported.
     let fresh: Value = sample(&app, &id, "", json!({"count": 1}))
         .await
@@ -176,8 +180,16 @@ async fn bad_sample_requests_are_problems() {
     )
     .await;
     problem(sample(&app, &id, "", json!({})).await, 400).await;
-    problem(sample(&app, &id, "", json!({"coefficients": ["x"]})).await, 400).await;
-    problem(sample(&app, &id, "", json!({"count": 2, "colour": 1})).await, 400).await;
+    problem(
+        sample(&app, &id, "", json!({"coefficients": ["x"]})).await,
+        400,
+    )
+    .await;
+    problem(
+        sample(&app, &id, "", json!({"count": 2, "colour": 1})).await,
+        400,
+    )
+    .await;
     let p = problem(
         sample(&app, &id, "?format=stl", json!({"count": 2})).await,
         400,

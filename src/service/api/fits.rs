@@ -269,9 +269,13 @@ async fn list_fits(
     let (limit, cursor) = page_params(q.limit, q.cursor.as_deref())?;
     let model_id = match q.model_id.as_deref() {
         None => None,
-        Some(m) => Some(uuid::Uuid::parse_str(m).map(|u| u.to_string()).map_err(|_| {
-            ApiError::bad_request("bad_model_id", format!("model_id `{m}` is not a UUID"))
-        })?),
+        Some(m) => Some(
+            uuid::Uuid::parse_str(m)
+                .map(|u| u.to_string())
+                .map_err(|_| {
+                    ApiError::bad_request("bad_model_id", format!("model_id `{m}` is not a UUID"))
+                })?,
+        ),
     };
     let page = fits::list(
         &st.db,
@@ -390,7 +394,10 @@ async fn fit_file(
         };
         Ok::<_, ApiError>(match out {
             FitOut::Mesh(o) => mesh_files::render(&mesh, o),
-            FitOut::Inp => (shell::to_inp(&shell_of()?, &title).into_bytes(), "text/plain"),
+            FitOut::Inp => (
+                shell::to_inp(&shell_of()?, &title).into_bytes(),
+                "text/plain",
+            ),
             FitOut::VtkShell => (
                 shell::to_vtk(&shell_of()?, &title).into_bytes(),
                 "application/vnd.vtk",
@@ -402,10 +409,16 @@ async fn fit_file(
     Ok(match out {
         FitOut::Mesh(o) => file_response(&format!("fit-{}", r.id), body, content_type, o),
         FitOut::Inp | FitOut::VtkShell => {
-            let ext = if matches!(out, FitOut::Inp) { "inp" } else { "vtk" };
-            let disposition =
-                HeaderValue::from_str(&format!("attachment; filename=\"fit-{}-shell.{ext}\"", r.id))
-                    .unwrap_or_else(|_| HeaderValue::from_static("attachment"));
+            let ext = if matches!(out, FitOut::Inp) {
+                "inp"
+            } else {
+                "vtk"
+            };
+            let disposition = HeaderValue::from_str(&format!(
+                "attachment; filename=\"fit-{}-shell.{ext}\"",
+                r.id
+            ))
+            .unwrap_or_else(|_| HeaderValue::from_static("attachment"));
             (
                 [
                     (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),

@@ -2,11 +2,11 @@
 //! utoipa-axum's `OpenApiRouter` so that routes and the OpenAPI document cannot drift.
 
 pub mod error;
+pub mod fits;
 pub mod health;
 pub mod jobs;
 pub mod meshes;
 pub mod middleware;
-pub mod fits;
 pub mod model_files;
 pub mod models;
 pub mod samples;

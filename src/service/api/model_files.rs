@@ -117,9 +117,8 @@ async fn export_model(
             .map_err(|e| ApiError::Internal(format!("export task failed: {e}")))?;
         (bytes, "application/octet-stream", "aortassm")
     };
-    let disposition =
-        HeaderValue::from_str(&format!("attachment; filename=\"{id}.{ext}\""))
-            .unwrap_or_else(|_| HeaderValue::from_static("attachment"));
+    let disposition = HeaderValue::from_str(&format!("attachment; filename=\"{id}.{ext}\""))
+        .unwrap_or_else(|_| HeaderValue::from_static("attachment"));
     Ok((
         [
             (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
@@ -226,7 +225,8 @@ async fn import_model(
     let stored = models::get(&st.db, tenant.id(), &id)
         .await?
         .ok_or_else(|| ApiError::Internal(format!("imported model {id} vanished")))?;
-    st.models.insert(tenant.id(), &id, std::sync::Arc::new(model));
+    st.models
+        .insert(tenant.id(), &id, std::sync::Arc::new(model));
     let location = HeaderValue::from_str(&format!("/v1/models/{id}"))
         .unwrap_or_else(|_| HeaderValue::from_static("/v1/models"));
     Ok((
@@ -252,7 +252,11 @@ fn check_usable(m: &ShapeModel) -> Result<(), ApiError> {
             m.n_modes()
         )));
     }
-    if let Some(k) = m.eigenvalues.iter().position(|l| !(l.is_finite() && *l >= 0.0)) {
+    if let Some(k) = m
+        .eigenvalues
+        .iter()
+        .position(|l| !(l.is_finite() && *l >= 0.0))
+    {
         return Err(bad(format!(
             "eigenvalue {k} is {}, not a finite variance >= 0",
             m.eigenvalues[k]
@@ -263,9 +267,13 @@ fn check_usable(m: &ShapeModel) -> Result<(), ApiError> {
         return Err(bad("the mean or a mode has a non-finite coordinate".into()));
     }
     if !m.weights.iter().all(|w| w.is_finite())
-        || m.scores.iter().any(|s| s.len() != m.n_modes() || s.iter().any(|x| !x.is_finite()))
+        || m.scores
+            .iter()
+            .any(|s| s.len() != m.n_modes() || s.iter().any(|x| !x.is_finite()))
     {
-        return Err(bad("weights or scores are not finite or have the wrong length".into()));
+        return Err(bad(
+            "weights or scores are not finite or have the wrong length".into(),
+        ));
     }
     Ok(())
 }

@@ -188,19 +188,24 @@ async fn sample_model(
     Ok(match rendered {
         Rendered::Json(body, seed) => {
             let mut resp = (
-                [(header::CONTENT_TYPE, HeaderValue::from_static("application/json"))],
+                [(
+                    header::CONTENT_TYPE,
+                    HeaderValue::from_static("application/json"),
+                )],
                 body,
             )
                 .into_response();
             if let Some(seed) = seed {
-                resp.headers_mut().insert("x-sample-seed", HeaderValue::from(seed));
+                resp.headers_mut()
+                    .insert("x-sample-seed", HeaderValue::from(seed));
             }
             resp
         }
         Rendered::File(body, content_type, seed) => {
             let mut resp = file_response(&format!("{id}-sample"), body, content_type, out);
             if let Some(seed) = seed {
-                resp.headers_mut().insert("x-sample-seed", HeaderValue::from(seed));
+                resp.headers_mut()
+                    .insert("x-sample-seed", HeaderValue::from(seed));
             }
             resp
         }
@@ -282,6 +287,9 @@ mod tests {
         let all: Vec<f64> = a.into_iter().flatten().collect();
         let mean = all.iter().sum::<f64>() / all.len() as f64;
         let var = all.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / all.len() as f64;
-        assert!(mean.abs() < 0.15 && (var - 1.0).abs() < 0.15, "{mean} {var}");
+        assert!(
+            mean.abs() < 0.15 && (var - 1.0).abs() < 0.15,
+            "{mean} {var}"
+        );
     }
 }

@@ -31,7 +31,11 @@ impl Job for FitJob {
     const KIND: &'static str = "fit";
     type Payload = FitPayload;
 
-    async fn run(&self, ctx: JobContext, payload: FitPayload) -> Result<serde_json::Value, JobError> {
+    async fn run(
+        &self,
+        ctx: JobContext,
+        payload: FitPayload,
+    ) -> Result<serde_json::Value, JobError> {
         let st = ctx.state.clone();
         ctx.progress(0.0, "load");
         let model = match model_cache::load_ready(&st, &ctx.tenant_id, &payload.model_id).await {
@@ -49,7 +53,9 @@ impl Job for FitJob {
                 ));
             }
             // A ready row whose blob is gone or unreadable will not heal by retrying.
-            Err(store::StoreError::Corrupt(m)) => return Err(JobError::invalid("model_corrupt", m)),
+            Err(store::StoreError::Corrupt(m)) => {
+                return Err(JobError::invalid("model_corrupt", m));
+            }
             Err(e) => return Err(e.into()),
         };
         let StoredMesh {
@@ -89,7 +95,9 @@ impl Job for FitJob {
         ctx.progress(0.95, "store");
 
         let id = payload.fit_id.clone();
-        st.blobs.put(&fits::fit_key(&id), Bytes::from(mesh_bytes)).await?;
+        st.blobs
+            .put(&fits::fit_key(&id), Bytes::from(mesh_bytes))
+            .await?;
         let summary = fits::FitSummary {
             report: fitted.report,
             grid: model.grid,
