@@ -12,11 +12,11 @@ use aorta_ssm::mesh::io::{self, Format, ReadLimits};
 use aorta_ssm::mesh::{Mesh, Point3};
 use aorta_ssm::preprocess::{PreprocessOptions, Preprocessed, Reference, Stage, preprocess};
 use aorta_ssm::spline::surface::grid_mesh_from_points;
+use aorta_ssm::ssm::evaluate::{EvaluateOptions, evaluate};
 use aorta_ssm::ssm::fit::{FitOptions, fit};
 use aorta_ssm::ssm::model::ShapeModel;
-use aorta_ssm::ssm::pca::pca;
-use aorta_ssm::ssm::evaluate::{EvaluateOptions, evaluate};
 use aorta_ssm::ssm::pca::Weighting;
+use aorta_ssm::ssm::pca::pca;
 use aorta_ssm::synth::{self, CorruptOptions, SynthOptions};
 
 /// Landmarks per direction: the training default.

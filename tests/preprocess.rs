@@ -75,13 +75,18 @@ fn check_stretch_report(name: &str, p: &Preprocessed) {
     assert_eq!(s.stretch, s.history[s.best_iteration], "{name}: {s:?}");
     assert!(s.history.iter().all(|&e| e >= s.stretch), "{name}: {s:?}");
     assert!(
-        s.history[..=s.best_iteration].windows(2).all(|w| w[1] <= w[0]),
+        s.history[..=s.best_iteration]
+            .windows(2)
+            .all(|w| w[1] <= w[0]),
         "{name}: {s:?}"
     );
     if s.status == StretchStatus::Increased {
         assert_eq!(s.best_iteration + 2, s.history.len(), "{name}: {s:?}");
         assert!(s.history.last().unwrap() > &s.stretch, "{name}: {s:?}");
-        assert!(s.stretch < s.history[0] || s.best_iteration == 0, "{name}: {s:?}");
+        assert!(
+            s.stretch < s.history[0] || s.best_iteration == 0,
+            "{name}: {s:?}"
+        );
     }
 }
 

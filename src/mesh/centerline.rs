@@ -221,7 +221,11 @@ fn end_cap(mesh: &Mesh, topo: &Topology, apex: usize) -> Vec<usize> {
         .neighbors(apex)
         .fold((0.0, 0usize), |(s, n), w| (s + dist(p[apex], p[w]), n + 1));
     let h = sum / count.max(1) as f64;
-    let reach = d.iter().copied().filter(|x| x.is_finite()).fold(0.0, f64::max);
+    let reach = d
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .fold(0.0, f64::max);
     if h <= 0.0 || reach <= 0.0 {
         return vec![apex];
     }
@@ -390,7 +394,10 @@ fn cross_sections(
             }
         }
     }
-    per_level.iter().map(|segments| largest_piece(segments)).collect()
+    per_level
+        .iter()
+        .map(|segments| largest_piece(segments))
+        .collect()
 }
 
 /// Centroid, mean radius and length of the largest connected piece of a contour.
@@ -472,7 +479,10 @@ pub fn centerline(
     let n = n_sections.max(3);
     // Levels strictly inside (0, 1): the ends themselves are not cross-sections of the tube.
     let wanted: Vec<f64> = (0..n).map(|k| (k as f64 + 0.5) / n as f64).collect();
-    for (level, section) in wanted.iter().zip(cross_sections(mesh, topo, &field, &wanted)) {
+    for (level, section) in wanted
+        .iter()
+        .zip(cross_sections(mesh, topo, &field, &wanted))
+    {
         if let Some((c, r, _)) = section {
             levels.push(*level);
             points.push(c);
@@ -610,7 +620,10 @@ pub(crate) mod tests {
                 .iter()
                 .map(|&v| (m.vertices()[v][2] - z_cap).abs())
                 .fold(0.0, f64::max);
-            assert!(reach > 1.0 && reach < 25.0, "the cap disk reaches {reach} mm down the wall");
+            assert!(
+                reach > 1.0 && reach < 25.0,
+                "the cap disk reaches {reach} mm down the wall"
+            );
         }
         let cl = centerline(&m, &topo, &ends, 40).unwrap();
         assert!(cl.length() > 0.8 * top_z, "length {}", cl.length());

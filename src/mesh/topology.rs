@@ -535,7 +535,10 @@ mod tests {
         let d = Topology::from_faces(3, &[[0, 0, 1], [0, 1, 2]]);
         assert_eq!(d.face_edges(0)[0], None);
         assert_eq!(d.face_edges(0)[1], d.face_edges(0)[2]);
-        assert_eq!(d.edges()[d.face_edges(0)[1].unwrap()].faces.to_vec(), vec![0, 1]);
+        assert_eq!(
+            d.edges()[d.face_edges(0)[1].unwrap()].faces.to_vec(),
+            vec![0, 1]
+        );
     }
 
     proptest::proptest! {

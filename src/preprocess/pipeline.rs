@@ -4,12 +4,12 @@
 
 use super::{PreprocessError, PreprocessOptions, Stage, StageRecord};
 use crate::mesh::align::{self, AlignReport, EndAnchors, Similarity};
+use crate::mesh::centerline::CenterlineError;
 use crate::mesh::closest::{self, DistanceStats, MeshLocator};
 use crate::mesh::decimate::{self, DecimateReport};
 use crate::mesh::holes::{self, HoleReport};
 use crate::mesh::repair::{self, RepairReport};
 use crate::mesh::smooth::{self, SmoothReport};
-use crate::mesh::centerline::CenterlineError;
 use crate::mesh::trim::{self, Plane, TrimError, TrimReport};
 use crate::mesh::{Mesh, Point3, Topology};
 use crate::param::{self, BottomLoop, ParamReport, SeedRule};

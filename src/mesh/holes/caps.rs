@@ -99,8 +99,9 @@ pub fn open_caps(mesh: &Mesh, rule: &CapRule, protrusion: &ProtrusionRule) -> (M
     let (regions, region_of) = planar_regions(mesh, &topo, &normals, rule);
     let mut remove = vec![false; mesh.n_faces()];
     for (id, region) in regions {
-        let Some(cap) = measure(mesh, &topo, &normals, id, &region, &region_of, rule, protrusion)
-        else {
+        let Some(cap) = measure(
+            mesh, &topo, &normals, id, &region, &region_of, rule, protrusion,
+        ) else {
             continue;
         };
         if cap.opened {
@@ -145,7 +146,11 @@ fn planar_regions(
 ) -> (Vec<(usize, Vec<usize>)>, Vec<usize>) {
     let p = mesh.vertices();
     let mean_edge = {
-        let sum: f64 = topo.edges().iter().map(|e| dist(p[e.v[0]], p[e.v[1]])).sum();
+        let sum: f64 = topo
+            .edges()
+            .iter()
+            .map(|e| dist(p[e.v[0]], p[e.v[1]]))
+            .sum();
         sum / topo.edges().len().max(1) as f64
     };
     let tol = rule.plane_tol * mean_edge;
@@ -240,7 +245,11 @@ fn measure(
             }
             let len = dist(p[a], p[b]);
             rim_length += len;
-            crease += len * dot(normals[other], normal).clamp(-1.0, 1.0).acos().to_degrees();
+            crease += len
+                * dot(normals[other], normal)
+                    .clamp(-1.0, 1.0)
+                    .acos()
+                    .to_degrees();
         }
     }
     let crease_deg = crease / rim_length.max(1e-300);
@@ -408,7 +417,11 @@ mod tests {
         for j in 0..=n {
             for i in 0..=n {
                 let (x, y) = (i as f64 - 20.0, j as f64 - 20.0);
-                let z = if x.abs() <= 5.0 && y.abs() <= 5.0 { 3.0 } else { 0.0 };
+                let z = if x.abs() <= 5.0 && y.abs() <= 5.0 {
+                    3.0
+                } else {
+                    0.0
+                };
                 v.push([x, y, z]);
             }
         }
@@ -436,7 +449,10 @@ mod probe {
         for (name, fmt) in [
             ("med_lib/aorta.stl", crate::mesh::io::Format::Stl),
             ("aorta_lib/V2_aorta.stl", crate::mesh::io::Format::Stl),
-            ("synthaorta/synthaorta_case002.obj", crate::mesh::io::Format::Obj),
+            (
+                "synthaorta/synthaorta_case002.obj",
+                crate::mesh::io::Format::Obj,
+            ),
         ] {
             let bytes = std::fs::read(dir.join(name)).unwrap();
             let m = crate::mesh::io::read(&bytes, fmt, &Default::default()).unwrap();
@@ -449,9 +465,29 @@ mod probe {
             let t = std::time::Instant::now();
             let mut n = 0;
             for (id, r) in &regions {
-                if let Some(c) = measure(&m, &topo, &normals, *id, r, &region_of, &rule, &ProtrusionRule::default()) {
+                if let Some(c) = measure(
+                    &m,
+                    &topo,
+                    &normals,
+                    *id,
+                    r,
+                    &region_of,
+                    &rule,
+                    &ProtrusionRule::default(),
+                ) {
                     n += 1;
-                    eprintln!("  faces {} r {:.2} crease {:.1} round {:.2} ratio {:.2} rejoined {} opened {} n {:?} c {:?}", c.faces, c.radius, c.crease_deg, c.roundness, c.protrusion.ratio, c.protrusion.rejoined, c.opened, c.normal, c.centroid);
+                    eprintln!(
+                        "  faces {} r {:.2} crease {:.1} round {:.2} ratio {:.2} rejoined {} opened {} n {:?} c {:?}",
+                        c.faces,
+                        c.radius,
+                        c.crease_deg,
+                        c.roundness,
+                        c.protrusion.ratio,
+                        c.protrusion.rejoined,
+                        c.opened,
+                        c.normal,
+                        c.centroid
+                    );
                 }
             }
             eprintln!("  {n} candidates in {:.2}s", t.elapsed().as_secs_f64());

@@ -122,8 +122,8 @@ pub fn classify_loop_within(
     // Past the last level by two loop radii (more than an edge of the loop), so every face the
     // last level crosses has all its distances.
     let limit = n_levels as f64 * step + 2.0 * radius;
-    let mut phi = crate::mesh::geodesic::dijkstra_within(mesh, topo, loop_vertices, &roles, limit)
-        .dist;
+    let mut phi =
+        crate::mesh::geodesic::dijkstra_within(mesh, topo, loop_vertices, &roles, limit).dist;
     for d in &mut phi {
         if *d > limit {
             *d = f64::INFINITY;

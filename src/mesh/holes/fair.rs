@@ -51,15 +51,11 @@ pub fn fair_patch(
     // Rows reach `rings` rings out and each row of L^k needs the one-rings `k - 1` further:
     // only the faces around those vertices enter, not the whole mesh.
     let order = rings.max(1);
-    let near: Vec<Face> = crate::mesh::topology::faces_near(
-        vertices.len(),
-        faces,
-        free,
-        rings + order - 1,
-    )
-    .into_iter()
-    .map(|f| faces[f])
-    .collect();
+    let near: Vec<Face> =
+        crate::mesh::topology::faces_near(vertices.len(), faces, free, rings + order - 1)
+            .into_iter()
+            .map(|f| faces[f])
+            .collect();
     let topo = Topology::from_faces(vertices.len(), &near);
     let mut col = vec![usize::MAX; vertices.len()];
     for (k, &v) in free.iter().enumerate() {

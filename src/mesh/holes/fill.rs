@@ -158,7 +158,12 @@ pub(super) fn quality(verts: &[Point3], faces: &[Face], first_new: usize) -> Qua
             let Some(e) = topo.find_edge(f[k], f[(k + 1) % 3]) else {
                 continue;
             };
-            for g in topo.edges()[e].faces.iter().filter(|&&g| g != li).map(|&g| global[g]) {
+            for g in topo.edges()[e]
+                .faces
+                .iter()
+                .filter(|&&g| g != li)
+                .map(|&g| global[g])
+            {
                 let ng = normal(&faces[g]);
                 let c = dot(n, ng) / (norm(n) * norm(ng));
                 bad |= c < 0.0;

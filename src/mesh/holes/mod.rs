@@ -320,11 +320,10 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
         }
         for l in to_fill {
             // `fill_loop` reads only the loop's one-rings: the faces around it are enough.
-            let near: Vec<Face> =
-                crate::mesh::topology::faces_near(verts.len(), &faces, &l, 0)
-                    .into_iter()
-                    .map(|f| faces[f])
-                    .collect();
+            let near: Vec<Face> = crate::mesh::topology::faces_near(verts.len(), &faces, &l, 0)
+                .into_iter()
+                .map(|f| faces[f])
+                .collect();
             let topo = Topology::from_faces(verts.len(), &near);
             let before_v = verts.len();
             let before_f = faces.len();
