@@ -295,6 +295,19 @@ async fn bad_fit_requests_are_problems() {
     )
     .await;
     assert_eq!(p["code"], "bad_options");
+    // Well-formed but out of range: refused before a job is queued.
+    let p = problem(
+        post_fit_json(
+            &app,
+            &model_id,
+            json!({"mesh_id": mesh_id, "options": {"noise_mm": -1.0}}),
+        )
+        .await,
+        422,
+    )
+    .await;
+    assert_eq!(p["code"], "bad_options");
+    assert!(p["detail"].as_str().unwrap().contains("noise_mm"));
     problem(
         post_fit_json(&app, &model_id, json!({"mesh": mesh_id})).await,
         400,

@@ -202,7 +202,7 @@ pub struct FitFileParams {
         (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json"),
         (status = 413, description = "Larger than the upload limit", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Mesh format not recognised", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Not a usable mesh", body = Problem, content_type = "application/problem+json")))]
+        (status = 422, description = "Not a usable mesh, or options out of range", body = Problem, content_type = "application/problem+json")))]
 async fn create_fit(
     State(st): State<AppState>,
     tenant: Tenant,
@@ -240,6 +240,8 @@ async fn create_fit(
             Some(v) => serde_json::from_value(v)
                 .map_err(|e| ApiError::bad_request("bad_options", format!("options: {e}")))?,
         };
+        crate::ssm::fit::validate(&options)
+            .map_err(|e| ApiError::unprocessable("bad_options", e.to_string()))?;
         (mesh_id, options)
     } else {
         let (mesh, _) = ingest(&st, &tenant, q, &headers, request).await?;

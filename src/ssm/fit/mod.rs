@@ -173,7 +173,7 @@ const SCORE_CAP_SHARE: f64 = 0.2;
 /// noise, branch stumps and cut ends; its units must be mm.
 pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, FitError> {
     let started = Instant::now();
-    check(opts)?;
+    validate(opts)?;
     if model.mean.is_empty() || model.faces.is_empty() {
         return Err(FitError::EmptyModel);
     }
@@ -452,7 +452,8 @@ fn mean_radius(model: &ShapeModel) -> f64 {
     sum / nv as f64
 }
 
-fn check(o: &FitOptions) -> Result<(), FitError> {
+/// Checks `opts` without fitting, so a service can refuse bad options before it queues a job.
+pub fn validate(o: &FitOptions) -> Result<(), FitError> {
     let pos = |x: f64| x.is_finite() && x > 0.0;
     if !(o.regularization.is_finite() && o.regularization >= 0.0) {
         return Err(FitError::BadOption(
