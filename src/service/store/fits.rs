@@ -93,28 +93,16 @@ pub async fn list(
     limit: u32,
     cursor: Option<&Cursor>,
 ) -> Result<Page<FitRecord>, StoreError> {
-    let (t, id) = match cursor {
-        Some(c) => (c.created_at, c.id.clone()),
-        None => (i64::MAX, String::new()),
-    };
-    let rows: Vec<Row> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "SELECT {COLUMNS} FROM fits WHERE tenant_id = $1 AND ($2 IS NULL OR model_id = $2) \
-         AND (created_at < $3 OR (created_at = $3 AND id < $4) OR $5) \
-         ORDER BY created_at DESC, id DESC LIMIT $6"
-    )))
-    .bind(tenant)
-    .bind(model_id)
-    .bind(t)
-    .bind(id)
-    .bind(cursor.is_none())
-    .bind(i64::from(limit) + 1)
-    .fetch_all(&db.pool)
-    .await?;
-    let items = rows
-        .into_iter()
-        .map(FitRecord::try_from)
-        .collect::<Result<Vec<_>, _>>()?;
-    Ok(Page::from_rows(items, limit, |x| (x.created_at, &x.id)))
+    super::list_children::<Row, FitRecord>(
+        db,
+        ["fits", COLUMNS, "model_id"],
+        tenant,
+        model_id,
+        limit,
+        cursor,
+        |x| (x.created_at, &x.id),
+    )
+    .await
 }
 
 /// What a fit row's `summary` holds: the API's fit fields (SPEC 2) and the whole report.

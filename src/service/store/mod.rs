@@ -90,6 +90,47 @@ impl<T> Page<T> {
     }
 }
 
+/// One page of a tenant's rows of `table`, newest first, only those whose `parent_column`
+/// equals `parent` when one is given: the keyset query that the surface and fit listings share.
+/// `table`, `columns` and `parent_column` are the callers' constants, never request input.
+pub(crate) async fn list_children<Row, R>(
+    db: &Db,
+    [table, columns, parent_column]: [&'static str; 3],
+    tenant: &str,
+    parent: Option<&str>,
+    limit: u32,
+    cursor: Option<&Cursor>,
+    key: impl Fn(&R) -> (i64, &str),
+) -> Result<Page<R>, StoreError>
+where
+    Row: for<'r> sqlx::FromRow<'r, sqlx::sqlite::SqliteRow> + Send + Unpin,
+    R: TryFrom<Row, Error = StoreError>,
+{
+    let (t, id) = match cursor {
+        Some(c) => (c.created_at, c.id.clone()),
+        None => (i64::MAX, String::new()),
+    };
+    let rows: Vec<Row> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {columns} FROM {table} WHERE tenant_id = $1 \
+         AND ($2 IS NULL OR {parent_column} = $2) \
+         AND (created_at < $3 OR (created_at = $3 AND id < $4) OR $5) \
+         ORDER BY created_at DESC, id DESC LIMIT $6"
+    )))
+    .bind(tenant)
+    .bind(parent)
+    .bind(t)
+    .bind(id)
+    .bind(cursor.is_none())
+    .bind(i64::from(limit) + 1)
+    .fetch_all(&db.pool)
+    .await?;
+    let items = rows
+        .into_iter()
+        .map(R::try_from)
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Page::from_rows(items, limit, key))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
