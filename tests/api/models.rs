@@ -77,6 +77,10 @@ async fn identity_model_trains_end_to_end() {
             assert!(pts[0]["std_error"].as_f64().unwrap().is_finite());
         }
     }
+    let ev = &m["evaluation"];
+    assert_eq!(ev["distance"], "landmark_to_surface", "{ev}");
+    assert!(ev["landmark_stride"].as_u64().unwrap() >= 1);
+    assert!(ev["max_modes"].as_u64().unwrap() >= 1);
     let prov = &m["provenance"];
     assert_eq!(prov["inputs"].as_array().unwrap().len(), 3);
     assert_eq!(prov["reference_mesh_id"], ids[1].as_str());

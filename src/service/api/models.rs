@@ -82,6 +82,16 @@ pub struct EvaluationDto {
     pub seed: u64,
     /// Random samples per mode count behind specificity.
     pub specificity_samples: usize,
+    /// Every `landmark_stride`-th landmark enters the distances (absent for models trained
+    /// before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub landmark_stride: Option<usize>,
+    /// Mode counts evaluated: 1..=min(n_S - 1, max_modes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_modes: Option<usize>,
+    /// What generalization and specificity measure: `landmark_to_surface`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distance: Option<String>,
 }
 
 /// The description length record of a run (eqs. 10-11).
