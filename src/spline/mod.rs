@@ -10,11 +10,13 @@
 pub mod basis;
 pub mod fit;
 pub mod knots;
+pub mod polynomial;
 pub mod project;
 pub mod surface;
 
 pub use fit::{FitOptions, FitReport, fit_grid, fit_uniform_grid};
 pub use knots::KnotVector;
+pub use polynomial::PolynomialSurface;
 pub use project::{ClosestPoint, ProjectOptions, Projector};
 pub use surface::{BSplineSurface, SurfaceDerivs};
 

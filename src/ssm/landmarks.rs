@@ -5,7 +5,7 @@
 
 use crate::spline::BSplineSurface;
 use crate::spline::knots::linspace;
-use crate::ssm::reparam::{Landmarks, PointBasis, Reparam};
+use crate::ssm::reparam::{GridBasis, Landmarks, PointBasis, Reparam};
 use rayon::prelude::*;
 
 /// Why a landmark grid could not be built.
@@ -26,6 +26,8 @@ pub struct LandmarkGrid {
     /// `u_l` (parameter units), `nu * nv`, u slowest.
     pub points: Vec<[f64; 2]>,
     basis: PointBasis,
+    /// The same basis kept separable (rows along u and v), for the optimizer's inner loop.
+    tensor: GridBasis,
 }
 
 impl LandmarkGrid {
@@ -41,10 +43,12 @@ impl LandmarkGrid {
             .flat_map(|&u| tv.iter().map(move |&v| [u, v]))
             .collect();
         let basis = PointBasis::new(layout, &points);
+        let tensor = GridBasis::new(layout, &tu, &tv);
         Ok(Self {
             size,
             points,
             basis,
+            tensor,
         })
     }
 
@@ -55,6 +59,11 @@ impl LandmarkGrid {
     /// The precomputed basis of `D` at the grid (for the chain rule to the free parameters).
     pub fn basis(&self) -> &PointBasis {
         &self.basis
+    }
+
+    /// The same basis in separable form (cheaper per point on a grid).
+    pub fn grid_basis(&self) -> &GridBasis {
+        &self.tensor
     }
 
     /// One shape's landmarks and tangents.

@@ -12,11 +12,11 @@
 //! landmark: `O(n_S^2 n_P + n_S n_P (p+1)(q+1))`, no `n_P x n_P` matrix anywhere.
 
 use crate::mesh::Point3;
-use crate::spline::BSplineSurface;
+use crate::spline::{BSplineSurface, PolynomialSurface};
 use crate::ssm::description_length::{description_length, lambda_cut, mode_length_derivative};
 use crate::ssm::landmarks::{LandmarkError, LandmarkGrid};
 use crate::ssm::pca::{
-    PcaError, Weighting, area_weights, area_weights_backward, area_weights_into, pca, sorted_eigen,
+    PcaError, Weighting, area_weights, area_weights_backward, area_weights_backward_into, area_weights_into, pca, sorted_eigen,
 };
 use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
 use nalgebra::DMatrix;
@@ -162,6 +162,8 @@ pub fn dl_landmark_gradient(
 #[derive(Debug, Clone)]
 pub struct Objective<'a> {
     surfaces: &'a [BSplineSurface],
+    /// The surfaces as per-span polynomials, for the landmarks of every evaluation.
+    polynomials: Vec<PolynomialSurface>,
     reference: usize,
     layout: Reparam,
     opts: ReparamOptions,
@@ -193,6 +195,8 @@ struct Workspace {
     y: DMatrix<f64>,
     coeff: DMatrix<f64>,
     g: DMatrix<f64>,
+    /// df/dmean through the area weights (`n_P`).
+    dmean: Vec<Point3>,
 }
 
 /// A lock around the workspace; cloning an objective gives the clone its own empty one.
@@ -234,6 +238,7 @@ impl<'a> Objective<'a> {
         let grid = LandmarkGrid::new(&layout, grid)?;
         let mut me = Self {
             surfaces,
+            polynomials: surfaces.iter().map(PolynomialSurface::new).collect(),
             reference,
             layout,
             opts: opts.clone(),
@@ -377,7 +382,7 @@ impl<'a> Objective<'a> {
             }
         }
         // Landmarks and tangents, in parallel over shapes; each shape writes its own slices.
-        let basis = self.grid.basis();
+        let basis = self.grid.grid_basis();
         let Workspace {
             reparams,
             x: xm,
@@ -393,11 +398,11 @@ impl<'a> Objective<'a> {
             .par_chunks_mut(3 * np)
             .zip(su.par_chunks_mut(np))
             .zip(sv.par_chunks_mut(np))
-            .zip(self.surfaces.par_iter().zip(reparams.par_iter()))
+            .zip(self.polynomials.par_iter().zip(reparams.par_iter()))
             .enumerate()
             .for_each(|(i, (((xc, su), sv), (s, r)))| {
                 if !(skip_reference && i == reference) {
-                    basis.landmarks_into(s, r, xc, su, sv);
+                    basis.landmarks_into_polynomial(s, r, xc, su, sv);
                 }
             });
         *reference_ready = true;
@@ -533,7 +538,9 @@ impl<'a> Objective<'a> {
                         *hl += c * f * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
                     }
                 }
-                Some(area_weights_backward(&ws.mean, self.grid.size, &h))
+                let mut dm = std::mem::take(&mut ws.dmean);
+                area_weights_backward_into(&ws.mean, self.grid.size, &ws.area, &h, &mut dm);
+                Some(dm)
             }
             Weighting::Uniform => None,
         };
@@ -560,20 +567,24 @@ impl<'a> Objective<'a> {
         // Chain rule to each non-reference shape's parameters.
         let nf = self.n_free();
         let shapes: Vec<usize> = (0..n).filter(|&i| i != self.reference).collect();
-        let basis = self.grid.basis();
-        let ws = &*ws;
+        let basis = self.grid.grid_basis();
+        let wsr = &*ws;
         grad.par_chunks_mut(nf)
             .zip(shapes.par_iter())
             .for_each(|(gb, &i)| {
                 gb.iter_mut().for_each(|v| *v = 0.0);
-                let col = ws.g.column(i);
+                let col = wsr.g.column(i);
                 basis.landmark_gradient_flat(
-                    &ws.su[i * np..(i + 1) * np],
-                    &ws.sv[i * np..(i + 1) * np],
+                    &wsr.su[i * np..(i + 1) * np],
+                    &wsr.sv[i * np..(i + 1) * np],
                     col.as_slice(),
                     gb,
                 );
             });
+        if let Some(dm) = through_mean {
+            // Keep the buffer for the next evaluation.
+            ws.dmean = dm;
+        }
         Ok(e)
     }
 }

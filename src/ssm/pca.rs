@@ -203,16 +203,30 @@ pub fn area_weights_into(mean: &[Point3], grid: [usize; 2], out: &mut Vec<f64>) 
 /// `df/dw_l` for the normalized weights `w_l = n_P a_l / sum(a)`, returns `df/dmean_p`
 /// (mm^-1 times f's unit), `n_P` long. Degenerate (zero-area) triangles contribute nothing.
 pub fn area_weights_backward(mean: &[Point3], grid: [usize; 2], df_dw: &[f64]) -> Vec<Point3> {
+    let mut out = Vec::new();
+    area_weights_backward_into(mean, grid, &area_weights(mean, grid), df_dw, &mut out);
+    out
+}
+
+/// [`area_weights_backward`] with the area elements `a = area_weights(mean, grid)` already at
+/// hand (the forward pass's), into `out` (resized to `mean.len()`); the same result.
+pub fn area_weights_backward_into(
+    mean: &[Point3],
+    grid: [usize; 2],
+    a: &[f64],
+    df_dw: &[f64],
+    out: &mut Vec<Point3>,
+) {
     use crate::mesh::vec3::{cross, norm, scale, sub};
     let np = mean.len();
-    let a = area_weights(mean, grid);
     let total: f64 = a.iter().sum();
-    let mut out = vec![[0.0; 3]; np];
+    out.clear();
+    out.resize(np, [0.0; 3]);
     if total.is_nan() || total <= 0.0 {
-        return out;
+        return;
     }
     // w_l = n a_l / A: df/da_m = n / A (df/dw_m - sum_l df/dw_l a_l / A).
-    let avg: f64 = df_dw.iter().zip(&a).map(|(g, a)| g * a).sum::<f64>() / total;
+    let avg: f64 = df_dw.iter().zip(a).map(|(g, a)| g * a).sum::<f64>() / total;
     let k = np as f64 / total;
     for t in grid_triangles(grid) {
         let s = k * (df_dw[t[0]] + df_dw[t[1]] + df_dw[t[2]] - 3.0 * avg) / 3.0;
@@ -235,7 +249,6 @@ pub fn area_weights_backward(mean: &[Point3], grid: [usize; 2], df_dw: &[f64]) -
             }
         }
     }
-    out
 }
 
 /// Weights scaled to mean 1, so eigenvalues keep the units and size of eq. 5's.

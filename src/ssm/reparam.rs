@@ -9,8 +9,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::mesh::Point3;
-use crate::spline::basis::{basis_funs, ders_basis_funs};
-use crate::spline::{BSplineSurface, KnotVector, MAX_DEGREE, SplineError};
+use crate::spline::basis::{BasisRow, basis_funs, ders_basis_funs};
+use crate::spline::{BSplineSurface, KnotVector, MAX_DEGREE, PolynomialSurface, SplineError};
 
 /// Layout of a reparameterization (SPEC 1.3 defaults: 12 x 12 coefficients of degree 2).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -398,6 +398,194 @@ impl PointBasis {
     }
 }
 
+/// The basis of a reparameterization at a tensor grid of points `(u_i, v_j)` (the landmark
+/// grid, u slowest: point `i * n_v + j`), kept as one row of basis values per `u_i` and per
+/// `v_j`. `D` at the grid and the gradient through it are then separable: each grid row first
+/// contracts the coefficients along `u` into an iso-curve's `nb2` coefficients (and the
+/// gradient back), so a point costs `q + 1` multiply-adds per component instead of
+/// `(p + 1)(q + 1)` with gathers. Equal to [`PointBasis`] at the same points up to rounding.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GridBasis {
+    /// Coefficients `[nb1, nb2]` and degrees `[p, q]` of the layout.
+    nb: [usize; 2],
+    degree: [usize; 2],
+    /// Per `u_i`: the first coefficient row with a non-zero basis function, and the values.
+    u: Vec<(usize, BasisRow)>,
+    /// Per `v_j`: the same along `v`.
+    v: Vec<(usize, BasisRow)>,
+}
+
+impl GridBasis {
+    /// The basis of `reparam`'s layout at the grid `us x vs` (parameters in the unit square).
+    pub fn new(reparam: &Reparam, us: &[f64], vs: &[f64]) -> Self {
+        let row = |kv: &KnotVector, t: f64| {
+            let s = kv.find_span(t);
+            (s - kv.degree(), basis_funs(kv, s, t))
+        };
+        Self {
+            nb: reparam.size(),
+            degree: reparam.degree(),
+            u: us.iter().map(|&t| row(reparam.knots_u(), t)).collect(),
+            v: vs.iter().map(|&t| row(reparam.knots_v(), t)).collect(),
+        }
+    }
+
+    /// Grid points `n_u n_v`.
+    pub fn n_points(&self) -> usize {
+        self.u.len() * self.v.len()
+    }
+
+    /// The iso-curve coefficients `sum_r A_i[r] b_(first + r, jj)` of grid row `i` into `curve`
+    /// (`nb2` long).
+    #[inline]
+    fn curve(&self, c: &[[f64; 2]], i: usize, curve: &mut [[f64; 2]]) {
+        let nb2 = self.nb[1];
+        let (first, a) = &self.u[i];
+        curve.iter_mut().for_each(|x| *x = [0.0; 2]);
+        for (r, &ar) in a.iter().enumerate().take(self.degree[0] + 1) {
+            let src = &c[(first + r) * nb2..(first + r + 1) * nb2];
+            for (x, b) in curve.iter_mut().zip(src) {
+                x[0] += ar * b[0];
+                x[1] += ar * b[1];
+            }
+        }
+    }
+
+    /// `D(u_i, v_j)` at every grid point, and `S`, `S_u`, `S_v` there from `surface` (`d1`):
+    /// `x` is `3 n_points` long (x, y, z per landmark), `su` and `sv` `n_points` long.
+    /// Allocates nothing for layouts up to 64 coefficients along `v`.
+    pub fn landmarks_into_polynomial(
+        &self,
+        surface: &PolynomialSurface,
+        reparam: &Reparam,
+        x: &mut [f64],
+        su: &mut [Point3],
+        sv: &mut [Point3],
+    ) {
+        self.landmarks_with(|u, v| surface.d1(u, v), reparam, x, su, sv);
+    }
+
+    /// [`GridBasis::landmarks_into_polynomial`] on the B-spline surface itself.
+    pub fn landmarks_into(
+        &self,
+        surface: &BSplineSurface,
+        reparam: &Reparam,
+        x: &mut [f64],
+        su: &mut [Point3],
+        sv: &mut [Point3],
+    ) {
+        self.landmarks_with(|u, v| surface.d1(u, v), reparam, x, su, sv);
+    }
+
+    #[inline(always)]
+    fn landmarks_with(
+        &self,
+        surface: impl Fn(f64, f64) -> (Point3, Point3, Point3),
+        reparam: &Reparam,
+        x: &mut [f64],
+        su: &mut [Point3],
+        sv: &mut [Point3],
+    ) {
+        let c = reparam.coefficients();
+        let q = self.degree[1];
+        let nv = self.v.len();
+        let mut stack = [[0.0; 2]; 64];
+        let mut heap = Vec::new();
+        let curve: &mut [[f64; 2]] = if self.nb[1] <= stack.len() {
+            &mut stack[..self.nb[1]]
+        } else {
+            heap.resize(self.nb[1], [0.0; 2]);
+            &mut heap
+        };
+        for i in 0..self.u.len() {
+            self.curve(c, i, curve);
+            for (j, (first, b)) in self.v.iter().enumerate() {
+                let mut d = [0.0; 2];
+                for (s, &bs) in b.iter().enumerate().take(q + 1) {
+                    let e = curve[first + s];
+                    d[0] += bs * e[0];
+                    d[1] += bs * e[1];
+                }
+                let l = i * nv + j;
+                let (p, pu, pv) = surface(d[0], d[1]);
+                x[3 * l..3 * l + 3].copy_from_slice(&p);
+                su[l] = pu;
+                sv[l] = pv;
+            }
+        }
+    }
+
+    /// `D(u_i, v_j)` at every grid point into `out` (`n_points` long, u slowest).
+    pub fn eval_into(&self, reparam: &Reparam, out: &mut [[f64; 2]]) {
+        let c = reparam.coefficients();
+        let q = self.degree[1];
+        let nv = self.v.len();
+        let mut curve = vec![[0.0; 2]; self.nb[1]];
+        for i in 0..self.u.len() {
+            self.curve(c, i, &mut curve);
+            for (j, (first, b)) in self.v.iter().enumerate() {
+                let mut d = [0.0; 2];
+                for (s, &bs) in b.iter().enumerate().take(q + 1) {
+                    d[0] += bs * curve[first + s][0];
+                    d[1] += bs * curve[first + s][1];
+                }
+                out[i * nv + j] = d;
+            }
+        }
+    }
+
+    /// Chain rule from the landmarks to the free parameters (as
+    /// [`PointBasis::landmark_gradient_flat`]): given `g_l = df/dx_l` flat (`3 n_points`) and
+    /// the tangents, adds `df/dparams[2 m + c] = sum_l (g_l . dS/du_c(D(u_l))) B_i(u_l)
+    /// B_j(v_l)` into `grad` (`n_free` long). Each grid row gathers along `v` into `nb2` sums
+    /// first, then spreads them over the `p + 1` coefficient rows.
+    pub fn landmark_gradient_flat(
+        &self,
+        su: &[Point3],
+        sv: &[Point3],
+        g: &[f64],
+        grad: &mut [f64],
+    ) {
+        let [nb1, nb2] = self.nb;
+        let [p, q] = self.degree;
+        let nv = self.v.len();
+        let mut stack = [[0.0; 2]; 64];
+        let mut heap = Vec::new();
+        let t: &mut [[f64; 2]] = if nb2 <= stack.len() {
+            &mut stack[..nb2]
+        } else {
+            heap.resize(nb2, [0.0; 2]);
+            &mut heap
+        };
+        let n_rows = self.u.len().min(g.len() / 3 / nv.max(1));
+        for i in 0..n_rows {
+            t.iter_mut().for_each(|x| *x = [0.0; 2]);
+            for (j, (first, b)) in self.v.iter().enumerate() {
+                let l = i * nv + j;
+                let gl = &g[3 * l..3 * l + 3];
+                let gu = gl[0] * su[l][0] + gl[1] * su[l][1] + gl[2] * su[l][2];
+                let gv = gl[0] * sv[l][0] + gl[1] * sv[l][1] + gl[2] * sv[l][2];
+                for (s, &bs) in b.iter().enumerate().take(q + 1) {
+                    t[first + s][0] += bs * gu;
+                    t[first + s][1] += bs * gv;
+                }
+            }
+            let (first, a) = &self.u[i];
+            for (r, &ar) in a.iter().enumerate().take(p + 1) {
+                let ii = first + r;
+                if ii == 0 || ii + 1 >= nb1 {
+                    continue;
+                }
+                let row = &mut grad[2 * (ii - 1) * (nb2 - 2)..2 * ii * (nb2 - 2)];
+                for (jj, tj) in t.iter().enumerate().take(nb2 - 1).skip(1) {
+                    row[2 * (jj - 1)] += ar * tj[0];
+                    row[2 * (jj - 1) + 1] += ar * tj[1];
+                }
+            }
+        }
+    }
+}
+
 /// One shape's landmarks `x_l = S(D(u_l))` with the surface tangents there, everything the
 /// gradient through the landmarks needs (mm, mm per parameter unit; `n_points` each).
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -438,6 +626,31 @@ impl PointBasis {
         su: &mut [Point3],
         sv: &mut [Point3],
     ) {
+        self.landmarks_with(|u, v| surface.d1(u, v), reparam, x, su, sv);
+    }
+
+    /// [`PointBasis::landmarks_into`] on the surface's per-span polynomial form (the
+    /// optimizer's inner loop; equal to it up to rounding).
+    pub fn landmarks_into_polynomial(
+        &self,
+        surface: &PolynomialSurface,
+        reparam: &Reparam,
+        x: &mut [f64],
+        su: &mut [Point3],
+        sv: &mut [Point3],
+    ) {
+        self.landmarks_with(|u, v| surface.d1(u, v), reparam, x, su, sv);
+    }
+
+    #[inline(always)]
+    fn landmarks_with(
+        &self,
+        surface: impl Fn(f64, f64) -> (Point3, Point3, Point3),
+        reparam: &Reparam,
+        x: &mut [f64],
+        su: &mut [Point3],
+        sv: &mut [Point3],
+    ) {
         let c = reparam.coefficients();
         let (coef, weight) = (&self.coef[..], &self.weight[..]);
         for l in 0..self.n_points {
@@ -447,7 +660,7 @@ impl PointBasis {
                 d[0] += weight[e] * b[0];
                 d[1] += weight[e] * b[1];
             }
-            let (p, pu, pv) = surface.d1(d[0], d[1]);
+            let (p, pu, pv) = surface(d[0], d[1]);
             x[3 * l..3 * l + 3].copy_from_slice(&p);
             su[l] = pu;
             sv[l] = pv;
@@ -737,6 +950,65 @@ pub(crate) mod tests {
             worst = worst.max((fd - g[k]).abs() / (1.0 + g[k].abs()));
         }
         assert!(worst < 1e-6, "relative gradient error {worst}");
+    }
+
+    #[test]
+    fn grid_basis_equals_point_basis() {
+        for (opts, size) in [
+            (ReparamOptions::default(), [51, 51]),
+            (
+                ReparamOptions {
+                    control: [7, 9],
+                    degree: [3, 2],
+                },
+                [13, 8],
+            ),
+        ] {
+            let r = perturbed(&opts, 0.01, 21);
+            let tu = crate::spline::knots::linspace(0.0, 1.0, size[0]);
+            let tv = crate::spline::knots::linspace(0.0, 1.0, size[1]);
+            let pts: Vec<[f64; 2]> = tu
+                .iter()
+                .flat_map(|&u| tv.iter().map(move |&v| [u, v]))
+                .collect();
+            let (pb, gb) = (PointBasis::new(&r, &pts), GridBasis::new(&r, &tu, &tv));
+            assert_eq!(gb.n_points(), pts.len());
+            let mut d = vec![[0.0; 2]; pts.len()];
+            gb.eval_into(&r, &mut d);
+            for (a, b) in d.iter().zip(pb.eval(&r)) {
+                assert!((a[0] - b[0]).abs() < 1e-15 && (a[1] - b[1]).abs() < 1e-15);
+            }
+            let s = crate::spline::surface::tests::wavy([2, 2], [30, 30]);
+            let poly = PolynomialSurface::new(&s);
+            let np = pts.len();
+            let (mut x0, mut su0, mut sv0) = (vec![0.0; 3 * np], vec![[0.0; 3]; np], vec![[0.0; 3]; np]);
+            let (mut x1, mut su1, mut sv1) = (x0.clone(), su0.clone(), sv0.clone());
+            let (mut x2, mut su2, mut sv2) = (x0.clone(), su0.clone(), sv0.clone());
+            pb.landmarks_into(&s, &r, &mut x0, &mut su0, &mut sv0);
+            gb.landmarks_into(&s, &r, &mut x1, &mut su1, &mut sv1);
+            gb.landmarks_into_polynomial(&poly, &r, &mut x2, &mut su2, &mut sv2);
+            for k in 0..3 * np {
+                assert!((x0[k] - x1[k]).abs() < 1e-12 && (x0[k] - x2[k]).abs() < 1e-12);
+            }
+            for l in 0..np {
+                for c in 0..3 {
+                    for (a, b) in [(su0[l][c], su1[l][c]), (su0[l][c], su2[l][c])] {
+                        assert!((a - b).abs() < 1e-10 * (1.0 + a.abs()), "{a} vs {b}");
+                    }
+                    for (a, b) in [(sv0[l][c], sv1[l][c]), (sv0[l][c], sv2[l][c])] {
+                        assert!((a - b).abs() < 1e-10 * (1.0 + a.abs()), "{a} vs {b}");
+                    }
+                }
+            }
+            let g: Vec<f64> = (0..3 * np).map(|k| ((k * 7) % 11) as f64 - 5.0).collect();
+            let (mut g0, mut g1) = (vec![0.0; r.n_free()], vec![0.0; r.n_free()]);
+            pb.landmark_gradient_flat(&su0, &sv0, &g, &mut g0);
+            gb.landmark_gradient_flat(&su0, &sv0, &g, &mut g1);
+            let scale = g0.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for (a, b) in g0.iter().zip(&g1) {
+                assert!((a - b).abs() < 1e-12 * scale, "{a} vs {b}");
+            }
+        }
     }
 
     #[test]
