@@ -904,9 +904,40 @@ pub(crate) mod tests {
             pb.accumulate_gradient(&df, &mut g);
         }
         let t_grad = (cpu() - c0) / reps as f64 * 1e6;
+        // The objective's path: separable D, per-span polynomial S.
+        let t = crate::spline::knots::linspace(0.0, 1.0, 51);
+        let gb = GridBasis::new(&r, &t, &t);
+        let poly = PolynomialSurface::new(&s);
+        let np = pb.n_points();
+        let (mut x, mut su, mut sv) = (vec![0.0; 3 * np], vec![[0.0; 3]; np], vec![[0.0; 3]; np]);
+        let c0 = cpu();
+        for _ in 0..reps {
+            pb.landmarks_into(&s, &r, &mut x, &mut su, &mut sv);
+            std::hint::black_box(&x);
+        }
+        let t_old = (cpu() - c0) / reps as f64 * 1e6;
+        let c0 = cpu();
+        for _ in 0..reps {
+            gb.landmarks_into_polynomial(&poly, &r, &mut x, &mut su, &mut sv);
+            std::hint::black_box(&x);
+        }
+        let t_new = (cpu() - c0) / reps as f64 * 1e6;
+        let gl: Vec<f64> = (0..3 * np).map(|k| (k % 7) as f64 - 3.0).collect();
+        let c0 = cpu();
+        for _ in 0..reps {
+            pb.landmark_gradient_flat(&su, &sv, &gl, &mut g);
+        }
+        let t_gold = (cpu() - c0) / reps as f64 * 1e6;
+        let c0 = cpu();
+        for _ in 0..reps {
+            gb.landmark_gradient_flat(&su, &sv, &gl, &mut g);
+        }
+        let t_gnew = (cpu() - c0) / reps as f64 * 1e6;
         println!(
             "51x51 landmarks, one shape, cpu: D(u_l) + S, S_u, S_v {t_eval:.1} us, \
-             gradient scatter {t_grad:.1} us"
+             gradient scatter {t_grad:.1} us; landmarks_into (point basis, B-spline) \
+             {t_old:.1} us vs (grid basis, polynomial) {t_new:.1} us; gradient to the \
+             parameters (point basis) {t_gold:.1} us vs (grid basis) {t_gnew:.1} us"
         );
     }
 
