@@ -242,7 +242,10 @@ mod tests {
         let (p, su, sv) = s.d1(u, v);
         let (pp, psu, psv) = poly.d1(u, v);
         let scale = 1.0 + vec3::norm(p);
-        assert!(vec3::dist(p, pp) < 1e-12 * scale, "S at ({u},{v}): {p:?} vs {pp:?}");
+        assert!(
+            vec3::dist(p, pp) < 1e-12 * scale,
+            "S at ({u},{v}): {p:?} vs {pp:?}"
+        );
         assert!(vec3::dist(p, poly.point(u, v)) < 1e-12 * scale);
         for (a, b) in [(su, psu), (sv, psv)] {
             assert!(
@@ -297,7 +300,9 @@ mod tests {
             })
             .collect();
         let s = BSplineSurface::new(ku, kv, control).unwrap();
-        for &u in &[0.0, 0.05, 0.1, 0.12, 0.15, 0.3, 0.5, 0.49999, 0.7, 0.9, 0.95, 1.0, 1.2] {
+        for &u in &[
+            0.0, 0.05, 0.1, 0.12, 0.15, 0.3, 0.5, 0.49999, 0.7, 0.9, 0.95, 1.0, 1.2,
+        ] {
             for &v in &[0.0, 0.2, 0.333, 0.9, 1.0] {
                 check(&s, u, v);
             }

@@ -16,7 +16,8 @@ use crate::spline::{BSplineSurface, PolynomialSurface};
 use crate::ssm::description_length::{description_length, lambda_cut, mode_length_derivative};
 use crate::ssm::landmarks::{LandmarkError, LandmarkGrid};
 use crate::ssm::pca::{
-    PcaError, Weighting, area_weights, area_weights_backward, area_weights_backward_into, area_weights_into, pca, sorted_eigen,
+    PcaError, Weighting, area_weights, area_weights_backward, area_weights_backward_into,
+    area_weights_into, pca, sorted_eigen,
 };
 use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
 use nalgebra::DMatrix;

@@ -1012,7 +1012,8 @@ pub(crate) mod tests {
             let s = crate::spline::surface::tests::wavy([2, 2], [30, 30]);
             let poly = PolynomialSurface::new(&s);
             let np = pts.len();
-            let (mut x0, mut su0, mut sv0) = (vec![0.0; 3 * np], vec![[0.0; 3]; np], vec![[0.0; 3]; np]);
+            let (mut x0, mut su0, mut sv0) =
+                (vec![0.0; 3 * np], vec![[0.0; 3]; np], vec![[0.0; 3]; np]);
             let (mut x1, mut su1, mut sv1) = (x0.clone(), su0.clone(), sv0.clone());
             let (mut x2, mut su2, mut sv2) = (x0.clone(), su0.clone(), sv0.clone());
             pb.landmarks_into(&s, &r, &mut x0, &mut su0, &mut sv0);
