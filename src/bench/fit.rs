@@ -8,10 +8,12 @@ use std::time::Instant;
 use serde_json::{Value, json};
 
 use super::BenchError;
-use crate::mesh::closest::{DistanceStats, MeshLocator, distance_stats};
-use crate::preprocess::{PreprocessOptions, preprocess};
+use crate::mesh::Point3;
+use crate::mesh::closest::{DistanceStats, MeshLocator, distance_stats, stats_of};
+use crate::preprocess::{PreprocessOptions, Reference, Stage, preprocess};
 use crate::spline::surface::grid_mesh_from_points;
 use crate::ssm::fit::{FitOptions, fit};
+use crate::ssm::model::ShapeModel;
 use crate::ssm::train::{CorrespondenceOptions, Method, TrainOptions, train};
 use crate::synth::{self, CorruptOptions, SynthOptions};
 
@@ -81,6 +83,43 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
     )
     .map_err(failed)?;
     let clean_loc = MeshLocator::new(&clean);
+    // The held-out shape as training would have seen it: preprocessed against the model's
+    // reference (seed 1, aligned), its landmarks in the model frame and the similarity that
+    // takes them to the raw frame. Their least-squares reconstruction by the model's modes is
+    // the best any model fit can do (the model's own error on this shape).
+    let ref_pre = preprocess(
+        &meshes[0],
+        None,
+        &PreprocessOptions {
+            keep_meshes: true,
+            ..PreprocessOptions::default()
+        },
+        &mut |_, _| true,
+    )
+    .map_err(failed)?;
+    let reference = Reference {
+        mesh: ref_pre
+            .meshes
+            .iter()
+            .find(|(s, _)| *s == Stage::Aligned)
+            .map(|(_, m)| m.clone())
+            .ok_or_else(|| failed("the reference's aligned mesh was not kept"))?,
+        anchors: ref_pre.report.anchors,
+        seed_point: ref_pre.report.seed_point,
+    };
+    let aligned = preprocess(
+        &held_out,
+        Some(&reference),
+        &PreprocessOptions::default(),
+        &mut |_, _| true,
+    )
+    .map_err(failed)?;
+    let [nu, nv] = model.grid;
+    let true_landmarks = aligned.surface.sample_grid(nu, nv);
+    let true_pose = aligned.report.transform.inverse();
+    let beta_best = project(&model, &true_landmarks);
+    let best_model = true_pose.apply_all(&model.sample(&beta_best).map_err(failed)?);
+    let floor = distance_stats(&best_model, &truth_loc);
 
     // One warm-up (page faults, thread pool), then the best of five.
     let opts = FitOptions::default();
@@ -98,6 +137,25 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
     let to_clean = distance_stats(&f.points, &clean_loc);
     let model_to_clean = distance_stats(&f.model_points, &clean_loc);
     let r = &f.report;
+    // What a Python ICP fit reports (Open3D's inlier RMSE): the scan's own points against the
+    // fitted surface, over the scan points the fitted surface covers (closest point not on an
+    // end ring; the scan runs on past the model's ends) and within the fit's 2 mm outlier
+    // bound. It includes the scan's 0.3 mm noise.
+    let fitted_loc = MeshLocator::new(&model.mesh(f.points.clone()).map_err(failed)?);
+    let inliers: Vec<f64> = scan
+        .vertices()
+        .iter()
+        .map(|&q| fitted_loc.closest(q))
+        .filter(|c| {
+            let face = model.faces[c.face];
+            let rows = (0..3).filter(|&a| c.bary[a] > 1e-9).map(|a| face[a] % nv);
+            let on_end = rows.clone().all(|j| j == 0) || rows.clone().all(|j| j == nv - 1);
+            !on_end && c.distance <= 2.0
+        })
+        .map(|c| c.distance)
+        .collect();
+    let n_scan = scan.n_vertices() as f64;
+    let inlier = stats_of(inliers);
     Ok(vec![json!({
         "seconds": seconds,
         "input": {
@@ -108,6 +166,10 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
         },
         "rms_mm": to_truth.rms,
         "p95_mm": to_truth.p95,
+        "scan_inlier_rms_mm": inlier.rms,
+        "scan_inlier_share": inlier.n_points as f64 / n_scan,
+        "model_floor_to_truth": stats(&floor),
+        "true_scale": true_pose.scale,
         "to_truth": stats(&to_truth),
         "to_clean_preprocessed": stats(&to_clean),
         "model_only_to_clean": stats(&model_to_clean),
@@ -119,4 +181,27 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
         "scale": r.pose.scale,
         "stage_seconds": r.stage_seconds,
     })])
+}
+
+/// Coefficients (standard deviations) of the least-squares reconstruction of `x` (model frame)
+/// by the model's modes: the modes are orthogonal in the weighted inner product of the PCA.
+fn project(model: &ShapeModel, x: &[Point3]) -> Vec<f64> {
+    (0..model.n_modes())
+        .map(|m| {
+            let (mut num, mut den) = (0.0, 0.0);
+            for (k, w) in model.weights.iter().enumerate() {
+                for a in 0..3 {
+                    let phi = model.modes[m][k][a];
+                    num += w * phi * (x[k][a] - model.mean[k][a]);
+                    den += w * phi * phi;
+                }
+            }
+            let sd = model.eigenvalues[m].max(0.0).sqrt();
+            if den > 0.0 && sd > 0.0 {
+                num / den / sd
+            } else {
+                0.0
+            }
+        })
+        .collect()
 }

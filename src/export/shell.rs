@@ -84,36 +84,6 @@ pub fn seam_closed(points: &[Point3], grid: [usize; 2]) -> bool {
     (0..nv).all(|j| dist(points[j], points[(nu - 1) * nv + j]) <= tol)
 }
 
-/// Makes the seam columns u = 0 and u = 1 coincide at their midpoints, for a surface whose
-/// model is a closed tube but whose points were moved one by one (a non-rigid fit), so that its
-/// shell closes instead of keeping a crack. Returns the largest gap closed (mm).
-pub fn close_seam(points: &mut [Point3], grid: [usize; 2]) -> Result<f64, ShellError> {
-    let [nu, nv] = grid;
-    if nu < 2 || nv < 2 {
-        return Err(ShellError::TooSmall);
-    }
-    if nu * nv != points.len() {
-        return Err(ShellError::GridMismatch {
-            nu,
-            nv,
-            n: points.len(),
-        });
-    }
-    let mut gap = 0.0f64;
-    for j in 0..nv {
-        let (a, b) = (points[j], points[(nu - 1) * nv + j]);
-        gap = gap.max(dist(a, b));
-        let mid = [
-            0.5 * (a[0] + b[0]),
-            0.5 * (a[1] + b[1]),
-            0.5 * (a[2] + b[2]),
-        ];
-        points[j] = mid;
-        points[(nu - 1) * nv + j] = mid;
-    }
-    Ok(gap)
-}
-
 /// Abaqus input: `*NODE`, `*ELEMENT, TYPE=S4, ELSET=WALL`, `*NSET` END_PROXIMAL / END_DISTAL
 /// (1-based ids, 16 per line as Abaqus allows).
 pub fn to_inp(shell: &QuadShell, title: &str) -> String {
@@ -272,13 +242,12 @@ mod tests {
             quad_shell(&tube(5, 3)[..3], [1, 3]),
             Err(ShellError::TooSmall)
         );
-        // A seam opened a little (as a non-rigid fit leaves it) is closed again.
+        // A seam opened a little is an open sheet (`ssm::fit` keeps a closed model's seam
+        // closed through its refinement).
         let mut cracked = tube(7, 3);
         cracked[0][0] += 0.01;
         assert!(!seam_closed(&cracked, [7, 3]));
-        let gap = close_seam(&mut cracked, [7, 3]).unwrap();
-        assert!((gap - 0.01).abs() < 1e-12 && seam_closed(&cracked, [7, 3]));
-        assert!(quad_shell(&cracked, [7, 3]).unwrap().closed);
+        assert!(!quad_shell(&cracked, [7, 3]).unwrap().closed);
         let open: Vec<Point3> = (0..6).map(|k| [k as f64, (k % 3) as f64, 0.0]).collect();
         let s = quad_shell(&open, [2, 3]).unwrap();
         assert!(!s.closed && s.nodes.len() == 6 && s.quads.len() == 2);

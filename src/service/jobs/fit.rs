@@ -6,7 +6,6 @@ use bytes::Bytes;
 use serde::{Deserialize, Serialize};
 
 use super::{Job, JobContext, JobError, StoredMesh, load_stored_mesh};
-use crate::export::shell;
 use crate::mesh::io::{self, Encoding, Format};
 use crate::service::mesh_files;
 use crate::service::model_cache::{self, ModelLoad};
@@ -76,13 +75,6 @@ impl Job for FitJob {
                 // Every fit error is about this scan, model or options: retrying cannot help.
                 JobError::invalid(&format!("fit.{}", fit_code(&e)), e.to_string())
             })?;
-            let mut fitted = fitted;
-            // A non-rigid refinement moves the two seam columns of a closed tube apart a
-            // little; close them again so the FE shell wraps around instead of cracking.
-            if shell::seam_closed(&job_model.mean, job_model.grid) {
-                shell::close_seam(&mut fitted.points, job_model.grid)
-                    .map_err(|e| JobError::invalid("fit.mesh", e.to_string()))?;
-            }
             let surface = job_model
                 .mesh(fitted.points.clone())
                 .map_err(|e| JobError::invalid("fit.mesh", e.to_string()))?;

@@ -54,7 +54,7 @@ pub struct RefineOptions {
 impl Default for RefineOptions {
     fn default() -> Self {
         Self {
-            smoothness: 4.0,
+            smoothness: 1.0,
             stay: 0.02,
             rounds: 3,
         }
@@ -165,7 +165,9 @@ const START_LANDMARKS: usize = 600;
 const MEDIUM_SAMPLES: usize = 1500;
 const MEDIUM_LANDMARKS: usize = 1200;
 /// Iterations at least granted to the full sample after the medium stage.
-const FULL_ITERATIONS: usize = 4;
+const FULL_ITERATIONS: usize = 2;
+/// The pair RMS counts as settled when an iteration improves it by less than this share.
+const PLATEAU: f64 = 0.01;
 /// The start score truncates distances at this share of the model's mean radius.
 const SCORE_CAP_SHARE: f64 = 0.2;
 
@@ -368,6 +370,7 @@ impl Engine<'_> {
             pairs: 0,
             rms: f64::INFINITY,
         };
+        let mut prev_rms = f64::INFINITY;
         for it in 1..=max_iterations {
             let surface = Surface::new(
                 self.model.sample(&beta)?,
@@ -389,7 +392,7 @@ impl Engine<'_> {
             run.iterations = it;
             run.pairs = pairs.len();
             run.rms = rms;
-            let (next, b) = solve::step(&self.step, &pairs, &t);
+            let (next, b) = solve::step(&self.step, &pairs, &t, &beta);
             if !(next.scale.is_finite() && next.scale > 1e-3 && next.scale < 1e3) {
                 return Err(FitError::Align(AlignError::Diverged(next.scale)));
             }
@@ -400,10 +403,14 @@ impl Engine<'_> {
             beta = b;
             run.t = t;
             run.beta = beta.clone();
-            if moved < self.tolerance {
+            // Pair re-selection jitters the surface by a few hundredths of a mm per
+            // iteration along the tube's flat directions, so a plateau of the pair RMS is
+            // convergence too.
+            if moved < self.tolerance || (it >= 2 && rms > prev_rms * (1.0 - PLATEAU)) {
                 run.converged = true;
                 break;
             }
+            prev_rms = rms;
         }
         Ok(run)
     }
@@ -696,6 +703,10 @@ mod tests {
             "the modes should explain part of the shape"
         );
         assert!(fitted.report.scan_to_fit.within_1mm > 0.9);
+        // The refinement keeps the closed tube closed: the seam columns are one.
+        let [nu, nv] = GRID;
+        assert!(refine::seam_closed(&model.mean, GRID));
+        assert!((0..nv).all(|j| fitted.points[j] == fitted.points[(nu - 1) * nv + j]));
     }
 
     #[test]

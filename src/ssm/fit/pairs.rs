@@ -45,15 +45,19 @@ impl<'a> Scan<'a> {
     /// end): the scan has no data there, so the pair would pull the model into the gap.
     pub fn on_boundary(&self, cp: &ClosestPoint) -> bool {
         let f = self.mesh.faces()[cp.face];
-        let live: Vec<usize> = (0..3)
-            .filter(|&a| cp.bary[a] > 1e-9)
-            .map(|a| f[a])
-            .collect();
-        match live.as_slice() {
-            [v] => self.topo.is_boundary_vertex(*v),
-            [a, b] => self
+        let mut live = [0usize; 3];
+        let mut n = 0;
+        for a in 0..3 {
+            if cp.bary[a] > 1e-9 {
+                live[n] = f[a];
+                n += 1;
+            }
+        }
+        match n {
+            1 => self.topo.is_boundary_vertex(live[0]),
+            2 => self
                 .topo
-                .find_edge(*a, *b)
+                .find_edge(live[0], live[1])
                 .is_some_and(|e| self.topo.is_boundary_edge(e)),
             _ => false,
         }
@@ -96,11 +100,8 @@ impl Surface {
     /// beyond the model's ends, and such pairs would stretch the model along the tube.
     pub fn on_end(&self, cp: &ClosestPoint) -> bool {
         let face = self.loc.faces()[cp.face];
-        let rows: Vec<usize> = (0..3)
-            .filter(|&a| cp.bary[a] > 1e-9)
-            .map(|a| face[a] % self.nv)
-            .collect();
-        rows.iter().all(|&j| j == 0) || rows.iter().all(|&j| j == self.nv - 1)
+        let live = || (0..3).filter(|&a| cp.bary[a] > 1e-9).map(|a| face[a] % self.nv);
+        live().all(|j| j == 0) || live().all(|j| j == self.nv - 1)
     }
 }
 

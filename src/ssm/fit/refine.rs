@@ -3,7 +3,7 @@
 
 use rayon::prelude::*;
 
-use super::pairs::{Scan, Surface};
+use super::pairs::{Scan, vertex_normals};
 use super::{FitError, FitOptions, RefineOptions};
 use crate::linalg::sparse::Triplets;
 use crate::mesh::Point3;
@@ -32,31 +32,32 @@ pub(super) fn refine(
     let origin = t.apply([0.0; 3]);
     let rot = |v: Point3| normalize(sub(t.apply(v), origin));
     let cos_max = opts.max_normal_angle_deg.to_radians().cos();
-    let mut edges = Vec::with_capacity(2 * n + nv);
+    // On a closed tube the seam columns u = 0 and u = 1 are one column of unknowns, so the
+    // refined surface closes exactly (its FE shell wraps around instead of cracking).
+    let closed = seam_closed(model_pts, model.grid);
+    let var = |k: usize| if closed && k >= (nu - 1) * nv { k - (nu - 1) * nv } else { k };
+    let nvar = if closed { (nu - 1) * nv } else { n };
+    let mut edges = Vec::with_capacity(2 * n);
     for i in 0..nu {
         for j in 0..nv {
             let k = i * nv + j;
             if i + 1 < nu {
-                edges.push((k, k + nv));
+                edges.push((var(k), var(k + nv)));
             }
-            if j + 1 < nv {
+            if j + 1 < nv && !(closed && i == nu - 1) {
                 edges.push((k, k + 1));
             }
         }
     }
-    // The seam columns u = 0 and u = 1 carry the same points: tie them like neighbours.
-    for j in 0..nv {
-        edges.push((j, (nu - 1) * nv + j));
-    }
     let mut pts = model_pts.to_vec();
     for _ in 0..r.rounds {
-        let surface = Surface::new(pts.clone(), faces, nv, sign);
+        let normals = vertex_normals(&pts, faces);
         let targets: Vec<Option<(Point3, f64)>> = (0..n)
             .into_par_iter()
             .map(|k| {
                 let cp = scan.loc.closest(inv.apply(pts[k]));
                 let ok = !scan.on_boundary(&cp)
-                    && dot(surface.vertex_normals[k], rot(scan.face_normals[cp.face])) >= cos_max;
+                    && sign * dot(normals[k], rot(scan.face_normals[cp.face])) >= cos_max;
                 ok.then(|| (t.apply(cp.point), cp.distance * t.scale))
             })
             .collect();
@@ -67,9 +68,13 @@ pub(super) fn refine(
         let mid = d.len() / 2;
         let median = *d.select_nth_unstable_by(mid, f64::total_cmp).1;
         let limit = (opts.outlier_factor * median).max(opts.min_outlier_mm);
-        let mut tri = Triplets::with_capacity(n, n + 4 * edges.len());
-        let mut rhs = vec![vec![0.0; n]; 3];
+        let mut tri = Triplets::with_capacity(nvar, nvar + 4 * edges.len());
+        let mut rhs = vec![vec![0.0; nvar]; 3];
         for k in 0..n {
+            // The second copy of a closed seam column is the first one's point.
+            if var(k) != k {
+                continue;
+            }
             let mut diag = r.stay;
             if let Some((c, _)) = targets[k].filter(|(c, _)| dist(*c, pts[k]) <= limit) {
                 diag += 1.0;
@@ -90,8 +95,21 @@ pub(super) fn refine(
             .and_then(|f| f.solve(&rhs))
             .map_err(|e| FitError::Refine(format!("{e:?}")))?;
         for (k, p) in pts.iter_mut().enumerate() {
-            *p = add(model_pts[k], [sol[0][k], sol[1][k], sol[2][k]]);
+            let kv = var(k);
+            *p = add(model_pts[kv], [sol[0][kv], sol[1][kv], sol[2][kv]]);
         }
     }
     Ok(pts)
+}
+
+/// Whether the seam columns u = 0 and u = 1 of `points` coincide (to 1e-9 of the extent): a
+/// closed tube.
+pub(super) fn seam_closed(points: &[Point3], grid: [usize; 2]) -> bool {
+    let [nu, nv] = grid;
+    if nu <= 3 || nv == 0 || points.len() != nu * nv {
+        return false;
+    }
+    let extent = points.iter().map(|p| dist(*p, points[0])).fold(0.0, f64::max);
+    let tol = 1e-9 * extent.max(1.0);
+    (0..nv).all(|j| dist(points[j], points[(nu - 1) * nv + j]) <= tol)
 }

@@ -46,7 +46,22 @@ fn bary_point(pts: &[Point3], p: &Pair) -> Point3 {
 /// r = inc(t(q)) - (a + J beta), over the increment inc (rotation omega, translation tau and,
 /// with scale, a relative scale sigma, all about `centre`) and beta itself. Returns the new pose
 /// `inc after t` and the new coefficients.
-pub(super) fn step(s: &Step, pairs: &[Pair], t: &Similarity) -> (Similarity, Vec<f64>) {
+///
+/// The residuals are measured in the scan's frame, |r| / s for the pose scale s (t takes the
+/// scan into the model frame): measured in the model frame, shrinking the scan would shrink
+/// every residual, and where the scan leaves the length unobserved (ends beyond the model's,
+/// a cut end) the fit would grow the model for that alone (pose scale 1.12 against a true 1.00
+/// on the bench case). Linearized, |inc(x) - m| / (s (1 + sigma)) is
+/// (x - m + sigma (m - centre) + ...) / s: the scale column takes the model point, not the scan
+/// point, and every row the weight 1 / s^2.
+pub(super) fn step(
+    s: &Step,
+    pairs: &[Pair],
+    t: &Similarity,
+    beta: &[f64],
+) -> (Similarity, Vec<f64>) {
+    // Residuals in the scan's frame: the model-frame residual divided by the pose scale.
+    let frame_weight = 1.0 / (t.scale * t.scale);
     let nm = s.basis.len();
     let np = if s.allow_scale { 7 } else { 6 };
     let n = np + nm;
@@ -74,14 +89,22 @@ pub(super) fn step(s: &Step, pairs: &[Pair], t: &Similarity) -> (Similarity, Vec
             *j = bary_point(&s.basis[m], p);
         }
         let r0 = sub(x, mean);
-        let w = s.data_weight * p.weight;
+        // The model point at the current coefficients, relative to the centre: residuals are
+        // measured in the scan's frame (divided by the scale), so growing the scale shrinks
+        // the model point, not the scan point (see the doc comment).
+        let mut m_cur = mean;
+        for (j, b) in jm.iter().zip(beta) {
+            m_cur = add(m_cur, scale(*j, *b));
+        }
+        let dm = sub(m_cur, s.centre);
+        let w = s.data_weight * p.weight * frame_weight;
         // Point-to-plane: n . (x + omega x d + tau + sigma d - mean - J beta).
         let nn = p.normal;
         let dn = cross(d, nn);
         g[..3].copy_from_slice(&dn);
         g[3..6].copy_from_slice(&nn);
         if s.allow_scale {
-            g[6] = dot(nn, d);
+            g[6] = dot(nn, dm);
         }
         for m in 0..nm {
             g[np + m] = -dot(jm[m], nn);
@@ -94,7 +117,7 @@ pub(super) fn step(s: &Step, pairs: &[Pair], t: &Similarity) -> (Similarity, Vec
                 g[3 + i] = e[k][i];
             }
             if s.allow_scale {
-                g[6] = d[k];
+                g[6] = dm[k];
             }
             for m in 0..nm {
                 g[np + m] = -jm[m][k];
@@ -194,7 +217,7 @@ mod tests {
         };
         let mut t = Similarity::identity();
         for _ in 0..5 {
-            t = step(&s, &pairs, &t).0;
+            t = step(&s, &pairs, &t, &[]).0;
         }
         let err = scan
             .iter()
