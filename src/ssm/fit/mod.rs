@@ -688,12 +688,12 @@ mod tests {
             fitted.report.converged
                 || fitted.report.iterations >= FitOptions::default().max_iterations
         );
-        // The bound (1.5 x generalization) is checked on the preprocessed cohorts in
-        // `tests/fit.rs`. On this analytic-tube case, against landmark-to-surface generalization
-        // (what training reports), the ratio is 1.82 (0.475 vs 0.261 mm): a known gap, guarded
-        // here against regression at 2.
+        // The bound (1.5 x generalization), here on an analytic-tube case against
+        // landmark-to-surface generalization (what training reports): 1.46 (0.380 vs 0.261 mm;
+        // 1.82 before the residuals were measured in the scan's frame). The preprocessed
+        // cohorts are checked in `tests/fit.rs`.
         assert!(
-            to_clean.rms <= 2.0 * g4,
+            to_clean.rms <= 1.5 * g4,
             "fitted RMS to the clean surface {} vs generalization {g4}",
             to_clean.rms
         );
