@@ -10,6 +10,8 @@ mod start;
 
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use super::model::{ModelError, ShapeModel};
 use crate::mesh::align::{AlignError, Similarity};
 use crate::mesh::closest::{DistanceStats, MeshLocator, distance_stats};
@@ -228,35 +230,45 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
         landmarks: stride(np, START_LANDMARKS),
     };
     let cap = (SCORE_CAP_SHARE * mean_radius(model)).max(opts.min_outlier_mm);
+    // The starts are independent: they run in parallel, and the best is chosen in index order
+    // afterwards (the first of equal scores), so the result does not depend on the threads.
+    let candidates = start::candidates(scan.vertices(), &model.mean, opts.allow_scale);
+    let tried: Vec<Result<Option<(f64, Similarity, Vec<f64>)>, FitError>> = candidates
+        .into_par_iter()
+        .map(|t0| {
+            match engine.iterate(t0, vec![0.0; model.n_modes()], START_ITERATIONS, &coarse) {
+                Ok(run) => {
+                    let surface =
+                        Surface::new(model.sample(&run.beta)?, &model.faces, model.grid[1], sign);
+                    let s = pairs::truncated_score(
+                        &scan_data,
+                        &surface,
+                        &run.t,
+                        &coarse.samples,
+                        &coarse.landmarks,
+                        engine.rules.cos_max,
+                        cap,
+                    );
+                    Ok(Some((s, run.t, run.beta)))
+                }
+                // A start that loses every pair or diverges is just a bad start.
+                Err(_) => Ok(None),
+            }
+        })
+        .collect();
     let mut best: Option<(f64, Similarity, Vec<f64>)> = None;
-    let mut start_scores = Vec::new();
+    let mut start_scores = Vec::with_capacity(tried.len());
     let mut chosen_start = 0;
-    for (i, t0) in start::candidates(scan.vertices(), &model.mean, opts.allow_scale)
-        .into_iter()
-        .enumerate()
-    {
-        let score = match engine.iterate(t0, vec![0.0; model.n_modes()], START_ITERATIONS, &coarse)
-        {
-            Ok(run) => {
-                let surface =
-                    Surface::new(model.sample(&run.beta)?, &model.faces, model.grid[1], sign);
-                let s = pairs::truncated_score(
-                    &scan_data,
-                    &surface,
-                    &run.t,
-                    &coarse.samples,
-                    &coarse.landmarks,
-                    engine.rules.cos_max,
-                    cap,
-                );
+    for (i, r) in tried.into_iter().enumerate() {
+        let score = match r? {
+            Some((s, t, beta)) => {
                 if best.as_ref().is_none_or(|b| s < b.0) {
-                    best = Some((s, run.t, run.beta));
+                    best = Some((s, t, beta));
                     chosen_start = i;
                 }
                 s
             }
-            // A start that loses every pair or diverges is just a bad start.
-            Err(_) => f64::INFINITY,
+            None => f64::INFINITY,
         };
         start_scores.push(score);
     }
@@ -303,8 +315,10 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let model_points = pose.apply_all(&model_pts);
     mark("refine");
     let fitted = model.mesh(points.clone())?;
-    let fit_to_scan = distance_stats(&points, &scan_data.loc);
-    let scan_to_fit = distance_stats(scan.vertices(), &MeshLocator::new(&fitted));
+    let (fit_to_scan, scan_to_fit) = rayon::join(
+        || distance_stats(&points, &scan_data.loc),
+        || distance_stats(scan.vertices(), &MeshLocator::new(&fitted)),
+    );
     mark("statistics");
     let report = FitReport {
         coefficients: beta,
