@@ -141,6 +141,86 @@ fn synthetic_seeds_2_to_6_full_size() {
     }
 }
 
+/// r3: at 20,000 faces (the scale workload's cohort) these seeds' oblique distal ends reach
+/// farther below the centerline's last cross-section than the 5 % fraction, so the top plane
+/// crossed the end loop itself and trimming failed ("the top end is 0 boundary loops").
+#[test]
+fn r3_oblique_ends_at_20k_faces_trim_clean() {
+    for seed in [10, 73, 76] {
+        synthetic(seed, 20_000);
+    }
+}
+
+/// One seed through the whole chain, or the reason it failed; figures for the sweep.
+fn sweep_case(seed: u64, faces: usize) -> Result<(f64, f64), String> {
+    let aorta = synth::generate(&SynthOptions {
+        seed,
+        target_faces: faces,
+        ..SynthOptions::default()
+    })
+    .map_err(|e| format!("synth: {e}"))?;
+    let options = PreprocessOptions {
+        keep_meshes: false,
+        ..PreprocessOptions::default()
+    };
+    let p = preprocess(&aorta.mesh, None, &options, &mut |_, _| true).map_err(|e| e.to_string())?;
+    let r = &p.report;
+    if r.param.flipped_triangles != 0 {
+        return Err(format!("{} flipped triangles", r.param.flipped_triangles));
+    }
+    if r.surface_to_mesh.rms >= 0.1 || r.surface_to_mesh.max >= 0.5 {
+        return Err(format!(
+            "fit rms {:.4} max {:.4} mm",
+            r.surface_to_mesh.rms, r.surface_to_mesh.max
+        ));
+    }
+    Ok((r.surface_to_mesh.rms, r.surface_to_mesh.max))
+}
+
+/// Many seeds at two sizes: every one must go through with no flips and the fit bounds (the
+/// two loops after filling are checked by `fill_holes` and the decimated mesh's end loops).
+/// Release, minutes: `cargo test --release --test preprocess sweep -- --ignored --nocapture`;
+/// `AORTA_SSM_SWEEP="20000:1-120,70000:1-40"` overrides the default seeds.
+#[test]
+#[ignore]
+fn sweep_many_seeds() {
+    use rayon::prelude::*;
+    let spec = std::env::var("AORTA_SSM_SWEEP").unwrap_or_else(|_| "20000:1-120,70000:1-40".into());
+    let mut failures = Vec::new();
+    for part in spec.split(',') {
+        let (faces, range) = part.split_once(':').expect("FACES:FIRST-LAST");
+        let faces: usize = faces.parse().expect("faces");
+        let (a, b) = range.split_once('-').expect("FIRST-LAST");
+        let seeds: Vec<u64> = (a.parse().expect("seed")..=b.parse().expect("seed")).collect();
+        let t = Instant::now();
+        let results: Vec<(u64, Result<(f64, f64), String>)> = seeds
+            .par_iter()
+            .map(|&seed| (seed, sweep_case(seed, faces)))
+            .collect();
+        let ok: Vec<(u64, (f64, f64))> = results
+            .iter()
+            .filter_map(|(s, r)| r.as_ref().ok().map(|x| (*s, *x)))
+            .collect();
+        let worst_rms = ok.iter().max_by(|a, b| a.1.0.total_cmp(&b.1.0));
+        let worst_max = ok.iter().max_by(|a, b| a.1.1.total_cmp(&b.1.1));
+        eprintln!(
+            "{faces} faces, seeds {range}: {} of {} through in {:.0} s; worst rms {:?}, worst max {:?} (seed, (rms, max) mm)",
+            ok.len(),
+            seeds.len(),
+            t.elapsed().as_secs_f64(),
+            worst_rms,
+            worst_max
+        );
+        for (seed, r) in &results {
+            if let Err(e) = r {
+                eprintln!("  seed {seed} at {faces} faces: {e}");
+                failures.push(format!("seed {seed} at {faces} faces: {e}"));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "failed: {failures:#?}");
+}
+
 fn real(dir: &std::path::Path, name: &str, format: Format) -> Result<(), String> {
     let bytes = std::fs::read(dir.join(name)).map_err(|e| format!("{name}: {e}"))?;
     let mesh = io::read(&bytes, format, &ReadLimits::default()).map_err(|e| format!("{e}"))?;

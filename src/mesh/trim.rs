@@ -147,29 +147,17 @@ pub fn trim(
             (face_mid(b), face_mid(t))
         }
         None => {
-            // Past the ragged ends: the farthest any end vertex reaches along the centerline.
-            let ragged_bottom = ends.bottom.iter().map(|&v| s[v]).fold(0.0, f64::max);
-            let ragged_top = ends.top.iter().map(|&v| s[v]).fold(length, f64::min);
-            let sb = (f0 * length).max(ragged_bottom + options.margin_mm);
-            let st = (f1 * length).min(ragged_top - options.margin_mm);
+            // Past the ragged ends: the planes at the fractions, moved inwards until every
+            // vertex of the end they replace lies at least the margin beyond them.
+            let sb = past_end(&cl, mesh.vertices(), &ends.bottom, f0 * length, 1.0, options);
+            let st = past_end(&cl, mesh.vertices(), &ends.top, f1 * length, -1.0, options);
             if sb >= st {
                 return Err(TrimError::Overlap {
                     bottom: sb,
                     top: st,
                 });
             }
-            let (pb, tb, _) = cl.at(sb);
-            let (pt, tt, _) = cl.at(st);
-            (
-                Plane {
-                    point: pb,
-                    normal: tb,
-                },
-                Plane {
-                    point: pt,
-                    normal: scale(tt, -1.0),
-                },
-            )
+            (plane_at(&cl, sb, 1.0), plane_at(&cl, st, -1.0))
         }
     };
 
@@ -223,6 +211,58 @@ pub fn trim(
         faces: current.n_faces(),
     };
     Ok((current, report, cl))
+}
+
+/// The plane perpendicular to the centerline at arc length `s_at`, its normal along the
+/// centerline's direction times `inward` (+1 at the bottom end, -1 at the top), facing the kept
+/// middle.
+fn plane_at(cl: &Centerline, s_at: f64, inward: f64) -> Plane {
+    let (point, tangent, _) = cl.at(s_at);
+    Plane {
+        point,
+        normal: scale(tangent, inward),
+    }
+}
+
+/// Arc length of the plane that replaces one end: `s_start` (the fraction's position) moved
+/// inwards until every vertex of `end` lies at least `margin_mm` on the cut-off side of the
+/// plane perpendicular to the centerline there.
+///
+/// The end's own vertices all carry the field's end value, so their arc length says nothing
+/// about how far a ragged (oblique, wavy) end reaches: the centerline starts at the first level
+/// set past the end, which runs through the middle of the raggedness. The reach is measured in
+/// space instead, as each vertex's signed distance to the plane. A plane that still crossed the
+/// end loop would leave an end that is part plane, part old border: no clean loop.
+fn past_end(
+    cl: &Centerline,
+    p: &[Point3],
+    end: &[usize],
+    s_start: f64,
+    inward: f64,
+    options: &TrimOptions,
+) -> f64 {
+    let length = cl.length();
+    let mut s_at = s_start;
+    // The tangent turns with the plane's position, so the deficit is re-measured after each
+    // move; on a tube the moves shrink at once (a few steps), the bound only stops a pathology.
+    for _ in 0..32 {
+        let plane = plane_at(cl, s_at, inward);
+        let reach = end
+            .iter()
+            .map(|&v| plane.signed(p[v]))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let deficit = reach + options.margin_mm;
+        if deficit <= 1e-9 {
+            break;
+        }
+        // Moving the plane by d along the centerline moves it about d along its own normal.
+        let next = (s_at + inward * deficit.max(1e-3)).clamp(0.0, length);
+        if next == s_at {
+            break;
+        }
+        s_at = next;
+    }
+    s_at
 }
 
 /// Arc length of the centerline point nearest to `p`.
@@ -432,6 +472,48 @@ mod tests {
             assert!(((p[0] * p[0] + p[1] * p[1]).sqrt() - 12.0).abs() < 0.1);
         }
         assert!(crate::mesh::report::measure(&t).non_manifold_edges == 0);
+    }
+
+    /// r3: an oblique end (the cut drops `tilt` mm on one side, rises on the other) reaches
+    /// farther into the tube than the 5 % fraction from the centerline's end, which starts in
+    /// the middle of the obliquity; the plane must still clear the whole end loop.
+    #[test]
+    fn r3_plane_clears_an_oblique_end_loop() {
+        let (radius, length, tilt, n_t, n_z) = (14.0, 80.0, 5.0, 64, 81);
+        let mut m = ragged_tube(radius, length, 0.0, n_t, n_z);
+        let (mut v, f) = m.clone().into_parts();
+        let top_ring = (n_z - 1) * n_t..n_z * n_t;
+        for (i, p) in v[top_ring.clone()].iter_mut().enumerate() {
+            let th = std::f64::consts::TAU * i as f64 / n_t as f64;
+            // Rings below shrink with the top one, so the wall stays a valid strip.
+            p[2] -= tilt * (1.0 + th.cos());
+        }
+        for j in (n_z - 12)..(n_z - 1) {
+            let w = (j - (n_z - 12)) as f64 / 11.0;
+            for i in 0..n_t {
+                let th = std::f64::consts::TAU * i as f64 / n_t as f64;
+                v[j * n_t + i][2] -= w * tilt * (1.0 + th.cos());
+            }
+        }
+        m = Mesh::new(v, f).unwrap();
+        let opts = TrimOptions::default();
+        let (t, report, _) = trim(&m, &opts).unwrap();
+        assert_eq!(Topology::build(&t).boundary_loops().len(), 2);
+        let top = report.planes[1];
+        let reach = top_ring
+            .map(|v| top.signed(m.vertices()[v]))
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            reach <= -opts.margin_mm + 1e-6,
+            "the top end loop reaches {reach} mm past the plane"
+        );
+        // Not farther in than needed: the loop's lowest point is 2 * tilt below the top.
+        let z_low = length - 2.0 * tilt;
+        assert!(
+            top.point[2] > z_low - opts.margin_mm - 1.0,
+            "top plane at z {} (end loop from z {z_low})",
+            top.point[2]
+        );
     }
 
     #[test]
