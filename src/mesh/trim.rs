@@ -149,7 +149,14 @@ pub fn trim(
         None => {
             // Past the ragged ends: the planes at the fractions, moved inwards until every
             // vertex of the end they replace lies at least the margin beyond them.
-            let sb = past_end(&cl, mesh.vertices(), &ends.bottom, f0 * length, 1.0, options);
+            let sb = past_end(
+                &cl,
+                mesh.vertices(),
+                &ends.bottom,
+                f0 * length,
+                1.0,
+                options,
+            );
             let st = past_end(&cl, mesh.vertices(), &ends.top, f1 * length, -1.0, options);
             if sb >= st {
                 return Err(TrimError::Overlap {
@@ -225,8 +232,8 @@ fn plane_at(cl: &Centerline, s_at: f64, inward: f64) -> Plane {
 }
 
 /// Arc length of the plane that replaces one end: `s_start` (the fraction's position) moved
-/// inwards until every vertex of `end` lies at least `margin_mm` on the cut-off side of the
-/// plane perpendicular to the centerline there.
+/// inwards until every vertex of `end` near the plane's cross-section lies at least `margin_mm`
+/// on the cut-off side of the plane perpendicular to the centerline there.
 ///
 /// The end's own vertices all carry the field's end value, so their arc length says nothing
 /// about how far a ragged (oblique, wavy) end reaches: the centerline starts at the first level
@@ -247,8 +254,14 @@ fn past_end(
     // move; on a tube the moves shrink at once (a few steps), the bound only stops a pathology.
     for _ in 0..32 {
         let plane = plane_at(cl, s_at, inward);
+        // Only the end vertices around this cross-section count: a plane far from its end
+        // (fractions inside an arch) is never crossed by it, though the end may lie on the kept
+        // side of the plane's far extension (the cut keeps the largest piece there). A vertex
+        // that crosses the cross-section lies within about a radius of its centre.
+        let near = 2.0 * cl.at(s_at).2 + options.margin_mm;
         let reach = end
             .iter()
+            .filter(|&&v| super::vec3::dist(p[v], plane.point) <= near)
             .map(|&v| plane.signed(p[v]))
             .fold(f64::NEG_INFINITY, f64::max);
         let deficit = reach + options.margin_mm;
