@@ -1,9 +1,12 @@
 //! Sparse square systems assembled from triplets and solved by faer's sparse Cholesky (symmetric
 //! positive definite: Laplacian fairing, harmonic fields) or sparse LU (general: mean-value
-//! embeddings, whose weights are not symmetric).
+//! embeddings, whose weights are not symmetric). A `Pattern` keeps the sorting and the symbolic
+//! factorization of one sparsity pattern for systems refactored with new values (stretch
+//! iterations).
 
 use faer::linalg::solvers::Solve;
-use faer::sparse::{SparseColMat, Triplet};
+use faer::sparse::linalg::solvers::{Llt, Lu, SymbolicLlt, SymbolicLu};
+use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat, Triplet};
 use faer::{Mat, Side};
 
 /// Why a sparse system could not be solved.
@@ -61,12 +64,7 @@ impl Triplets {
     /// Factors a symmetric positive definite matrix (both triangles stored; the lower is read).
     pub fn factor_spd(&self) -> Result<Factor, SolveError> {
         let m = self.matrix()?;
-        let llt = m.sp_cholesky(Side::Lower).map_err(|e| match e {
-            faer::sparse::linalg::LltError::Numeric(
-                faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index },
-            ) => SolveError::NotPositiveDefinite { index },
-            other => SolveError::Assembly(format!("{other:?}")),
-        })?;
+        let llt = m.sp_cholesky(Side::Lower).map_err(llt_error)?;
         Ok(Factor {
             n: self.n,
             inner: Inner::Llt(llt),
@@ -84,9 +82,107 @@ impl Triplets {
     }
 }
 
+/// The sparsity pattern of a square n x n matrix, given as the (row, col) of every entry in
+/// assembly order (repeats are summed), analysed once: `factor_lu` / `factor_spd` then take
+/// only the values, in the same order, and do only the numeric factorization. The symbolic
+/// part (fill-reducing ordering, elimination tree, supernodes) is computed on first use and
+/// kept.
+pub struct Pattern {
+    n: usize,
+    n_entries: usize,
+    symbolic: SymbolicSparseColMat<usize>,
+    argsort: Argsort<usize>,
+    lu: Option<SymbolicLu<usize>>,
+    llt: Option<SymbolicLlt<usize>>,
+}
+
+impl Pattern {
+    /// The pattern of `entries` (row, col), each below `n`.
+    pub fn new(n: usize, entries: &[(usize, usize)]) -> Result<Self, SolveError> {
+        if let Some(&(r, c)) = entries.iter().find(|(r, c)| *r >= n || *c >= n) {
+            return Err(SolveError::Assembly(format!(
+                "entry ({r}, {c}) outside the {n} x {n} matrix"
+            )));
+        }
+        let pairs: Vec<Pair<usize, usize>> =
+            entries.iter().map(|&(r, c)| Pair::new(r, c)).collect();
+        let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs)
+            .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+        Ok(Self {
+            n,
+            n_entries: entries.len(),
+            symbolic,
+            argsort,
+            lu: None,
+            llt: None,
+        })
+    }
+
+    fn matrix(&self, values: &[f64]) -> Result<SparseColMat<usize, f64>, SolveError> {
+        if values.len() != self.n_entries {
+            return Err(SolveError::Assembly(format!(
+                "{} values for a pattern of {} entries",
+                values.len(),
+                self.n_entries
+            )));
+        }
+        SparseColMat::new_from_argsort(self.symbolic.clone(), &self.argsort, values)
+            .map_err(|e| SolveError::Assembly(format!("{e:?}")))
+    }
+
+    /// LU with partial pivoting of the matrix with these `values` (one per pattern entry).
+    pub fn factor_lu(&mut self, values: &[f64]) -> Result<Factor, SolveError> {
+        let m = self.matrix(values)?;
+        let symbolic = match &self.lu {
+            Some(s) => s.clone(),
+            None => {
+                let s = SymbolicLu::try_new(m.symbolic()).map_err(|_| SolveError::Singular)?;
+                self.lu = Some(s.clone());
+                s
+            }
+        };
+        let lu =
+            Lu::try_new_with_symbolic(symbolic, m.as_ref()).map_err(|_| SolveError::Singular)?;
+        Ok(Factor {
+            n: self.n,
+            inner: Inner::Lu(lu),
+        })
+    }
+
+    /// Cholesky of the symmetric positive definite matrix with these `values` (both triangles
+    /// stored; the lower is read).
+    pub fn factor_spd(&mut self, values: &[f64]) -> Result<Factor, SolveError> {
+        let m = self.matrix(values)?;
+        let symbolic = match &self.llt {
+            Some(s) => s.clone(),
+            None => {
+                let s = SymbolicLlt::try_new(m.symbolic(), Side::Lower)
+                    .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+                self.llt = Some(s.clone());
+                s
+            }
+        };
+        let llt =
+            Llt::try_new_with_symbolic(symbolic, m.as_ref(), Side::Lower).map_err(llt_error)?;
+        Ok(Factor {
+            n: self.n,
+            inner: Inner::Llt(llt),
+        })
+    }
+}
+
+fn llt_error(e: faer::sparse::linalg::LltError) -> SolveError {
+    match e {
+        faer::sparse::linalg::LltError::Numeric(
+            faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index },
+        ) => SolveError::NotPositiveDefinite { index },
+        other => SolveError::Assembly(format!("{other:?}")),
+    }
+}
+
 enum Inner {
-    Llt(faer::sparse::linalg::solvers::Llt<usize, f64>),
-    Lu(faer::sparse::linalg::solvers::Lu<usize, f64>),
+    Llt(Llt<usize, f64>),
+    Lu(Lu<usize, f64>),
 }
 
 /// A factored matrix, reusable for many right-hand sides.
@@ -148,6 +244,60 @@ mod tests {
                 assert!((x[0][i] - s * (1.0 - s)).abs() < 1e-10);
             }
         }
+    }
+
+    #[test]
+    fn a_pattern_refactors_new_values_like_a_fresh_factorization() {
+        let n = 40;
+        let t = laplacian_1d(n);
+        let entries: Vec<(usize, usize)> = t.entries.iter().map(|e| (e.row, e.col)).collect();
+        let mut pattern = Pattern::new(n, &entries).unwrap();
+        let rhs = vec![
+            (0..n)
+                .map(|i| (i as f64 * 0.37).sin())
+                .collect::<Vec<f64>>(),
+        ];
+        for round in 0..3 {
+            // New values on the same pattern each round: a shifted, non-symmetric variant.
+            let values: Vec<f64> = t
+                .entries
+                .iter()
+                .map(|e| {
+                    e.val * (1.0 + 0.1 * round as f64)
+                        + if e.row < e.col {
+                            0.05 * round as f64
+                        } else {
+                            0.0
+                        }
+                })
+                .collect();
+            let mut fresh = Triplets::new(n);
+            for (e, &v) in t.entries.iter().zip(&values) {
+                fresh.add(e.row, e.col, v);
+            }
+            let want = fresh.factor_lu().unwrap().solve(&rhs).unwrap();
+            let got = pattern.factor_lu(&values).unwrap().solve(&rhs).unwrap();
+            for i in 0..n {
+                assert!(
+                    (want[0][i] - got[0][i]).abs() < 1e-12,
+                    "round {round} row {i}"
+                );
+            }
+            if round == 0 {
+                let spd = pattern.factor_spd(&values).unwrap().solve(&rhs).unwrap();
+                for i in 0..n {
+                    assert!((want[0][i] - spd[0][i]).abs() < 1e-10);
+                }
+            }
+        }
+        assert!(matches!(
+            pattern.factor_lu(&[1.0]),
+            Err(SolveError::Assembly(_))
+        ));
+        assert!(matches!(
+            Pattern::new(2, &[(0, 2)]),
+            Err(SolveError::Assembly(_))
+        ));
     }
 
     #[test]

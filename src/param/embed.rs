@@ -1,7 +1,7 @@
 //! Convex-combination embedding of a disk with a pinned border: each interior vertex is a convex
 //! combination of its neighbours (mean-value or uniform weights), solved by sparse LU (eqs. 15-18).
 
-use crate::linalg::sparse::{SolveError, Triplets};
+use crate::linalg::sparse::{Pattern, SolveError};
 use crate::mesh::{Mesh, Topology, vec3};
 
 /// Which convex-combination weights (paper 3.2.3, "Parameterization distortion minimization").
@@ -184,19 +184,49 @@ pub fn embed(
     rows: &WeightRows,
     boundary_uv: &[Option<[f64; 2]>],
 ) -> Result<Vec<[f64; 2]>, EmbedError> {
-    let sys = system(rows, boundary_uv)?;
-    let ne = sys.interior.len();
-    if ne == 0 {
-        return Ok(assemble(boundary_uv, &[], [&[], &[]]));
+    Embedder::default().embed(rows, boundary_uv)
+}
+
+/// `embed` for a sequence of weight rows on one mesh and border (the stretch iterations): the
+/// system's sparsity pattern and its symbolic LU are kept from one solve to the next while the
+/// rows' neighbours and the border stay the same, so each solve is only the numeric part.
+#[derive(Default)]
+pub struct Embedder {
+    /// The pattern of the last system, with its (row, col) list to recognise it.
+    pattern: Option<(Vec<(usize, usize)>, Pattern)>,
+}
+
+impl Embedder {
+    /// As `embed`, reusing the previous call's analysis when the pattern is unchanged.
+    pub fn embed(
+        &mut self,
+        rows: &WeightRows,
+        boundary_uv: &[Option<[f64; 2]>],
+    ) -> Result<Vec<[f64; 2]>, EmbedError> {
+        let sys = system(rows, boundary_uv)?;
+        let ne = sys.interior.len();
+        if ne == 0 {
+            return Ok(assemble(boundary_uv, &[], [&[], &[]]));
+        }
+        let same = self.pattern.as_ref().is_some_and(|(pairs, _)| {
+            pairs.len() == sys.entries.len()
+                && pairs
+                    .iter()
+                    .zip(&sys.entries)
+                    .all(|(&(r, c), &(r2, c2, _))| r == r2 && c == c2)
+        });
+        if !same {
+            let pairs: Vec<(usize, usize)> = sys.entries.iter().map(|&(r, c, _)| (r, c)).collect();
+            let pattern = Pattern::new(ne, &pairs)?;
+            self.pattern = Some((pairs, pattern));
+        }
+        let (_, pattern) = self.pattern.as_mut().expect("set above");
+        let values: Vec<f64> = sys.entries.iter().map(|&(_, _, v)| v).collect();
+        let x = pattern
+            .factor_lu(&values)?
+            .solve(&[sys.rhs[0].clone(), sys.rhs[1].clone()])?;
+        Ok(assemble(boundary_uv, &sys.interior, [&x[0], &x[1]]))
     }
-    let mut a = Triplets::with_capacity(ne, sys.entries.len());
-    for &(r, c, v) in &sys.entries {
-        a.add(r, c, v);
-    }
-    let x = a
-        .factor_lu()?
-        .solve(&[sys.rhs[0].clone(), sys.rhs[1].clone()])?;
-    Ok(assemble(boundary_uv, &sys.interior, [&x[0], &x[1]]))
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! L2 stretch of a parametrization (Sander et al.; eqs. 19, 20, 22) and its reduction by iterated
 //! reweighting of the convex-combination weights (Yoshizawa-Belyaev-Seidel; eq. 21, corrected).
 
-use super::embed::{EmbedError, WeightRows, embed};
+use super::embed::{EmbedError, Embedder, WeightRows};
 use crate::mesh::{Mesh, Point3, Topology, vec3};
 
 /// Signed area of a parameter triangle (positive when counter-clockwise).
@@ -176,11 +176,14 @@ pub fn minimize_stretch(
         return Ok((uv0, report));
     }
     let mut uv = uv0;
+    // A sparse LU per iteration, its symbolic part (ordering, elimination structure) shared:
+    // reweighting changes the values, never the pattern. A warm-started BiCGSTAB (faer) was
+    // tried and needed 120-150 iterations on a 10,000-face bulged tube, 2x slower than the
+    // factorization.
+    let mut embedder = Embedder::default();
     for _ in 0..opts.max_iterations {
         rows.reweight(&current.per_vertex);
-        // A fresh sparse LU per iteration: a warm-started BiCGSTAB (faer) was tried and needed
-        // 120-150 iterations on a 10,000-face bulged tube, 2x slower than the factorization here.
-        let next_uv = embed(rows, boundary_uv)?;
+        let next_uv = embedder.embed(rows, boundary_uv)?;
         report.iterations += 1;
         let next = measure(mesh, topo, &next_uv);
         if next.flipped > 0 {
@@ -209,7 +212,7 @@ pub fn minimize_stretch(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::param::embed::WeightKind;
+    use crate::param::embed::{WeightKind, embed};
 
     #[test]
     fn stretch_of_known_affine_maps() {

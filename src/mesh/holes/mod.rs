@@ -255,68 +255,84 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
     // Which hole last removed or filled around a vertex, to report absorbed holes.
     let mut touched_by: Vec<Option<usize>> = vec![None; verts.len()];
     for h in order {
-        let topo = Topology::from_faces(verts.len(), &faces);
-        let current = topo.boundary_loops();
-        let Some(li) = find_loop(&current, &holes[h].loop_vertices) else {
-            holes[h].absorbed_by = holes[h].loop_vertices.iter().find_map(|&v| touched_by[v]);
-            continue;
-        };
+        // A type-1 hole that no earlier cut or fill has touched is still its input loop (a fill
+        // adds faces only inside its own loop): no whole-mesh topology is needed to find it.
+        let untouched = holes[h].kind != HoleKind::Stump
+            && holes[h]
+                .loop_vertices
+                .iter()
+                .all(|&v| touched_by[v].is_none());
         let mut to_fill: Vec<Vec<usize>> = Vec::new();
-        if holes[h].kind == HoleKind::Stump {
-            let p = &holes[h].protrusion;
-            if !p.rejoined {
-                return Err(HoleError::BranchBaseNotFound {
-                    hole: h,
-                    searched_mm: p.rejoin_distance,
-                });
-            }
-            let work = Mesh::new(verts.clone(), faces.clone())
-                .expect("the working faces index the working vertices");
-            // Only faces whose mean distance is below the cut are removed, so no corner of one
-            // is farther than three cuts: the fronts stop there.
-            let limit = 3.0 * p.cut_distance + 1e-9;
-            let roles = vec![crate::mesh::geodesic::Role::Free; work.n_vertices()];
-            let mut phi =
-                crate::mesh::geodesic::dijkstra_within(&work, &topo, &current[li], &roles, limit)
-                    .dist;
-            for d in &mut phi {
-                if *d > limit {
-                    *d = f64::INFINITY;
+        if untouched {
+            to_fill.push(holes[h].loop_vertices.clone());
+        } else {
+            let topo = Topology::from_faces(verts.len(), &faces);
+            let current = topo.boundary_loops();
+            let Some(li) = find_loop(&current, &holes[h].loop_vertices) else {
+                holes[h].absorbed_by = holes[h].loop_vertices.iter().find_map(|&v| touched_by[v]);
+                continue;
+            };
+            if holes[h].kind == HoleKind::Stump {
+                let p = &holes[h].protrusion;
+                if !p.rejoined {
+                    return Err(HoleError::BranchBaseNotFound {
+                        hole: h,
+                        searched_mm: p.rejoin_distance,
+                    });
                 }
-            }
-            let remove = stump::stump_faces(
-                &topo,
-                &phi,
-                p.cut_distance,
-                &current[li],
-                &pad(&protected, verts.len()),
-            )
-            .map_err(|source| HoleError::Cut { hole: h, source })?;
-            let mut affected: HashSet<usize> = HashSet::new();
-            for (fi, f) in faces.iter().enumerate() {
-                if remove[fi] {
-                    for &v in f {
-                        affected.insert(v);
-                        touched_by[v] = Some(h);
+                let work = Mesh::new(verts.clone(), faces.clone())
+                    .expect("the working faces index the working vertices");
+                // Only faces whose mean distance is below the cut are removed, so no corner of one
+                // is farther than three cuts: the fronts stop there.
+                let limit = 3.0 * p.cut_distance + 1e-9;
+                let roles = vec![crate::mesh::geodesic::Role::Free; work.n_vertices()];
+                let mut phi = crate::mesh::geodesic::dijkstra_within(
+                    &work,
+                    &topo,
+                    &current[li],
+                    &roles,
+                    limit,
+                )
+                .dist;
+                for d in &mut phi {
+                    if *d > limit {
+                        *d = f64::INFINITY;
                     }
                 }
-            }
-            let n_before = faces.len();
-            let mut k = 0;
-            faces.retain(|_| {
-                k += 1;
-                !remove[k - 1]
-            });
-            holes[h].faces_removed = n_before - faces.len();
-            let topo = Topology::from_faces(verts.len(), &faces);
-            for l in topo.boundary_loops() {
-                let is_end = l.iter().all(|&v| protected.get(v) == Some(&true));
-                if !is_end && l.iter().any(|v| affected.contains(v)) {
-                    to_fill.push(l);
+                let remove = stump::stump_faces(
+                    &topo,
+                    &phi,
+                    p.cut_distance,
+                    &current[li],
+                    &pad(&protected, verts.len()),
+                )
+                .map_err(|source| HoleError::Cut { hole: h, source })?;
+                let mut affected: HashSet<usize> = HashSet::new();
+                for (fi, f) in faces.iter().enumerate() {
+                    if remove[fi] {
+                        for &v in f {
+                            affected.insert(v);
+                            touched_by[v] = Some(h);
+                        }
+                    }
                 }
+                let n_before = faces.len();
+                let mut k = 0;
+                faces.retain(|_| {
+                    k += 1;
+                    !remove[k - 1]
+                });
+                holes[h].faces_removed = n_before - faces.len();
+                let topo = Topology::from_faces(verts.len(), &faces);
+                for l in topo.boundary_loops() {
+                    let is_end = l.iter().all(|&v| protected.get(v) == Some(&true));
+                    if !is_end && l.iter().any(|v| affected.contains(v)) {
+                        to_fill.push(l);
+                    }
+                }
+            } else {
+                to_fill.push(current[li].clone());
             }
-        } else {
-            to_fill.push(current[li].clone());
         }
         for l in to_fill {
             // `fill_loop` reads only the loop's one-rings: the faces around it are enough.
