@@ -100,7 +100,11 @@ impl Surface {
     /// beyond the model's ends, and such pairs would stretch the model along the tube.
     pub fn on_end(&self, cp: &ClosestPoint) -> bool {
         let face = self.loc.faces()[cp.face];
-        let live = || (0..3).filter(|&a| cp.bary[a] > 1e-9).map(|a| face[a] % self.nv);
+        let live = || {
+            (0..3)
+                .filter(|&a| cp.bary[a] > 1e-9)
+                .map(|a| face[a] % self.nv)
+        };
         live().all(|j| j == 0) || live().all(|j| j == self.nv - 1)
     }
 }

@@ -35,7 +35,13 @@ pub(super) fn refine(
     // On a closed tube the seam columns u = 0 and u = 1 are one column of unknowns, so the
     // refined surface closes exactly (its FE shell wraps around instead of cracking).
     let closed = seam_closed(model_pts, model.grid);
-    let var = |k: usize| if closed && k >= (nu - 1) * nv { k - (nu - 1) * nv } else { k };
+    let var = |k: usize| {
+        if closed && k >= (nu - 1) * nv {
+            k - (nu - 1) * nv
+        } else {
+            k
+        }
+    };
     let nvar = if closed { (nu - 1) * nv } else { n };
     let mut edges = Vec::with_capacity(2 * n);
     for i in 0..nu {
@@ -109,7 +115,10 @@ pub(super) fn seam_closed(points: &[Point3], grid: [usize; 2]) -> bool {
     if nu <= 3 || nv == 0 || points.len() != nu * nv {
         return false;
     }
-    let extent = points.iter().map(|p| dist(*p, points[0])).fold(0.0, f64::max);
+    let extent = points
+        .iter()
+        .map(|p| dist(*p, points[0]))
+        .fold(0.0, f64::max);
     let tol = 1e-9 * extent.max(1.0);
     (0..nv).all(|j| dist(points[j], points[(nu - 1) * nv + j]) <= tol)
 }
