@@ -16,8 +16,8 @@ use crate::spline::{BSplineSurface, PolynomialSurface};
 use crate::ssm::description_length::{description_length, lambda_cut, mode_length_derivative};
 use crate::ssm::landmarks::{LandmarkError, LandmarkGrid};
 use crate::ssm::pca::{
-    PcaError, Weighting, area_weights, area_weights_backward, area_weights_backward_into,
-    area_weights_into, pca, sorted_eigen,
+    PcaError, Weighting, area_weights, area_weights_backward, area_weights_backward_with_normals,
+    area_weights_with_normals_into, pca, sorted_eigen,
 };
 use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
 use nalgebra::DMatrix;
@@ -174,30 +174,42 @@ pub struct Objective<'a> {
     scratch: Scratch,
 }
 
+/// Row blocks per shape in the parallel landmark pass (five shapes on two threads would
+/// otherwise split three to two).
+const LANDMARK_ROW_BLOCKS: usize = 4;
+
 /// Buffers reused from one evaluation to the next, so an evaluation allocates (almost)
-/// nothing: landmarks as one column per shape (`3 n_P x n_S`, column-major, so a shape's
-/// landmarks are contiguous), tangents, the centred and weighted matrices, the Gram matrix,
-/// the modes `y_k` and the landmark gradient.
+/// nothing: landmarks as one column per shape (`3 n_P` per shape, shape after shape, so a
+/// shape's landmarks are contiguous), tangents, the mean with its area elements and triangle
+/// normals, the weights, the Gram matrix, the gradient operator `M` and the landmark gradient.
 #[derive(Debug, Default)]
 struct Workspace {
     reparams: Vec<Reparam>,
     /// The reference's landmarks and tangents are in place (they never change).
     reference_ready: bool,
-    x: DMatrix<f64>,
+    /// `x[3 (i n_P + l) + d]`: coordinate d of landmark l of shape i.
+    x: Vec<f64>,
     su: Vec<Point3>,
     sv: Vec<Point3>,
     mean: Vec<Point3>,
     area: Vec<f64>,
+    /// Unit normal of every triangle of the mean's landmark grid (for the backward pass).
+    normals: Vec<Point3>,
     w: Vec<f64>,
-    xc: DMatrix<f64>,
-    wxc: DMatrix<f64>,
-    gram: DMatrix<f64>,
-    v: DMatrix<f64>,
-    y: DMatrix<f64>,
-    coeff: DMatrix<f64>,
-    g: DMatrix<f64>,
+    /// Upper triangle of `Xc^T W Xc`, `n_S x n_S` row-major.
+    gram: Vec<f64>,
+    /// The Gram eigenvectors `v_k` (`n_S - 1` of them, each `n_S` long).
+    v: Vec<Vec<f64>>,
+    /// `M = 2 c V F' V^T` (`n_S x n_S`, row-major), so that `g_l = w_l M xc_l`.
+    m: Vec<f64>,
+    /// `df/dx` in the layout of `x`.
+    g: Vec<f64>,
+    /// `df/dw_l` (`n_P`).
+    h: Vec<f64>,
     /// df/dmean through the area weights (`n_P`).
     dmean: Vec<Point3>,
+    /// One landmark's centred coordinates in every shape: all x, then all y, then all z.
+    xt: Vec<f64>,
 }
 
 /// A lock around the workspace; cloning an objective gives the clone its own empty one.
@@ -352,8 +364,8 @@ impl<'a> Objective<'a> {
         self.scratch.0.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Landmarks, mean, weights, centred matrices, Gram matrix and its spectrum at `x`, into
-    /// `ws`; the Gram eigenvectors are left in `ws.v` (`n_S x (n_S - 1)`).
+    /// Landmarks, mean, weights, Gram matrix and its spectrum at `x`, into `ws`; the Gram
+    /// eigenvectors are left in `ws.v`.
     fn spectrum(&self, ws: &mut Workspace, x: &[f64]) -> Result<Evaluation, ObjectiveError> {
         let n = self.n_shapes();
         let np = self.grid.n_points();
@@ -363,18 +375,15 @@ impl<'a> Objective<'a> {
                 got: x.len(),
             });
         }
-        if ws.reparams.len() != n || ws.x.shape() != (3 * np, n) {
+        if ws.reparams.len() != n || ws.x.len() != 3 * np * n {
             ws.reparams = vec![self.layout.clone(); n];
-            ws.x = DMatrix::zeros(3 * np, n);
-            ws.xc = DMatrix::zeros(3 * np, n);
-            ws.wxc = DMatrix::zeros(3 * np, n);
-            ws.g = DMatrix::zeros(3 * np, n);
-            ws.y = DMatrix::zeros(3 * np, n - 1);
-            ws.v = DMatrix::zeros(n, n - 1);
-            ws.coeff = DMatrix::zeros(n - 1, n);
-            ws.gram = DMatrix::zeros(n, n);
+            ws.x = vec![0.0; 3 * np * n];
+            ws.g = vec![0.0; 3 * np * n];
             ws.su = vec![[0.0; 3]; n * np];
             ws.sv = vec![[0.0; 3]; n * np];
+            ws.gram = vec![0.0; n * n];
+            ws.m = vec![0.0; n * n];
+            ws.xt = vec![0.0; 3 * n];
             ws.reference_ready = false;
         }
         for i in 0..n {
@@ -395,91 +404,78 @@ impl<'a> Objective<'a> {
         // The reference's D is the identity for good: its landmarks are computed once.
         let skip_reference = *reference_ready;
         let reference = self.reference;
-        xm.as_mut_slice()
-            .par_chunks_mut(3 * np)
+        // Each shape's rows in blocks, so that two threads share five shapes evenly; every
+        // point is computed the same way whatever the split.
+        let [nu, nv] = self.grid.size;
+        let block = nu.div_ceil(LANDMARK_ROW_BLOCKS).max(1);
+        xm.par_chunks_mut(3 * np)
             .zip(su.par_chunks_mut(np))
             .zip(sv.par_chunks_mut(np))
             .zip(self.polynomials.par_iter().zip(reparams.par_iter()))
             .enumerate()
-            .for_each(|(i, (((xc, su), sv), (s, r)))| {
-                if !(skip_reference && i == reference) {
-                    basis.landmarks_into_polynomial(s, r, xc, su, sv);
-                }
+            .filter(|(i, _)| !(skip_reference && *i == reference))
+            .for_each(|(_, (((xc, su), sv), (s, r)))| {
+                xc.par_chunks_mut(3 * nv * block)
+                    .zip(su.par_chunks_mut(nv * block))
+                    .zip(sv.par_chunks_mut(nv * block))
+                    .enumerate()
+                    .for_each(|(b, ((xc, su), sv))| {
+                        let rows = b * block..((b + 1) * block).min(nu);
+                        basis.landmark_rows_into_polynomial(s, r, rows, xc, su, sv);
+                    });
             });
         *reference_ready = true;
         // Mean (shape order fixed) and weights.
-        ws.mean.clear();
-        ws.mean.resize(np, [0.0; 3]);
         let inv_n = 1.0 / n as f64;
-        for i in 0..n {
-            let col = ws.x.column(i);
-            let col = col.as_slice();
-            for (l, m) in ws.mean.iter_mut().enumerate() {
-                m[0] += col[3 * l];
-                m[1] += col[3 * l + 1];
-                m[2] += col[3 * l + 2];
-            }
+        {
+            let Workspace { x: xm, mean, .. } = &mut *ws;
+            mean.clear();
+            mean.extend((0..np).map(|l| {
+                let mut m = [0.0; 3];
+                for i in 0..n {
+                    let p = &xm[3 * (i * np + l)..3 * (i * np + l) + 3];
+                    m[0] += p[0];
+                    m[1] += p[1];
+                    m[2] += p[2];
+                }
+                m.map(|v| v * inv_n)
+            }));
         }
-        ws.mean.iter_mut().for_each(|m| *m = m.map(|v| v * inv_n));
+        ws.w.clear();
         match self.weighting {
             Weighting::Area => {
-                let Workspace { mean, area, .. } = &mut *ws;
-                area_weights_into(mean, self.grid.size, area);
+                let Workspace {
+                    mean,
+                    area,
+                    normals,
+                    ..
+                } = &mut *ws;
+                area_weights_with_normals_into(mean, self.grid.size, area, normals);
                 let sum: f64 = area.iter().sum();
                 if !(sum.is_finite() && sum > 0.0) {
                     return Err(PcaError::BadWeights.into());
                 }
                 let k = np as f64 / sum;
-                ws.w = ws.area.iter().map(|a| a * k).collect();
+                ws.w.extend(ws.area.iter().map(|a| a * k));
             }
-            Weighting::Uniform => {
-                ws.w.clear();
-                ws.w.resize(np, 1.0);
-            }
+            Weighting::Uniform => ws.w.resize(np, 1.0),
         }
+        // E = c Xc^T W Xc in one pass over the landmarks.
         {
             let Workspace {
                 x: xm,
-                xc,
-                wxc,
                 mean,
                 w,
+                xt,
+                gram,
                 ..
             } = &mut *ws;
-            for i in 0..n {
-                let src = xm.column(i);
-                let src = src.as_slice();
-                let mut c = xc.column_mut(i);
-                let c = c.as_mut_slice();
-                let mut wc = wxc.column_mut(i);
-                let wc = wc.as_mut_slice();
-                for l in 0..np {
-                    for d in 0..3 {
-                        let v = src[3 * l + d] - mean[l][d];
-                        c[3 * l + d] = v;
-                        wc[3 * l + d] = w[l] * v;
-                    }
-                }
-            }
-        }
-        // E = c Xc^T W Xc, symmetrized (the two triangles round differently).
-        {
-            let Workspace { gram, xc, wxc, .. } = &mut *ws;
-            gram.gemm_tr(1.0, xc, wxc, 0.0);
+            weighted_gram(xm, mean, w, xt, gram);
         }
         let c = 1.0 / ((n - 1) as f64 * np as f64);
-        let mut e = DMatrix::zeros(n, n);
-        for i in 0..n {
-            for j in 0..n {
-                e[(i, j)] = 0.5 * c * (ws.gram[(i, j)] + ws.gram[(j, i)]);
-            }
-        }
+        let e = DMatrix::from_fn(n, n, |i, j| c * ws.gram[i.min(j) * n + i.max(j)]);
         let (eigenvalues, vectors) = sorted_eigen(e, n);
-        for (k, v) in vectors.iter().enumerate() {
-            for (i, &vi) in v.iter().enumerate() {
-                ws.v[(i, k)] = vi;
-            }
-        }
+        ws.v = vectors;
         Ok(Evaluation {
             value: description_length(&eigenvalues, self.lambda_cut),
             eigenvalues,
@@ -506,64 +502,56 @@ impl<'a> Objective<'a> {
         let n = self.n_shapes();
         let np = self.grid.n_points();
         let c = 1.0 / ((n - 1) as f64 * np as f64);
-        let fp: Vec<f64> = e
-            .eigenvalues
-            .iter()
-            .map(|&l| mode_length_derivative(l, self.lambda_cut))
-            .collect();
-        // y_k = Xc v_k (mode k at every landmark, 3 n_P x (n_S - 1)).
-        {
-            let Workspace { y, xc, v, .. } = &mut *ws;
-            y.gemm(1.0, xc, v, 0.0);
-        }
-        // g_i = w_l sum_k (2 c f'_k v_(k,i)) y_(k,l): one product Y C, C = 2c F V^T.
-        for (k, f) in fp.iter().enumerate() {
-            for i in 0..n {
-                ws.coeff[(k, i)] = 2.0 * c * f * ws.v[(i, k)];
+        // g_(i,l) = w_l sum_k 2 c f'_k v_(k,i) y_(k,l) with y_(k,l) = sum_j v_(k,j) xc_(j,l),
+        // that is g_l = w_l M xc_l with M = 2 c V F' V^T (n_S x n_S), and df/dw_l = c sum_k
+        // f'_k |y_(k,l)|^2 = xc_l^T M xc_l / 2: one pass over the landmarks, no modes stored.
+        ws.m.iter_mut().for_each(|m| *m = 0.0);
+        for (v, &l) in ws.v.iter().zip(&e.eigenvalues) {
+            let f = 2.0 * c * mode_length_derivative(l, self.lambda_cut);
+            for (i, &vi) in v.iter().enumerate() {
+                let a = f * vi;
+                for (m, &vj) in ws.m[i * n..(i + 1) * n].iter_mut().zip(v) {
+                    *m += a * vj;
+                }
             }
         }
         {
-            let Workspace { g, y, coeff, .. } = &mut *ws;
-            g.gemm(1.0, y, coeff, 0.0);
+            let Workspace {
+                x: xm,
+                mean,
+                w,
+                xt,
+                m,
+                g,
+                h,
+                ..
+            } = &mut *ws;
+            landmark_gradient_pass(xm, mean, w, m, xt, g, h);
         }
-        // Through the mean's area weights: df/dw_l = c sum_k f'_k |y_(k,l)|^2, back to the
-        // mean, shared by every shape with weight 1/n.
-        let through_mean = match self.weighting {
-            Weighting::Area => {
-                let mut h = vec![0.0; np];
-                for (k, f) in fp.iter().enumerate() {
-                    let yk = ws.y.column(k);
-                    let yk = yk.as_slice();
-                    for (l, hl) in h.iter_mut().enumerate() {
-                        let a = &yk[3 * l..3 * l + 3];
-                        *hl += c * f * (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]);
+        // Through the mean's area weights: back to the mean, shared by every shape with
+        // weight 1/n.
+        if self.weighting == Weighting::Area {
+            let Workspace {
+                mean,
+                area,
+                normals,
+                h,
+                dmean,
+                g,
+                ..
+            } = &mut *ws;
+            area_weights_backward_with_normals(mean, self.grid.size, area, normals, h, dmean);
+            let inv_n = 1.0 / n as f64;
+            for (i, col) in g.chunks_exact_mut(3 * np).enumerate() {
+                if i == self.reference {
+                    continue;
+                }
+                for (gl, dm) in col.chunks_exact_mut(3).zip(dmean.iter()) {
+                    for d in 0..3 {
+                        gl[d] += inv_n * dm[d];
                     }
                 }
-                let mut dm = std::mem::take(&mut ws.dmean);
-                area_weights_backward_into(&ws.mean, self.grid.size, &ws.area, &h, &mut dm);
-                Some(dm)
             }
-            Weighting::Uniform => None,
-        };
-        let inv_n = 1.0 / n as f64;
-        {
-            // Sequential: a few multiply-adds per landmark, cheaper than a parallel region.
-            let Workspace { g, w, .. } = &mut *ws;
-            g.as_mut_slice()
-                .chunks_mut(3 * np)
-                .enumerate()
-                .filter(|(i, _)| *i != self.reference)
-                .for_each(|(_, col)| {
-                    for l in 0..np {
-                        for d in 0..3 {
-                            let mut v = w[l] * col[3 * l + d];
-                            if let Some(dm) = &through_mean {
-                                v += inv_n * dm[l][d];
-                            }
-                            col[3 * l + d] = v;
-                        }
-                    }
-                });
         }
         // Chain rule to each non-reference shape's parameters.
         let nf = self.n_free();
@@ -574,19 +562,89 @@ impl<'a> Objective<'a> {
             .zip(shapes.par_iter())
             .for_each(|(gb, &i)| {
                 gb.iter_mut().for_each(|v| *v = 0.0);
-                let col = wsr.g.column(i);
                 basis.landmark_gradient_flat(
                     &wsr.su[i * np..(i + 1) * np],
                     &wsr.sv[i * np..(i + 1) * np],
-                    col.as_slice(),
+                    &wsr.g[3 * i * np..3 * (i + 1) * np],
                     gb,
                 );
             });
-        if let Some(dm) = through_mean {
-            // Keep the buffer for the next evaluation.
-            ws.dmean = dm;
-        }
         Ok(e)
+    }
+}
+
+/// Landmark `l`'s centred coordinates in every shape into `xt` (all x, then all y, then all
+/// z; `3 n` long), from `x` in the workspace layout.
+#[inline(always)]
+fn centred(x: &[f64], mean: &[Point3], l: usize, xt: &mut [f64]) {
+    let n = xt.len() / 3;
+    let np = mean.len();
+    let m = mean[l];
+    let (x0, rest) = xt.split_at_mut(n);
+    let (x1, x2) = rest.split_at_mut(n);
+    for i in 0..n {
+        let p = &x[3 * (i * np + l)..3 * (i * np + l) + 3];
+        x0[i] = p[0] - m[0];
+        x1[i] = p[1] - m[1];
+        x2[i] = p[2] - m[2];
+    }
+}
+
+/// The upper triangle of `sum_l w_l xc_l xc_l^T` (`n x n` row-major, `xc_l` the shapes'
+/// centred coordinates at landmark l, dotted over x, y, z) into `gram`: one pass over the
+/// landmarks in order, so the sum's rounding does not depend on the thread count.
+fn weighted_gram(x: &[f64], mean: &[Point3], w: &[f64], xt: &mut [f64], gram: &mut [f64]) {
+    let n = xt.len() / 3;
+    gram.iter_mut().for_each(|g| *g = 0.0);
+    for (l, &wl) in w.iter().enumerate() {
+        centred(x, mean, l, xt);
+        let (x0, rest) = xt.split_at(n);
+        let (x1, x2) = rest.split_at(n);
+        for i in 0..n {
+            let a = [wl * x0[i], wl * x1[i], wl * x2[i]];
+            let row = &mut gram[i * n + i..(i + 1) * n];
+            for (((r, b0), b1), b2) in row.iter_mut().zip(&x0[i..]).zip(&x1[i..]).zip(&x2[i..]) {
+                *r += a[0] * b0 + a[1] * b1 + a[2] * b2;
+            }
+        }
+    }
+}
+
+/// `g_l = w_l M xc_l` for every shape and landmark (into `g`, the layout of `x`) and
+/// `h_l = xc_l^T M xc_l / 2 = df/dw_l` (into `h`, resized to `n_P`).
+fn landmark_gradient_pass(
+    x: &[f64],
+    mean: &[Point3],
+    w: &[f64],
+    m: &[f64],
+    xt: &mut [f64],
+    g: &mut [f64],
+    h: &mut Vec<f64>,
+) {
+    let n = xt.len() / 3;
+    let np = mean.len();
+    h.clear();
+    h.resize(np, 0.0);
+    for (l, (&wl, hl)) in w.iter().zip(h.iter_mut()).enumerate() {
+        centred(x, mean, l, xt);
+        let (x0, rest) = xt.split_at(n);
+        let (x1, x2) = rest.split_at(n);
+        let mut quad = 0.0;
+        for i in 0..n {
+            let row = &m[i * n..(i + 1) * n];
+            let mut q = [0.0; 3];
+            for (((mij, a), b), c) in row.iter().zip(x0).zip(x1).zip(x2) {
+                q[0] += mij * a;
+                q[1] += mij * b;
+                q[2] += mij * c;
+            }
+            quad += x0[i] * q[0] + x1[i] * q[1] + x2[i] * q[2];
+            let gl = &mut g[3 * (i * np + l)..3 * (i * np + l) + 3];
+            gl[0] = wl * q[0];
+            gl[1] = wl * q[1];
+            gl[2] = wl * q[2];
+        }
+        *hl = 0.5 * quad;
     }
 }
 

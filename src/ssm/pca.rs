@@ -174,6 +174,27 @@ pub fn grid_triangles(grid: [usize; 2]) -> impl Iterator<Item = [usize; 3]> {
     })
 }
 
+/// Calls `f` with every grid triangle in [`grid_triangles`] order and its index there; plain
+/// loops, which the compiler keeps tight where the iterator's nested `flat_map` is not.
+#[inline(always)]
+fn for_each_grid_triangle(grid: [usize; 2], mut f: impl FnMut(usize, [usize; 3])) {
+    let [nu, nv] = grid;
+    let mut k = 0;
+    for i in 0..nu.saturating_sub(1) {
+        for j in 0..nv.saturating_sub(1) {
+            let (a, b, c, d) = (
+                i * nv + j,
+                (i + 1) * nv + j,
+                (i + 1) * nv + j + 1,
+                i * nv + j + 1,
+            );
+            f(k, [a, b, c]);
+            f(k + 1, [a, c, d]);
+            k += 2;
+        }
+    }
+}
+
 /// Area element of each landmark of `mean` (mm^2): a third of the area of every incident grid
 /// triangle, so the weights sum to the area of the landmark mesh.
 pub fn area_weights(mean: &[Point3], grid: [usize; 2]) -> Vec<f64> {
@@ -249,6 +270,84 @@ pub fn area_weights_backward_into(
             }
         }
     }
+}
+
+/// [`area_weights_into`] that also keeps every grid triangle's unit normal (in
+/// [`grid_triangles`] order; `[0; 3]` for a degenerate triangle) for
+/// [`area_weights_backward_with_normals`], so the backward pass needs no cross product or
+/// square root of its own. The same areas as [`area_weights_into`].
+pub fn area_weights_with_normals_into(
+    mean: &[Point3],
+    grid: [usize; 2],
+    area: &mut Vec<f64>,
+    normals: &mut Vec<Point3>,
+) {
+    use crate::mesh::vec3::{cross, norm, sub};
+    area.clear();
+    area.resize(mean.len(), 0.0);
+    normals.clear();
+    for_each_grid_triangle(grid, |_, t| {
+        let (pa, pb, pc) = (mean[t[0]], mean[t[1]], mean[t[2]]);
+        let n = cross(sub(pb, pa), sub(pc, pa));
+        let len = norm(n);
+        // `triangle_area` is half the cross product's norm; a third goes to each corner.
+        let third = len / 6.0;
+        for &v in &t {
+            area[v] += third;
+        }
+        normals.push(if len.is_nan() || len <= 0.0 {
+            [0.0; 3]
+        } else {
+            n.map(|x| x / len)
+        });
+    });
+}
+
+/// [`area_weights_backward_into`] from the forward pass's areas `a` and triangle `normals`
+/// ([`area_weights_with_normals_into`]); the same result up to rounding.
+pub fn area_weights_backward_with_normals(
+    mean: &[Point3],
+    grid: [usize; 2],
+    a: &[f64],
+    normals: &[Point3],
+    df_dw: &[f64],
+    out: &mut Vec<Point3>,
+) {
+    use crate::mesh::vec3::{cross, sub};
+    let np = mean.len();
+    let total: f64 = a.iter().sum();
+    out.clear();
+    out.resize(np, [0.0; 3]);
+    if total.is_nan() || total <= 0.0 {
+        return;
+    }
+    let avg: f64 = df_dw.iter().zip(a).map(|(g, a)| g * a).sum::<f64>() / total;
+    let k = np as f64 / total;
+    let [nu, nv] = grid;
+    assert_eq!(
+        normals.len(),
+        2 * nu.saturating_sub(1) * nv.saturating_sub(1),
+        "one normal per grid triangle (area_weights_with_normals_into)"
+    );
+    for_each_grid_triangle(grid, |ti, t| {
+        let nh = &normals[ti];
+        if *nh == [0.0; 3] {
+            return;
+        }
+        // 0.5 s with s = k (sum of the corners' df/dw - 3 avg) / 3.
+        let s = k * (df_dw[t[0]] + df_dw[t[1]] + df_dw[t[2]] - 3.0 * avg) / 6.0;
+        let (pa, pb, pc) = (mean[t[0]], mean[t[1]], mean[t[2]]);
+        for (v, e) in [
+            (t[0], sub(pc, pb)),
+            (t[1], sub(pa, pc)),
+            (t[2], sub(pb, pa)),
+        ] {
+            let g = cross(*nh, e);
+            for d in 0..3 {
+                out[v][d] += s * g[d];
+            }
+        }
+    });
 }
 
 /// Weights scaled to mean 1, so eigenvalues keep the units and size of eq. 5's.
@@ -434,5 +533,38 @@ mod tests {
             pca(&shapes[..1], None).unwrap_err(),
             PcaError::TooFewShapes(1)
         );
+    }
+
+    #[test]
+    fn kept_normals_give_the_same_area_weights_and_backward_pass() {
+        // A bumpy 7 x 9 grid with one collapsed (degenerate) quad.
+        let grid = [7, 9];
+        let mut mean: Vec<Point3> = (0..63)
+            .map(|l| {
+                let (i, j) = ((l / 9) as f64, (l % 9) as f64);
+                [i, j, 0.3 * (i * 0.7).sin() * (j * 0.4).cos()]
+            })
+            .collect();
+        mean[10] = mean[11];
+        mean[19] = mean[11];
+        let df_dw: Vec<f64> = (0..63)
+            .map(|l| ((l * 37 % 11) as f64 - 5.0) * 0.1)
+            .collect();
+        let (mut a, mut normals) = (Vec::new(), Vec::new());
+        area_weights_with_normals_into(&mean, grid, &mut a, &mut normals);
+        let a0 = area_weights(&mean, grid);
+        for (x, y) in a.iter().zip(&a0) {
+            assert!((x - y).abs() < 1e-14 * (1.0 + y.abs()), "{x} vs {y}");
+        }
+        assert_eq!(normals.len(), grid_triangles(grid).count());
+        assert!(normals.iter().any(|n| *n == [0.0; 3]));
+        let mut fast = Vec::new();
+        area_weights_backward_with_normals(&mean, grid, &a, &normals, &df_dw, &mut fast);
+        let slow = area_weights_backward(&mean, grid, &df_dw);
+        for (x, y) in fast.iter().zip(&slow) {
+            for d in 0..3 {
+                assert!((x[d] - y[d]).abs() < 1e-13, "{x:?} vs {y:?}");
+            }
+        }
     }
 }

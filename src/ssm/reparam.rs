@@ -462,7 +462,22 @@ impl GridBasis {
         su: &mut [Point3],
         sv: &mut [Point3],
     ) {
-        self.landmarks_with(|u, v| surface.d1(u, v), reparam, x, su, sv);
+        self.landmarks_with(|u, v| surface.d1(u, v), reparam, 0..self.u.len(), x, su, sv);
+    }
+
+    /// [`GridBasis::landmarks_into_polynomial`] for the grid rows `rows` only (`u_i`, `i` in
+    /// `rows`): `x`, `su` and `sv` hold just those rows' points, so a shape's rows can be
+    /// split between threads.
+    pub fn landmark_rows_into_polynomial(
+        &self,
+        surface: &PolynomialSurface,
+        reparam: &Reparam,
+        rows: std::ops::Range<usize>,
+        x: &mut [f64],
+        su: &mut [Point3],
+        sv: &mut [Point3],
+    ) {
+        self.landmarks_with(|u, v| surface.d1(u, v), reparam, rows, x, su, sv);
     }
 
     /// [`GridBasis::landmarks_into_polynomial`] on the B-spline surface itself.
@@ -474,7 +489,7 @@ impl GridBasis {
         su: &mut [Point3],
         sv: &mut [Point3],
     ) {
-        self.landmarks_with(|u, v| surface.d1(u, v), reparam, x, su, sv);
+        self.landmarks_with(|u, v| surface.d1(u, v), reparam, 0..self.u.len(), x, su, sv);
     }
 
     #[inline(always)]
@@ -482,6 +497,7 @@ impl GridBasis {
         &self,
         surface: impl Fn(f64, f64) -> (Point3, Point3, Point3),
         reparam: &Reparam,
+        rows: std::ops::Range<usize>,
         x: &mut [f64],
         su: &mut [Point3],
         sv: &mut [Point3],
@@ -497,7 +513,8 @@ impl GridBasis {
             heap.resize(self.nb[1], [0.0; 2]);
             &mut heap
         };
-        for i in 0..self.u.len() {
+        let first_row = rows.start;
+        for i in rows {
             self.curve(c, i, curve);
             for (j, (first, b)) in self.v.iter().enumerate() {
                 let mut d = [0.0; 2];
@@ -506,7 +523,7 @@ impl GridBasis {
                     d[0] += bs * e[0];
                     d[1] += bs * e[1];
                 }
-                let l = i * nv + j;
+                let l = (i - first_row) * nv + j;
                 let (p, pu, pv) = surface(d[0], d[1]);
                 x[3 * l..3 * l + 3].copy_from_slice(&p);
                 su[l] = pu;
