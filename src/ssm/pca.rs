@@ -198,13 +198,8 @@ fn for_each_grid_triangle(grid: [usize; 2], mut f: impl FnMut(usize, [usize; 3])
 /// Area element of each landmark of `mean` (mm^2): a third of the area of every incident grid
 /// triangle, so the weights sum to the area of the landmark mesh.
 pub fn area_weights(mean: &[Point3], grid: [usize; 2]) -> Vec<f64> {
-    let mut a = vec![0.0; mean.len()];
-    for t in grid_triangles(grid) {
-        let area = crate::mesh::vec3::triangle_area(mean[t[0]], mean[t[1]], mean[t[2]]) / 3.0;
-        for &v in &t {
-            a[v] += area;
-        }
-    }
+    let mut a = Vec::new();
+    area_weights_into(mean, grid, &mut a);
     a
 }
 
@@ -224,52 +219,10 @@ pub fn area_weights_into(mean: &[Point3], grid: [usize; 2], out: &mut Vec<f64>) 
 /// `df/dw_l` for the normalized weights `w_l = n_P a_l / sum(a)`, returns `df/dmean_p`
 /// (mm^-1 times f's unit), `n_P` long. Degenerate (zero-area) triangles contribute nothing.
 pub fn area_weights_backward(mean: &[Point3], grid: [usize; 2], df_dw: &[f64]) -> Vec<Point3> {
-    let mut out = Vec::new();
-    area_weights_backward_into(mean, grid, &area_weights(mean, grid), df_dw, &mut out);
+    let (mut a, mut normals, mut out) = (Vec::new(), Vec::new(), Vec::new());
+    area_weights_with_normals_into(mean, grid, &mut a, &mut normals);
+    area_weights_backward_with_normals(mean, grid, &a, &normals, df_dw, &mut out);
     out
-}
-
-/// [`area_weights_backward`] with the area elements `a = area_weights(mean, grid)` already at
-/// hand (the forward pass's), into `out` (resized to `mean.len()`); the same result.
-pub fn area_weights_backward_into(
-    mean: &[Point3],
-    grid: [usize; 2],
-    a: &[f64],
-    df_dw: &[f64],
-    out: &mut Vec<Point3>,
-) {
-    use crate::mesh::vec3::{cross, norm, scale, sub};
-    let np = mean.len();
-    let total: f64 = a.iter().sum();
-    out.clear();
-    out.resize(np, [0.0; 3]);
-    if total.is_nan() || total <= 0.0 {
-        return;
-    }
-    // w_l = n a_l / A: df/da_m = n / A (df/dw_m - sum_l df/dw_l a_l / A).
-    let avg: f64 = df_dw.iter().zip(a).map(|(g, a)| g * a).sum::<f64>() / total;
-    let k = np as f64 / total;
-    for t in grid_triangles(grid) {
-        let s = k * (df_dw[t[0]] + df_dw[t[1]] + df_dw[t[2]] - 3.0 * avg) / 3.0;
-        let (pa, pb, pc) = (mean[t[0]], mean[t[1]], mean[t[2]]);
-        let n = cross(sub(pb, pa), sub(pc, pa));
-        let len = norm(n);
-        if len.is_nan() || len <= 0.0 {
-            continue;
-        }
-        let nh = scale(n, 1.0 / len);
-        // dA/da = n^ x (c - b) / 2 and cyclically.
-        for (v, e) in [
-            (t[0], sub(pc, pb)),
-            (t[1], sub(pa, pc)),
-            (t[2], sub(pb, pa)),
-        ] {
-            let g = cross(nh, e);
-            for d in 0..3 {
-                out[v][d] += 0.5 * s * g[d];
-            }
-        }
-    }
 }
 
 /// [`area_weights_into`] that also keeps every grid triangle's unit normal (in
@@ -303,8 +256,8 @@ pub fn area_weights_with_normals_into(
     });
 }
 
-/// [`area_weights_backward_into`] from the forward pass's areas `a` and triangle `normals`
-/// ([`area_weights_with_normals_into`]); the same result up to rounding.
+/// [`area_weights_backward`] from the forward pass's areas `a` and triangle `normals`
+/// ([`area_weights_with_normals_into`]), into `out` (resized to `mean.len()`).
 pub fn area_weights_backward_with_normals(
     mean: &[Point3],
     grid: [usize; 2],
@@ -321,6 +274,8 @@ pub fn area_weights_backward_with_normals(
     if total.is_nan() || total <= 0.0 {
         return;
     }
+    // w_l = n a_l / A: df/da_m = n / A (df/dw_m - sum_l df/dw_l a_l / A), and
+    // dA_t/dp_a = n^ x (p_c - p_b) / 2 and cyclically.
     let avg: f64 = df_dw.iter().zip(a).map(|(g, a)| g * a).sum::<f64>() / total;
     let k = np as f64 / total;
     let [nu, nv] = grid;
@@ -536,35 +491,55 @@ mod tests {
     }
 
     #[test]
-    fn kept_normals_give_the_same_area_weights_and_backward_pass() {
-        // A bumpy 7 x 9 grid with one collapsed (degenerate) quad.
+    fn area_weights_with_normals_and_their_backward_pass() {
+        // A bumpy 7 x 9 grid.
         let grid = [7, 9];
-        let mut mean: Vec<Point3> = (0..63)
+        let bumpy: Vec<Point3> = (0..63)
             .map(|l| {
                 let (i, j) = ((l / 9) as f64, (l % 9) as f64);
-                [i, j, 0.3 * (i * 0.7).sin() * (j * 0.4).cos()]
+                [i, j + 0.2 * i * i, 0.3 * (i * 0.7).sin() * (j * 0.4).cos()]
             })
             .collect();
-        mean[10] = mean[11];
-        mean[19] = mean[11];
+        // With a collapsed quad the areas still add up, and its triangles get zero normals.
+        let mut collapsed = bumpy.clone();
+        collapsed[10] = collapsed[11];
+        collapsed[19] = collapsed[11];
+        for (mean, degenerate) in [(&bumpy, false), (&collapsed, true)] {
+            let (mut a, mut normals) = (Vec::new(), Vec::new());
+            area_weights_with_normals_into(mean, grid, &mut a, &mut normals);
+            let expected = grid_triangles(grid).fold(vec![0.0; 63], |mut e, t| {
+                let area = crate::mesh::vec3::triangle_area(mean[t[0]], mean[t[1]], mean[t[2]]);
+                t.iter().for_each(|&v| e[v] += area / 3.0);
+                e
+            });
+            for (x, y) in a.iter().zip(&expected) {
+                assert!((x - y).abs() < 1e-14 * (1.0 + y), "{x} vs {y}");
+            }
+            assert_eq!(normals.len(), 96);
+            let zero = normals.iter().filter(|n| **n == [0.0; 3]).count();
+            assert_eq!(zero > 0, degenerate, "{zero} zero normals");
+        }
+        // The backward pass against central differences of sum_l df_dw_l w_l(mean).
         let df_dw: Vec<f64> = (0..63)
             .map(|l| ((l * 37 % 11) as f64 - 5.0) * 0.1)
             .collect();
-        let (mut a, mut normals) = (Vec::new(), Vec::new());
-        area_weights_with_normals_into(&mean, grid, &mut a, &mut normals);
-        let a0 = area_weights(&mean, grid);
-        for (x, y) in a.iter().zip(&a0) {
-            assert!((x - y).abs() < 1e-14 * (1.0 + y.abs()), "{x} vs {y}");
-        }
-        assert_eq!(normals.len(), grid_triangles(grid).count());
-        assert!(normals.iter().any(|n| *n == [0.0; 3]));
-        let mut fast = Vec::new();
-        area_weights_backward_with_normals(&mean, grid, &a, &normals, &df_dw, &mut fast);
-        let slow = area_weights_backward(&mean, grid, &df_dw);
-        for (x, y) in fast.iter().zip(&slow) {
+        let f = |m: &[Point3]| -> f64 {
+            let w = normalized_weights(Some(&area_weights(m, grid)), 63).unwrap();
+            w.iter().zip(&df_dw).map(|(w, g)| w * g).sum()
+        };
+        let grad = area_weights_backward(&bumpy, grid, &df_dw);
+        let h = 1e-6;
+        let mut worst = 0.0f64;
+        for l in 0..63 {
             for d in 0..3 {
-                assert!((x[d] - y[d]).abs() < 1e-13, "{x:?} vs {y:?}");
+                let mut m = bumpy.clone();
+                m[l][d] += h;
+                let fp = f(&m);
+                m[l][d] -= 2.0 * h;
+                let fm = f(&m);
+                worst = worst.max(((fp - fm) / (2.0 * h) - grad[l][d]).abs());
             }
         }
+        assert!(worst < 1e-8, "backward pass off by {worst}");
     }
 }

@@ -462,7 +462,7 @@ impl GridBasis {
         su: &mut [Point3],
         sv: &mut [Point3],
     ) {
-        self.landmarks_with(|u, v| surface.d1(u, v), reparam, 0..self.u.len(), x, su, sv);
+        self.landmark_rows_into_polynomial(surface, reparam, 0..self.u.len(), x, su, sv);
     }
 
     /// [`GridBasis::landmarks_into_polynomial`] for the grid rows `rows` only (`u_i`, `i` in
