@@ -20,6 +20,8 @@ use crate::ssm::pca::{
     area_weights_with_normals_into, pca, sorted_eigen,
 };
 use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 
@@ -171,8 +173,15 @@ pub struct Objective<'a> {
     grid: LandmarkGrid,
     weighting: Weighting,
     lambda_cut: f64,
+    /// From this many shapes on, the Gram matrix and the landmark gradient are blocked matrix
+    /// products instead of one fused pass over the landmarks.
+    blocked_from: usize,
     scratch: Scratch,
 }
+
+/// Shapes from which [`Objective`] switches to blocked products (measured with `bench
+/// --workload scale`: the fused pass wins at 6 shapes, the products from about 12).
+const BLOCKED_FROM_SHAPES: usize = 12;
 
 /// Row blocks per shape in the parallel landmark pass (five shapes on two threads would
 /// otherwise split three to two).
@@ -210,6 +219,9 @@ struct Workspace {
     dmean: Vec<Point3>,
     /// One landmark's centred coordinates in every shape: all x, then all y, then all z.
     xt: Vec<f64>,
+    /// With many shapes: the centred landmarks and the weighted ones, in the layout of `x`.
+    xc: Vec<f64>,
+    wxc: Vec<f64>,
 }
 
 /// A lock around the workspace; cloning an objective gives the clone its own empty one.
@@ -258,6 +270,7 @@ impl<'a> Objective<'a> {
             grid,
             weighting,
             lambda_cut: 1.0,
+            blocked_from: BLOCKED_FROM_SHAPES,
             scratch: Scratch::default(),
         };
         let cut = match lambda_cut_value {
@@ -278,6 +291,14 @@ impl<'a> Objective<'a> {
 
     pub fn lambda_cut(&self) -> f64 {
         self.lambda_cut
+    }
+
+    /// The same objective with the blocked products from `shapes` shapes on (tests compare
+    /// the two evaluation paths).
+    #[cfg(test)]
+    fn with_blocked_from(mut self, shapes: usize) -> Self {
+        self.blocked_from = shapes;
+        self
     }
 
     pub fn n_shapes(&self) -> usize {
@@ -460,17 +481,28 @@ impl<'a> Objective<'a> {
             }
             Weighting::Uniform => ws.w.resize(np, 1.0),
         }
-        // E = c Xc^T W Xc in one pass over the landmarks.
+        // E = c Xc^T W Xc: in one pass over the landmarks for a few shapes; for many, the
+        // n_S^2 n_P products dominate and go to faer's blocked SIMD product.
         {
             let Workspace {
                 x: xm,
                 mean,
                 w,
                 xt,
+                xc,
+                wxc,
                 gram,
                 ..
             } = &mut *ws;
-            weighted_gram(xm, mean, w, xt, gram);
+            if n >= self.blocked_from {
+                centre_and_weigh(xm, mean, w, n, xc, wxc);
+                let a = MatRef::from_column_major_slice(xc, 3 * np, n);
+                let b = MatRef::from_column_major_slice(wxc, 3 * np, n);
+                let out = MatMut::from_column_major_slice_mut(gram, n, n);
+                matmul(out, Accum::Replace, a.transpose(), b, 1.0, Par::Seq);
+            } else {
+                weighted_gram(xm, mean, w, xt, gram);
+            }
         }
         let c = 1.0 / ((n - 1) as f64 * np as f64);
         let e = DMatrix::from_fn(n, n, |i, j| c * ws.gram[i.min(j) * n + i.max(j)]);
@@ -521,12 +553,31 @@ impl<'a> Objective<'a> {
                 mean,
                 w,
                 xt,
+                xc,
                 m,
                 g,
                 h,
                 ..
             } = &mut *ws;
-            landmark_gradient_pass(xm, mean, w, m, xt, g, h);
+            if n >= self.blocked_from {
+                // G = Xc M (M is symmetric up to rounding; read as stored), then h and w.
+                let a = MatRef::from_column_major_slice(xc, 3 * np, n);
+                let b = MatRef::from_column_major_slice(m, n, n);
+                let out = MatMut::from_column_major_slice_mut(g, 3 * np, n);
+                matmul(out, Accum::Replace, a, b, 1.0, Par::Seq);
+                h.clear();
+                h.resize(np, 0.0);
+                for (gc, xcc) in g.chunks_exact_mut(3 * np).zip(xc.chunks_exact(3 * np)) {
+                    for (l, (gl, xl)) in gc.chunks_exact_mut(3).zip(xcc.chunks_exact(3)).enumerate()
+                    {
+                        h[l] += 0.5 * (xl[0] * gl[0] + xl[1] * gl[1] + xl[2] * gl[2]);
+                        let wl = w[l];
+                        gl.iter_mut().for_each(|v| *v *= wl);
+                    }
+                }
+            } else {
+                landmark_gradient_pass(xm, mean, w, m, xt, g, h);
+            }
         }
         // Through the mean's area weights: back to the mean, shared by every shape with
         // weight 1/n.
@@ -587,6 +638,33 @@ fn centred(x: &[f64], mean: &[Point3], l: usize, xt: &mut [f64]) {
         x0[i] = p[0] - m[0];
         x1[i] = p[1] - m[1];
         x2[i] = p[2] - m[2];
+    }
+}
+
+/// `xc = x - mean` and `wxc = w xc` in the layout of `x` (resized).
+fn centre_and_weigh(
+    x: &[f64],
+    mean: &[Point3],
+    w: &[f64],
+    n: usize,
+    xc: &mut Vec<f64>,
+    wxc: &mut Vec<f64>,
+) {
+    let np = mean.len();
+    xc.resize(3 * np * n, 0.0);
+    wxc.resize(3 * np * n, 0.0);
+    for ((src, c), wc) in x
+        .chunks_exact(3 * np)
+        .zip(xc.chunks_exact_mut(3 * np))
+        .zip(wxc.chunks_exact_mut(3 * np))
+    {
+        for l in 0..np {
+            for d in 0..3 {
+                let v = src[3 * l + d] - mean[l][d];
+                c[3 * l + d] = v;
+                wc[3 * l + d] = w[l] * v;
+            }
+        }
     }
 }
 
@@ -789,6 +867,35 @@ pub(crate) mod tests {
                 worst < 1e-5,
                 "{weighting:?}: relative gradient error {worst}"
             );
+        }
+    }
+
+    #[test]
+    fn fused_and_blocked_paths_agree() {
+        let surfaces = tube_set();
+        let opts = ReparamOptions {
+            control: [7, 7],
+            degree: [2, 2],
+        };
+        for weighting in [Weighting::Area, Weighting::Uniform] {
+            let fused = Objective::new(&surfaces, 2, &opts, [13, 11], weighting, None)
+                .unwrap()
+                .with_blocked_from(usize::MAX);
+            let blocked = fused.clone().with_blocked_from(2);
+            let mut r = lcg(3);
+            let x: Vec<f64> = fused
+                .initial_params()
+                .iter()
+                .map(|v| v + 0.01 * r())
+                .collect();
+            let (mut g1, mut g2) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+            let e1 = fused.value_and_gradient(&x, &mut g1).unwrap();
+            let e2 = blocked.value_and_gradient(&x, &mut g2).unwrap();
+            assert!((e1.value - e2.value).abs() < 1e-12 * e1.value.abs());
+            let gmax = g1.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            for (a, b) in g1.iter().zip(&g2) {
+                assert!((a - b).abs() < 1e-10 * gmax, "{weighting:?}: {a} vs {b}");
+            }
         }
     }
 
