@@ -17,6 +17,14 @@
 //! is zero unless a coefficient comes within a band of its bound, so the optimum in the
 //! interior is the DL optimum itself, and it goes to infinity at the bound: the backtracking
 //! line search (which rejects any trial outside the bounds) never leaves the feasible set.
+//!
+//! A fixed mu would stop short of the constrained optimum wherever the DL pulls a coefficient
+//! into the band, so mu is lowered in stages (the barrier method's continuation): each time the
+//! relative DL change falls below the tolerance, mu is multiplied by `barrier_reduction` and
+//! the run goes on from the same point with a fresh L-BFGS memory, `barrier_stages` times in
+//! all (default 4: mu = 0.01 down to 1e-5). On the `optimize` bench case this takes the final
+//! DL from 11.61 (one stage) to 11.38, against 11.35 for SciPy's SLSQP on the looser
+//! constraint det J >= 0.2 at 21 x 21 points only (BENCHMARKS.md).
 
 use crate::ssm::jacobian::DetBernstein;
 use crate::ssm::objective::{Objective, ObjectiveError};
@@ -38,8 +46,14 @@ pub struct OptimizeOptions {
     pub det_min: f64,
     /// Upper bound of every Bernstein coefficient of det J (default 5: at most 5x expansion).
     pub det_max: f64,
-    /// Barrier weight mu (DL units, default 0.01).
+    /// Barrier weight mu of the first stage (DL units, default 0.01).
     pub barrier_weight: f64,
+    /// Barrier stages (default 4): each time a stage converges, mu is multiplied by
+    /// `barrier_reduction` and the run goes on from there, so the iterates approach the
+    /// constrained optimum rather than the optimum of DL plus a fixed barrier.
+    pub barrier_stages: usize,
+    /// Factor on mu from one stage to the next (default 0.1).
+    pub barrier_reduction: f64,
     /// Width of the barrier band as a share of the distance from the bound to 1 (the
     /// identity's value), default 0.5: no barrier for c in [0.6, 3] with the default bounds.
     pub barrier_band: f64,
@@ -58,6 +72,8 @@ impl Default for OptimizeOptions {
             det_min: 0.2,
             det_max: 5.0,
             barrier_weight: 0.01,
+            barrier_stages: 4,
+            barrier_reduction: 0.1,
             barrier_band: 0.5,
             max_step: 0.02,
             memory: 10,
@@ -254,7 +270,10 @@ pub fn optimize(
         && o.barrier_weight > 0.0
         && o.max_step > 0.0
         && o.tolerance > 0.0
-        && o.memory >= 1;
+        && o.memory >= 1
+        && o.barrier_stages >= 1
+        && o.barrier_reduction > 0.0
+        && o.barrier_reduction <= 1.0;
     if !ok {
         return Err(OptimizeError::BadOptions(format!("{o:?}")));
     }
@@ -278,6 +297,9 @@ pub fn optimize(
     let mut mem: VecDeque<(Vec<f64>, Vec<f64>, f64)> = VecDeque::new();
     let mut status = OptimizeStatus::MaxIterations;
     let mut iterations = 0;
+    // The options of the current barrier stage (only `barrier_weight` changes).
+    let mut stage = o.clone();
+    let mut stages_left = o.barrier_stages - 1;
     while iterations < o.max_iterations {
         if callbacks.cancelled() {
             status = OptimizeStatus::Cancelled;
@@ -323,7 +345,7 @@ pub fn optimize(
             let xt: Vec<f64> = cur.x.iter().zip(&d).map(|(x, d)| x + alpha * d).collect();
             let reps = obj.reparams(&xt)?;
             evaluations += 1;
-            if let Some(p) = evaluate(obj, &det, &reps, &xt, o)? {
+            if let Some(p) = evaluate(obj, &det, &reps, &xt, &stage)? {
                 if p.phi <= cur.phi + 1e-4 * alpha * slope {
                     accepted = Some(p);
                     break;
@@ -365,8 +387,19 @@ pub fn optimize(
         });
         let n = history.len();
         if (history[n - 1] - history[n - 2]).abs() / dl0 < o.tolerance {
-            status = OptimizeStatus::Converged;
-            break;
+            if stages_left == 0 {
+                status = OptimizeStatus::Converged;
+                break;
+            }
+            // Next stage: a weaker barrier, from the same point (feasible for any mu).
+            stages_left -= 1;
+            stage.barrier_weight *= o.barrier_reduction;
+            let reps = obj.reparams(&cur.x)?;
+            evaluations += 1;
+            if let Some(p) = evaluate(obj, &det, &reps, &cur.x, &stage)? {
+                cur = p;
+            }
+            mem.clear();
         }
     }
     let gradient_norm = dot(&cur.grad, &cur.grad).sqrt();
