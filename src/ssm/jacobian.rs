@@ -662,6 +662,64 @@ pub fn sampled_min_det(reparam: &Reparam, n: usize) -> (f64, [f64; 2]) {
     best
 }
 
+/// `det J` of `D` at the points of an `n x n` grid over the unit square (u slowest, both ends
+/// included) and its exact gradient in the free parameters: the sampled form of constraint
+/// (14d) that the paper gives its optimizer, kept for comparisons with optimizers that take it.
+/// Unlike the Bernstein coefficients it proves nothing between the points.
+pub fn sampled_det_and_gradient(reparam: &Reparam, n: usize) -> (Vec<f64>, SparseRows) {
+    use crate::spline::MAX_DEGREE;
+    use crate::spline::basis::ders_basis_funs;
+    let t = crate::spline::knots::linspace(0.0, 1.0, n.max(2));
+    let [p, q] = reparam.degree();
+    let nb2 = reparam.size()[1];
+    let (ku, kv) = (reparam.knots_u(), reparam.knots_v());
+    let coef = reparam.coefficients();
+    let mut values = Vec::with_capacity(t.len() * t.len());
+    let mut rows = SparseRows {
+        n_cols: reparam.n_free(),
+        row_ptr: vec![0],
+        ..Default::default()
+    };
+    for &u in &t {
+        let su = ku.find_span(u);
+        let mut a = [[0.0; MAX_DEGREE + 1]; 2];
+        ders_basis_funs(ku, su, u, &mut a);
+        for &v in &t {
+            let sv = kv.find_span(v);
+            let mut b = [[0.0; MAX_DEGREE + 1]; 2];
+            ders_basis_funs(kv, sv, v, &mut b);
+            // j[c][d] = d D^c / d u_d.
+            let mut j = [[0.0; 2]; 2];
+            for r in 0..=p {
+                for s in 0..=q {
+                    let c = coef[(su - p + r) * nb2 + sv - q + s];
+                    let (wu, wv) = (a[1][r] * b[0][s], a[0][r] * b[1][s]);
+                    for k in 0..2 {
+                        j[k][0] += wu * c[k];
+                        j[k][1] += wv * c[k];
+                    }
+                }
+            }
+            values.push(j[0][0] * j[1][1] - j[0][1] * j[1][0]);
+            // det is linear in each coefficient: d det / d b^u = wu J^v_v - wv J^v_u,
+            // d det / d b^v = J^u_u wv - J^u_v wu. Free cells increase with (r, s).
+            for r in 0..=p {
+                for s in 0..=q {
+                    if let Some(m) = reparam.free_cell(su - p + r, sv - q + s) {
+                        let (wu, wv) = (a[1][r] * b[0][s], a[0][r] * b[1][s]);
+                        rows.cols.push(2 * m);
+                        rows.vals.push(wu * j[1][1] - wv * j[1][0]);
+                        rows.cols.push(2 * m + 1);
+                        rows.vals.push(j[0][0] * wv - j[0][1] * wu);
+                    }
+                }
+            }
+            rows.row_ptr.push(rows.cols.len());
+        }
+    }
+    (values, rows)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -906,6 +964,43 @@ mod tests {
              certify (101^2 samples) {t3:.0} us, {c:?}",
             db.n_constraints()
         );
+    }
+
+    #[test]
+    fn sampled_det_gradient_matches_central_differences() {
+        let opts = ReparamOptions::default();
+        let r = perturbed(&opts, 0.02, 8);
+        let n = 9;
+        let (values, rows) = sampled_det_and_gradient(&r, n);
+        assert_eq!(values.len(), n * n);
+        assert_eq!(rows.n_rows(), n * n);
+        let t = crate::spline::knots::linspace(0.0, 1.0, n);
+        for (k, v) in values.iter().enumerate() {
+            assert!((v - r.det_jacobian(t[k / n], t[k % n])).abs() < 1e-12);
+        }
+        // det J is quadratic in the parameters, so central differences are exact up to
+        // rounding.
+        let x = r.params();
+        let h = 1e-4;
+        let mut dense = vec![0.0; n * n * x.len()];
+        for k in 0..n * n {
+            for (col, v) in rows.row(k) {
+                dense[k * x.len() + col] += v;
+            }
+        }
+        let mut worst = 0.0f64;
+        for col in 0..x.len() {
+            let mut xp = x.clone();
+            xp[col] += h;
+            let fp = sampled_det_and_gradient(&Reparam::from_params(&opts, &xp).unwrap(), n).0;
+            xp[col] -= 2.0 * h;
+            let fm = sampled_det_and_gradient(&Reparam::from_params(&opts, &xp).unwrap(), n).0;
+            for k in 0..n * n {
+                let fd = (fp[k] - fm[k]) / (2.0 * h);
+                worst = worst.max((fd - dense[k * x.len() + col]).abs());
+            }
+        }
+        assert!(worst < 1e-8, "largest gradient error {worst}");
     }
 
     #[test]
