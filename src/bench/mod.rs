@@ -3,7 +3,7 @@
 
 mod fit;
 mod io;
-mod optimize;
+pub(crate) mod optimize;
 mod preprocess;
 mod sample;
 

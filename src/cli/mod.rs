@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod fit;
+pub mod pipe;
 pub mod sample;
 pub mod serve;
 pub mod store_args;
@@ -39,6 +40,10 @@ pub enum Command {
     /// Print the OpenAPI 3.1 document (regenerate the committed copy with
     /// `cargo run -- openapi > openapi/openapi.json`).
     Openapi,
+    /// Serve the `bench --workload optimize` problem (DL, gradient, det J constraints) on
+    /// stdin/stdout for an outside optimizer (tools/slsqp_compare.py); protocol in `cli/pipe.rs`.
+    #[command(hide = true)]
+    ObjectivePipe(pipe::PipeArgs),
 }
 
 /// Parses the process arguments and runs the command.
@@ -52,6 +57,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Worker(args) => worker::run(args),
         Command::Fit(args) => fit::run(args),
         Command::Sample(args) => sample::run(args),
+        Command::ObjectivePipe(args) => pipe::run(args),
         Command::Openapi => {
             let doc = crate::service::api::openapi();
             println!("{}", doc.to_pretty_json()?);
