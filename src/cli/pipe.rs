@@ -28,8 +28,9 @@
 //! A malformed request (unknown command byte, x cut short, a non-finite x) or a failed
 //! evaluation writes one JSON line `{"error": "..."}` and exits non-zero.
 //!
-//! `--run-ours` instead runs `ssm::optimize` on the same problem (the bench's options) and
-//! prints one JSON line: the run's figures and the `e` line of its final x.
+//! `--run-ours` instead runs `ssm::optimize` on the same problem (the bench's options;
+//! `--barrier-weight` and `--barrier-band` override the barrier's) and prints one JSON line: the
+//! run's figures and the `e` line of its final x.
 
 use std::io::{BufWriter, Read, Write};
 use std::time::Instant;
@@ -62,6 +63,12 @@ pub struct PipeArgs {
     /// Run our optimizer on the problem and print its result instead of serving.
     #[arg(long)]
     pub run_ours: bool,
+    /// With `--run-ours`: the barrier weight mu (default: `OptimizeOptions`'s).
+    #[arg(long)]
+    pub barrier_weight: Option<f64>,
+    /// With `--run-ours`: the barrier band (default: `OptimizeOptions`'s).
+    #[arg(long)]
+    pub barrier_band: Option<f64>,
 }
 
 /// The constraint sets the pipe can serve (see the file's docs).
@@ -433,7 +440,10 @@ pub fn run(args: PipeArgs) -> anyhow::Result<()> {
         crate::bench::optimize::surfaces(args.shapes, SynthOptions::default().target_faces, false)?;
     // On a pool thread, as `optimize_correspondence` runs, so parallel regions start there.
     rayon::scope(|_| {
-        let problem = Problem::new(&surfaces, args.constraints, args.grid)?;
+        let mut problem = Problem::new(&surfaces, args.constraints, args.grid)?;
+        let o = &mut problem.options.optimizer;
+        o.barrier_weight = args.barrier_weight.unwrap_or(o.barrier_weight);
+        o.barrier_band = args.barrier_band.unwrap_or(o.barrier_band);
         let stdout = std::io::stdout();
         let mut out = BufWriter::with_capacity(1 << 20, stdout.lock());
         if args.run_ours {
@@ -467,6 +477,7 @@ fn run_ours(problem: &Problem) -> Result<Value, PipeError> {
         "profile": if cfg!(debug_assertions) { "debug" } else { "release" },
         "seconds": seconds,
         "status": report.status,
+        "options": problem.options.optimizer,
         "iterations": report.iterations,
         "evaluations": report.evaluations,
         "dl_initial": report.dl_history.first(),
