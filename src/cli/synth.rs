@@ -55,7 +55,6 @@ pub fn run(args: SynthArgs) -> anyhow::Result<()> {
         noise_mm: args.noise_mm,
         n_holes: args.holes,
         coronary_stumps: !args.no_stumps,
-        ..SynthOptions::default()
     };
     let aorta = synth::generate(&options)?;
     let encoding = if args.ascii {

@@ -270,7 +270,7 @@ mod tests {
                 // Irrational steps visit spans, knots' neighbourhoods and the ends.
                 t += 0.618_033_988_749_895;
                 let u = t.fract();
-                let v = (t * 1.414_213_562_373_095).fract();
+                let v = (t * std::f64::consts::SQRT_2).fract();
                 check(&s, u, v);
             }
             // Exactly at knots, at the ends and slightly outside the domain.

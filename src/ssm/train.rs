@@ -64,23 +64,13 @@ impl Default for CorrespondenceOptions {
 }
 
 /// Everything `train` needs besides the meshes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
 pub struct TrainOptions {
     pub preprocess: PreprocessOptions,
     pub correspondence: CorrespondenceOptions,
     /// Index of the reference mesh (aligned to nothing; every other mesh is aligned to it).
     pub reference: usize,
-}
-
-impl Default for TrainOptions {
-    fn default() -> Self {
-        Self {
-            preprocess: PreprocessOptions::default(),
-            correspondence: CorrespondenceOptions::default(),
-            reference: 0,
-        }
-    }
 }
 
 /// Why training failed; each variant says what to change.

@@ -15,6 +15,7 @@
 //!    protrusion rule of `classify.rs` calls type 2 (its geodesic front keeps the loop's girth
 //!    for at least `tau` loop radii). A stair-step terrace of a voxel surface passes 1-3, but the
 //!    front from its rim widens at once, so it stays.
+//!
 //! Every cap is removed (its faces only; vertices keep their indices), leaving one loop each.
 
 use super::classify::{self, HoleKind, Protrusion, ProtrusionRule};

@@ -74,7 +74,7 @@ async fn run(ctx: &JobContext, payload: &TrainPayload) -> Result<serde_json::Val
             bytes,
             format,
             units,
-        } = load_stored_mesh(&ctx, id).await?;
+        } = load_stored_mesh(ctx, id).await?;
         inputs.push(serde_json::json!({ "mesh_id": mesh.id, "sha256": mesh.sha256 }));
         stored.push((bytes, format, units));
     }
