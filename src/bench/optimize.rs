@@ -7,7 +7,6 @@ use crate::preprocess::{PreprocessOptions, Reference, preprocess};
 use crate::spline::BSplineSurface;
 use crate::ssm::correspond::{CorrespondenceOptions, optimize_correspondence};
 use crate::ssm::evaluate::evaluate;
-use crate::ssm::objective::Objective;
 use crate::ssm::optimize::NoCallbacks;
 use crate::synth::{self, SynthOptions};
 use rayon::prelude::*;
@@ -98,15 +97,9 @@ fn objective_ms(
     surfaces: &[BSplineSurface],
     options: &CorrespondenceOptions,
 ) -> Result<(f64, f64), BenchError> {
-    let obj = Objective::new(
-        surfaces,
-        0,
-        &options.reparam,
-        options.landmarks,
-        options.weighting,
-        None,
-    )
-    .map_err(|e| BenchError::Failed(e.to_string()))?;
+    let obj = options
+        .objective(surfaces, 0)
+        .map_err(|e| BenchError::Failed(e.to_string()))?;
     let x = obj.initial_params();
     let mut g = vec![0.0; obj.n_params()];
     let mut once = || {

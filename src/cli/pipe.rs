@@ -276,15 +276,7 @@ impl<'a> Problem<'a> {
         grid: usize,
     ) -> Result<Self, PipeError> {
         let options = CorrespondenceOptions::default();
-        let obj = Objective::new(
-            surfaces,
-            0,
-            &options.reparam,
-            options.landmarks,
-            options.weighting,
-            None,
-        )
-        .map_err(failed)?;
+        let obj = options.objective(surfaces, 0).map_err(failed)?;
         let det = DetBernstein::new(&Reparam::identity(&options.reparam).map_err(failed)?);
         Ok(Self {
             surfaces,

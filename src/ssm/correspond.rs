@@ -43,6 +43,25 @@ impl Default for CorrespondenceOptions {
     }
 }
 
+impl CorrespondenceOptions {
+    /// The objective of a run with these options over `surfaces`, shape `reference` fixed to
+    /// the identity and `lambda_cut` from the identity landmarks.
+    pub fn objective<'a>(
+        &self,
+        surfaces: &'a [BSplineSurface],
+        reference: usize,
+    ) -> Result<Objective<'a>, ObjectiveError> {
+        Objective::new(
+            surfaces,
+            reference,
+            &self.reparam,
+            self.landmarks,
+            self.weighting,
+            None,
+        )
+    }
+}
+
 /// Why a correspondence run failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CorrespondError {
@@ -122,14 +141,7 @@ fn run(
     callbacks: &mut dyn Callbacks,
 ) -> Result<(CorrespondenceResult, CorrespondenceReport), CorrespondError> {
     let start = std::time::Instant::now();
-    let obj = Objective::new(
-        surfaces,
-        reference,
-        &options.reparam,
-        options.landmarks,
-        options.weighting,
-        None,
-    )?;
+    let obj = options.objective(surfaces, reference)?;
     let x0 = obj.initial_params();
     let initial = obj.value(&x0)?.value;
     let (x, opt) = if options.optimize {
