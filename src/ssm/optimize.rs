@@ -23,8 +23,9 @@
 //! relative DL change falls below the tolerance, mu is multiplied by `barrier_reduction` and
 //! the run goes on from the same point with a fresh L-BFGS memory, `barrier_stages` times in
 //! all (default 4: mu = 0.01 down to 1e-5). On the `optimize` bench case this takes the final
-//! DL from 11.61 (one stage) to 11.38, against 11.35 for SciPy's SLSQP on the looser
-//! constraint det J >= 0.2 at 21 x 21 points only (BENCHMARKS.md).
+//! DL from 11.61 (one stage) to 11.38, against 11.363 for SciPy's SLSQP on the same lower
+//! Bernstein bounds (in about 4,500 times the time) and 11.35 on the looser constraint det J >=
+//! 0.2 at 21 x 21 points only (BENCHMARKS.md, "SLSQP comparison").
 
 use crate::ssm::jacobian::DetBernstein;
 use crate::ssm::objective::{Objective, ObjectiveError};
@@ -86,7 +87,8 @@ impl Default for OptimizeOptions {
 pub enum OptimizeError {
     #[error(
         "need 0 < det_min < 1 < det_max, 0 < barrier_band <= 1, positive barrier_weight, \
-         max_step and tolerance, memory >= 1; got {0}"
+         max_step and tolerance, memory >= 1, barrier_stages >= 1, 0 < barrier_reduction <= 1; \
+         got {0}"
     )]
     BadOptions(String),
     #[error(
@@ -482,6 +484,43 @@ mod tests {
     }
 
     #[test]
+    fn later_barrier_stages_go_on_lowering_the_dl() {
+        let surfaces = tube_set();
+        let opts = ReparamOptions {
+            control: [8, 8],
+            degree: [2, 2],
+        };
+        let obj = Objective::new(&surfaces, 0, &opts, [21, 21], Weighting::Area, None).unwrap();
+        let run = |stages: usize| {
+            let o = OptimizeOptions {
+                max_iterations: 400,
+                barrier_stages: stages,
+                ..Default::default()
+            };
+            let (x, rep) = optimize(&obj, &obj.initial_params(), &o, &mut NoCallbacks).unwrap();
+            (x, rep, o)
+        };
+        let (_, one, _) = run(1);
+        let (x, four, o) = run(4);
+        let (d1, d4) = (
+            *one.dl_history.last().unwrap(),
+            *four.dl_history.last().unwrap(),
+        );
+        println!(
+            "DL one stage {d1} in {}, four stages {d4} in {}",
+            one.iterations, four.iterations
+        );
+        assert!(d4 < d1 - 1e-3, "four stages {d4} against one {d1}");
+        // Still feasible and certified after the weakest barrier.
+        let det = DetBernstein::new(&Reparam::identity(&opts).unwrap());
+        for r in obj.reparams(&x).unwrap() {
+            let c = det.certify(&r, &CertifyOptions::default());
+            assert_eq!(c.status, CertificateStatus::Positive);
+            assert!(c.bernstein_min > o.det_min);
+        }
+    }
+
+    #[test]
     fn bad_options_and_infeasible_starts_are_errors() {
         let surfaces = tube_set();
         let opts = ReparamOptions {
@@ -497,6 +536,25 @@ mod tests {
             optimize(&obj, &obj.initial_params(), &bad, &mut NoCallbacks),
             Err(OptimizeError::BadOptions(_))
         ));
+        for bad in [
+            OptimizeOptions {
+                barrier_stages: 0,
+                ..Default::default()
+            },
+            OptimizeOptions {
+                barrier_reduction: 0.0,
+                ..Default::default()
+            },
+            OptimizeOptions {
+                barrier_reduction: 1.5,
+                ..Default::default()
+            },
+        ] {
+            assert!(matches!(
+                optimize(&obj, &obj.initial_params(), &bad, &mut NoCallbacks),
+                Err(OptimizeError::BadOptions(_))
+            ));
+        }
         // Swap the u of coefficients (1, 1) and (2, 1) of one map: a fold.
         let mut x = obj.initial_params();
         x.swap(0, 8);
