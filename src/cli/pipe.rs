@@ -28,9 +28,9 @@
 //! A malformed request (unknown command byte, x cut short, a non-finite x) or a failed
 //! evaluation writes one JSON line `{"error": "..."}` and exits non-zero.
 //!
-//! `--run-ours` instead runs `ssm::optimize` on the same problem (the bench's options;
-//! `--barrier-weight` and `--barrier-band` override the barrier's) and prints one JSON line: the
-//! run's figures and the `e` line of its final x.
+//! `--run-ours` instead runs `ssm::optimize` on the same problem (the bench's options, or
+//! `--optimizer JSON`; `--barrier-weight` and `--barrier-band` override the barrier's) and
+//! prints one JSON line: the run's figures and the `e` line of its final x.
 
 use std::io::{BufWriter, Read, Write};
 use std::time::Instant;
@@ -69,6 +69,10 @@ pub struct PipeArgs {
     /// With `--run-ours`: the barrier band (default: `OptimizeOptions`'s).
     #[arg(long)]
     pub barrier_band: Option<f64>,
+    /// With `--run-ours`: optimizer options as JSON, e.g. `{"tolerance": 1e-8}` (unnamed
+    /// fields keep their defaults; `--barrier-weight` / `--barrier-band` override it).
+    #[arg(long)]
+    pub optimizer: Option<String>,
 }
 
 /// The constraint sets the pipe can serve (see the file's docs).
@@ -433,6 +437,10 @@ pub fn run(args: PipeArgs) -> anyhow::Result<()> {
     // On a pool thread, as `optimize_correspondence` runs, so parallel regions start there.
     rayon::scope(|_| {
         let mut problem = Problem::new(&surfaces, args.constraints, args.grid)?;
+        if let Some(json) = &args.optimizer {
+            problem.options.optimizer =
+                serde_json::from_str(json).map_err(|e| anyhow::anyhow!("--optimizer: {e}"))?;
+        }
         let o = &mut problem.options.optimizer;
         o.barrier_weight = args.barrier_weight.unwrap_or(o.barrier_weight);
         o.barrier_band = args.barrier_band.unwrap_or(o.barrier_band);

@@ -390,7 +390,6 @@ impl DetBernstein {
     ) {
         let (p, q) = (self.p, self.q);
         let ps = self.per_span();
-        let (da, db) = ((p - 1, q), (p, q - 1));
         let nloc = (p + 1) * (q + 1);
         values.clear();
         values.resize(self.n_constraints(), 0.0);
@@ -413,39 +412,7 @@ impl DetBernstein {
                 self.span_fields(reparam, su, sv, &mut f, &mut t);
                 self.span_det(&f, &mut values[k * ps..(k + 1) * ps]);
                 k += 1;
-                // Free local coefficients in increasing flat (hence free-cell) order.
-                locals.clear();
-                for r in 0..=p {
-                    for s in 0..=q {
-                        let m = self.cells[(su.first + r) * self.nb2 + sv.first + s];
-                        if m != usize::MAX {
-                            locals.push((m, r, s));
-                        }
-                    }
-                }
-                let nl = locals.len();
-                block[..ps * 2 * nl].iter_mut().for_each(|x| *x = 0.0);
-                for (ti, &(_, r, s)) in locals.iter().enumerate() {
-                    // Scaled Bernstein form of d/du and d/dv of basis function (r, s).
-                    for kk in 0..p {
-                        for l in 0..=q {
-                            eu[kk * (q + 1) + l] =
-                                su.dext[kk * (p + 1) + r] * sv.ext[l * (q + 1) + s];
-                        }
-                    }
-                    for kk in 0..=p {
-                        for l in 0..q {
-                            ev[kk * q + l] = su.ext[kk * (p + 1) + r] * sv.dext[l * (q + 1) + s];
-                        }
-                    }
-                    let (gu, gv) = block[2 * ti * ps..(2 * ti + 2) * ps].split_at_mut(ps);
-                    // d det / d b^u_rs = Eu D^v_v - Ev D^v_u.
-                    conv2(&eu, da, &f.dv[1], db, 1.0, gu);
-                    conv2(&f.du[1], da, &ev, db, -1.0, gu);
-                    // d det / d b^v_rs = D^u_u Ev - Eu D^u_v.
-                    conv2(&f.du[0], da, &ev, db, 1.0, gv);
-                    conv2(&eu, da, &f.dv[0], db, -1.0, gv);
-                }
+                self.span_row_block(su, sv, &f, &mut locals, &mut eu, &mut ev, &mut block);
                 for c in 0..ps {
                     let w = self.out_scale[c];
                     for (ti, &(m, _, _)) in locals.iter().enumerate() {
@@ -458,6 +425,144 @@ impl DetBernstein {
                 }
             }
         }
+    }
+
+    /// The free local coefficients of span pair `(su, sv)` into `locals` (`(free cell, r, s)`,
+    /// in increasing free-cell order) and the scaled Bernstein form of `d det / d b` for each
+    /// into `block` (`2 ti ps..` for `b^u` of local `ti`, then `b^v`), given the span's fields
+    /// `f`. `eu`, `ev` are scratch of `p (q+1)` and `(p+1) q`; `block` holds `ps 2 (p+1)(q+1)`.
+    #[allow(clippy::too_many_arguments)]
+    fn span_row_block(
+        &self,
+        su: &Span,
+        sv: &Span,
+        f: &Fields,
+        locals: &mut Vec<(usize, usize, usize)>,
+        eu: &mut [f64],
+        ev: &mut [f64],
+        block: &mut [f64],
+    ) {
+        let (p, q) = (self.p, self.q);
+        let ps = self.per_span();
+        let (da, db) = ((p - 1, q), (p, q - 1));
+        locals.clear();
+        for r in 0..=p {
+            for s in 0..=q {
+                let m = self.cells[(su.first + r) * self.nb2 + sv.first + s];
+                if m != usize::MAX {
+                    locals.push((m, r, s));
+                }
+            }
+        }
+        let nl = locals.len();
+        block[..ps * 2 * nl].iter_mut().for_each(|x| *x = 0.0);
+        for (ti, &(_, r, s)) in locals.iter().enumerate() {
+            // Scaled Bernstein form of d/du and d/dv of basis function (r, s).
+            for kk in 0..p {
+                for l in 0..=q {
+                    eu[kk * (q + 1) + l] = su.dext[kk * (p + 1) + r] * sv.ext[l * (q + 1) + s];
+                }
+            }
+            for kk in 0..=p {
+                for l in 0..q {
+                    ev[kk * q + l] = su.ext[kk * (p + 1) + r] * sv.dext[l * (q + 1) + s];
+                }
+            }
+            let (gu, gv) = block[2 * ti * ps..(2 * ti + 2) * ps].split_at_mut(ps);
+            // d det / d b^u_rs = Eu D^v_v - Ev D^v_u.
+            conv2(eu, da, &f.dv[1], db, 1.0, gu);
+            conv2(&f.du[1], da, ev, db, -1.0, gu);
+            // d det / d b^v_rs = D^u_u Ev - Eu D^u_v.
+            conv2(&f.du[0], da, ev, db, 1.0, gv);
+            conv2(eu, da, &f.dv[0], db, -1.0, gv);
+        }
+    }
+
+    /// `sum_k weights[k] grad c_k grad c_k^T`, the Gauss-Newton part of the Hessian of
+    /// `sum_k phi_k(c_k)` with `weights[k] = phi_k''(c_k)`, over the parameters it touches:
+    /// `(params, matrix)` with `params` increasing and `matrix` dense row-major
+    /// `params.len()` squared; `None` if every weight is zero. Only spans with a non-zero weight
+    /// are visited.
+    pub fn weighted_outer(
+        &self,
+        reparam: &Reparam,
+        weights: &[f64],
+    ) -> Option<(Vec<usize>, Vec<f64>)> {
+        let (p, q) = (self.p, self.q);
+        let ps = self.per_span();
+        let nloc = (p + 1) * (q + 1);
+        let n_spans_v = self.spans_v.len();
+        let active = |k: usize| weights[k * ps..(k + 1) * ps].iter().any(|&x| x != 0.0);
+        // The parameters of the active spans, and where each sits in the compressed matrix.
+        let mut map = vec![usize::MAX; self.n_free];
+        for (a, su) in self.spans_u.iter().enumerate() {
+            for (b, sv) in self.spans_v.iter().enumerate() {
+                if !active(a * n_spans_v + b) {
+                    continue;
+                }
+                for r in 0..=p {
+                    for s in 0..=q {
+                        let m = self.cells[(su.first + r) * self.nb2 + sv.first + s];
+                        if m != usize::MAX {
+                            map[2 * m] = 0;
+                            map[2 * m + 1] = 0;
+                        }
+                    }
+                }
+            }
+        }
+        let params: Vec<usize> = (0..self.n_free).filter(|&i| map[i] == 0).collect();
+        if params.is_empty() {
+            return None;
+        }
+        for (c, &i) in params.iter().enumerate() {
+            map[i] = c;
+        }
+        let n = params.len();
+        let mut out = vec![0.0; n * n];
+        let (mut f, mut t) = self.workspace();
+        let mut eu = vec![0.0; p * (q + 1)];
+        let mut ev = vec![0.0; (p + 1) * q];
+        let mut block = vec![0.0; ps * 2 * nloc];
+        let mut locals = Vec::with_capacity(nloc);
+        let mut cols = Vec::with_capacity(2 * nloc);
+        let mut row = Vec::with_capacity(2 * nloc);
+        let mut k = 0;
+        for su in &self.spans_u {
+            for sv in &self.spans_v {
+                let w = &weights[k * ps..(k + 1) * ps];
+                k += 1;
+                if w.iter().all(|&x| x == 0.0) {
+                    continue;
+                }
+                self.span_fields(reparam, su, sv, &mut f, &mut t);
+                self.span_row_block(su, sv, &f, &mut locals, &mut eu, &mut ev, &mut block);
+                cols.clear();
+                for &(m, _, _) in locals.iter() {
+                    cols.push(map[2 * m]);
+                    cols.push(map[2 * m + 1]);
+                }
+                for (c, &wc) in w.iter().enumerate() {
+                    if wc == 0.0 {
+                        continue;
+                    }
+                    let sc = self.out_scale[c];
+                    row.clear();
+                    for ti in 0..locals.len() {
+                        row.push(sc * block[2 * ti * ps + c]);
+                        row.push(sc * block[(2 * ti + 1) * ps + c]);
+                    }
+                    for (&a, &ra) in cols.iter().zip(&row) {
+                        let wa = wc * ra;
+                        let line = &mut out[a * n..(a + 1) * n];
+                        for (&b, &rb) in cols.iter().zip(&row) {
+                            line[b] += wa * rb;
+                        }
+                    }
+                }
+            }
+        }
+        Some((params, out))
     }
 
     /// `grad += sum_k weights[k] d c_k / d params` (`weights` one per constraint, `grad`
@@ -752,6 +857,52 @@ mod tests {
             assert!((a - b).abs() <= 1e-12 * scale, "{a} vs {b}");
         }
     }
+    #[test]
+    fn weighted_outer_equals_the_weighted_row_outer_products() {
+        let r = crate::ssm::reparam::tests::perturbed(&ReparamOptions::default(), 0.02, 23);
+        let det = DetBernstein::new(&r);
+        let (_, rows) = det.values_and_gradient(&r);
+        let n = r.n_free();
+        let w: Vec<f64> = (0..det.n_constraints())
+            .map(|k| {
+                // A few constraints on a few spans (16 coefficients per span).
+                if (k / 16) % 9 == 2 && k % 3 == 0 {
+                    0.5 + (k % 7) as f64
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut want = vec![0.0; n * n];
+        for (k, &wk) in w.iter().enumerate() {
+            for (a, va) in rows.row(k) {
+                for (b, vb) in rows.row(k) {
+                    want[a * n + b] += wk * va * vb;
+                }
+            }
+        }
+        let (params, got) = det.weighted_outer(&r, &w).unwrap();
+        let k = params.len();
+        assert!(k < n && params.windows(2).all(|p| p[0] < p[1]));
+        let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        assert!(scale > 0.0);
+        // Every non-zero entry of the full matrix is in the compressed one, equal.
+        for a in 0..n {
+            for b in 0..n {
+                let at = |i: usize| params.iter().position(|&p| p == i);
+                let v = match (at(a), at(b)) {
+                    (Some(i), Some(j)) => got[i * k + j],
+                    _ => 0.0,
+                };
+                assert!((v - want[a * n + b]).abs() <= 1e-12 * scale, "{a} {b}: {v}");
+            }
+        }
+        assert!(
+            det.weighted_outer(&r, &vec![0.0; det.n_constraints()])
+                .is_none()
+        );
+    }
+
     use crate::ssm::reparam::ReparamOptions;
     use crate::ssm::reparam::tests::perturbed;
 

@@ -10,5 +10,6 @@ pub mod model;
 pub mod objective;
 pub mod optimize;
 pub mod pca;
+pub mod quasi_newton;
 pub mod reparam;
 pub mod train;

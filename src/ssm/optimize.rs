@@ -2,12 +2,13 @@
 //! length over the free coefficients of every non-reference `D_i`, keeping each `D_i` a
 //! diffeomorphism certified by the Bernstein coefficients of its `det J`.
 //!
-//! Method: an interior-point (barrier) method with L-BFGS, not SLSQP. Each shape contributes
-//! `(spans) x 4pq` constraints (1,600 for 12 x 12, degree 2) and 200 variables; SLSQP would
-//! solve a dense quadratic subproblem over all `(n_S - 1) 200` variables and all constraints at
-//! every iteration (O(n^3), hopeless at 100 shapes), while here an iteration is one objective
-//! gradient (linear in shapes x landmarks, see `objective`), one sparse constraint gradient per
-//! shape, and an L-BFGS two-loop recursion (O(memory x variables)): linear in shapes.
+//! Method: an interior-point (barrier) method with a structured quasi-Newton step, not SLSQP.
+//! Each shape contributes `(spans) x 4pq` constraints (1,600 for 12 x 12, degree 2) and 200
+//! variables; SLSQP would solve a dense quadratic subproblem over all `(n_S - 1) 200` variables
+//! and all constraints at every iteration (O(n^3), hopeless at 100 shapes), while here an
+//! iteration is one objective gradient (see `objective`), the barrier's sparse gradient and
+//! Gauss-Newton Hessian per shape, one small Cholesky factorization per shape, and a `2m x 2m`
+//! solve (`quasi_newton`): linear in shapes.
 //!
 //! The barrier acts on every Bernstein coefficient `c` of `det J_i`, two-sided:
 //! `det_min < c < det_max`. `c > det_min > 0` certifies `det J > 0` everywhere (no fold) and at
@@ -18,20 +19,27 @@
 //! interior is the DL optimum itself, and it goes to infinity at the bound: the backtracking
 //! line search (which rejects any trial outside the bounds) never leaves the feasible set.
 //!
-//! A fixed mu would stop short of the constrained optimum wherever the DL pulls a coefficient
-//! into the band, so mu is lowered in stages (the barrier method's continuation): each time the
-//! relative DL change falls below the tolerance, mu is multiplied by `barrier_reduction` and
-//! the run goes on from the same point with a fresh L-BFGS memory, `barrier_stages` times in
-//! all (default 4: mu = 0.01 down to 1e-5). On the `optimize` bench case this takes the final
-//! DL from 11.61 (one stage) to 11.38, against 11.363 for SciPy's SLSQP on the same lower
-//! Bernstein bounds (in about 4,500 times the time) and 11.35 on the looser constraint det J >=
-//! 0.2 at 21 x 21 points only (BENCHMARKS.md, "SLSQP comparison").
+//! The step solves `(B + G) d = -grad`, where `B` is the L-BFGS model of DL alone (its pairs
+//! use DL's gradient) and `G = mu sum phi''(c_k) grad c_k grad c_k^T` is the barrier's
+//! Gauss-Newton Hessian, exact and block diagonal by shape. Plain L-BFGS on DL + barrier has to
+//! learn the barrier's stiff directions (one per active constraint, curvature growing as
+//! `1 / mu`) from its few pairs, and crawls along the bounds; with `G` exact, the step is a
+//! Newton step across the bounds and a quasi-Newton step along them.
+//!
+//! mu is lowered in stages (the barrier method's continuation): each time the relative DL
+//! change falls below the tolerance, mu is multiplied by `barrier_reduction` and the run goes on
+//! from the same point, keeping its pairs (they model DL, not the barrier), `barrier_stages`
+//! times in all (default 6: mu = 0.01 down to 1e-7; the barrier's share of the final DL is then
+//! about mu per active constraint). On the `optimize` bench case this ends at DL 11.3630 in 140
+//! iterations, against 11.3633 for SciPy's SLSQP on the same lower Bernstein bounds (200
+//! iterations, about 2,000 times the time) and 11.383 for plain L-BFGS with four stages
+//! (BENCHMARKS.md, "SLSQP comparison").
 
 use crate::ssm::jacobian::DetBernstein;
 use crate::ssm::objective::{Objective, ObjectiveError};
+use crate::ssm::quasi_newton::{Block, Memory, solve};
 use crate::ssm::reparam::Reparam;
 use rayon::prelude::*;
-use std::collections::VecDeque;
 use std::time::Instant;
 
 /// Settings of the optimizer.
@@ -49,7 +57,7 @@ pub struct OptimizeOptions {
     pub det_max: f64,
     /// Barrier weight mu of the first stage (DL units, default 0.01).
     pub barrier_weight: f64,
-    /// Barrier stages (default 4): each time a stage converges, mu is multiplied by
+    /// Barrier stages (default 6): each time a stage converges, mu is multiplied by
     /// `barrier_reduction` and the run goes on from there, so the iterates approach the
     /// constrained optimum rather than the optimum of DL plus a fixed barrier.
     pub barrier_stages: usize,
@@ -73,7 +81,7 @@ impl Default for OptimizeOptions {
             det_min: 0.2,
             det_max: 5.0,
             barrier_weight: 0.01,
-            barrier_stages: 4,
+            barrier_stages: 6,
             barrier_reduction: 0.1,
             barrier_band: 0.5,
             max_step: 0.02,
@@ -153,52 +161,67 @@ pub struct OptimizeReport {
     pub seconds: f64,
 }
 
-/// The barrier and its derivative in `c` for one coefficient; `None` outside the bounds.
-fn barrier(c: f64, o: &OptimizeOptions) -> Option<(f64, f64)> {
+/// The barrier, its first and its second derivative in `c` for one coefficient; `None`
+/// outside the bounds.
+fn barrier(c: f64, o: &OptimizeOptions) -> Option<(f64, f64, f64)> {
     if c.is_nan() || c <= o.det_min || c >= o.det_max {
         return None;
     }
     let lo_band = o.barrier_band * (1.0 - o.det_min);
     let hi_band = o.barrier_band * (o.det_max - 1.0);
-    let mut v = 0.0;
-    let mut d = 0.0;
+    let (mut v, mut d, mut dd) = (0.0, 0.0, 0.0);
     let s = (c - o.det_min) / lo_band;
     if s < 1.0 {
         v += s - 1.0 - s.ln();
         d += (1.0 - 1.0 / s) / lo_band;
+        dd += 1.0 / (s * s * lo_band * lo_band);
     }
     let s = (o.det_max - c) / hi_band;
     if s < 1.0 {
         v += s - 1.0 - s.ln();
         d -= (1.0 - 1.0 / s) / hi_band;
+        dd += 1.0 / (s * s * hi_band * hi_band);
     }
-    Some((o.barrier_weight * v, o.barrier_weight * d))
+    let mu = o.barrier_weight;
+    Some((mu * v, mu * d, mu * dd))
 }
 
 struct Point {
     x: Vec<f64>,
+    reps: Vec<Reparam>,
     dl: f64,
     phi: f64,
+    /// Gradient of DL + barrier.
     grad: Vec<f64>,
+    /// Gradient of DL alone (the quasi-Newton pairs model DL's curvature only).
+    dl_grad: Vec<f64>,
+    /// Per non-reference shape (in order): the barrier's second derivative at each Bernstein
+    /// coefficient, empty where the barrier is zero on the whole shape.
+    curvature: Vec<Vec<f64>>,
     bmin: Vec<f64>,
     bmax: Vec<f64>,
 }
 
-/// One shape's barrier value, its gradient in that shape's parameters, and the smallest and
-/// largest Bernstein coefficient.
-type ShapeBarrier = (f64, Vec<f64>, f64, f64);
+/// One shape's barrier value, its gradient in that shape's parameters, its second derivatives
+/// per coefficient (empty if all zero), and the smallest and largest Bernstein coefficient.
+type ShapeBarrier = (f64, Vec<f64>, Vec<f64>, f64, f64);
 
-/// DL + barrier and its gradient at `x`; `None` if some `D_i` is outside the bounds.
+fn free_shapes(obj: &Objective) -> Vec<usize> {
+    (0..obj.n_shapes())
+        .filter(|&i| i != obj.reference())
+        .collect()
+}
+
+/// DL + barrier and its gradient at `x` (whose maps are `reps`); `None` if some `D_i` is
+/// outside the bounds.
 fn evaluate(
     obj: &Objective,
     det: &DetBernstein,
-    reps: &[Reparam],
+    reps: Vec<Reparam>,
     x: &[f64],
     o: &OptimizeOptions,
 ) -> Result<Option<Point>, ObjectiveError> {
-    let shapes: Vec<usize> = (0..obj.n_shapes())
-        .filter(|&i| i != obj.reference())
-        .collect();
+    let shapes = free_shapes(obj);
     let nf = obj.n_free();
     // Constraints first: a trial outside the bounds costs no objective evaluation. The
     // barrier gradient visits only the spans where the barrier is non-zero.
@@ -208,21 +231,25 @@ fn evaluate(
             let vals = det.values(&reps[i]);
             let mut g = vec![0.0; nf];
             let mut dphi = vec![0.0; vals.len()];
+            let mut ddphi = vec![0.0; vals.len()];
             let mut b = 0.0;
             let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
             let mut active = false;
             for (k, &c) in vals.iter().enumerate() {
-                let (v, d) = barrier(c, o)?;
+                let (v, d, dd) = barrier(c, o)?;
                 lo = lo.min(c);
                 hi = hi.max(c);
                 b += v;
                 dphi[k] = d;
+                ddphi[k] = dd;
                 active |= d != 0.0;
             }
             if active {
                 det.accumulate_weighted_gradient(&reps[i], &dphi, &mut g);
+            } else {
+                ddphi.clear();
             }
-            Some((b, g, lo, hi))
+            Some((b, g, ddphi, lo, hi))
         })
         .collect();
     let Some(parts) = parts.into_iter().collect::<Option<Vec<_>>>() else {
@@ -230,30 +257,66 @@ fn evaluate(
     };
     let mut grad = vec![0.0; x.len()];
     let e = obj.value_and_gradient(x, &mut grad)?;
+    let dl_grad = grad.clone();
     let mut phi = e.value;
     let mut bmin = vec![1.0; obj.n_shapes()];
     let mut bmax = vec![1.0; obj.n_shapes()];
-    for (&i, (b, g, lo, hi)) in shapes.iter().zip(parts) {
+    let mut curvature = Vec::with_capacity(shapes.len());
+    for (&i, (b, g, dd, lo, hi)) in shapes.iter().zip(parts) {
         phi += b;
         let blk = obj.block(i).expect("non-reference shape");
         for (a, v) in grad[blk].iter_mut().zip(&g) {
             *a += v;
         }
+        curvature.push(dd);
         bmin[i] = lo;
         bmax[i] = hi;
     }
     Ok(Some(Point {
         x: x.to_vec(),
+        reps,
         dl: e.value,
         phi,
         grad,
+        dl_grad,
+        curvature,
         bmin,
         bmax,
     }))
 }
 
+/// The Gauss-Newton Hessian of the barrier at `p`, one block per shape on which it is non-zero
+/// (restricted to the parameters its active spans touch).
+fn barrier_blocks(obj: &Objective, det: &DetBernstein, p: &Point) -> Vec<Block> {
+    let shapes = free_shapes(obj);
+    shapes
+        .par_iter()
+        .zip(&p.curvature)
+        .filter(|(_, dd)| !dd.is_empty())
+        .filter_map(|(&i, dd)| {
+            let (params, mat) = det.weighted_outer(&p.reps[i], dd)?;
+            let offset = obj.block(i).expect("non-reference shape").start;
+            Some(Block {
+                idx: params.iter().map(|a| a + offset).collect(),
+                mat,
+            })
+        })
+        .collect()
+}
+
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// How much of the model the next direction uses; a failed line search falls back one level.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Model {
+    /// L-BFGS pairs plus the barrier's Hessian.
+    Full,
+    /// `delta I` plus the barrier's Hessian (the pairs are cleared).
+    Scaled,
+    /// Steepest descent, capped by `max_step`.
+    Gradient,
 }
 
 /// Minimizes DL over the free parameters from `x0` (e.g. `obj.initial_params()`), returning
@@ -283,51 +346,50 @@ pub fn optimize(
     let layout = Reparam::identity(obj.reparam_options()).map_err(ObjectiveError::from)?;
     let det = DetBernstein::new(&layout);
     let reps = obj.reparams(x0)?;
-    let Some(mut cur) = evaluate(obj, &det, &reps, x0, o)? else {
+    let bounds = |reps: &[Reparam]| {
         let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
-        for r in &reps {
+        for r in reps {
             for c in det.values(r) {
                 min = min.min(c);
                 max = max.max(c);
             }
         }
+        (min, max)
+    };
+    let Some(mut cur) = evaluate(obj, &det, reps.clone(), x0, o)? else {
+        let (min, max) = bounds(&reps);
         return Err(OptimizeError::InfeasibleStart { min, max });
     };
     let mut evaluations = 1;
     let dl0 = cur.dl.abs().max(f64::MIN_POSITIVE);
     let mut history = vec![cur.dl];
-    let mut mem: VecDeque<(Vec<f64>, Vec<f64>, f64)> = VecDeque::new();
+    let mut mem = Memory::new(o.memory);
     let mut status = OptimizeStatus::MaxIterations;
     let mut iterations = 0;
     // The options of the current barrier stage (only `barrier_weight` changes).
     let mut stage = o.clone();
     let mut stages_left = o.barrier_stages - 1;
+    let mut model = Model::Full;
     while iterations < o.max_iterations {
         if callbacks.cancelled() {
             status = OptimizeStatus::Cancelled;
             break;
         }
-        // L-BFGS two-loop recursion: d = -H g.
-        let mut q: Vec<f64> = cur.grad.clone();
-        let mut alphas = Vec::with_capacity(mem.len());
-        for (s, y, rho) in mem.iter().rev() {
-            let a = rho * dot(s, &q);
-            q.iter_mut().zip(y).for_each(|(qi, yi)| *qi -= a * yi);
-            alphas.push(a);
-        }
-        if let Some((s, y, _)) = mem.back() {
-            let gamma = dot(s, y) / dot(y, y);
-            q.iter_mut().for_each(|v| *v *= gamma);
-        }
-        for ((s, y, rho), a) in mem.iter().zip(alphas.iter().rev()) {
-            let b = rho * dot(y, &q);
-            q.iter_mut().zip(s).for_each(|(qi, si)| *qi += (a - b) * si);
-        }
-        let mut d: Vec<f64> = q.iter().map(|v| -v).collect();
-        let mut slope = dot(&d, &cur.grad);
-        if slope.is_nan() || slope >= 0.0 || mem.is_empty() {
-            // Not a descent direction (or no curvature yet): steepest descent.
+        if model == Model::Scaled {
             mem.clear();
+        }
+        let mut d: Vec<f64> = match model {
+            Model::Gradient => None,
+            _ => solve(&mem, &barrier_blocks(obj, &det, &cur), &cur.grad),
+        }
+        .map_or_else(
+            || cur.grad.iter().map(|v| -v).collect(),
+            |r| r.iter().map(|v| -v).collect(),
+        );
+        let mut slope = dot(&d, &cur.grad);
+        if !(slope < 0.0) {
+            // Not a descent direction (a non-finite model): steepest descent.
+            model = Model::Gradient;
             d = cur.grad.iter().map(|v| -v).collect();
             slope = dot(&d, &cur.grad);
         }
@@ -336,8 +398,9 @@ pub fn optimize(
             status = OptimizeStatus::Stalled;
             break;
         }
-        // Step 1 for quasi-Newton directions, capped by max_step per coefficient.
-        let mut alpha = if mem.is_empty() {
+        // Step 1 for model directions, capped by max_step per coefficient; steepest descent
+        // (no curvature known yet) starts at the cap.
+        let mut alpha = if model == Model::Gradient || mem.delta().is_none() {
             o.max_step / dmax
         } else {
             1.0f64.min(o.max_step / dmax)
@@ -347,7 +410,7 @@ pub fn optimize(
             let xt: Vec<f64> = cur.x.iter().zip(&d).map(|(x, d)| x + alpha * d).collect();
             let reps = obj.reparams(&xt)?;
             evaluations += 1;
-            if let Some(p) = evaluate(obj, &det, &reps, &xt, &stage)? {
+            if let Some(p) = evaluate(obj, &det, reps, &xt, &stage)? {
                 if p.phi <= cur.phi + 1e-4 * alpha * slope {
                     accepted = Some(p);
                     break;
@@ -356,28 +419,26 @@ pub fn optimize(
             alpha *= 0.5;
         }
         let Some(next) = accepted else {
-            if mem.is_empty() {
-                status = OptimizeStatus::Stalled;
-                break;
-            }
-            // Stale curvature pairs can give a poor direction: restart from steepest descent.
-            mem.clear();
+            // A poor model (stale pairs, or a scaling far off): fall back one level.
+            model = match model {
+                Model::Full if mem.delta().is_some() => Model::Scaled,
+                Model::Full | Model::Scaled => Model::Gradient,
+                Model::Gradient => {
+                    status = OptimizeStatus::Stalled;
+                    break;
+                }
+            };
             continue;
         };
+        model = Model::Full;
         let s: Vec<f64> = next.x.iter().zip(&cur.x).map(|(a, b)| a - b).collect();
         let y: Vec<f64> = next
-            .grad
+            .dl_grad
             .iter()
-            .zip(&cur.grad)
+            .zip(&cur.dl_grad)
             .map(|(a, b)| a - b)
             .collect();
-        let sy = dot(&s, &y);
-        if sy > 1e-12 * dot(&y, &y).sqrt() * dot(&s, &s).sqrt() {
-            if mem.len() == o.memory {
-                mem.pop_front();
-            }
-            mem.push_back((s, y, 1.0 / sy));
-        }
+        mem.push(s, y);
         cur = next;
         iterations += 1;
         history.push(cur.dl);
@@ -393,15 +454,14 @@ pub fn optimize(
                 status = OptimizeStatus::Converged;
                 break;
             }
-            // Next stage: a weaker barrier, from the same point (feasible for any mu).
+            // Next stage: a weaker barrier, from the same point (feasible for any mu). The
+            // pairs model DL alone, so they stay.
             stages_left -= 1;
             stage.barrier_weight *= o.barrier_reduction;
-            let reps = obj.reparams(&cur.x)?;
             evaluations += 1;
-            if let Some(p) = evaluate(obj, &det, &reps, &cur.x, &stage)? {
+            if let Some(p) = evaluate(obj, &det, cur.reps.clone(), &cur.x.clone(), &stage)? {
                 cur = p;
             }
-            mem.clear();
         }
     }
     let gradient_norm = dot(&cur.grad, &cur.grad).sqrt();
@@ -429,13 +489,23 @@ mod tests {
     #[test]
     fn barrier_is_c1_and_zero_inside() {
         let o = OptimizeOptions::default();
-        assert_eq!(barrier(1.0, &o), Some((0.0, 0.0)));
+        assert_eq!(barrier(1.0, &o), Some((0.0, 0.0, 0.0)));
         assert_eq!(barrier(0.2, &o), None);
         assert_eq!(barrier(5.0, &o), None);
         for c in [0.25, 0.45, 0.59999, 0.61, 3.5, 4.9] {
             let h = 1e-7;
             let fd = (barrier(c + h, &o).unwrap().0 - barrier(c - h, &o).unwrap().0) / (2.0 * h);
             assert!((fd - barrier(c, &o).unwrap().1).abs() < 1e-6, "{c}");
+        }
+        // The second derivative (the barrier's Hessian) away from the band's edge.
+        for c in [0.21, 0.25, 0.45, 3.5, 4.9] {
+            let h = 1e-6;
+            let fd = (barrier(c + h, &o).unwrap().1 - barrier(c - h, &o).unwrap().1) / (2.0 * h);
+            let dd = barrier(c, &o).unwrap().2;
+            assert!(
+                dd > 0.0 && (fd - dd).abs() < 1e-5 * dd.max(1.0),
+                "{c}: {fd} vs {dd}"
+            );
         }
     }
 
@@ -491,26 +561,36 @@ mod tests {
             degree: [2, 2],
         };
         let obj = Objective::new(&surfaces, 0, &opts, [21, 21], Weighting::Area, None).unwrap();
-        let run = |stages: usize| {
-            let o = OptimizeOptions {
-                max_iterations: 400,
-                barrier_stages: stages,
-                ..Default::default()
-            };
+        let run = |o: OptimizeOptions| {
             let (x, rep) = optimize(&obj, &obj.initial_params(), &o, &mut NoCallbacks).unwrap();
-            (x, rep, o)
+            assert_eq!(rep.status, OptimizeStatus::Converged, "{o:?}");
+            (x, *rep.dl_history.last().unwrap(), rep.iterations)
         };
-        let (_, one, _) = run(1);
-        let (x, four, o) = run(4);
-        let (d1, d4) = (
-            *one.dl_history.last().unwrap(),
-            *four.dl_history.last().unwrap(),
+        let o = OptimizeOptions {
+            max_iterations: 400,
+            ..Default::default()
+        };
+        let (_, d1, i1) = run(OptimizeOptions {
+            barrier_stages: 1,
+            ..o.clone()
+        });
+        let (x, d, i) = run(o.clone());
+        // A much longer run: a tolerance 1e3 times tighter, mu down to 1e-11.
+        let (_, best, ib) = run(OptimizeOptions {
+            max_iterations: 3000,
+            tolerance: 1e-9,
+            barrier_stages: 10,
+            ..o.clone()
+        });
+        println!("DL one stage {d1} in {i1}, default {d} in {i}, long run {best} in {ib}");
+        assert!(d < d1 - 1e-3, "default stages {d} against one {d1}");
+        // The default run ends at the constrained optimum, within 1e-4 of it (relative): the
+        // barrier's bias (about mu per active constraint) is gone and the structured step
+        // does not crawl along the bounds.
+        assert!(
+            d - best < 1e-4 * best.abs(),
+            "default {d} against the long run's {best}"
         );
-        println!(
-            "DL one stage {d1} in {}, four stages {d4} in {}",
-            one.iterations, four.iterations
-        );
-        assert!(d4 < d1 - 1e-3, "four stages {d4} against one {d1}");
         // Still feasible and certified after the weakest barrier.
         let det = DetBernstein::new(&Reparam::identity(&opts).unwrap());
         for r in obj.reparams(&x).unwrap() {

@@ -213,9 +213,11 @@ async fn mdl_model_lowers_dl_with_positive_jacobians_and_is_evaluated() {
         (history[iterations] - dl["final"].as_f64().unwrap()).abs() < 1e-9,
         "{dl}"
     );
-    // The barrier is zero away from the det J bounds, so DL itself falls at every step.
+    // The line search lowers DL + barrier at every step; DL alone may rise by what the barrier
+    // falls where a map is near its det J bound (the barrier weight is 0.01 DL units at most),
+    // so a step may raise it a little, never by much.
     for w in history.windows(2) {
-        assert!(w[1] <= w[0] + 1e-9 * history[0].abs(), "{history:?}");
+        assert!(w[1] <= w[0] + 1e-3 * history[0].abs(), "{history:?}");
     }
     assert!(history[iterations] < history[0], "{history:?}");
     let mj = m["min_jacobian"].as_array().unwrap();
