@@ -286,15 +286,21 @@ fn evaluate(
 }
 
 /// The Gauss-Newton Hessian of the barrier at `p`, one block per shape on which it is non-zero
-/// (restricted to the parameters its active spans touch).
-fn barrier_blocks(obj: &Objective, det: &DetBernstein, p: &Point) -> Vec<Block> {
+/// (restricted to the parameters its active spans touch). Coefficients whose barrier curvature
+/// is below `floor` are left out: against the model's `delta I` they change nothing, and they
+/// would only widen the blocks.
+fn barrier_blocks(obj: &Objective, det: &DetBernstein, p: &Point, floor: f64) -> Vec<Block> {
     let shapes = free_shapes(obj);
     shapes
         .par_iter()
         .zip(&p.curvature)
         .filter(|(_, dd)| !dd.is_empty())
         .filter_map(|(&i, dd)| {
-            let (params, mat) = det.weighted_outer(&p.reps[i], dd)?;
+            let kept: Vec<f64> = dd
+                .iter()
+                .map(|&w| if w >= floor { w } else { 0.0 })
+                .collect();
+            let (params, mat) = det.weighted_outer(&p.reps[i], &kept)?;
             let offset = obj.block(i).expect("non-reference shape").start;
             Some(Block {
                 idx: params.iter().map(|a| a + offset).collect(),
@@ -378,9 +384,17 @@ pub fn optimize(
         if model == Model::Scaled {
             mem.clear();
         }
-        let mut d: Vec<f64> = match model {
-            Model::Gradient => None,
-            _ => solve(&mem, &barrier_blocks(obj, &det, &cur), &cur.grad),
+        // A constraint row's gradient has about 18 entries of order 10 (the basis functions'
+        // slopes on a 12 x 12 layout), so a coefficient whose barrier curvature is below
+        // 1e-6 delta adds about 2e-3 delta or less to the model: left out (on the bench case
+        // this keeps the DL to 1e-9 and narrows the blocks by a tenth; 1e-4 would change it).
+        let mut d: Vec<f64> = match (model, mem.delta()) {
+            (Model::Gradient, _) | (_, None) => None,
+            (_, Some(delta)) => solve(
+                &mem,
+                &barrier_blocks(obj, &det, &cur, 1e-6 * delta),
+                &cur.grad,
+            ),
         }
         .map_or_else(
             || cur.grad.iter().map(|v| -v).collect(),

@@ -14,10 +14,14 @@
 //! `(A - W M0^-1 W^T)^-1 = A^-1 + A^-1 W (M0 - W^T A^-1 W)^-1 W^T A^-1`, so a step costs one
 //! factorization per block and a `2m x 2m` solve: linear in the number of shapes.
 //! No crate offers L-BFGS with a structured (non-diagonal) initial matrix, hence this module.
-//! The small dense factorizations are nalgebra's (sequential, so the step is bitwise the same
-//! for any thread count).
+//! The block factorizations are faer's dense Cholesky, run sequentially (`Par::Seq`) inside
+//! the per-block tasks, so the step is bitwise the same for any thread count.
 
-use nalgebra::{DMatrix, linalg::Cholesky};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
+use faer::linalg::cholesky::llt::solve::solve_in_place_with_conj;
+use faer::{Conj, Mat, Par};
+use nalgebra::DMatrix;
 use rayon::prelude::*;
 use std::collections::VecDeque;
 
@@ -105,10 +109,10 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// The blocks' Cholesky factors of `delta I + G_b`; `None` if one fails.
+/// The blocks' Cholesky factors of `delta I + G_b` (lower triangles); `None` if one fails.
 struct Factors<'a> {
     blocks: &'a [Block],
-    llt: Vec<Cholesky<f64, nalgebra::Dyn>>,
+    llt: Vec<Mat<f64>>,
     delta: f64,
 }
 
@@ -118,9 +122,23 @@ impl<'a> Factors<'a> {
             .par_iter()
             .map(|b| {
                 let k = b.idx.len();
-                Cholesky::new(DMatrix::from_fn(k, k, |r, c| {
+                let mut a = Mat::from_fn(k, k, |r, c| {
                     b.mat[r * k + c] + if r == c { delta } else { 0.0 }
-                }))
+                });
+                let mut buf = MemBuffer::new(cholesky_in_place_scratch::<f64>(
+                    k,
+                    Par::Seq,
+                    Default::default(),
+                ));
+                cholesky_in_place(
+                    a.as_mut(),
+                    Default::default(),
+                    Par::Seq,
+                    MemStack::new(&mut buf),
+                    Default::default(),
+                )
+                .ok()?;
+                Some(a)
             })
             .collect();
         Some(Self {
@@ -130,16 +148,29 @@ impl<'a> Factors<'a> {
         })
     }
 
+    /// `(delta I + G_b)^-1 x` for the columns of `x`, in place.
+    fn solve_block(l: &Mat<f64>, x: &mut Mat<f64>) {
+        let mut buf = MemBuffer::new(StackReq::EMPTY);
+        solve_in_place_with_conj(
+            l.as_ref(),
+            Conj::No,
+            x.as_mut(),
+            Par::Seq,
+            MemStack::new(&mut buf),
+        );
+    }
+
     /// `A^-1 v` for each column `v` of `cols` (each `n` long), in place:
     /// `v / delta` outside the blocks, the block's solve inside.
     fn apply(&self, cols: &mut [Vec<f64>]) {
-        let solved: Vec<DMatrix<f64>> = self
+        let solved: Vec<Mat<f64>> = self
             .blocks
             .par_iter()
             .zip(&self.llt)
-            .map(|(b, llt)| {
-                let x = DMatrix::from_fn(b.idx.len(), cols.len(), |r, c| cols[c][b.idx[r]]);
-                llt.solve(&x)
+            .map(|(b, l)| {
+                let mut x = Mat::from_fn(b.idx.len(), cols.len(), |r, c| cols[c][b.idx[r]]);
+                Self::solve_block(l, &mut x);
+                x
             })
             .collect();
         let inv = 1.0 / self.delta;
@@ -201,10 +232,11 @@ pub fn solve(mem: &Memory, blocks: &[Block], g: &[f64]) -> Option<Vec<f64>> {
     let corrections: Vec<Vec<f64>> = blocks
         .par_iter()
         .zip(&factors.llt)
-        .map(|(b, llt)| {
+        .map(|(b, l)| {
             let k = b.idx.len();
-            let wb = DMatrix::from_fn(k, 2 * m, |r, j| w_at(j, b.idx[r]));
-            let zb = llt.solve(&wb);
+            let wb = Mat::from_fn(k, 2 * m, |r, j| w_at(j, b.idx[r]));
+            let mut zb = wb.clone();
+            Factors::solve_block(l, &mut zb);
             let mut out = vec![0.0; 4 * m * m];
             for i in 0..2 * m {
                 for j in 0..2 * m {
