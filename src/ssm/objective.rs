@@ -21,7 +21,7 @@ use crate::ssm::pca::{
 };
 use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
 use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 
@@ -496,10 +496,7 @@ impl<'a> Objective<'a> {
             } = &mut *ws;
             if n >= self.blocked_from {
                 centre_and_weigh(xm, mean, w, n, xc, wxc);
-                let a = MatRef::from_column_major_slice(xc, 3 * np, n);
-                let b = MatRef::from_column_major_slice(wxc, 3 * np, n);
-                let out = MatMut::from_column_major_slice_mut(gram, n, n);
-                matmul(out, Accum::Replace, a.transpose(), b, 1.0, Par::Seq);
+                blocked_gram(xc, wxc, 3 * np, n, gram);
             } else {
                 weighted_gram(xm, mean, w, xt, gram);
             }
@@ -561,10 +558,7 @@ impl<'a> Objective<'a> {
             } = &mut *ws;
             if n >= self.blocked_from {
                 // G = Xc M (M is symmetric up to rounding; read as stored), then h and w.
-                let a = MatRef::from_column_major_slice(xc, 3 * np, n);
-                let b = MatRef::from_column_major_slice(m, n, n);
-                let out = MatMut::from_column_major_slice_mut(g, 3 * np, n);
-                matmul(out, Accum::Replace, a, b, 1.0, Par::Seq);
+                blocked_gradient(xc, m, 3 * np, n, g);
                 h.clear();
                 h.resize(np, 0.0);
                 for (gc, xcc) in g.chunks_exact_mut(3 * np).zip(xc.chunks_exact(3 * np)) {
@@ -642,6 +636,69 @@ fn centred(x: &[f64], mean: &[Point3], l: usize, xt: &mut [f64]) {
 }
 
 /// `xc = x - mean` and `wxc = w xc` in the layout of `x` (resized).
+/// Row blocks of the blocked products: a fixed split (not one per thread), so every sum is
+/// rounded the same way whatever the thread count.
+const PRODUCT_ROW_BLOCKS: usize = 8;
+
+fn product_row_blocks(rows: usize) -> Vec<std::ops::Range<usize>> {
+    let b = rows.div_ceil(PRODUCT_ROW_BLOCKS).max(1);
+    (0..rows).step_by(b).map(|s| s..(s + b).min(rows)).collect()
+}
+
+/// `gram = A^T B` (`n x n`, column-major) for the column-major `rows x n` matrices `a` and `b`:
+/// one sequential faer product per row block on the pool, the partial sums added in block
+/// order.
+fn blocked_gram(a: &[f64], b: &[f64], rows: usize, n: usize, gram: &mut [f64]) {
+    let a = MatRef::from_column_major_slice(a, rows, n);
+    let b = MatRef::from_column_major_slice(b, rows, n);
+    let parts: Vec<Mat<f64>> = product_row_blocks(rows)
+        .into_par_iter()
+        .map(|r| {
+            let mut out = Mat::zeros(n, n);
+            let (ab, bb) = (a.subrows(r.start, r.len()), b.subrows(r.start, r.len()));
+            matmul(
+                out.as_mut(),
+                Accum::Replace,
+                ab.transpose(),
+                bb,
+                1.0,
+                Par::Seq,
+            );
+            out
+        })
+        .collect();
+    for j in 0..n {
+        for i in 0..n {
+            gram[j * n + i] = parts.iter().fold(0.0, |acc, p| acc + p[(i, j)]);
+        }
+    }
+}
+
+/// `g = A M` (`rows x n`, column-major) for the column-major `rows x n` matrix `a` and the
+/// `n x n` matrix `m`: each row block is its own sequential faer product on the pool (a fixed
+/// split, so the result does not depend on the thread count).
+fn blocked_gradient(a: &[f64], m: &[f64], rows: usize, n: usize, g: &mut [f64]) {
+    let a = MatRef::from_column_major_slice(a, rows, n);
+    let m = MatRef::from_column_major_slice(m, n, n);
+    let mut rest = MatMut::from_column_major_slice_mut(g, rows, n);
+    let mut views = Vec::new();
+    for r in product_row_blocks(rows) {
+        let (top, bottom) = rest.split_at_row_mut(r.len());
+        views.push((r, top));
+        rest = bottom;
+    }
+    views.into_par_iter().for_each(|(r, out)| {
+        matmul(
+            out,
+            Accum::Replace,
+            a.subrows(r.start, r.len()),
+            m,
+            1.0,
+            Par::Seq,
+        );
+    });
+}
+
 fn centre_and_weigh(
     x: &[f64],
     mean: &[Point3],
@@ -897,6 +954,39 @@ pub(crate) mod tests {
                 assert!((a - b).abs() < 1e-10 * gmax, "{weighting:?}: {a} vs {b}");
             }
         }
+    }
+
+    #[test]
+    fn blocked_path_is_bitwise_the_same_on_one_and_two_threads() {
+        let surfaces = tube_set();
+        let opts = ReparamOptions {
+            control: [7, 7],
+            degree: [2, 2],
+        };
+        let obj = Objective::new(&surfaces, 2, &opts, [13, 11], Weighting::Area, None)
+            .unwrap()
+            .with_blocked_from(2);
+        let mut r = lcg(5);
+        let x: Vec<f64> = obj
+            .initial_params()
+            .iter()
+            .map(|v| v + 0.01 * r())
+            .collect();
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut g = vec![0.0; x.len()];
+                let e = obj.value_and_gradient(&x, &mut g).unwrap();
+                (
+                    e.value.to_bits(),
+                    g.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                )
+            })
+        };
+        assert_eq!(run(1), run(2));
     }
 
     #[test]
