@@ -193,7 +193,8 @@ fn sweep_many_seeds() {
         let (a, b) = range.split_once('-').expect("FIRST-LAST");
         let seeds: Vec<u64> = (a.parse().expect("seed")..=b.parse().expect("seed")).collect();
         let t = Instant::now();
-        let results: Vec<(u64, Result<(f64, f64), String>)> = seeds
+        type Case = (u64, Result<(f64, f64), String>);
+        let results: Vec<Case> = seeds
             .par_iter()
             .map(|&seed| (seed, sweep_case(seed, faces)))
             .collect();

@@ -31,7 +31,7 @@
 //! from the same point, keeping its pairs (they model DL, not the barrier), `barrier_stages`
 //! times in all (default 6: mu = 0.01 down to 1e-7; the barrier's share of the final DL is then
 //! about mu per active constraint). On the `optimize` bench case this ends at DL 11.3630 in 140
-//! iterations, against 11.3633 for SciPy's SLSQP on the same lower Bernstein bounds (200
+//! iterations, against 11.3632 for SciPy's SLSQP on the same lower Bernstein bounds (202
 //! iterations, about 2,000 times the time) and 11.383 for plain L-BFGS with four stages
 //! (BENCHMARKS.md, "SLSQP comparison").
 
@@ -401,7 +401,7 @@ pub fn optimize(
             |r| r.iter().map(|v| -v).collect(),
         );
         let mut slope = dot(&d, &cur.grad);
-        if !(slope < 0.0) {
+        if slope.is_nan() || slope >= 0.0 {
             // Not a descent direction (a non-finite model): steepest descent.
             model = Model::Gradient;
             d = cur.grad.iter().map(|v| -v).collect();

@@ -51,7 +51,8 @@ impl Memory {
     /// whether it was stored. The oldest pair goes when the memory is full.
     pub fn push(&mut self, s: Vec<f64>, y: Vec<f64>) -> bool {
         let (sy, yy, ss) = (dot(&s, &y), dot(&y, &y), dot(&s, &s));
-        if !(sy > 1e-12 * (yy * ss).sqrt()) || !sy.is_finite() || yy <= 0.0 {
+        let curved = sy.is_finite() && yy.is_finite() && yy > 0.0 && sy > 1e-12 * (yy * ss).sqrt();
+        if !curved {
             return false;
         }
         if self.pairs.len() == self.capacity {

@@ -173,6 +173,9 @@ const PLATEAU: f64 = 0.01;
 /// The start score truncates distances at this share of the model's mean radius.
 const SCORE_CAP_SHARE: f64 = 0.2;
 
+/// A start's truncated score, its pose and its mode coefficients.
+type Scored = (f64, Similarity, Vec<f64>);
+
 /// Fits `model` to `scan` (see the module docs). The scan may be in any pose and have holes,
 /// noise, branch stumps and cut ends; its units must be mm.
 pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, FitError> {
@@ -233,7 +236,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     // The starts are independent: they run in parallel, and the best is chosen in index order
     // afterwards (the first of equal scores), so the result does not depend on the threads.
     let candidates = start::candidates(scan.vertices(), &model.mean, opts.allow_scale);
-    let tried: Vec<Result<Option<(f64, Similarity, Vec<f64>)>, FitError>> = candidates
+    let tried: Vec<Result<Option<Scored>, FitError>> = candidates
         .into_par_iter()
         .map(|t0| {
             match engine.iterate(t0, vec![0.0; model.n_modes()], START_ITERATIONS, &coarse) {
@@ -481,7 +484,11 @@ pub fn validate(o: &FitOptions) -> Result<(), FitError> {
             "regularization must be finite and >= 0",
         ));
     }
-    if !pos(o.noise_mm) || !pos(o.outlier_factor) || !(o.min_outlier_mm >= 0.0) {
+    if !pos(o.noise_mm)
+        || !pos(o.outlier_factor)
+        || o.min_outlier_mm.is_nan()
+        || o.min_outlier_mm < 0.0
+    {
         return Err(FitError::BadOption(
             "noise_mm and outlier_factor must be > 0, min_outlier_mm >= 0",
         ));
