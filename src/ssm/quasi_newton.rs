@@ -401,5 +401,21 @@ mod tests {
             (r[0] - 2.0).abs() < 1e-12 && (r[1] - 1.0).abs() < 1e-12,
             "{r:?}"
         );
+        // A block that makes the model indefinite, or a non-finite one, fails the factorization:
+        // no step (the optimizer falls back to a simpler model).
+        for mat in [vec![-5.0], vec![f64::NAN]] {
+            let b = [Block { idx: vec![1], mat }];
+            assert!(solve(&mem, &b, &[4.0, 2.0]).is_none());
+        }
+        // A positive block on one parameter: (diag(2, 2) + 3 e_1 e_1^T)^-1 (4, 2) = (2, 0.4).
+        let b = [Block {
+            idx: vec![1],
+            mat: vec![3.0],
+        }];
+        let r = solve(&mem, &b, &[4.0, 2.0]).unwrap();
+        assert!(
+            (r[0] - 2.0).abs() < 1e-12 && (r[1] - 0.4).abs() < 1e-12,
+            "{r:?}"
+        );
     }
 }
