@@ -478,6 +478,21 @@ impl DetBernstein {
         }
     }
 
+    /// The span pairs in constraint order with their weights (`per_span` each), skipping the
+    /// spans whose weights are all zero.
+    fn weighted_spans<'a>(
+        &'a self,
+        weights: &'a [f64],
+    ) -> impl Iterator<Item = (&'a Span, &'a Span, &'a [f64])> + 'a {
+        let ps = self.per_span();
+        self.spans_u
+            .iter()
+            .flat_map(move |su| self.spans_v.iter().map(move |sv| (su, sv)))
+            .zip(weights.chunks_exact(ps))
+            .filter(|(_, w)| w.iter().any(|&x| x != 0.0))
+            .map(|((su, sv), w)| (su, sv, w))
+    }
+
     /// `sum_k weights[k] grad c_k grad c_k^T`, the Gauss-Newton part of the Hessian of
     /// `sum_k phi_k(c_k)` with `weights[k] = phi_k''(c_k)`, over the parameters it touches:
     /// `(params, matrix)` with `params` increasing and `matrix` dense row-major
@@ -491,22 +506,15 @@ impl DetBernstein {
         let (p, q) = (self.p, self.q);
         let ps = self.per_span();
         let nloc = (p + 1) * (q + 1);
-        let n_spans_v = self.spans_v.len();
-        let active = |k: usize| weights[k * ps..(k + 1) * ps].iter().any(|&x| x != 0.0);
         // The parameters of the active spans, and where each sits in the compressed matrix.
         let mut map = vec![usize::MAX; self.n_free];
-        for (a, su) in self.spans_u.iter().enumerate() {
-            for (b, sv) in self.spans_v.iter().enumerate() {
-                if !active(a * n_spans_v + b) {
-                    continue;
-                }
-                for r in 0..=p {
-                    for s in 0..=q {
-                        let m = self.cells[(su.first + r) * self.nb2 + sv.first + s];
-                        if m != usize::MAX {
-                            map[2 * m] = 0;
-                            map[2 * m + 1] = 0;
-                        }
+        for (su, sv, _) in self.weighted_spans(weights) {
+            for r in 0..=p {
+                for s in 0..=q {
+                    let m = self.cells[(su.first + r) * self.nb2 + sv.first + s];
+                    if m != usize::MAX {
+                        map[2 * m] = 0;
+                        map[2 * m + 1] = 0;
                     }
                 }
             }
@@ -527,37 +535,29 @@ impl DetBernstein {
         let mut locals = Vec::with_capacity(nloc);
         let mut cols = Vec::with_capacity(2 * nloc);
         let mut row = Vec::with_capacity(2 * nloc);
-        let mut k = 0;
-        for su in &self.spans_u {
-            for sv in &self.spans_v {
-                let w = &weights[k * ps..(k + 1) * ps];
-                k += 1;
-                if w.iter().all(|&x| x == 0.0) {
+        for (su, sv, w) in self.weighted_spans(weights) {
+            self.span_fields(reparam, su, sv, &mut f, &mut t);
+            self.span_row_block(su, sv, &f, &mut locals, &mut eu, &mut ev, &mut block);
+            cols.clear();
+            for &(m, _, _) in locals.iter() {
+                cols.push(map[2 * m]);
+                cols.push(map[2 * m + 1]);
+            }
+            for (c, &wc) in w.iter().enumerate() {
+                if wc == 0.0 {
                     continue;
                 }
-                self.span_fields(reparam, su, sv, &mut f, &mut t);
-                self.span_row_block(su, sv, &f, &mut locals, &mut eu, &mut ev, &mut block);
-                cols.clear();
-                for &(m, _, _) in locals.iter() {
-                    cols.push(map[2 * m]);
-                    cols.push(map[2 * m + 1]);
+                let sc = self.out_scale[c];
+                row.clear();
+                for ti in 0..locals.len() {
+                    row.push(sc * block[2 * ti * ps + c]);
+                    row.push(sc * block[(2 * ti + 1) * ps + c]);
                 }
-                for (c, &wc) in w.iter().enumerate() {
-                    if wc == 0.0 {
-                        continue;
-                    }
-                    let sc = self.out_scale[c];
-                    row.clear();
-                    for ti in 0..locals.len() {
-                        row.push(sc * block[2 * ti * ps + c]);
-                        row.push(sc * block[(2 * ti + 1) * ps + c]);
-                    }
-                    for (&a, &ra) in cols.iter().zip(&row) {
-                        let wa = wc * ra;
-                        let line = &mut out[a * n..(a + 1) * n];
-                        for (&b, &rb) in cols.iter().zip(&row) {
-                            line[b] += wa * rb;
-                        }
+                for (&a, &ra) in cols.iter().zip(&row) {
+                    let wa = wc * ra;
+                    let line = &mut out[a * n..(a + 1) * n];
+                    for (&b, &rb) in cols.iter().zip(&row) {
+                        line[b] += wa * rb;
                     }
                 }
             }
@@ -577,55 +577,25 @@ impl DetBernstein {
     ) {
         let (p, q) = (self.p, self.q);
         let ps = self.per_span();
-        let (da, db) = ((p - 1, q), (p, q - 1));
+        let nloc = (p + 1) * (q + 1);
         let (mut f, mut t) = self.workspace();
         let mut eu = vec![0.0; p * (q + 1)];
         let mut ev = vec![0.0; (p + 1) * q];
-        let mut gu = vec![0.0; ps];
-        let mut gv = vec![0.0; ps];
-        let mut k = 0;
-        for su in &self.spans_u {
-            for sv in &self.spans_v {
-                let w = &weights[k * ps..(k + 1) * ps];
-                k += 1;
-                if w.iter().all(|&x| x == 0.0) {
-                    continue;
+        let mut block = vec![0.0; ps * 2 * nloc];
+        let mut locals = Vec::with_capacity(nloc);
+        for (su, sv, w) in self.weighted_spans(weights) {
+            self.span_fields(reparam, su, sv, &mut f, &mut t);
+            self.span_row_block(su, sv, &f, &mut locals, &mut eu, &mut ev, &mut block);
+            for (ti, &(m, _, _)) in locals.iter().enumerate() {
+                let (gu, gv) = block[2 * ti * ps..(2 * ti + 2) * ps].split_at(ps);
+                let (mut au, mut av) = (0.0, 0.0);
+                for c in 0..ps {
+                    let wc = w[c] * self.out_scale[c];
+                    au += wc * gu[c];
+                    av += wc * gv[c];
                 }
-                self.span_fields(reparam, su, sv, &mut f, &mut t);
-                for r in 0..=p {
-                    for s in 0..=q {
-                        let m = self.cells[(su.first + r) * self.nb2 + sv.first + s];
-                        if m == usize::MAX {
-                            continue;
-                        }
-                        for kk in 0..p {
-                            for l in 0..=q {
-                                eu[kk * (q + 1) + l] =
-                                    su.dext[kk * (p + 1) + r] * sv.ext[l * (q + 1) + s];
-                            }
-                        }
-                        for kk in 0..=p {
-                            for l in 0..q {
-                                ev[kk * q + l] =
-                                    su.ext[kk * (p + 1) + r] * sv.dext[l * (q + 1) + s];
-                            }
-                        }
-                        gu.iter_mut().for_each(|x| *x = 0.0);
-                        gv.iter_mut().for_each(|x| *x = 0.0);
-                        conv2(&eu, da, &f.dv[1], db, 1.0, &mut gu);
-                        conv2(&f.du[1], da, &ev, db, -1.0, &mut gu);
-                        conv2(&f.du[0], da, &ev, db, 1.0, &mut gv);
-                        conv2(&eu, da, &f.dv[0], db, -1.0, &mut gv);
-                        let (mut au, mut av) = (0.0, 0.0);
-                        for c in 0..ps {
-                            let wc = w[c] * self.out_scale[c];
-                            au += wc * gu[c];
-                            av += wc * gv[c];
-                        }
-                        grad[2 * m] += au;
-                        grad[2 * m + 1] += av;
-                    }
-                }
+                grad[2 * m] += au;
+                grad[2 * m + 1] += av;
             }
         }
     }
