@@ -347,9 +347,7 @@ impl Oracle for Problem<'_> {
         jacobian: Option<&mut Vec<f64>>,
     ) -> Result<(), PipeError> {
         let reps = self.obj.reparams(x).map_err(failed)?;
-        let shapes: Vec<usize> = (0..self.obj.n_shapes())
-            .filter(|&i| i != self.obj.reference())
-            .collect();
+        let shapes = self.obj.free_shapes();
         let want_rows = jacobian.is_some();
         let parts: Vec<(Vec<f64>, SparseRows)> = shapes
             .par_iter()

@@ -348,6 +348,13 @@ impl<'a> Objective<'a> {
         }
     }
 
+    /// The non-reference shapes in order: the ones with a parameter block.
+    pub fn free_shapes(&self) -> Vec<usize> {
+        (0..self.n_shapes())
+            .filter(|&i| i != self.reference)
+            .collect()
+    }
+
     /// Every shape's `D_i` (the reference's is the identity).
     pub fn reparams(&self, x: &[f64]) -> Result<Vec<Reparam>, ObjectiveError> {
         if x.len() != self.n_params() {
@@ -600,7 +607,7 @@ impl<'a> Objective<'a> {
         }
         // Chain rule to each non-reference shape's parameters.
         let nf = self.n_free();
-        let shapes: Vec<usize> = (0..n).filter(|&i| i != self.reference).collect();
+        let shapes = self.free_shapes();
         let basis = self.grid.grid_basis();
         let wsr = &*ws;
         grad.par_chunks_mut(nf)

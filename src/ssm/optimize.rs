@@ -206,12 +206,6 @@ struct Point {
 /// per coefficient (empty if all zero), and the smallest and largest Bernstein coefficient.
 type ShapeBarrier = (f64, Vec<f64>, Vec<f64>, f64, f64);
 
-fn free_shapes(obj: &Objective) -> Vec<usize> {
-    (0..obj.n_shapes())
-        .filter(|&i| i != obj.reference())
-        .collect()
-}
-
 /// DL + barrier and its gradient at `x` (whose maps are `reps`); `None` if some `D_i` is
 /// outside the bounds.
 fn evaluate(
@@ -221,7 +215,7 @@ fn evaluate(
     x: &[f64],
     o: &OptimizeOptions,
 ) -> Result<Option<Point>, ObjectiveError> {
-    let shapes = free_shapes(obj);
+    let shapes = obj.free_shapes();
     let nf = obj.n_free();
     // Constraints first: a trial outside the bounds costs no objective evaluation. The
     // barrier gradient visits only the spans where the barrier is non-zero.
@@ -290,7 +284,7 @@ fn evaluate(
 /// is below `floor` are left out: against the model's `delta I` they change nothing, and they
 /// would only widen the blocks.
 fn barrier_blocks(obj: &Objective, det: &DetBernstein, p: &Point, floor: f64) -> Vec<Block> {
-    let shapes = free_shapes(obj);
+    let shapes = obj.free_shapes();
     shapes
         .par_iter()
         .zip(&p.curvature)
@@ -473,7 +467,7 @@ pub fn optimize(
             stages_left -= 1;
             stage.barrier_weight *= o.barrier_reduction;
             evaluations += 1;
-            if let Some(p) = evaluate(obj, &det, cur.reps.clone(), &cur.x.clone(), &stage)? {
+            if let Some(p) = evaluate(obj, &det, cur.reps.clone(), &cur.x, &stage)? {
                 cur = p;
             }
         }
