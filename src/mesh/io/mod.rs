@@ -4,7 +4,10 @@
 //!
 //! The public items below are the contract the service codes against; each format lives in its
 //! own private module, sharing the allocation-free text helpers and the binary scalar cursor.
+//! `bounds` is the checked size arithmetic every decoder (here and beyond) runs a header's
+//! counts through before it allocates.
 
+pub mod bounds;
 mod detect;
 mod merge;
 mod obj;
@@ -103,6 +106,25 @@ impl Default for ReadLimits {
             max_vertices: 5_000_000,
         }
     }
+}
+
+/// Refuses a polygon that would fan into more triangles than `max_faces` allows once added to
+/// the `n_faces` read so far (a polygon of `poly_len` vertices gives `poly_len - 2`). Readers
+/// call it after every polygon vertex, so one long face line cannot grow the index buffer or
+/// the face list past the limit before the count is checked.
+pub(super) fn check_fan(
+    n_faces: usize,
+    poly_len: usize,
+    max_faces: usize,
+) -> Result<(), ParseErrorKind> {
+    let count = n_faces.saturating_add(poly_len.saturating_sub(2));
+    if count > max_faces {
+        return Err(ParseErrorKind::TooManyFaces {
+            count,
+            limit: max_faces,
+        });
+    }
+    Ok(())
 }
 
 /// Where in the input a problem is.
