@@ -15,6 +15,7 @@
 //! `np.frombuffer(b, dtype=a['dtype'], count=prod(a['shape']), offset=a['offset']).reshape(a['shape'])`.
 
 use crate::mesh::Point3;
+use crate::mesh::io::bounds::{self, BoundsError};
 use crate::ssm::model::ShapeModel;
 
 pub const MAGIC: &[u8; 8] = b"AORTASSM";
@@ -34,6 +35,8 @@ pub enum NativeError {
     Array(&'static str),
     #[error("the arrays are not a consistent model: {0}")]
     Inconsistent(String),
+    #[error("the header announces more than this server reads: {0}")]
+    Bounds(#[from] BoundsError),
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -131,8 +134,43 @@ pub fn export_native(model: &ShapeModel, metadata: &serde_json::Value) -> Vec<u8
     out
 }
 
-/// Reads a native model file back: the model and its metadata, bit-exactly as written.
+/// The largest model an import accepts. A header announcing more is refused before anything
+/// is allocated for it: counts that size nothing in the file (a scores array of shape
+/// `[10^12, 0]` holds no bytes) are bounded only by these.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ModelLimits {
+    pub max_landmarks: usize,
+    pub max_modes: usize,
+    pub max_shapes: usize,
+    pub max_faces: usize,
+}
+
+impl Default for ModelLimits {
+    /// The largest landmark grid training makes (401 x 401), its triangles, and far more modes
+    /// and shapes than any training set of this service.
+    fn default() -> Self {
+        Self {
+            max_landmarks: 401 * 401,
+            max_modes: 10_000,
+            max_shapes: 10_000,
+            max_faces: 2 * 401 * 401,
+        }
+    }
+}
+
+/// Reads a native model file back: the model and its metadata, bit-exactly as written, within
+/// the default [`ModelLimits`].
 pub fn import_native(bytes: &[u8]) -> Result<(ShapeModel, serde_json::Value), NativeError> {
+    import_native_with(bytes, &ModelLimits::default())
+}
+
+/// As [`import_native`], within `limits`. Every count of the header is checked against the
+/// limits and every array against the bytes present before anything is allocated, so memory
+/// use stays a small multiple of the file's size.
+pub fn import_native_with(
+    bytes: &[u8],
+    limits: &ModelLimits,
+) -> Result<(ShapeModel, serde_json::Value), NativeError> {
     if bytes.len() < 16 {
         return Err(NativeError::Truncated);
     }
@@ -143,11 +181,28 @@ pub fn import_native(bytes: &[u8]) -> Result<(ShapeModel, serde_json::Value), Na
     if version != VERSION {
         return Err(NativeError::Version(version));
     }
-    let h_len = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes")) as usize;
-    let header_bytes = bytes.get(16..16 + h_len).ok_or(NativeError::Truncated)?;
+    let h_len = bounds::count_u64(
+        "the header length",
+        u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes")).into(),
+    )?;
+    let header_bytes = &bytes
+        [bounds::span("the header", 16, h_len, bytes.len()).map_err(|_| NativeError::Truncated)?];
     let header: Header =
         serde_json::from_slice(header_bytes).map_err(|e| NativeError::Header(e.to_string()))?;
-    let (np, nm, ns) = (header.n_landmarks, header.n_modes, header.n_shapes);
+    let np = bounds::limit("n_landmarks", header.n_landmarks, limits.max_landmarks)?;
+    let nm = bounds::limit("n_modes", header.n_modes, limits.max_modes)?;
+    let ns = bounds::limit("n_shapes", header.n_shapes, limits.max_shapes)?;
+    let [nu, nv] = header.grid;
+    if nu.checked_mul(nv) != Some(np) {
+        return Err(NativeError::Inconsistent(format!(
+            "grid {nu} x {nv} does not hold {np} landmarks"
+        )));
+    }
+    if np == 0 {
+        return Err(NativeError::Inconsistent(
+            "the model has no landmarks".into(),
+        ));
+    }
     let get = |name: &'static str, dtype: &str, shape: &[usize]| -> Result<&[u8], NativeError> {
         let a = header
             .arrays
@@ -157,12 +212,11 @@ pub fn import_native(bytes: &[u8]) -> Result<(ShapeModel, serde_json::Value), Na
         if a.dtype != dtype || a.shape != shape {
             return Err(NativeError::Array(name));
         }
-        let len = shape
-            .iter()
-            .try_fold(8usize, |acc, &d| acc.checked_mul(d))
-            .ok_or(NativeError::Array(name))?;
-        let end = a.offset.checked_add(len).ok_or(NativeError::Truncated)?;
-        bytes.get(a.offset..end).ok_or(NativeError::Truncated)
+        let what = format!("array `{name}`");
+        let len = bounds::bytes(&what, bounds::product(&what, shape)?, 8)?;
+        let range =
+            bounds::span(&what, a.offset, len, bytes.len()).map_err(|_| NativeError::Truncated)?;
+        Ok(&bytes[range])
     };
     let points = |v: Vec<f64>| {
         v.chunks_exact(3)
@@ -171,14 +225,11 @@ pub fn import_native(bytes: &[u8]) -> Result<(ShapeModel, serde_json::Value), Na
     };
     let mean = points(read_f8(get("mean", "<f8", &[np, 3])?));
     let modes_flat = read_f8(get("modes", "<f8", &[nm, np, 3])?);
-    let modes = if np == 0 {
-        vec![Vec::new(); nm]
-    } else {
-        modes_flat
-            .chunks_exact(3 * np)
-            .map(|c| points(c.to_vec()))
-            .collect()
-    };
+    // np > 0, so the chunks are exactly the nm modes the array's bytes hold.
+    let modes = modes_flat
+        .chunks_exact(3 * np)
+        .map(|c| points(c.to_vec()))
+        .collect();
     let eigenvalues = read_f8(get("eigenvalues", "<f8", &[nm])?);
     let weights = read_f8(get("weights", "<f8", &[np])?);
     let n_faces = header
@@ -187,32 +238,26 @@ pub fn import_native(bytes: &[u8]) -> Result<(ShapeModel, serde_json::Value), Na
         .find(|a| a.name == "faces")
         .and_then(|a| a.shape.first().copied())
         .ok_or(NativeError::Array("faces"))?;
+    let n_faces = bounds::limit("the faces count", n_faces, limits.max_faces)?;
     let faces_raw = get("faces", "<u8", &[n_faces, 3])?;
     let mut faces = Vec::with_capacity(n_faces);
     for c in faces_raw.chunks_exact(24) {
-        let v = |i: usize| {
-            u64::from_le_bytes(c[8 * i..8 * i + 8].try_into().expect("8 bytes")) as usize
-        };
+        let v = |i: usize| u64::from_le_bytes(c[8 * i..8 * i + 8].try_into().expect("8 bytes"));
         let f = [v(0), v(1), v(2)];
-        if f.iter().any(|&x| x >= np) {
+        if f.iter().any(|&x| x >= np as u64) {
             return Err(NativeError::Inconsistent(format!(
                 "face {f:?} refers past the {np} landmarks"
             )));
         }
-        faces.push(f);
+        faces.push(f.map(|x| x as usize));
     }
     let scores_flat = read_f8(get("scores", "<f8", &[ns, nm])?);
     let scores = if nm == 0 {
+        // No bytes back these rows; `ns` is bounded by the limit checked above.
         vec![Vec::new(); ns]
     } else {
         scores_flat.chunks_exact(nm).map(|c| c.to_vec()).collect()
     };
-    let [nu, nv] = header.grid;
-    if nu.checked_mul(nv) != Some(np) {
-        return Err(NativeError::Inconsistent(format!(
-            "grid {nu} x {nv} does not hold {np} landmarks"
-        )));
-    }
     let model = ShapeModel {
         grid: header.grid,
         mean,
@@ -298,5 +343,99 @@ pub(crate) mod tests {
         let mut v2 = bytes.clone();
         v2[8] = 2;
         assert_eq!(import_native(&v2), Err(NativeError::Version(2)));
+    }
+
+    /// A native file with `header` (re-serialized, offsets as given) and `body` after it.
+    fn with_header(header: &serde_json::Value, body: &[u8]) -> Vec<u8> {
+        let h = serde_json::to_vec(header).unwrap();
+        let mut out = MAGIC.to_vec();
+        out.extend_from_slice(&VERSION.to_le_bytes());
+        out.extend_from_slice(&(h.len() as u32).to_le_bytes());
+        out.extend_from_slice(&h);
+        out.extend_from_slice(body);
+        out
+    }
+
+    #[test]
+    fn r12_zero_mode_header_with_a_trillion_shapes_is_refused_before_allocating() {
+        // The 720-byte file: no modes, 10^12 shapes, scores of shape [10^12, 0] (no
+        // bytes), one landmark. Before the fix `vec![Vec::new(); n_shapes]` aborted the process.
+        let arrays = serde_json::json!([
+            {"name": "mean", "dtype": "<f8", "shape": [1, 3], "offset": 0},
+            {"name": "modes", "dtype": "<f8", "shape": [0, 1, 3], "offset": 0},
+            {"name": "eigenvalues", "dtype": "<f8", "shape": [0], "offset": 0},
+            {"name": "weights", "dtype": "<f8", "shape": [1], "offset": 0},
+            {"name": "faces", "dtype": "<u8", "shape": [0, 3], "offset": 0},
+            {"name": "scores", "dtype": "<f8", "shape": [1_000_000_000_000u64, 0], "offset": 0},
+        ]);
+        let header = serde_json::json!({
+            "grid": [1, 1], "n_landmarks": 1, "n_modes": 0, "n_shapes": 1_000_000_000_000u64,
+            "metadata": {}, "arrays": arrays,
+        });
+        let file = with_header(&header, &[0u8; 256]);
+        let err = import_native(&file).unwrap_err();
+        assert!(
+            matches!(&err, NativeError::Bounds(BoundsError::OverLimit { .. })),
+            "{err:?}"
+        );
+        assert!(err.to_string().contains("n_shapes"), "{err}");
+    }
+
+    #[test]
+    fn every_announced_count_is_bounded_by_limits_or_bytes() {
+        let m = small_model();
+        let good = export_native(&m, &serde_json::Value::Null);
+        let h_len = u32::from_le_bytes(good[12..16].try_into().unwrap()) as usize;
+        let header: serde_json::Value = serde_json::from_slice(&good[16..16 + h_len]).unwrap();
+        let body = &good[16 + h_len..];
+        let huge = serde_json::json!(u64::MAX / 2);
+        let mut cases = Vec::new();
+        for field in ["n_landmarks", "n_modes", "n_shapes"] {
+            for v in [
+                serde_json::json!(0),
+                serde_json::json!(1),
+                huge.clone(),
+                serde_json::json!(-1),
+            ] {
+                let mut h = header.clone();
+                h[field] = v;
+                cases.push(h);
+            }
+        }
+        for k in 0..6 {
+            for dims in [
+                vec![],
+                vec![0],
+                vec![1],
+                vec![u64::MAX / 2, 3],
+                vec![1 << 40, 0, 3],
+            ] {
+                let mut h = header.clone();
+                h["arrays"][k]["shape"] = serde_json::json!(dims);
+                cases.push(h);
+            }
+            for off in [
+                serde_json::json!(u64::MAX),
+                serde_json::json!(-8),
+                serde_json::json!(good.len()),
+            ] {
+                let mut h = header.clone();
+                h["arrays"][k]["offset"] = off;
+                cases.push(h);
+            }
+        }
+        for h in cases {
+            // Offsets in the good header count from the file start; the rebuilt file has a
+            // shorter header, so most cases also read misplaced arrays: still no panic, no abort.
+            let _ = import_native(&with_header(&h, body));
+        }
+        let tight = ModelLimits {
+            max_landmarks: 19,
+            ..ModelLimits::default()
+        };
+        assert!(matches!(
+            import_native_with(&good, &tight),
+            Err(NativeError::Bounds(BoundsError::OverLimit { .. }))
+        ));
     }
 }

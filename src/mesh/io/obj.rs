@@ -8,6 +8,7 @@
 //! line numbers and allocates a `String` per line. The tests check that both readers agree up
 //! to that renumbering on the SynthAorta files.
 
+use super::bounds;
 use super::text::{self, Lines};
 use super::{Format, Location, ParseError, ParseErrorKind, ReadLimits};
 use crate::mesh::{Face, Mesh, MeshError, Point3};
@@ -93,8 +94,10 @@ pub(super) fn read(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError
             Location::Whole,
         ));
     }
-    let mut vertices: Vec<Point3> = Vec::with_capacity(n_v);
-    let mut faces: Vec<Face> = Vec::with_capacity(n_f);
+    // The counts are of lines that merely start with `v` or `f`; a valid one takes at least
+    // eight bytes (`v 0 0 0\n`, `f 1 2 3\n`), so reservations are also held to the input.
+    let mut vertices: Vec<Point3> = Vec::with_capacity(bounds::capacity(n_v, 8, bytes.len()));
+    let mut faces: Vec<Face> = Vec::with_capacity(bounds::capacity(n_f, 8, bytes.len()));
     let mut poly: Vec<usize> = Vec::with_capacity(8);
     for (ln, line) in Lines::new(bytes, 0, 1) {
         let mut toks = text::tokens(line);
@@ -162,6 +165,8 @@ pub(super) fn read(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError
                         ));
                     }
                     poly.push(index as usize);
+                    super::check_fan(faces.len(), poly.len(), limits.max_faces)
+                        .map_err(|k| err(k, ln))?;
                 }
                 if poly.len() < 3 {
                     return Err(syntax(

@@ -321,6 +321,11 @@ pub(super) fn read(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError
         } else {
             None
         };
+        if el.props.is_empty() {
+            // Records without properties take no bytes: there is nothing to read, and looping
+            // over a header's count of them would only burn time.
+            continue;
+        }
         for r in 0..el.count {
             let mut p = [0.0f64; 3];
             let mut p_at = src.location();
@@ -401,6 +406,8 @@ pub(super) fn read(bytes: &[u8], limits: &ReadLimits) -> Result<Mesh, ParseError
                                     ));
                                 }
                                 poly.push(index as usize);
+                                super::check_fan(faces.len(), poly.len(), limits.max_faces)
+                                    .map_err(|k| err(k, at))?;
                             }
                         }
                         if keep {

@@ -349,6 +349,63 @@ fn too_many_faces_is_refused_before_allocating_for_a_lying_header() {
 }
 
 #[test]
+fn one_long_polygon_is_refused_by_the_face_limit_before_it_is_fanned() {
+    // A polygon of k corners fans into k - 2 triangles: the limit applies while the corners
+    // are read, not after the fan has been allocated.
+    let limits = ReadLimits {
+        max_faces: 1_000,
+        max_vertices: 5_000_000,
+    };
+    let corners = 100_000;
+    let mut obj = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf".to_vec();
+    for k in 0..corners {
+        obj.extend_from_slice(format!(" {}", k % 3 + 1).as_bytes());
+    }
+    obj.push(b'\n');
+    let e = read_with(&obj, Format::Obj, &limits);
+    assert_eq!(e.code(), "too_many_faces", "{e}");
+    assert!(
+        matches!(e.kind, ParseErrorKind::TooManyFaces { count, .. } if count == 1_001),
+        "{e}"
+    );
+    let mut ply = format!(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list int int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n{corners}"
+    )
+    .into_bytes();
+    for k in 0..corners {
+        ply.extend_from_slice(format!(" {}", k % 3).as_bytes());
+    }
+    ply.push(b'\n');
+    assert_eq!(
+        read_with(&ply, Format::Ply, &limits).code(),
+        "too_many_faces"
+    );
+    let mut vtk = format!(
+        "# vtk DataFile Version 3.0\nx\nASCII\nDATASET POLYDATA\nPOINTS 3 float\n0 0 0 1 0 0 0 1 0\nPOLYGONS 1 {}\n{corners}",
+        corners + 1
+    )
+    .into_bytes();
+    for k in 0..corners {
+        vtk.extend_from_slice(format!(" {}", k % 3).as_bytes());
+    }
+    vtk.push(b'\n');
+    assert_eq!(
+        read_with(&vtk, Format::Vtk, &limits).code(),
+        "too_many_faces"
+    );
+}
+
+#[test]
+fn a_ply_element_without_properties_costs_nothing_whatever_its_count() {
+    // Its records take no bytes; reading used to loop over the header's count.
+    let ply = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement junk 9223372036854775807\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n";
+    let start = std::time::Instant::now();
+    let m = read(ply.as_bytes(), Format::Ply, &LIMITS).unwrap();
+    assert_eq!((m.n_vertices(), m.n_faces()), (3, 1));
+    assert!(start.elapsed() < std::time::Duration::from_secs(5));
+}
+
+#[test]
 fn too_many_vertices_is_refused() {
     let small = ReadLimits {
         max_faces: 100,

@@ -404,7 +404,12 @@ fn read_cells(
             poly.clear();
             for _ in w[0]..w[1] {
                 let i = index(r, t, faces.len())?;
-                poly.push(i);
+                // Skipped cells are read for their bytes only; nothing of them is kept.
+                if what != Cells::Skip {
+                    poly.push(i);
+                    super::check_fan(faces.len(), poly.len(), limits.max_faces)
+                        .map_err(|k| err(k, r.loc()))?;
+                }
             }
             emit(r, &poly, faces)?;
         }
@@ -424,7 +429,12 @@ fn read_cells(
             poly.clear();
             for _ in 0..k {
                 let i = index(r, Scalar::I32, faces.len())?;
-                poly.push(i);
+                // Skipped cells are read for their bytes only; nothing of them is kept.
+                if what != Cells::Skip {
+                    poly.push(i);
+                    super::check_fan(faces.len(), poly.len(), limits.max_faces)
+                        .map_err(|k| err(k, r.loc()))?;
+                }
             }
             emit(r, &poly, faces)?;
         }
