@@ -31,6 +31,9 @@ pub struct ServeArgs {
     /// Seconds a job lease lasts without renewal before another worker may take the job.
     #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 60)]
     pub job_lease_secs: u64,
+    /// Estimated peak memory one job may use, in bytes (422 beyond; 0: no check).
+    #[arg(long, env = "AORTA_SSM_JOB_MEMORY_BYTES", default_value_t = Config::DEFAULT_JOB_MEMORY_BYTES)]
+    pub job_memory_bytes: u64,
 }
 
 impl ServeArgs {
@@ -43,6 +46,7 @@ impl ServeArgs {
         c.max_vertices = self.max_faces.max(c.max_vertices);
         c.request_timeout = Duration::from_secs(self.request_timeout_secs.max(1));
         c.job_lease = Duration::from_secs(self.job_lease_secs.max(1));
+        c.job_memory_bytes = self.job_memory_bytes;
         c
     }
 }

@@ -34,6 +34,8 @@ impl AppState {
         std::fs::create_dir_all(config.spool_dir())?;
         clear_spool(&config.spool_dir());
         let db = Db::connect(&config.database_url()).await?;
+        // A crash between a job's end and its model's update leaves a model `training`.
+        super::store::models::settle(&db, None).await?;
         let blobs = BlobStore::local(&config.blob_dir())?;
         let models = Arc::new(ModelCache::new(config.model_cache_bytes));
         Ok(AppState {

@@ -40,6 +40,10 @@ pub struct Config {
     pub model_cache_bytes: usize,
     /// Most samples one `POST /v1/models/{id}/samples` may ask for (422 beyond).
     pub max_samples: usize,
+    /// Estimated peak memory one job may need (bytes); a training, preprocessing or fit
+    /// estimated beyond it is refused with 422 before it is queued (`jobs/budget.rs`). 0 turns
+    /// the check off.
+    pub job_memory_bytes: u64,
 }
 
 impl Config {
@@ -48,6 +52,7 @@ impl Config {
     pub const DEFAULT_MAX_SHAPES: usize = 200;
     pub const DEFAULT_MODEL_CACHE_BYTES: usize = 512 * 1024 * 1024;
     pub const DEFAULT_MAX_SAMPLES: usize = 100;
+    pub const DEFAULT_JOB_MEMORY_BYTES: u64 = 8 << 30;
 
     /// Defaults of SPEC 3, rooted at `data_dir`.
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
@@ -68,6 +73,7 @@ impl Config {
             max_shapes: Self::DEFAULT_MAX_SHAPES,
             model_cache_bytes: Self::DEFAULT_MODEL_CACHE_BYTES,
             max_samples: Self::DEFAULT_MAX_SAMPLES,
+            job_memory_bytes: Self::DEFAULT_JOB_MEMORY_BYTES,
         }
     }
 

@@ -177,6 +177,37 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// The message of a task that did not finish: a panic's payload, or that it was cancelled.
+pub(crate) fn join_message(e: tokio::task::JoinError) -> String {
+    if e.is_panic() {
+        let payload = e.into_panic();
+        payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic without a message".to_string())
+    } else {
+        "the task was cancelled".to_string()
+    }
+}
+
+/// Runs a handler's CPU work (building, rendering, converting meshes) on a blocking thread,
+/// never on the async runtime; a panic there is a logged 500, not a dropped connection.
+pub(crate) async fn blocking<T: Send + 'static>(
+    what: &'static str,
+    work: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(work)
+        .await
+        .map_err(|e| ApiError::Internal(format!("{what} failed: {}", join_message(e))))?
+}
+
+impl From<crate::service::jobs::budget::OverBudget> for ApiError {
+    fn from(e: crate::service::jobs::budget::OverBudget) -> ApiError {
+        ApiError::unprocessable("over_memory_budget", e.to_string())
+    }
+}
+
 impl From<QueryRejection> for ApiError {
     fn from(e: QueryRejection) -> ApiError {
         ApiError::bad_request("bad_query", e.body_text())

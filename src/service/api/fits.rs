@@ -20,6 +20,7 @@ use super::tenant::Tenant;
 use crate::export::shell;
 use crate::mesh::io::{self, Format};
 use crate::service::app::AppState;
+use crate::service::jobs::budget;
 use crate::service::jobs::fit::{FitJob, FitPayload};
 use crate::service::mesh_files;
 use crate::service::store::fits::{self, FitRecord, FitSummary};
@@ -43,7 +44,7 @@ pub struct CreateFit {
     /// `{regularization, noise_mm, max_iterations, tolerance_mm, outlier_factor,
     /// min_outlier_mm, max_normal_angle_deg, samples, allow_scale, refine: {smoothness, stay,
     /// rounds} | null}`, all defaulted.
-    #[schema(value_type = Option<Object>)]
+    #[schema(value_type = Option<super::validate::FitOptionsDoc>)]
     pub options: Option<serde_json::Value>,
 }
 
@@ -164,10 +165,15 @@ pub struct FitList {
 #[into_params(parameter_in = Query)]
 pub struct FitListParams {
     /// Only this model's fits.
+    #[param(format = Uuid)]
     pub model_id: Option<String>,
     /// Items per page, 1..=200 (default 50).
+    #[param(minimum = 1, maximum = 200)]
     pub limit: Option<u32>,
     /// `next_cursor` of the previous page.
+    #[param(
+        pattern = "^-?[0-9]{1,18}_[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
+    )]
     pub cursor: Option<String>,
 }
 
@@ -177,8 +183,10 @@ pub struct FitFileParams {
     /// The fitted surface as `obj`, `stl`, `ply` (default), `vtk` or `json` (triangles of the
     /// landmark grid); or the quadrilateral FE shell of the same grid as `inp` (Abaqus, S4
     /// elements, node sets END_PROXIMAL / END_DISTAL) or `vtk-shell` (VTK_QUAD cells).
+    #[param(value_type = Option<crate::service::api::validate::FitOutFormat>)]
     pub format: Option<String>,
     /// `binary` (default) or `ascii`, for STL and PLY.
+    #[param(value_type = Option<crate::service::api::validate::EncodingParam>)]
     pub encoding: Option<String>,
 }
 
@@ -214,7 +222,7 @@ async fn create_fit(
     let model_id = parse_id("model", id)?;
     let Query(q) = query?;
     // The model first: a scan is not stored for a request that cannot run.
-    load_model(&st, &tenant, &model_id).await?;
+    let (_, model) = load_model(&st, &tenant, &model_id).await?;
     let is_json = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
@@ -223,7 +231,7 @@ async fn create_fit(
                 .to_ascii_lowercase()
                 .starts_with("application/json")
         });
-    let (mesh_id, options) = if is_json {
+    let (mesh, options) = if is_json {
         let body = axum::body::to_bytes(request.into_body(), 1024 * 1024)
             .await
             .map_err(|e| ApiError::bad_request("bad_body", format!("reading the body: {e}")))?;
@@ -232,7 +240,7 @@ async fn create_fit(
         let mesh_id = uuid::Uuid::parse_str(&req.mesh_id)
             .map(|u| u.to_string())
             .map_err(|_| ApiError::not_found("mesh", req.mesh_id.clone()))?;
-        store::meshes::get(&st.db, tenant.id(), &mesh_id)
+        let mesh = store::meshes::get(&st.db, tenant.id(), &mesh_id)
             .await?
             .ok_or_else(|| ApiError::not_found("mesh", &mesh_id))?;
         let options: FitOptions = match req.options {
@@ -240,13 +248,23 @@ async fn create_fit(
             Some(v) => serde_json::from_value(v)
                 .map_err(|e| ApiError::bad_request("bad_options", format!("options: {e}")))?,
         };
-        crate::ssm::fit::validate(&options)
-            .map_err(|e| ApiError::unprocessable("bad_options", e.to_string()))?;
-        (mesh_id, options)
+        super::validate::fit(&options)?;
+        (mesh, options)
     } else {
         let (mesh, _) = ingest(&st, &tenant, q, &headers, request).await?;
-        (mesh.id, FitOptions::default())
+        (mesh, FitOptions::default())
     };
+    budget::check(
+        "this fit",
+        budget::fit_bytes(
+            budget::MeshSize::of(&mesh),
+            model.n_landmarks(),
+            model.n_modes(),
+            &options,
+        ),
+        st.config.job_memory_bytes,
+    )?;
+    let mesh_id = mesh.id;
     let payload = FitPayload {
         fit_id: uuid::Uuid::new_v4().to_string(),
         model_id,

@@ -118,12 +118,17 @@ pub struct JobList {
 #[into_params(parameter_in = Query)]
 pub struct JobListParams {
     /// Only jobs in this state.
+    #[param(value_type = Option<crate::service::api::validate::JobStateParam>)]
     pub state: Option<String>,
     /// Only jobs of this kind.
     pub kind: Option<String>,
     /// Items per page, 1..=200 (default 50).
+    #[param(minimum = 1, maximum = 200)]
     pub limit: Option<u32>,
     /// `next_cursor` of the previous page.
+    #[param(
+        pattern = "^-?[0-9]{1,18}_[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
+    )]
     pub cursor: Option<String>,
 }
 

@@ -120,11 +120,14 @@ pub struct MeshList {
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct UploadParams {
-    /// A name to show with the mesh.
+    /// A name to show with the mesh (1 to 200 characters).
+    #[param(min_length = 1, max_length = 200, pattern = "\\S")]
     pub name: Option<String>,
     /// Units of the file: `mm` (default), `cm` or `m`; stored reports are in mm.
+    #[param(value_type = Option<crate::service::api::validate::UnitsParam>)]
     pub units: Option<String>,
     /// `obj`, `stl`, `ply` or `vtk`; overrides the Content-Type and byte detection.
+    #[param(value_type = Option<crate::service::api::validate::MeshInFormat>)]
     pub format: Option<String>,
 }
 
@@ -133,8 +136,12 @@ pub struct UploadParams {
 #[into_params(parameter_in = Query)]
 pub struct ListParams {
     /// Items per page, 1..=200 (default 50).
+    #[param(minimum = 1, maximum = 200)]
     pub limit: Option<u32>,
     /// `next_cursor` of the previous page.
+    #[param(
+        pattern = "^-?[0-9]{1,18}_[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
+    )]
     pub cursor: Option<String>,
 }
 
@@ -143,8 +150,10 @@ pub struct ListParams {
 #[into_params(parameter_in = Query)]
 pub struct FileParams {
     /// `obj`, `stl`, `ply`, `vtk` or `json`; default: the format uploaded.
+    #[param(value_type = Option<crate::service::api::validate::MeshOutFormat>)]
     pub format: Option<String>,
     /// `binary` (default) or `ascii`, for STL and PLY.
+    #[param(value_type = Option<crate::service::api::validate::EncodingParam>)]
     pub encoding: Option<String>,
 }
 
@@ -168,7 +177,7 @@ pub(crate) fn out_format(
     match format {
         None => Ok(OutFormat::File(default, encoding)),
         Some("json") => Ok(OutFormat::Json),
-        Some(f) => Format::from_name(f)
+        Some(f) => super::validate::mesh_format(f)
             .map(|f| OutFormat::File(f, encoding))
             .ok_or_else(|| {
                 ApiError::bad_request(
@@ -280,15 +289,21 @@ pub(crate) async fn ingest(
     headers: &HeaderMap,
     request: Request,
 ) -> Result<(MeshRecord, bool), ApiError> {
+    if let Some(name) = &q.name {
+        super::validate::name(name)?;
+    }
     let units = match q.units.as_deref() {
         None => Units::Mm,
-        Some(u) => Units::parse(u).ok_or_else(|| {
-            ApiError::bad_request("bad_units", format!("units must be mm, cm or m, not `{u}`"))
-        })?,
+        Some(u) => Some(u)
+            .filter(|u| ["mm", "cm", "m"].contains(u))
+            .and_then(Units::parse)
+            .ok_or_else(|| {
+                ApiError::bad_request("bad_units", format!("units must be mm, cm or m, not `{u}`"))
+            })?,
     };
     let format = match q.format.as_deref() {
         None => None,
-        Some(f) => Some(Format::from_name(f).ok_or_else(|| {
+        Some(f) => Some(super::validate::mesh_format(f).ok_or_else(|| {
             ApiError::bad_request(
                 "bad_format",
                 format!("format must be obj, stl, ply or vtk, not `{f}`"),

@@ -13,6 +13,7 @@ pub mod samples;
 pub mod surfaces;
 pub mod tenant;
 mod upload;
+pub mod validate;
 
 use axum::Router;
 use axum::extract::DefaultBodyLimit;

@@ -39,6 +39,7 @@ const METADATA_KIND: &str = "aorta-ssm model";
 pub struct ExportParams {
     /// `native` (default: the binary file of the README, loadable with numpy) or `statismo`
     /// (the statismo 0.9 layout as hdf5-json, for Scalismo; `jsontoh5` makes an `.h5` of it).
+    #[param(value_type = Option<crate::service::api::validate::ExportFormat>)]
     pub format: Option<String>,
 }
 
@@ -46,6 +47,7 @@ pub struct ExportParams {
 #[into_params(parameter_in = Query)]
 pub struct ImportParams {
     /// Name of the imported model; default the name stored in the file, else `imported`.
+    #[param(min_length = 1, max_length = 200, pattern = "\\S")]
     pub name: Option<String>,
 }
 
@@ -155,13 +157,8 @@ async fn import_model(
             ApiError::bad_request("bad_body", e.body_text())
         }
     })?;
-    if let Some(name) = &q.name
-        && (name.trim().is_empty() || name.len() > 200)
-    {
-        return Err(ApiError::bad_request(
-            "bad_name",
-            "name must be 1 to 200 characters",
-        ));
+    if let Some(name) = &q.name {
+        super::validate::name(name)?;
     }
     let (model, metadata, blob) = tokio::task::spawn_blocking(move || {
         let (model, metadata) = import_native(&body)

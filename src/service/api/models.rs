@@ -15,13 +15,15 @@ use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, Problem, blocking};
 use super::jobs::JobDto;
 use super::meshes::{file_response, out_format, page_params, parse_id};
 use super::tenant::Tenant;
+use super::validate;
 use crate::mesh::io::Format;
 use crate::preprocess::PreprocessOptions;
 use crate::service::app::AppState;
+use crate::service::jobs::budget;
 use crate::service::jobs::train::{TrainJob, TrainPayload};
 use crate::service::mesh_files;
 use crate::service::model_cache::{self, ModelLoad};
@@ -43,17 +45,19 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[derive(Debug, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CreateModel {
+    #[schema(min_length = 1, max_length = 200, pattern = "\\S")]
     pub name: String,
-    /// At least 3 stored meshes of this tenant (at most the configured maximum).
+    /// At least 3 stored meshes of this tenant (at most the configured maximum, default 200).
+    #[schema(min_items = 3, max_items = 200)]
     pub mesh_ids: Vec<String>,
     /// The mesh every other is aligned to; default the first of `mesh_ids`.
     pub reference_mesh_id: Option<String>,
     /// Preprocessing options of SPEC 1.2 (all defaulted).
-    #[schema(value_type = Option<Object>)]
+    #[schema(value_type = Option<validate::PreprocessOptionsDoc>)]
     pub preprocess: Option<serde_json::Value>,
     /// `{method: "mdl"|"none", reparam_control, reparam_degree, landmarks, tolerance,
     /// max_iterations}`, all defaulted.
-    #[schema(value_type = Option<Object>)]
+    #[schema(value_type = Option<validate::CorrespondenceDoc>)]
     pub correspondence: Option<serde_json::Value>,
 }
 
@@ -225,8 +229,12 @@ pub struct ModelList {
 #[into_params(parameter_in = Query)]
 pub struct ModelListParams {
     /// Items per page, 1..=200 (default 50).
+    #[param(minimum = 1, maximum = 200)]
     pub limit: Option<u32>,
     /// `next_cursor` of the previous page.
+    #[param(
+        pattern = "^-?[0-9]{1,18}_[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
+    )]
     pub cursor: Option<String>,
 }
 
@@ -234,10 +242,13 @@ pub struct ModelListParams {
 #[into_params(parameter_in = Query)]
 pub struct ModelMeshParams {
     /// `obj`, `stl`, `ply`, `vtk` or `json` (default `ply`).
+    #[param(value_type = Option<crate::service::api::validate::MeshOutFormat>)]
     pub format: Option<String>,
     /// `binary` (default) or `ascii`, for STL and PLY.
+    #[param(value_type = Option<crate::service::api::validate::EncodingParam>)]
     pub encoding: Option<String>,
     /// Standard deviations along the mode (modes only; default 3, within -10..=10).
+    #[param(minimum = -10.0, maximum = 10.0)]
     pub sd: Option<f64>,
 }
 
@@ -245,6 +256,7 @@ pub struct ModelMeshParams {
 #[into_params(parameter_in = Query)]
 pub struct ScoresParams {
     /// `json` (default) or `csv`.
+    #[param(value_type = Option<crate::service::api::validate::ScoresFormat>)]
     pub format: Option<String>,
 }
 
@@ -262,7 +274,8 @@ pub struct ScoresDto {
         (status = 202, description = "Queued: the model (status `training`) and its job", body = ModelAccepted,
             headers(("Location" = String, description = "/v1/jobs/{id}"))),
         (status = 400, description = "Bad body or options, too few or too many meshes", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "A mesh does not exist", body = Problem, content_type = "application/problem+json")))]
+        (status = 404, description = "A mesh does not exist", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "The training's estimated memory is beyond the per-job budget", body = Problem, content_type = "application/problem+json")))]
 async fn create_model(
     State(st): State<AppState>,
     tenant: Tenant,
@@ -270,12 +283,7 @@ async fn create_model(
 ) -> Result<Response, ApiError> {
     let req: CreateModel = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request("bad_request", format!("model request: {e}")))?;
-    if req.name.trim().is_empty() || req.name.len() > 200 {
-        return Err(ApiError::bad_request(
-            "bad_name",
-            "name must be 1 to 200 characters",
-        ));
-    }
+    validate::name(&req.name)?;
     let max = st.config.max_shapes;
     if req.mesh_ids.len() < 3 || req.mesh_ids.len() > max {
         return Err(ApiError::bad_request(
@@ -287,6 +295,7 @@ async fn create_model(
         ));
     }
     let mut ids = Vec::with_capacity(req.mesh_ids.len());
+    let mut sizes = Vec::with_capacity(req.mesh_ids.len());
     for id in &req.mesh_ids {
         let u = uuid::Uuid::parse_str(id).map_err(|_| ApiError::not_found("mesh", id.clone()))?;
         let id = u.to_string();
@@ -296,9 +305,10 @@ async fn create_model(
                 format!("mesh {id} is listed twice; each shape must be a distinct mesh"),
             ));
         }
-        store::meshes::get(&st.db, tenant.id(), &id)
+        let mesh = store::meshes::get(&st.db, tenant.id(), &id)
             .await?
             .ok_or_else(|| ApiError::not_found("mesh", &id))?;
+        sizes.push(budget::MeshSize::of(&mesh));
         ids.push(id);
     }
     let reference = match &req.reference_mesh_id {
@@ -315,13 +325,14 @@ async fn create_model(
         Some(v) => serde_json::from_value(v)
             .map_err(|e| ApiError::bad_request("bad_options", format!("preprocess: {e}")))?,
     };
+    // The same checks as `POST /v1/meshes/{id}/preprocess`: these options reach the same stages.
+    validate::preprocess(&preprocess, st.config.max_faces)?;
     let correspondence: CorrespondenceOptions = match req.correspondence {
         None => CorrespondenceOptions::default(),
         Some(v) => serde_json::from_value(v)
             .map_err(|e| ApiError::bad_request("bad_options", format!("correspondence: {e}")))?,
     };
-    crate::ssm::train::validate(&correspondence)
-        .map_err(|e| ApiError::bad_request("bad_options", e.to_string()))?;
+    validate::correspondence(&correspondence)?;
     if correspondence.method == crate::ssm::train::Method::Mdl && !crate::ssm::train::MDL_AVAILABLE
     {
         return Err(ApiError::bad_request(
@@ -334,6 +345,12 @@ async fn create_model(
         correspondence,
         reference,
     };
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    budget::check(
+        "this training",
+        budget::train_bytes(&sizes, &options, threads),
+        st.config.job_memory_bytes,
+    )?;
     let model_id = uuid::Uuid::new_v4().to_string();
     let now = store::now_ms();
     let record = ModelRecord {
@@ -432,8 +449,16 @@ async fn delete_model(
     id: Result<Path<String>, PathRejection>,
 ) -> Result<StatusCode, ApiError> {
     let id = parse_id("model", id)?;
+    let record = models::get(&st.db, tenant.id(), &id)
+        .await?
+        .ok_or_else(|| ApiError::not_found("model", &id))?;
     if !models::delete(&st.db, tenant.id(), &id).await? {
         return Err(ApiError::not_found("model", &id));
+    }
+    if record.status == ModelStatus::Training && !record.job_id.is_empty() {
+        // Its training has no model to finish any more: a queued job ends now, a running one
+        // at its next checkpoint (and removes its blob if it gets as far as the commit).
+        store::jobs::request_cancel(&st.db, tenant.id(), &record.job_id).await?;
     }
     st.models.remove(tenant.id(), &id);
     st.blobs.delete(&models::model_key(&id)).await?;
@@ -480,10 +505,14 @@ async fn model_mean(
     let Query(q) = query?;
     let out = out_format(q.format.as_deref(), q.encoding.as_deref(), Format::Ply)?;
     let (_, model) = load_model(&st, &tenant, &id).await?;
-    let mesh = model
-        .mesh(model.mean.clone())
-        .map_err(|e| ApiError::Internal(format!("meshing the mean of {id}: {e}")))?;
-    let (body, content_type) = mesh_files::render(&mesh, out);
+    let mesh_id = id.clone();
+    let (body, content_type) = blocking("meshing the mean", move || {
+        let mesh = model
+            .mesh(model.mean.clone())
+            .map_err(|e| ApiError::Internal(format!("meshing the mean of {mesh_id}: {e}")))?;
+        Ok(mesh_files::render(&mesh, out))
+    })
+    .await?;
     Ok(file_response(
         &format!("{id}-mean"),
         body,
@@ -495,7 +524,7 @@ async fn model_mean(
 /// Mode k (from 0) at `sd` standard deviations: mean + sd sqrt(lambda_k) phi_k.
 #[utoipa::path(get, path = "/v1/models/{id}/modes/{k}", tag = "models",
     params(("id" = String, Path, description = "Model id"),
-        ("k" = usize, Path, description = "Mode index, from 0"), ModelMeshParams),
+        ("k" = u32, Path, minimum = 0, description = "Mode index, from 0"), ModelMeshParams),
     responses(
         (status = 200, description = "The mesh file, or `{vertices, faces}` for json",
             content((Vec<u8> = "model/obj"), (Vec<u8> = "model/stl"), (Vec<u8> = "application/x-ply"),
@@ -522,20 +551,19 @@ async fn model_mode(
     let Query(q) = query?;
     let out = out_format(q.format.as_deref(), q.encoding.as_deref(), Format::Ply)?;
     let sd = q.sd.unwrap_or(3.0);
-    if !(sd.is_finite() && (-10.0..=10.0).contains(&sd)) {
-        return Err(ApiError::bad_request(
-            "bad_sd",
-            format!("sd must be within -10..=10, not {sd}"),
-        ));
-    }
+    validate::sd(sd)?;
     let (_, model) = load_model(&st, &tenant, &id).await?;
-    let points = model
-        .mode(k, sd)
-        .map_err(|e| ApiError::bad_request("bad_mode", e.to_string()))?;
-    let mesh = model
-        .mesh(points)
-        .map_err(|e| ApiError::Internal(format!("meshing mode {k} of {id}: {e}")))?;
-    let (body, content_type) = mesh_files::render(&mesh, out);
+    let mesh_id = id.clone();
+    let (body, content_type) = blocking("meshing a mode", move || {
+        let points = model
+            .mode(k, sd)
+            .map_err(|e| ApiError::bad_request("bad_mode", e.to_string()))?;
+        let mesh = model
+            .mesh(points)
+            .map_err(|e| ApiError::Internal(format!("meshing mode {k} of {mesh_id}: {e}")))?;
+        Ok(mesh_files::render(&mesh, out))
+    })
+    .await?;
     Ok(file_response(
         &format!("{id}-mode{k}"),
         body,

@@ -35,9 +35,11 @@ pub fn router() -> OpenApiRouter<AppState> {
 pub struct SampleRequest {
     /// beta in standard deviations, one per mode from the first; missing ones are 0, more
     /// than the model's modes is a 422.
+    #[schema(schema_with = super::validate::coefficients_schema)]
     pub coefficients: Option<Vec<f64>>,
     /// How many samples with beta drawn from a standard normal (1 to the configured maximum,
     /// default 100; more is a 422).
+    #[schema(value_type = Option<u32>, minimum = 1, maximum = 100)]
     pub count: Option<usize>,
     /// Seed of the draws (ChaCha8); the same seed and count give the same samples. Default: a
     /// fresh seed, reported in the answer.
@@ -49,8 +51,10 @@ pub struct SampleRequest {
 pub struct SampleParams {
     /// `json` (default: `{samples: [{coefficients, vertices}], faces}`), or a mesh format
     /// `obj`, `stl`, `ply`, `vtk` for one sample.
+    #[param(value_type = Option<crate::service::api::validate::MeshOutFormat>)]
     pub format: Option<String>,
     /// `binary` (default) or `ascii`, for STL and PLY.
+    #[param(value_type = Option<crate::service::api::validate::EncodingParam>)]
     pub encoding: Option<String>,
 }
 
@@ -137,6 +141,8 @@ async fn sample_model(
     };
     let req: SampleRequest = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request("bad_request", format!("sample request: {e}")))?;
+    // An unknown model is a 404 whatever the body asks for.
+    let (_, model) = load_model(&st, &tenant, &id).await?;
     let plan = match (req.coefficients, req.count) {
         (Some(c), None) => {
             if req.seed.is_some() {
@@ -145,6 +151,7 @@ async fn sample_model(
                     "seed goes with count, not with coefficients",
                 ));
             }
+            super::validate::coefficients(&c)?;
             Plan::Given(c)
         }
         (None, Some(count)) => {
@@ -180,7 +187,6 @@ async fn sample_model(
             "a mesh file holds one sample; use format=json for several",
         ));
     }
-    let (_, model) = load_model(&st, &tenant, &id).await?;
     let model_id = id.clone();
     let rendered = tokio::task::spawn_blocking(move || render(&model, &model_id, plan, out))
         .await

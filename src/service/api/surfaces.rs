@@ -12,7 +12,7 @@ use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, Problem, blocking};
 use super::jobs::JobDto;
 use super::meshes::{file_response, out_format, page_params, parse_id};
 use super::tenant::Tenant;
@@ -20,6 +20,7 @@ use crate::mesh::Mesh;
 use crate::mesh::io::{self, Format, ReadLimits};
 use crate::preprocess::{PreprocessOptions, Stage};
 use crate::service::app::AppState;
+use crate::service::jobs::budget;
 use crate::service::jobs::preprocess::{PreprocessJob, PreprocessPayload};
 use crate::service::mesh_files;
 use crate::service::store::surfaces::{self, SurfaceRecord, SurfaceSummary};
@@ -140,8 +141,12 @@ pub struct SurfaceListParams {
     /// Only the surfaces of this mesh.
     pub mesh_id: Option<String>,
     /// Items per page, 1..=200 (default 50).
+    #[param(minimum = 1, maximum = 200)]
     pub limit: Option<u32>,
     /// `next_cursor` of the previous page.
+    #[param(
+        pattern = "^-?[0-9]{1,18}_[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}$"
+    )]
     pub cursor: Option<String>,
 }
 
@@ -149,13 +154,17 @@ pub struct SurfaceListParams {
 #[into_params(parameter_in = Query)]
 pub struct SurfaceFileParams {
     /// `obj`, `stl`, `ply`, `vtk` or `json` (default `ply`).
+    #[param(value_type = Option<crate::service::api::validate::MeshOutFormat>)]
     pub format: Option<String>,
     /// `binary` (default) or `ascii`, for STL and PLY.
+    #[param(value_type = Option<crate::service::api::validate::EncodingParam>)]
     pub encoding: Option<String>,
     /// A stage's mesh instead of the fitted surface: `repaired`, `filled`, `trimmed`, `smoothed`,
     /// `decimated`, `aligned`, `parametrization`, `sampled`, `fitted`.
+    #[param(value_type = Option<crate::service::api::validate::StageParam>)]
     pub stage: Option<String>,
     /// Samples per direction of the fitted surface's triangle mesh (default: the grid, 2..=401).
+    #[param(value_type = Option<u32>, minimum = 2, maximum = 401)]
     pub resolution: Option<usize>,
 }
 
@@ -163,12 +172,13 @@ pub struct SurfaceFileParams {
 /// optional; an empty body takes every default.
 #[utoipa::path(post, path = "/v1/meshes/{id}/preprocess", tag = "surfaces",
     params(("id" = String, Path, description = "Mesh id")),
-    request_body(content = Object, description = "Preprocessing options (repair, holes, trim, smooth, decimate, align, param, grid, fit); all defaulted", content_type = "application/json"),
+    request_body(content = super::validate::PreprocessOptionsDoc, description = "Preprocessing options (repair, holes, trim, smooth, decimate, align, param, grid, fit); all defaulted", content_type = "application/json"),
     responses(
         (status = 202, description = "Queued; follow `Location`. The job's result is `{surface_id}`", body = JobDto,
             headers(("Location" = String, description = "/v1/jobs/{id}"))),
         (status = 400, description = "Options are not valid JSON or name an unknown field", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such mesh", body = Problem, content_type = "application/problem+json")))]
+        (status = 404, description = "No such mesh", body = Problem, content_type = "application/problem+json"),
+        (status = 422, description = "The job's estimated memory is beyond the per-job budget", body = Problem, content_type = "application/problem+json")))]
 async fn preprocess_mesh(
     State(st): State<AppState>,
     tenant: Tenant,
@@ -182,10 +192,15 @@ async fn preprocess_mesh(
         serde_json::from_slice(&body)
             .map_err(|e| ApiError::bad_request("bad_options", format!("preprocess options: {e}")))?
     };
-    validate(&options)?;
-    store::meshes::get(&st.db, tenant.id(), &id)
+    let mesh = store::meshes::get(&st.db, tenant.id(), &id)
         .await?
         .ok_or_else(|| ApiError::not_found("mesh", &id))?;
+    super::validate::preprocess(&options, st.config.max_faces)?;
+    budget::check(
+        "this preprocessing",
+        budget::preprocess_bytes(budget::MeshSize::of(&mesh), &options),
+        st.config.job_memory_bytes,
+    )?;
     let payload = PreprocessPayload {
         mesh_id: id,
         surface_id: uuid::Uuid::new_v4().to_string(),
@@ -193,27 +208,6 @@ async fn preprocess_mesh(
     };
     let job = crate::service::jobs::enqueue::<PreprocessJob>(&st, tenant.id(), &payload).await?;
     Ok(super::jobs::accepted(job))
-}
-
-/// Bounds that keep a job's memory and time sane; the stages check their own options too.
-fn validate(o: &PreprocessOptions) -> Result<(), ApiError> {
-    let [nu, nv] = o.grid;
-    if !(3..=401).contains(&nu) || !(3..=401).contains(&nv) {
-        return Err(ApiError::bad_request(
-            "bad_options",
-            format!("grid must be 3..=401 per direction, not {nu} x {nv}"),
-        ));
-    }
-    let [cu, cv] = o.fit.control;
-    if cu > nu || cv > nv {
-        return Err(ApiError::bad_request(
-            "bad_options",
-            format!(
-                "fit.control {cu} x {cv} exceeds the sampling grid {nu} x {nv}: a least-squares fit needs more samples than control points"
-            ),
-        ));
-    }
-    Ok(())
 }
 
 /// List surfaces, newest first.
@@ -285,7 +279,12 @@ async fn surface_file(
     let record = surfaces::get(&st.db, tenant.id(), &id)
         .await?
         .ok_or_else(|| ApiError::not_found("surface", &id))?;
-    let mesh: Mesh = match q.stage.as_deref() {
+    // What to mesh, decided here; reading, meshing and rendering run on a blocking thread.
+    enum Source {
+        Stage(Bytes),
+        Fitted(Bytes, usize),
+    }
+    let source = match q.stage.as_deref() {
         Some(name) => {
             let stage = Stage::from_name(name).ok_or_else(|| {
                 ApiError::bad_request(
@@ -301,14 +300,7 @@ async fn surface_file(
                 .get(&surfaces::stage_key(&id, stage.name()))
                 .await?
                 .ok_or_else(|| ApiError::not_found("stage mesh", format!("{id}/{name}")))?;
-            tokio::task::spawn_blocking(move || {
-                io::read(&bytes, Format::Ply, &ReadLimits::default())
-            })
-            .await
-            .map_err(|e| ApiError::Internal(format!("reading the stage mesh: {e}")))?
-            .map_err(|e| {
-                ApiError::Internal(format!("stored stage mesh of {id} does not parse: {e}"))
-            })?
+            Source::Stage(bytes)
         }
         None => {
             let grid = record
@@ -331,15 +323,29 @@ async fn surface_file(
                 .ok_or_else(|| {
                     ApiError::Internal(format!("the control net of surface {id} is missing"))
                 })?;
-            let surface: BSplineSurface = serde_json::from_slice(&bytes).map_err(|e| {
-                ApiError::Internal(format!("stored surface {id} does not parse: {e}"))
-            })?;
-            tokio::task::spawn_blocking(move || surface.grid_mesh(resolution, resolution))
-                .await
-                .map_err(|e| ApiError::Internal(format!("meshing the surface: {e}")))?
-                .map_err(|e| ApiError::Internal(format!("meshing the surface: {e}")))?
+            Source::Fitted(bytes, resolution)
         }
     };
-    let (body, content_type) = mesh_files::render(&mesh, out);
+    let surface_id = id.clone();
+    let (body, content_type) = blocking("meshing the surface", move || {
+        let id = surface_id;
+        let mesh: Mesh = match source {
+            Source::Stage(bytes) => {
+                io::read(&bytes, Format::Ply, &ReadLimits::default()).map_err(|e| {
+                    ApiError::Internal(format!("stored stage mesh of {id} does not parse: {e}"))
+                })?
+            }
+            Source::Fitted(bytes, resolution) => {
+                let surface: BSplineSurface = serde_json::from_slice(&bytes).map_err(|e| {
+                    ApiError::Internal(format!("stored surface {id} does not parse: {e}"))
+                })?;
+                surface
+                    .grid_mesh(resolution, resolution)
+                    .map_err(|e| ApiError::Internal(format!("meshing surface {id}: {e}")))?
+            }
+        };
+        Ok(mesh_files::render(&mesh, out))
+    })
+    .await?;
     Ok(file_response(&id, body, content_type, out))
 }

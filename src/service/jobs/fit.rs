@@ -68,7 +68,7 @@ impl Job for FitJob {
         let job_model = model.clone();
         ctx.checkpoint()?;
         ctx.progress(0.1, "fit");
-        let (fitted, mesh_bytes) = tokio::task::spawn_blocking(move || {
+        let (fitted, mesh_bytes) = super::blocking(&ctx, "fitting", move || {
             let scan = mesh_files::load_stored(&bytes, format, units, &limits)
                 .map_err(|e| JobError::invalid(e.code(), e.to_string()))?;
             let fitted = fit::fit(&job_model, &scan, &options).map_err(|e| {
@@ -81,8 +81,7 @@ impl Job for FitJob {
             let ply = io::write(&surface, Format::Ply, Encoding::Binary);
             Ok::<_, JobError>((fitted, ply))
         })
-        .await
-        .map_err(|_| JobError::transient("internal", "fitting panicked"))??;
+        .await?;
         ctx.checkpoint()?;
         ctx.progress(0.95, "store");
 

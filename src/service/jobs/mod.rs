@@ -5,6 +5,7 @@
 //! its result, and returns a small JSON result (`{mesh_id}`, later `{surface_id}`, ...). Kinds
 //! must be idempotent: a lease can expire and the same job run again.
 
+pub mod budget;
 pub mod fit;
 pub mod preprocess;
 pub mod queue;
@@ -36,7 +37,8 @@ pub enum JobError {
     /// Cancellation was requested and the job stopped at a checkpoint.
     #[error("cancelled")]
     Cancelled,
-    /// Anything else (storage hiccup, panic): retried until `max_attempts`.
+    /// Anything else (storage hiccup): retried until `max_attempts`. A panic is not transient:
+    /// the same input panics again, so it fails at once as `Invalid` with code `internal`.
     #[error("{message}")]
     Transient { code: String, message: String },
 }
@@ -55,6 +57,41 @@ impl JobError {
             message: message.into(),
         }
     }
+}
+
+/// The message of a panicked task's payload.
+pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".to_string())
+}
+
+/// A final failure for a job whose work panicked: code `internal`, the panic message logged.
+/// Deterministic code panics the same way on every attempt, so retrying only hides the cause.
+pub(crate) fn panicked(ctx_job: &str, what: &str, e: tokio::task::JoinError) -> JobError {
+    let message = if e.is_panic() {
+        panic_message(&*e.into_panic())
+    } else {
+        "the task was cancelled".to_string()
+    };
+    tracing::error!(job = %ctx_job, panic = %message, "{what} panicked");
+    JobError::invalid(
+        "internal",
+        format!("{what} failed: internal error ({message})"),
+    )
+}
+
+/// Runs a job's CPU work on a blocking thread; a panic is a final `internal` failure.
+pub async fn blocking<T: Send + 'static>(
+    ctx: &JobContext,
+    what: &str,
+    work: impl FnOnce() -> Result<T, JobError> + Send + 'static,
+) -> Result<T, JobError> {
+    tokio::task::spawn_blocking(work)
+        .await
+        .map_err(|e| panicked(&ctx.job_id, what, e))?
 }
 
 impl From<StoreError> for JobError {

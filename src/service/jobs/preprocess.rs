@@ -42,7 +42,7 @@ impl Job for PreprocessJob {
         let limits = st.config.read_limits();
         let options = payload.options.clone();
         let job_ctx = ctx.clone();
-        let result = tokio::task::spawn_blocking(move || {
+        let result = super::blocking(&ctx, "preprocessing", move || {
             let raw = mesh_files::load_stored(&bytes, format, units, &limits)
                 .map_err(|e| JobError::invalid(e.code(), e.to_string()))?;
             preprocess::preprocess(&raw, None, &options, &mut |stage, fraction| {
@@ -57,8 +57,7 @@ impl Job for PreprocessJob {
                 }
             })
         })
-        .await
-        .map_err(|_| JobError::transient("internal", "preprocessing panicked"))??;
+        .await?;
         ctx.checkpoint()?;
         ctx.progress(0.92, "store");
 

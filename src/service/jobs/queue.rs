@@ -24,7 +24,7 @@ pub async fn claim(db: &Db, owner: &str, lease: Duration) -> Result<Option<JobRe
     let now = now_ms();
     // A job whose worker keeps dying must not loop forever: once its attempts are used up, an
     // expired lease fails it instead of handing it out again.
-    sqlx::query(
+    let expired = sqlx::query(
         "UPDATE jobs SET state = 'failed', error_code = 'lease_expired', \
          error_message = 'the worker running this job stopped responding on every attempt', \
          finished_at = $1, updated_at = $1, lease_owner = NULL, lease_expires_at = NULL \
@@ -33,6 +33,9 @@ pub async fn claim(db: &Db, owner: &str, lease: Duration) -> Result<Option<JobRe
     .bind(now)
     .execute(&db.pool)
     .await?;
+    if expired.rows_affected() > 0 {
+        crate::service::store::models::settle(db, None).await?;
+    }
     let row: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "UPDATE jobs SET state = 'running', lease_owner = $1, lease_expires_at = $2, \
          attempts = attempts + 1, started_at = COALESCE(started_at, $3), updated_at = $3 \

@@ -35,13 +35,12 @@ impl Job for ReportJob {
         let limits = st.config.read_limits();
         ctx.checkpoint()?;
         ctx.progress(0.2, "measure");
-        let report = tokio::task::spawn_blocking(move || {
+        let report = super::blocking(&ctx, "measuring the mesh", move || {
             mesh_files::load_stored(&bytes, format, units, &limits)
                 .map(|m| crate::mesh::report::measure(&m))
+                .map_err(|e| JobError::invalid(e.code(), e.to_string()))
         })
-        .await
-        .map_err(|_| JobError::transient("internal", "measuring the mesh panicked"))?
-        .map_err(|e| JobError::invalid(e.code(), e.to_string()))?;
+        .await?;
         ctx.checkpoint()?;
         ctx.progress(0.9, "store");
         if !store::meshes::update_report(&st.db, &ctx.tenant_id, &mesh.id, &report).await? {

@@ -99,13 +99,13 @@ impl Runner {
         let mut job_task = AbortOnDrop(tokio::spawn(async move {
             registry.run(&kind, run_ctx, payload).await
         }));
+        // A panic is a final failure (the same input panics again), logged with its message.
         let result = (&mut job_task.0).await.unwrap_or_else(|e| {
-            let why = if e.is_panic() {
-                "panicked"
-            } else {
-                "was aborted"
-            };
-            Err(JobError::transient("internal", format!("the job {why}")))
+            Err(super::panicked(
+                &job.id,
+                &format!("the {} job", job.kind),
+                e,
+            ))
         });
         let _ = done_tx.send(true);
         let _ = (&mut lease_task.0).await;
@@ -127,6 +127,11 @@ impl Runner {
         };
         let seconds = started.elapsed().as_secs_f64();
         let recorded = queue::finish(&self.state.db, &job.id, owner, &outcome).await?;
+        if recorded && !matches!(outcome, Outcome::Retry { .. }) {
+            // Whatever ended the job (its own code, a panic, a cancel), a model it trained does
+            // not stay `training`.
+            crate::service::store::models::settle(&self.state.db, Some(&job.id)).await?;
+        }
         let label = match &outcome {
             Outcome::Succeeded(_) => "succeeded",
             Outcome::Failed { .. } => "failed",

@@ -80,7 +80,7 @@ async fn run(ctx: &JobContext, payload: &TrainPayload) -> Result<serde_json::Val
     }
     let options = payload.options.clone();
     let job_ctx = ctx.clone();
-    let trained = tokio::task::spawn_blocking(move || {
+    let trained = super::blocking(ctx, "training", move || {
         let meshes = stored
             .iter()
             .map(|(bytes, format, units)| mesh_files::load_stored(bytes, *format, *units, &limits))
@@ -96,8 +96,7 @@ async fn run(ctx: &JobContext, payload: &TrainPayload) -> Result<serde_json::Val
             other => JobError::invalid(&format!("train.{}", other.code()), other.to_string()),
         })
     })
-    .await
-    .map_err(|_| JobError::transient("internal", "training panicked"))??;
+    .await?;
     ctx.checkpoint()?;
     ctx.progress(0.96, "store");
 
@@ -141,6 +140,8 @@ async fn run(ctx: &JobContext, payload: &TrainPayload) -> Result<serde_json::Val
         .map_err(|e| JobError::transient("internal", format!("serialising the summary: {e}")))?;
     // The commit point: the model turns `ready` only now, with its blob in place.
     if !models::set_ready(&st.db, &ctx.tenant_id, &id, &summary).await? {
+        // Deleted meanwhile: the blob written above belongs to no row, so it goes too.
+        st.blobs.delete(&models::model_key(&id)).await?;
         return Err(JobError::invalid(
             "model_not_found",
             format!("model {id} was deleted while it trained"),

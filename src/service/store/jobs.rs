@@ -223,7 +223,7 @@ pub async fn request_cancel(
     id: &str,
 ) -> Result<Option<JobRecord>, StoreError> {
     let now = now_ms();
-    sqlx::query(
+    let cancelled = sqlx::query(
         "UPDATE jobs SET state = 'cancelled', finished_at = $1, updated_at = $1, \
          lease_owner = NULL, lease_expires_at = NULL \
          WHERE tenant_id = $2 AND id = $3 AND state = 'queued'",
@@ -233,6 +233,10 @@ pub async fn request_cancel(
     .bind(id)
     .execute(&db.pool)
     .await?;
+    if cancelled.rows_affected() > 0 {
+        // A job cancelled before it ran never reaches its own clean-up: end its model here.
+        super::models::settle(db, Some(id)).await?;
+    }
     sqlx::query(
         "UPDATE jobs SET cancel_requested = 1, updated_at = $1 \
          WHERE tenant_id = $2 AND id = $3 AND state = 'running'",

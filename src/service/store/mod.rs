@@ -54,8 +54,20 @@ impl Cursor {
     /// `None` for a string this service did not produce.
     pub fn decode(s: &str) -> Option<Cursor> {
         let (t, id) = s.split_once('_')?;
+        // Exactly what `encode` writes (the OpenAPI document's pattern): digits, and the
+        // canonical hyphenated lower-case id.
+        if t.is_empty()
+            || !t
+                .trim_start_matches('-')
+                .bytes()
+                .all(|b| b.is_ascii_digit())
+        {
+            return None;
+        }
         let created_at = t.parse().ok()?;
-        uuid::Uuid::parse_str(id).ok()?;
+        if uuid::Uuid::parse_str(id).ok()?.to_string() != id {
+            return None;
+        }
         Some(Cursor {
             created_at,
             id: id.to_string(),

@@ -182,6 +182,27 @@ pub async fn set_failed(db: &Db, tenant: &str, id: &str, reason: &str) -> Result
     Ok(())
 }
 
+/// Ends the models whose training job has ended without making them ready: a job cancelled
+/// (even while queued), failed, or failed by lease expiry or a panic marks its model `failed`
+/// with the reason, so no model stays `training` without a live job. `job` limits it to one
+/// job's model; `None` settles every model (at start-up, after a crash). Returns how many.
+pub async fn settle(db: &Db, job: Option<&str>) -> Result<u64, StoreError> {
+    let done = sqlx::query(
+        "UPDATE models SET status = 'failed', updated_at = $1, error = ( \
+             SELECT CASE WHEN j.state = 'cancelled' THEN 'training was cancelled' \
+                    ELSE COALESCE(j.error_message, 'the training job failed') END \
+             FROM jobs j WHERE j.id = models.job_id) \
+         WHERE status = 'training' AND ($2 IS NULL OR job_id = $2) AND EXISTS ( \
+             SELECT 1 FROM jobs j WHERE j.id = models.job_id \
+             AND j.state IN ('failed', 'cancelled'))",
+    )
+    .bind(now_ms())
+    .bind(job)
+    .execute(&db.pool)
+    .await?;
+    Ok(done.rows_affected())
+}
+
 pub async fn get(db: &Db, tenant: &str, id: &str) -> Result<Option<ModelRecord>, StoreError> {
     let row: Option<Row> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "SELECT {COLUMNS} FROM models WHERE tenant_id = $1 AND id = $2"

@@ -1,0 +1,91 @@
+//! The API as schemathesis sees it: every operation of the served OpenAPI document, generated
+//! valid and invalid inputs, `--checks all` (server errors, undocumented statuses and content
+//! types, response schemas, invalid data accepted, valid data refused, ...) against a live
+//! server. The document declares the bounds the handlers enforce, so the run finds nothing.
+//!
+//! The tool: `AORTA_SSM_SCHEMATHESIS` (an executable), else `$AORTA_SSM_PYTHON -m
+//! schemathesis`, else `schemathesis` on PATH. Absent, the test says why and passes, unless
+//! `AORTA_SSM_REQUIRE_TOOLS=1` (CI), where it fails.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use crate::helpers::TestApp;
+use crate::model_fixture::{import, synth_model};
+
+fn schemathesis() -> Option<Command> {
+    let works = |mut c: Command| -> Option<Command> {
+        let ok = Command::new(c.get_program())
+            .args(c.get_args())
+            .arg("--version")
+            .output()
+            .is_ok_and(|o| o.status.success());
+        ok.then(|| {
+            c.arg("run");
+            c
+        })
+    };
+    if let Some(exe) = std::env::var_os("AORTA_SSM_SCHEMATHESIS") {
+        return works(Command::new(exe));
+    }
+    if let Some(py) = std::env::var_os("AORTA_SSM_PYTHON") {
+        let mut c = Command::new(py);
+        c.args(["-m", "schemathesis.cli"]);
+        if let Some(c) = works(c) {
+            return Some(c);
+        }
+    }
+    works(Command::new("schemathesis"))
+}
+
+/// `failures="N"` and `errors="N"` of the JUnit report's test suites, summed.
+fn junit_count(xml: &str, attr: &str) -> usize {
+    let key = format!(" {attr}=\"");
+    xml.match_indices("<testsuite ")
+        .filter_map(|(at, _)| {
+            let tag = &xml[at..at + xml[at..].find('>')?];
+            let v = &tag[tag.find(&key)? + key.len()..];
+            v[..v.find('"')?].parse::<usize>().ok()
+        })
+        .sum()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn schemathesis_finds_no_failures_with_all_checks() {
+    let Some(mut cmd) = schemathesis() else {
+        let why = "schemathesis not found (AORTA_SSM_SCHEMATHESIS, AORTA_SSM_PYTHON or PATH)";
+        assert!(
+            std::env::var("AORTA_SSM_REQUIRE_TOOLS").as_deref() != Ok("1"),
+            "{why}, and AORTA_SSM_REQUIRE_TOOLS=1"
+        );
+        eprintln!("skipped: {why}");
+        return;
+    };
+    let app = TestApp::spawn().await;
+    // A ready model, so the model routes have something to find besides 404s.
+    import(&app, &synth_model(4, [9, 7])).await;
+    let dir = tempfile::tempdir().unwrap();
+    let junit: PathBuf = dir.path().join("junit.xml");
+    cmd.arg(app.url("/openapi.json"))
+        .args(["--checks", "all", "--max-examples", "25", "--seed", "12"])
+        .args(["--workers", "1", "--no-color", "--request-timeout", "30"])
+        .args(["--generation-database", "none", "--report", "junit"])
+        .arg("--report-junit-path")
+        .arg(&junit)
+        .current_dir(dir.path());
+    let out = tokio::task::spawn_blocking(move || cmd.output())
+        .await
+        .unwrap()
+        .expect("schemathesis runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let xml = std::fs::read_to_string(&junit).unwrap_or_default();
+    let (failures, errors) = (junit_count(&xml, "failures"), junit_count(&xml, "errors"));
+    println!("schemathesis --checks all: {failures} failures, {errors} errors");
+    assert!(
+        out.status.success() && failures == 0 && errors == 0 && !xml.is_empty(),
+        "schemathesis found problems ({}):\n{stdout}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    app.assert_alive().await;
+}
