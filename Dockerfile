@@ -24,7 +24,12 @@ COPY --from=build /aorta-ssm /usr/local/bin/aorta-ssm
 USER aorta
 WORKDIR /var/lib/aorta-ssm
 # Inside a container the server must listen beyond loopback; publish the port to choose who
-# reaches it.
+# reaches it. Bound beyond loopback, `serve` refuses to start until a key exists: make the first
+# one on the data volume before starting the server (README, "Docker"):
+#   docker run --rm -v aorta-data:/var/lib/aorta-ssm/data aorta-ssm \
+#       keys create --tenant NAME --scopes read,write,admin
+#   docker run -d -p 8080:8080 -v aorta-data:/var/lib/aorta-ssm/data aorta-ssm
+# Untested here (no Docker engine on the development machines).
 ENV AORTA_SSM_BIND=0.0.0.0:8080 \
     AORTA_SSM_DATA_DIR=/var/lib/aorta-ssm/data
 VOLUME ["/var/lib/aorta-ssm/data"]

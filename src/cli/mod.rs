@@ -1,8 +1,10 @@
 //! The command line: one subcommand per entry point into the library. `main.rs` only calls
 //! `cli::run`. Add a command by adding a variant to `Command` and a file beside `serve.rs`.
 
+pub mod audit;
 pub mod bench;
 pub mod fit;
+pub mod keys;
 pub mod pipe;
 pub mod sample;
 pub mod serve;
@@ -37,6 +39,10 @@ pub enum Command {
     Sample(sample::SampleArgs),
     /// Run job workers only (no HTTP), sharing the queue with `serve`.
     Worker(worker::WorkerArgs),
+    /// Manage API keys (create, list, revoke) and tenants' webhook secrets.
+    Keys(keys::KeysArgs),
+    /// Print the audit log (one JSON object per line, newest first).
+    Audit(audit::AuditArgs),
     /// Print the OpenAPI 3.1 document (regenerate the committed copy with
     /// `cargo run -- openapi > openapi/openapi.json`).
     Openapi,
@@ -58,6 +64,8 @@ pub fn run() -> anyhow::Result<()> {
         Command::Fit(args) => fit::run(args),
         Command::Sample(args) => sample::run(args),
         Command::ObjectivePipe(args) => pipe::run(args),
+        Command::Keys(args) => keys::run(args),
+        Command::Audit(args) => audit::run(args),
         Command::Openapi => {
             let doc = crate::service::api::openapi();
             println!("{}", doc.to_pretty_json()?);

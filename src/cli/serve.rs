@@ -31,6 +31,26 @@ pub struct ServeArgs {
     /// Seconds a job lease lasts without renewal before another worker may take the job.
     #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 60)]
     pub job_lease_secs: u64,
+    /// Require an API key on every /v1 request even before the first key exists (keys are
+    /// enforced anyway as soon as one exists).
+    #[arg(long, env = "AORTA_SSM_REQUIRE_AUTH")]
+    pub require_auth: bool,
+    /// Most queued + running jobs per tenant (429 beyond; 0: no limit).
+    #[arg(long, env = "AORTA_SSM_MAX_TENANT_JOBS", default_value_t = Config::DEFAULT_MAX_TENANT_JOBS)]
+    pub max_tenant_jobs: u64,
+    /// Most bytes of stored uploads per tenant (429 beyond; 0: no limit).
+    #[arg(long, env = "AORTA_SSM_MAX_TENANT_BYTES", default_value_t = Config::DEFAULT_MAX_TENANT_BYTES)]
+    pub max_tenant_bytes: u64,
+    /// Webhook destinations allowed although loopback, link-local or private: networks
+    /// (`10.0.0.0/8`), addresses or host names, comma-separated.
+    #[arg(long, env = "AORTA_SSM_WEBHOOK_ALLOW", value_delimiter = ',')]
+    pub webhook_allow: Vec<String>,
+    /// Seconds a webhook delivery keeps being retried after its first attempt (at least 600).
+    #[arg(long, env = "AORTA_SSM_WEBHOOK_RETRY_SECS", default_value_t = Config::DEFAULT_WEBHOOK_RETRY_SECS)]
+    pub webhook_retry_secs: u64,
+    /// Seconds before the second webhook attempt; doubled after each failure, up to 300.
+    #[arg(long, env = "AORTA_SSM_WEBHOOK_BACKOFF_SECS", default_value_t = 5)]
+    pub webhook_backoff_secs: u64,
 }
 
 impl ServeArgs {
@@ -43,6 +63,12 @@ impl ServeArgs {
         c.max_vertices = self.max_faces.max(c.max_vertices);
         c.request_timeout = Duration::from_secs(self.request_timeout_secs.max(1));
         c.job_lease = Duration::from_secs(self.job_lease_secs.max(1));
+        c.require_auth = self.require_auth;
+        c.max_tenant_jobs = self.max_tenant_jobs;
+        c.max_tenant_bytes = self.max_tenant_bytes;
+        c.webhook_allow = self.webhook_allow.clone();
+        c.webhook_retry_window = Duration::from_secs(self.webhook_retry_secs.max(600));
+        c.webhook_backoff = Duration::from_secs(self.webhook_backoff_secs.max(1));
         c
     }
 }

@@ -1,5 +1,5 @@
 //! Where the data lives: the flags every command that opens the store shares (`serve`,
-//! `worker`, later `keys`), flattened into each command's arguments.
+//! `worker`, `keys`, `audit`), flattened into each command's arguments.
 
 use std::path::PathBuf;
 

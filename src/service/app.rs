@@ -11,7 +11,8 @@ use super::config::Config;
 use super::jobs::{JobRegistry, Runner};
 use super::metrics::Metrics;
 use super::model_cache::ModelCache;
-use super::store::{BlobStore, Db, StoreError};
+use super::auth::destination::AllowList;
+use super::store::{self, BlobStore, Db, StoreError};
 
 /// What every handler and job can reach. Cheap to clone.
 #[derive(Clone)]
@@ -60,6 +61,21 @@ fn clear_spool(dir: &std::path::Path) {
     }
 }
 
+/// Bound beyond loopback, the API must not run keyless: anyone reaching the port could read and
+/// delete every patient's geometry. Refuses to start when no live key exists.
+async fn refuse_open_exposure(state: &AppState, bind: SocketAddr) -> anyhow::Result<()> {
+    if bind.ip().is_loopback() || store::keys::count_live(&state.db).await? > 0 {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "refusing to serve on {bind} without an API key: bound beyond loopback, anyone who \
+         reaches the port could read and delete every tenant's data. Create the first key with \
+         `aorta-ssm keys create --tenant NAME --scopes read,write,admin` (with the same \
+         --data-dir or --database-url as serve; it prints the key once), then start serve \
+         again; or bind to 127.0.0.1"
+    )
+}
+
 /// A running service: listener and workers.
 pub struct Server {
     /// The bound address (the real port when the config asked for port 0).
@@ -80,8 +96,10 @@ impl Server {
     pub async fn start_with_jobs(config: Config, jobs: JobRegistry) -> anyhow::Result<Server> {
         let bind = config.bind;
         let workers = config.workers;
+        let allow = AllowList::parse(config.webhook_allow.as_slice()).map_err(anyhow::Error::msg)?;
         let mut state = AppState::open(config).await?;
         state.jobs = Arc::new(jobs);
+        refuse_open_exposure(&state, bind).await?;
         let listener = tokio::net::TcpListener::bind(bind).await?;
         let addr = listener.local_addr()?;
         let (shutdown, rx) = watch::channel(false);
@@ -94,7 +112,8 @@ impl Server {
                 })
                 .await
         });
-        let workers = Runner::new(state.clone()).spawn(workers, rx);
+        let mut workers = Runner::new(state.clone()).spawn(workers, rx.clone());
+        workers.push(super::webhooks::spawn(state.clone(), allow, rx)?);
         tracing::info!(%addr, workers = workers.len(), "aorta-ssm serving");
         Ok(Server {
             addr,

@@ -40,6 +40,21 @@ pub struct Config {
     pub model_cache_bytes: usize,
     /// Most samples one `POST /v1/models/{id}/samples` may ask for (422 beyond).
     pub max_samples: usize,
+    /// Require an API key on every `/v1` request even before the first key exists.
+    pub require_auth: bool,
+    /// Most queued + running jobs per tenant (429 beyond; 0: no limit).
+    pub max_tenant_jobs: u64,
+    /// Most bytes of stored uploads per tenant (429 beyond; 0: no limit).
+    pub max_tenant_bytes: u64,
+    /// Non-public webhook destinations the operator allows (networks, addresses, host names).
+    pub webhook_allow: Vec<String>,
+    /// Wait before the second webhook attempt; doubled after each failure up to 5 minutes.
+    pub webhook_backoff: Duration,
+    /// How long a delivery keeps being retried after its first attempt (at least 10 minutes
+    /// by default), then it is `failed`.
+    pub webhook_retry_window: Duration,
+    /// Time limit of one webhook attempt.
+    pub webhook_timeout: Duration,
 }
 
 impl Config {
@@ -48,6 +63,9 @@ impl Config {
     pub const DEFAULT_MAX_SHAPES: usize = 200;
     pub const DEFAULT_MODEL_CACHE_BYTES: usize = 512 * 1024 * 1024;
     pub const DEFAULT_MAX_SAMPLES: usize = 100;
+    pub const DEFAULT_MAX_TENANT_JOBS: u64 = 100;
+    pub const DEFAULT_MAX_TENANT_BYTES: u64 = 50 * 1024 * 1024 * 1024;
+    pub const DEFAULT_WEBHOOK_RETRY_SECS: u64 = 3600;
 
     /// Defaults of SPEC 3, rooted at `data_dir`.
     pub fn new(data_dir: impl Into<PathBuf>) -> Self {
@@ -68,6 +86,13 @@ impl Config {
             max_shapes: Self::DEFAULT_MAX_SHAPES,
             model_cache_bytes: Self::DEFAULT_MODEL_CACHE_BYTES,
             max_samples: Self::DEFAULT_MAX_SAMPLES,
+            require_auth: false,
+            max_tenant_jobs: Self::DEFAULT_MAX_TENANT_JOBS,
+            max_tenant_bytes: Self::DEFAULT_MAX_TENANT_BYTES,
+            webhook_allow: Vec::new(),
+            webhook_backoff: Duration::from_secs(5),
+            webhook_retry_window: Duration::from_secs(Self::DEFAULT_WEBHOOK_RETRY_SECS),
+            webhook_timeout: Duration::from_secs(10),
         }
     }
 

@@ -1,12 +1,14 @@
 //! HTTP tests of the service: a real server on loopback per test (`TestApp::spawn`), fresh
 //! SQLite and blob directory in a temp dir, and jobs run to completion on demand.
 
+mod auth;
 mod errors;
 mod export;
 mod fits;
 mod fuzz;
 mod health;
 mod helpers;
+mod isolation;
 mod jobs;
 mod meshes;
 mod model_fixture;
@@ -15,3 +17,6 @@ mod openapi;
 mod real_meshes;
 mod runner;
 mod samples;
+mod security_helpers;
+mod serve_bind;
+mod webhooks;

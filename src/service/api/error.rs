@@ -51,6 +51,20 @@ pub enum ApiError {
     /// Well-formed but not acceptable (too many coefficients, too many samples).
     #[error("{detail}")]
     Unprocessable { code: &'static str, detail: String },
+    /// No key, or one this server does not know (revoked, mistyped): 401 with
+    /// `WWW-Authenticate: Bearer`.
+    #[error("{0}")]
+    Unauthorized(String),
+    /// A valid key without the scope the operation needs.
+    #[error("{0}")]
+    Forbidden(String),
+    /// A per-tenant limit is reached: 429 with `Retry-After` (seconds).
+    #[error("{detail}")]
+    TooManyRequests {
+        code: &'static str,
+        detail: String,
+        retry_after: u64,
+    },
     #[error("the request took longer than {seconds} s")]
     Timeout { seconds: u64 },
     #[error("not ready: {0}")]
@@ -99,6 +113,9 @@ impl ApiError {
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Conflict { .. } => StatusCode::CONFLICT,
             ApiError::Unprocessable { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::Unauthorized(_) => StatusCode::UNAUTHORIZED,
+            ApiError::Forbidden(_) => StatusCode::FORBIDDEN,
+            ApiError::TooManyRequests { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Timeout { .. } => StatusCode::REQUEST_TIMEOUT,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Store(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -111,7 +128,10 @@ impl ApiError {
             ApiError::NoRoute(_) => "no_route".into(),
             ApiError::BadRequest { code, .. }
             | ApiError::Conflict { code, .. }
-            | ApiError::Unprocessable { code, .. } => (*code).to_string(),
+            | ApiError::Unprocessable { code, .. }
+            | ApiError::TooManyRequests { code, .. } => (*code).to_string(),
+            ApiError::Unauthorized(_) => "unauthorized".into(),
+            ApiError::Forbidden(_) => "forbidden".into(),
             ApiError::Parse(e) => e.code().to_string(),
             ApiError::PayloadTooLarge { .. } => "payload_too_large".into(),
             ApiError::Timeout { .. } => "timeout".into(),
@@ -168,12 +188,26 @@ impl IntoResponse for ApiError {
         let status =
             StatusCode::from_u16(problem.status).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
         let body = serde_json::to_vec(&problem).unwrap_or_default();
-        (
+        let mut response = (
             status,
             [(header::CONTENT_TYPE, "application/problem+json")],
             body,
         )
-            .into_response()
+            .into_response();
+        let headers = response.headers_mut();
+        match &self {
+            ApiError::Unauthorized(_) => {
+                headers.insert(
+                    header::WWW_AUTHENTICATE,
+                    header::HeaderValue::from_static("Bearer realm=\"aorta-ssm\""),
+                );
+            }
+            ApiError::TooManyRequests { retry_after, .. } => {
+                headers.insert(header::RETRY_AFTER, header::HeaderValue::from(*retry_after));
+            }
+            _ => {}
+        }
+        response
     }
 }
 

@@ -38,6 +38,19 @@ pub struct JobErrorDto {
     pub message: String,
 }
 
+/// Where the delivery of the job's `callback_url` is.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct WebhookDto {
+    /// `pending` (the job runs, or a retry is due), `delivered` or `failed` (retries gave up).
+    pub state: String,
+    /// Attempts made so far.
+    pub attempts: i64,
+    /// HTTP status of the last attempt, when the receiver answered.
+    pub last_status: Option<i64>,
+    /// Why the last attempt failed.
+    pub last_error: Option<String>,
+}
+
 /// A background job (SPEC 2).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema, PartialEq)]
 pub struct JobDto {
@@ -64,6 +77,9 @@ pub struct JobDto {
     /// Ids of what the job made (`{mesh_id}`, `{surface_id}`, `{model_id}`, `{fit_id}`).
     #[schema(value_type = Option<Object>)]
     pub result: Option<serde_json::Value>,
+    /// The delivery of `callback_url`; absent when the job was queued without one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub webhook: Option<WebhookDto>,
 }
 
 impl From<JobRecord> for JobDto {
@@ -90,6 +106,12 @@ impl From<JobRecord> for JobDto {
             updated_at: to_datetime(j.updated_at),
             error,
             result: j.result,
+            webhook: j.webhook.map(|w| WebhookDto {
+                state: w.state,
+                attempts: w.attempts,
+                last_status: w.last_status,
+                last_error: w.last_error,
+            }),
         }
     }
 }

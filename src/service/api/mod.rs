@@ -1,10 +1,12 @@
 //! HTTP API v1 (SPEC 2): one file per resource, each with its `router()`, registered through
 //! utoipa-axum's `OpenApiRouter` so that routes and the OpenAPI document cannot drift.
 
+pub mod audit;
 pub mod error;
 pub mod fits;
 pub mod health;
 pub mod jobs;
+pub mod keys;
 pub mod meshes;
 pub mod middleware;
 pub mod model_files;
@@ -12,6 +14,7 @@ pub mod models;
 pub mod samples;
 pub mod surfaces;
 pub mod tenant;
+mod security;
 mod upload;
 
 use axum::Router;
@@ -20,7 +23,10 @@ use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_swagger_ui::SwaggerUi;
 
+use std::sync::Arc;
+
 use crate::service::app::AppState;
+use crate::service::auth::destination::AllowList;
 use error::ApiError;
 
 #[derive(OpenApi)]
@@ -36,7 +42,8 @@ use error::ApiError;
         (name = "surfaces", description = "Preprocessing: meshes to fitted B-spline surfaces"),
         (name = "models", description = "Statistical shape models: training, mean, modes, scores, samples, export and import"),
         (name = "fits", description = "Fits of a model to patient scans: coefficients, pose, distances, meshes"),
-        (name = "jobs", description = "Durable background jobs")
+        (name = "jobs", description = "Durable background jobs"),
+        (name = "admin", description = "API keys, the webhook secret and the audit log (admin scope)")
     )
 )]
 struct ApiDoc;
@@ -52,22 +59,39 @@ pub fn router() -> OpenApiRouter<AppState> {
         .merge(model_files::router())
         .merge(fits::router())
         .merge(jobs::router())
+        .merge(keys::router())
+        .merge(audit::router())
+}
+
+/// All routes with the security model written into their document: the bearer scheme on
+/// every `/v1` operation, and the 401/403/429 answers the guard gives.
+fn secured() -> (Router<AppState>, utoipa::openapi::OpenApi) {
+    let (routes, mut doc) = router().split_for_parts();
+    let table = middleware::RouteTable::new(&doc, Default::default());
+    security::document(&mut doc, &table);
+    (routes, doc)
 }
 
 /// The OpenAPI 3.1 document (what `/openapi.json` serves and `aorta-ssm openapi` prints).
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    router().split_for_parts().1
+    secured().1
 }
 
 /// The complete application: routes, docs, metrics, timeout, limits and the 404 fallback.
 pub fn app(state: AppState) -> Router {
-    let (routes, doc) = router().split_for_parts();
+    let (routes, doc) = secured();
+    let allow = AllowList::parse(state.config.webhook_allow.as_slice()).unwrap_or_default();
+    let table = Arc::new(middleware::RouteTable::new(&doc, allow));
     // Uploads enforce their own limit while streaming (413); this bounds every other body and
     // leaves room for multipart framing around an upload of the maximum size.
     let body_limit = usize::try_from(state.config.max_upload_bytes)
         .unwrap_or(usize::MAX)
         .saturating_add(64 * 1024);
     routes
+        .route_layer(axum::middleware::from_fn_with_state(
+            (state.clone(), table),
+            middleware::guard,
+        ))
         .route_layer(axum::middleware::from_fn_with_state(
             state.clone(),
             middleware::track,

@@ -145,7 +145,8 @@ impl JobRegistry {
     }
 }
 
-/// Enqueues a job of kind `J` for `tenant`, typed so the payload matches the kind.
+/// Enqueues a job of kind `J` for `tenant`, typed so the payload matches the kind, with the
+/// webhook delivery of the current request's `callback_url` when it gave one.
 pub async fn enqueue<J: Job>(
     state: &AppState,
     tenant: &str,
@@ -153,7 +154,7 @@ pub async fn enqueue<J: Job>(
 ) -> Result<store::jobs::JobRecord, StoreError> {
     let payload = serde_json::to_value(payload)
         .map_err(|e| StoreError::Corrupt(format!("payload of {}: {e}", J::KIND)))?;
-    let job = store::jobs::insert(
+    let mut job = store::jobs::insert(
         &state.db,
         tenant,
         J::KIND,
@@ -161,6 +162,11 @@ pub async fn enqueue<J: Job>(
         state.config.job_max_attempts,
     )
     .await?;
+    // The request's checked `callback_url` (set by the API guard): its delivery row is made
+    // before any worker can end the job.
+    if let Some(url) = super::webhooks::current_callback() {
+        job.webhook = Some(store::webhooks::insert(&state.db, tenant, &job.id, &url).await?);
+    }
     state.wake.notify_one();
     Ok(job)
 }

@@ -67,6 +67,8 @@ pub struct JobRecord {
     pub started_at: Option<i64>,
     pub finished_at: Option<i64>,
     pub updated_at: i64,
+    /// The delivery of its `callback_url`, when it has one (filled by `get` and `list`).
+    pub webhook: Option<super::webhooks::WebhookStatus>,
 }
 
 #[derive(sqlx::FromRow)]
@@ -128,6 +130,7 @@ impl TryFrom<JobRow> for JobRecord {
             started_at: r.started_at,
             finished_at: r.finished_at,
             updated_at: r.updated_at,
+            webhook: None,
         })
     }
 }
@@ -171,7 +174,11 @@ pub async fn get(db: &Db, tenant: &str, id: &str) -> Result<Option<JobRecord>, S
     .bind(id)
     .fetch_optional(&db.pool)
     .await?;
-    row.map(decode_row).transpose()
+    let Some(mut job) = row.map(decode_row).transpose()? else {
+        return Ok(None);
+    };
+    job.webhook = super::webhooks::for_jobs(db, tenant, &[id]).await?.remove(id);
+    Ok(Some(job))
 }
 
 /// Filters of `GET /v1/jobs`.
@@ -208,10 +215,15 @@ pub async fn list(
     .bind(i64::from(limit) + 1)
     .fetch_all(&db.pool)
     .await?;
-    let items = rows
+    let mut items = rows
         .into_iter()
         .map(decode_row)
         .collect::<Result<Vec<_>, _>>()?;
+    let ids: Vec<&str> = items.iter().map(|j| j.id.as_str()).collect();
+    let mut hooks = super::webhooks::for_jobs(db, tenant, &ids).await?;
+    for j in &mut items {
+        j.webhook = hooks.remove(&j.id);
+    }
     Ok(Page::from_rows(items, limit, |x| (x.created_at, &x.id)))
 }
 

@@ -1,13 +1,17 @@
 //! Persistence: the SQL database (rows, always filtered by tenant) and the blob store
 //! (content-addressed files). No HTTP here; the API maps `StoreError` in `api/error.rs`.
 
+pub mod audit;
 pub mod blobs;
 pub mod db;
 pub mod fits;
 pub mod jobs;
+pub mod keys;
 pub mod meshes;
 pub mod models;
 pub mod surfaces;
+pub mod usage;
+pub mod webhooks;
 
 pub use blobs::BlobStore;
 pub use db::Db;
