@@ -220,6 +220,7 @@ fn call_for(method: &str, path: &str, t: &Tenant) -> Option<Call> {
 /// Walks every operation for `owner`, with `intruder` as the other tenant.
 async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder: &Tenant) -> Vec<String> {
     let mut unhandled = Vec::new();
+    let mut exercised = 0;
     let owner_ids = owner.ids();
     for (method, path) in ops {
         let op = format!("{method} {path}");
@@ -239,6 +240,7 @@ async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder:
             unhandled.push(op);
             continue;
         };
+        exercised += 1;
         // No key.
         let resp = call.send(app, None).send().await.unwrap();
         assert_eq!(resp.status(), 401, "{op} without a key");
@@ -273,6 +275,9 @@ async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder:
         }
         continue_owner(app, &call, owner, &op).await;
     }
+    let v1 = ops.iter().filter(|(_, p)| p.starts_with("/v1/")).count();
+    assert_eq!(exercised + unhandled.len() + EXEMPT.len(), v1);
+    assert!(exercised >= 30, "only {exercised} operations exercised");
     unhandled
 }
 
