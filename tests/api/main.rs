@@ -1,6 +1,7 @@
 //! HTTP tests of the service: a real server on loopback per test (`TestApp::spawn`), fresh
 //! SQLite and blob directory in a temp dir, and jobs run to completion on demand.
 
+mod auth;
 mod errors;
 mod export;
 mod fits;
@@ -8,6 +9,7 @@ mod fuzz;
 mod health;
 mod helpers;
 mod hostile;
+mod isolation;
 mod jobs;
 mod meshes;
 mod model_fixture;
@@ -18,4 +20,7 @@ mod robustness;
 mod runner;
 mod samples;
 mod schemathesis;
+mod security_helpers;
+mod serve_bind;
 mod states;
+mod webhooks;
