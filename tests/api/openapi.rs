@@ -33,6 +33,10 @@ async fn served_openapi_matches_committed_file() {
         "/v1/jobs/{id}",
         "/v1/jobs/{id}/cancel",
         "/v1/jobs/{id}/events",
+        "/v1/keys",
+        "/v1/keys/{id}",
+        "/v1/audit",
+        "/v1/webhooks/secret",
     ] {
         assert!(served["paths"].get(p).is_some(), "missing {p}");
     }
