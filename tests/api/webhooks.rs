@@ -168,3 +168,28 @@ async fn private_destinations_are_refused_unless_allowed() {
     let jobs: Value = app.get("/v1/jobs").await.json().await.unwrap();
     assert_eq!(jobs["items"].as_array().unwrap().len(), 0);
 }
+
+#[tokio::test]
+async fn a_training_request_takes_callback_url_in_its_body() {
+    let app = allowed_app().await;
+    let rx = Receiver::start(vec![]).await;
+    let mut ids = Vec::new();
+    for n in [12, 13, 14] {
+        let bytes = aorta_ssm::mesh::io::write(&crate::helpers::tube(n, 4), Format::Obj, Encoding::Ascii);
+        let (_, m) = app.upload_ok(bytes, Some("model/obj"), "").await;
+        ids.push(m["id"].as_str().unwrap().to_string());
+    }
+    let resp = app
+        .client
+        .post(app.url("/v1/models"))
+        .json(&json!({"name": "hooked", "mesh_ids": ids, "callback_url": rx.url,
+                      "correspondence": {"method": "none", "landmarks": 21}}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), 202);
+    let accepted: Value = resp.json().await.unwrap();
+    assert_eq!(accepted["job"]["webhook"]["state"], "pending", "{accepted}");
+    let listed: Value = app.get("/v1/jobs").await.json().await.unwrap();
+    assert_eq!(listed["items"][0]["webhook"]["state"], "pending", "{listed}");
+}
