@@ -356,6 +356,7 @@ pub(crate) async fn ingest(
 
     // Blob first, then the row that refers to it: a crash in between leaves an unreferenced
     // blob (harmless, content-addressed), never a row without its file.
+    let _shared = st.blobs.lock_mesh(&spooled.sha256).await;
     st.blobs.put_mesh(&spooled.sha256, bytes).await?;
     let record = MeshRecord {
         id: uuid::Uuid::new_v4().to_string(),
@@ -442,6 +443,7 @@ async fn delete_mesh(
     let deleted = store::meshes::delete(&st.db, tenant.id(), &id)
         .await?
         .ok_or_else(|| ApiError::not_found("mesh", &id))?;
+    let _shared = st.blobs.lock_mesh(&deleted.sha256).await;
     if store::meshes::count_by_hash(&st.db, &deleted.sha256).await? == 0 {
         st.blobs.delete_mesh(&deleted.sha256).await?;
     }

@@ -1,6 +1,7 @@
 //! The blob store: original upload bytes, content-addressed as `meshes/<sha256>`, behind
 //! `object_store` so a local directory and an S3 bucket are the same code.
 
+use std::collections::HashMap;
 use std::sync::Arc;
 
 use bytes::Bytes;
@@ -14,6 +15,8 @@ use super::StoreError;
 #[derive(Debug, Clone)]
 pub struct BlobStore {
     inner: Arc<dyn ObjectStore>,
+    /// One lock per mesh hash in use (see `lock_mesh`).
+    mesh_locks: Arc<std::sync::Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>>,
 }
 
 impl BlobStore {
@@ -25,12 +28,30 @@ impl BlobStore {
         let fs = LocalFileSystem::new_with_prefix(dir)?.with_automatic_cleanup(true);
         Ok(BlobStore {
             inner: Arc::new(fs),
+            mesh_locks: Arc::default(),
         })
     }
 
     /// Any `object_store` implementation (tests, future S3).
     pub fn from_store(inner: Arc<dyn ObjectStore>) -> BlobStore {
-        BlobStore { inner }
+        BlobStore {
+            inner,
+            mesh_locks: Arc::default(),
+        }
+    }
+
+    /// Serialises, per content hash, an upload's put-then-insert against a removal's
+    /// count-then-delete: mesh blobs are shared by every tenant's meshes of the same bytes, and
+    /// without it a removal could count no rows, then delete the blob that a concurrent upload
+    /// of the same bytes by another tenant has just put and is about to refer to. (Within one
+    /// process; processes sharing a store would need the database to arbitrate.)
+    pub async fn lock_mesh(&self, sha256: &str) -> tokio::sync::OwnedMutexGuard<()> {
+        let lock = {
+            let mut map = self.mesh_locks.lock().unwrap_or_else(|e| e.into_inner());
+            map.retain(|_, l| Arc::strong_count(l) > 1);
+            map.entry(sha256.to_string()).or_default().clone()
+        };
+        lock.lock_owned().await
     }
 
     fn mesh_path(sha256: &str) -> ObjectPath {
