@@ -11,6 +11,7 @@ pub mod linalg;
 pub mod mesh;
 pub mod param;
 pub mod preprocess;
+pub mod render;
 pub mod service;
 pub mod spline;
 pub mod ssm;

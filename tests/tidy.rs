@@ -13,6 +13,7 @@ const CORE: &[&str] = &[
     "ssm",
     "synth",
     "export",
+    "render",
 ];
 
 /// What a core file may not mention.

@@ -1,6 +1,7 @@
 //! HTTP tests of the service: a real server on loopback per test (`TestApp::spawn`), fresh
 //! SQLite and blob directory in a temp dir, and jobs run to completion on demand.
 
+mod browser;
 mod errors;
 mod export;
 mod fits;
@@ -12,6 +13,7 @@ mod meshes;
 mod model_fixture;
 mod models;
 mod openapi;
+mod pictures;
 mod real_meshes;
 mod runner;
 mod samples;

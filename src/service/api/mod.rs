@@ -1,6 +1,7 @@
 //! HTTP API v1 (SPEC 2): one file per resource, each with its `router()`, registered through
 //! utoipa-axum's `OpenApiRouter` so that routes and the OpenAPI document cannot drift.
 
+pub mod dashboard;
 pub mod error;
 pub mod fits;
 pub mod health;
@@ -9,6 +10,7 @@ pub mod meshes;
 pub mod middleware;
 pub mod model_files;
 pub mod models;
+pub mod pictures;
 pub mod samples;
 pub mod surfaces;
 pub mod tenant;
@@ -36,7 +38,8 @@ use error::ApiError;
         (name = "surfaces", description = "Preprocessing: meshes to fitted B-spline surfaces"),
         (name = "models", description = "Statistical shape models: training, mean, modes, scores, samples, export and import"),
         (name = "fits", description = "Fits of a model to patient scans: coefficients, pose, distances, meshes"),
-        (name = "jobs", description = "Durable background jobs")
+        (name = "jobs", description = "Durable background jobs"),
+        (name = "dashboard", description = "The web page at `/` and its embedded files")
     )
 )]
 struct ApiDoc;
@@ -52,6 +55,8 @@ pub fn router() -> OpenApiRouter<AppState> {
         .merge(model_files::router())
         .merge(fits::router())
         .merge(jobs::router())
+        .merge(pictures::router())
+        .merge(dashboard::router())
 }
 
 /// The OpenAPI 3.1 document (what `/openapi.json` serves and `aorta-ssm openapi` prints).
