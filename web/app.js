@@ -686,6 +686,7 @@ async function route() {
   const args = (hash.match(re) || []).slice(1).filter((a) => a && !a.startsWith("#"));
   main.replaceChildren(h("p", { class: "muted" }, "Loading…"));
   delete main.dataset.ready;
+  delete main.dataset.route;
   try {
     await page(...args);
   } catch (e) {
@@ -693,6 +694,7 @@ async function route() {
     showError(e);
     main.replaceChildren();
   }
+  main.dataset.route = hash;
   main.dataset.ready = String(generation);
 }
 

@@ -107,7 +107,12 @@ pub fn description_length(history: &[f64]) -> Chart {
 }
 
 /// A quality measure by number of modes, initial against optimized, with standard errors.
-pub fn measure(title: &str, y_label: &str, initial: &[MeasurePoint], optimized: &[MeasurePoint]) -> Chart {
+pub fn measure(
+    title: &str,
+    y_label: &str,
+    initial: &[MeasurePoint],
+    optimized: &[MeasurePoint],
+) -> Chart {
     let series = |label: &str, color: Rgb, pts: &[MeasurePoint]| Series {
         label: label.into(),
         color,
@@ -218,20 +223,42 @@ pub fn draw(chart: &Chart, width: u32, height: u32) -> Result<Scene, RenderError
 
     scene.text(w / 2.0, 24.0, chart.title.clone(), 16.0, Anchor::Middle);
     let yt = ticks(y0, y1, 6, false);
-    let y_step = if yt.len() > 1 { yt[1] - yt[0] } else { (y1 - y0).abs() };
+    let y_step = if yt.len() > 1 {
+        yt[1] - yt[0]
+    } else {
+        (y1 - y0).abs()
+    };
     for &t in &yt {
         scene.line([left, sy(t)], [left + pw, sy(t)], Rgb::LIGHT, 1.0);
-        scene.text(left - 6.0, sy(t) + 4.0, tick_label(t, y_step), 11.0, Anchor::End);
+        scene.text(
+            left - 6.0,
+            sy(t) + 4.0,
+            tick_label(t, y_step),
+            11.0,
+            Anchor::End,
+        );
     }
     let xt = ticks(x0, x1, 8, chart.integer_x);
     let x_step = if xt.len() > 1 { xt[1] - xt[0] } else { 1.0 };
     for &t in &xt {
         scene.line([sx(t), top + ph], [sx(t), top + ph + 4.0], Rgb::GREY, 1.0);
-        scene.text(sx(t), top + ph + 17.0, tick_label(t, x_step), 11.0, Anchor::Middle);
+        scene.text(
+            sx(t),
+            top + ph + 17.0,
+            tick_label(t, x_step),
+            11.0,
+            Anchor::Middle,
+        );
     }
     scene.line([left, top], [left, top + ph], Rgb::GREY, 1.0);
     scene.line([left, top + ph], [left + pw, top + ph], Rgb::GREY, 1.0);
-    scene.text(left + pw / 2.0, h - 10.0, chart.x_label.clone(), 12.0, Anchor::Middle);
+    scene.text(
+        left + pw / 2.0,
+        h - 10.0,
+        chart.x_label.clone(),
+        12.0,
+        Anchor::Middle,
+    );
     scene.push(Item::Text {
         x: 16.0,
         y: top + ph / 2.0,
@@ -242,7 +269,11 @@ pub fn draw(chart: &Chart, width: u32, height: u32) -> Result<Scene, RenderError
         vertical: true,
     });
 
-    let n_bar_series = chart.series.iter().filter(|s| s.style == Style::Bars).count();
+    let n_bar_series = chart
+        .series
+        .iter()
+        .filter(|s| s.style == Style::Bars)
+        .count();
     let bar_w = 0.7 * pw / (x1 - x0) / n_bar_series.max(1) as f64;
     let mut bar_index = 0;
     for s in &chart.series {
@@ -323,10 +354,16 @@ mod tests {
 
     #[test]
     fn ticks_are_round_and_cover_the_range() {
-        assert_eq!(ticks(0.0, 10.0, 5, false), vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
+        assert_eq!(
+            ticks(0.0, 10.0, 5, false),
+            vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]
+        );
         assert_eq!(ticks(0.5, 3.5, 8, true), vec![1.0, 2.0, 3.0]);
         let t = ticks(11.36, 11.41, 5, false);
-        assert!(t.len() >= 3 && t.iter().all(|v| (11.36..=11.41).contains(v)), "{t:?}");
+        assert!(
+            t.len() >= 3 && t.iter().all(|v| (11.36..=11.41).contains(v)),
+            "{t:?}"
+        );
     }
 
     #[test]

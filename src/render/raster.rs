@@ -1,7 +1,9 @@
 //! A `Scene` as a PNG: paths filled and stroked by tiny-skia (anti-aliased), text from the
 //! pre-rasterized Noto Sans Mono glyphs (a font rasterizer would need a font file at run time).
 
-use noto_sans_mono_bitmap::{FontWeight, RasterHeight, get_raster, get_raster_width};
+use noto_sans_mono_bitmap::{
+    FontWeight, RasterHeight, RasterizedChar, get_raster, get_raster_width,
+};
 use tiny_skia::{
     Color, FillRule, LineCap, LineJoin, Paint, PathBuilder, Pixmap, Rect, Stroke, StrokeDash,
     Transform,
@@ -85,9 +87,16 @@ pub fn pixmap(scene: &Scene) -> Result<Pixmap, RenderError> {
                 }
             }
             Item::Circle { center, r, fill } => {
-                if let Some(c) = PathBuilder::from_circle(center[0] as f32, center[1] as f32, *r as f32)
+                if let Some(c) =
+                    PathBuilder::from_circle(center[0] as f32, center[1] as f32, *r as f32)
                 {
-                    pm.fill_path(&c, &paint(*fill), FillRule::Winding, Transform::identity(), None);
+                    pm.fill_path(
+                        &c,
+                        &paint(*fill),
+                        FillRule::Winding,
+                        Transform::identity(),
+                        None,
+                    );
                 }
             }
             Item::Text {
@@ -188,19 +197,22 @@ fn draw_text(
         let Some(glyph) = get_raster(ch, FontWeight::Regular, RasterHeight::Size16) else {
             continue;
         };
-        let rows = glyph.raster();
         // Offset along the text direction of this glyph's box, and of its top across it.
         let along = -shift + n as f64 * advance * scale;
         let across = -BASELINE * GLYPH_PX * scale;
         for dy in 0..dst_h {
             for dx in 0..dst_w {
-                let a = coverage(rows, dx, dy, scale) / 255.0;
+                let a = coverage(&glyph, dx, dy, scale) / 255.0;
                 if a <= 0.0 {
                     continue;
                 }
                 let (gx, gy) = (along + dx as f64, across + dy as f64);
                 // Vertical text turns counter-clockwise: along the text is up the picture.
-                let (px, py) = if vertical { (x + gy, y - gx) } else { (x + gx, y + gy) };
+                let (px, py) = if vertical {
+                    (x + gy, y - gx)
+                } else {
+                    (x + gx, y + gy)
+                };
                 blend(px.round() as i64, py.round() as i64, a);
             }
         }
@@ -208,7 +220,7 @@ fn draw_text(
 }
 
 /// Mean coverage (0..255) of the raster area under destination pixel (dx, dy).
-fn coverage(rows: &[&[u8]], dx: i64, dy: i64, scale: f64) -> f64 {
+fn coverage(glyph: &RasterizedChar, dx: i64, dy: i64, scale: f64) -> f64 {
     let (x0, x1) = (dx as f64 / scale, (dx + 1) as f64 / scale);
     let (y0, y1) = (dy as f64 / scale, (dy + 1) as f64 / scale);
     let (mut sum, mut n) = (0.0, 0.0);
@@ -216,12 +228,10 @@ fn coverage(rows: &[&[u8]], dx: i64, dy: i64, scale: f64) -> f64 {
     while (sy as f64) < y1 {
         let mut sx = x0.floor() as i64;
         while (sx as f64) < x1 {
-            let v = usize::try_from(sy)
-                .ok()
-                .and_then(|r| rows.get(r))
-                .and_then(|row| usize::try_from(sx).ok().and_then(|c| row.get(c)))
-                .copied()
-                .unwrap_or(0);
+            let v = match (usize::try_from(sx), usize::try_from(sy)) {
+                (Ok(x), Ok(y)) => glyph.pixel(x, y).unwrap_or(0),
+                _ => 0,
+            };
             sum += f64::from(v);
             n += 1.0;
             sx += 1;

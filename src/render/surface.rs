@@ -44,7 +44,7 @@ pub fn principal_views(points: &[Point3]) -> Vec<View> {
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
     let axis = |i: usize| {
-        let v: Vector3<f64> = eig.eigenvectors.column(order[i]).into();
+        let v: Vector3<f64> = eig.eigenvectors.column(order[i]).into_owned();
         // The largest component positive: a deterministic sign.
         let k = v.iamax();
         if v[k] < 0.0 { -v } else { v }
@@ -71,7 +71,10 @@ pub fn principal_views(points: &[Point3]) -> Vec<View> {
 /// The frame holding every point of `shapes` as seen from every view in `views`.
 pub fn frame_of(shapes: &[&[Point3]], views: &[View]) -> Frame {
     let all = shapes.iter().flat_map(|s| s.iter());
-    let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
+    let (mut lo, mut hi) = (
+        Vector3::repeat(f64::INFINITY),
+        Vector3::repeat(f64::NEG_INFINITY),
+    );
     for p in all {
         let v = Vector3::from(*p);
         lo = lo.inf(&v);
@@ -102,7 +105,11 @@ pub fn colormap(t: f64) -> Rgb {
         (0.75, [94.0, 201.0, 98.0]),
         (1.0, [253.0, 231.0, 37.0]),
     ];
-    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let i = STOPS.iter().rposition(|(s, _)| *s <= t).unwrap_or(0).min(3);
     let (t0, c0) = STOPS[i];
     let (t1, c1) = STOPS[i + 1];
@@ -129,7 +136,10 @@ pub fn draw_surface(
     let project = |p: &Point3| {
         let d = Vector3::from(*p) - frame.center;
         (
-            [cx + scale * d.dot(&view.right), cy - scale * d.dot(&view.up)],
+            [
+                cx + scale * d.dot(&view.right),
+                cy - scale * d.dot(&view.up),
+            ],
             d.dot(&view.toward),
         )
     };
@@ -227,7 +237,12 @@ pub fn mode_picture(
             let values = coloured.then_some((magnitude.as_slice(), max));
             draw_surface(
                 &mut scene,
-                [c as f64 * cell_w, header + r as f64 * cell_h, cell_w, cell_h],
+                [
+                    c as f64 * cell_w,
+                    header + r as f64 * cell_h,
+                    cell_w,
+                    cell_h,
+                ],
                 pts,
                 &model.faces,
                 values,
@@ -247,7 +262,11 @@ pub fn mode_picture(
             vertical: true,
         });
     }
-    colour_bar(&mut scene, [w * 0.25, h - footer + 14.0, w * 0.5, 12.0], max);
+    colour_bar(
+        &mut scene,
+        [w * 0.25, h - footer + 14.0, w * 0.5, 12.0],
+        max,
+    );
     Ok(scene)
 }
 
@@ -265,8 +284,20 @@ fn colour_bar(scene: &mut Scene, rect: [f64; 4], max: f64) {
         });
     }
     scene.text(x - 6.0, y + h - 1.0, "0 mm", 11.0, Anchor::End);
-    scene.text(x + w + 6.0, y + h - 1.0, format!("{max:.2} mm"), 11.0, Anchor::Start);
-    scene.text(x + w / 2.0, y + h + 16.0, "displacement", 11.0, Anchor::Middle);
+    scene.text(
+        x + w + 6.0,
+        y + h - 1.0,
+        format!("{max:.2} mm"),
+        11.0,
+        Anchor::Start,
+    );
+    scene.text(
+        x + w / 2.0,
+        y + h + 16.0,
+        "displacement",
+        11.0,
+        Anchor::Middle,
+    );
 }
 
 #[cfg(test)]
@@ -279,7 +310,11 @@ mod tests {
         for i in 0..nu {
             let t = std::f64::consts::TAU * i as f64 / (nu - 1) as f64;
             for j in 0..nv {
-                pts.push([radius * t.cos(), radius * t.sin(), 60.0 * j as f64 / (nv - 1) as f64]);
+                pts.push([
+                    radius * t.cos(),
+                    radius * t.sin(),
+                    60.0 * j as f64 / (nv - 1) as f64,
+                ]);
             }
         }
         pts
@@ -289,11 +324,23 @@ mod tests {
     fn a_tube_stands_upright_and_fills_its_box() {
         let pts = tube(17, 9, 10.0);
         let views = principal_views(&pts);
-        assert!(views[0].up.z.abs() > 0.999, "long axis up: {:?}", views[0].up);
+        assert!(
+            views[0].up.z.abs() > 0.999,
+            "long axis up: {:?}",
+            views[0].up
+        );
         let frame = frame_of(&[&pts], &views);
         assert!((frame.half_extent - 30.0).abs() < 1e-6);
         let mut scene = Scene::new(200, 200);
-        draw_surface(&mut scene, [0.0, 0.0, 200.0, 200.0], &pts, &grid_faces(17, 9), None, &views[0], &frame);
+        draw_surface(
+            &mut scene,
+            [0.0, 0.0, 200.0, 200.0],
+            &pts,
+            &grid_faces(17, 9),
+            None,
+            &views[0],
+            &frame,
+        );
         let (mut ymin, mut ymax) = (f64::INFINITY, f64::NEG_INFINITY);
         for item in &scene.items {
             if let Item::Polygon { points, .. } = item {
@@ -303,7 +350,10 @@ mod tests {
                 }
             }
         }
-        assert!(ymin > 0.0 && ymin < 10.0 && ymax < 200.0 && ymax > 190.0, "{ymin} {ymax}");
+        assert!(
+            ymin > 0.0 && ymin < 10.0 && ymax < 200.0 && ymax > 190.0,
+            "{ymin} {ymax}"
+        );
     }
 
     #[test]

@@ -24,7 +24,12 @@ pub fn to_svg(scene: &Scene) -> String {
                 fill,
                 stroke,
             } => {
-                let _ = write!(s, "<polygon points=\"{}\" fill=\"{}\"", pts(points), fill.hex());
+                let _ = write!(
+                    s,
+                    "<polygon points=\"{}\" fill=\"{}\"",
+                    pts(points),
+                    fill.hex()
+                );
                 if let Some((c, width)) = stroke {
                     let _ = write!(
                         s,

@@ -51,7 +51,9 @@ fn browser_tools() -> Option<BrowserTools> {
     };
     let modules = std::env::var_os("AORTA_SSM_NODE_MODULES")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/browser/node_modules"));
+        .unwrap_or_else(|| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/browser/node_modules")
+        });
     if !modules.join("playwright-core/package.json").is_file() {
         return missing(format!(
             "playwright-core is not installed in {} (run `npm ci` in tests/browser or set \
@@ -114,8 +116,15 @@ async fn dashboard_trains_moves_a_mode_and_shows_a_fit_in_chromium() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     println!("{stdout}");
     eprintln!("{stderr}");
-    assert!(out.status.success(), "the browser test failed:\n{stdout}\n{stderr}");
-    for shot in ["dashboard-model.png", "dashboard-fit.png", "dashboard-preprocess.png"] {
+    assert!(
+        out.status.success(),
+        "the browser test failed:\n{stdout}\n{stderr}"
+    );
+    for shot in [
+        "dashboard-model.png",
+        "dashboard-fit.png",
+        "dashboard-preprocess.png",
+    ] {
         let bytes = std::fs::read(shots.join(shot)).expect("screenshot written");
         assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{shot} is a PNG");
     }

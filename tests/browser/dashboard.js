@@ -46,7 +46,12 @@ async function settle(page) {
 }
 
 async function waitReady(page) {
-  await page.waitForFunction(() => document.getElementById("main").dataset.ready, null, { timeout: 120000 });
+  // The page of the current address has finished loading (not the one before it).
+  await page.waitForFunction(() => {
+    const m = document.getElementById("main");
+    const hash = location.hash === "#" ? "" : location.hash;
+    return m.dataset.ready && m.dataset.route === hash;
+  }, null, { timeout: 120000 });
 }
 
 async function main() {

@@ -13,11 +13,31 @@ use crate::service::app::AppState;
 
 /// Every embedded file: name under `/assets/`, Content-Type, contents.
 const ASSETS: &[(&str, &str, &str)] = &[
-    ("app.js", "text/javascript; charset=utf-8", include_str!("../../../web/app.js")),
-    ("api.js", "text/javascript; charset=utf-8", include_str!("../../../web/api.js")),
-    ("viewer.js", "text/javascript; charset=utf-8", include_str!("../../../web/viewer.js")),
-    ("plots.js", "text/javascript; charset=utf-8", include_str!("../../../web/plots.js")),
-    ("style.css", "text/css; charset=utf-8", include_str!("../../../web/style.css")),
+    (
+        "app.js",
+        "text/javascript; charset=utf-8",
+        include_str!("../../../web/app.js"),
+    ),
+    (
+        "api.js",
+        "text/javascript; charset=utf-8",
+        include_str!("../../../web/api.js"),
+    ),
+    (
+        "viewer.js",
+        "text/javascript; charset=utf-8",
+        include_str!("../../../web/viewer.js"),
+    ),
+    (
+        "plots.js",
+        "text/javascript; charset=utf-8",
+        include_str!("../../../web/plots.js"),
+    ),
+    (
+        "style.css",
+        "text/css; charset=utf-8",
+        include_str!("../../../web/style.css"),
+    ),
 ];
 
 const INDEX: &str = include_str!("../../../web/index.html");
@@ -37,7 +57,10 @@ fn page(content_type: &'static str, body: &'static str) -> Response {
     (
         [
             (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
-            (header::CONTENT_SECURITY_POLICY, HeaderValue::from_static(CSP)),
+            (
+                header::CONTENT_SECURITY_POLICY,
+                HeaderValue::from_static(CSP),
+            ),
             (header::CACHE_CONTROL, HeaderValue::from_static("no-cache")),
             (
                 header::X_CONTENT_TYPE_OPTIONS,

@@ -60,7 +60,11 @@ fn picture_format(f: Option<&str>, default: PictureFormat) -> Result<PictureForm
     }
 }
 
-fn size(width: Option<u32>, height: Option<u32>, default: (u32, u32)) -> Result<(u32, u32), ApiError> {
+fn size(
+    width: Option<u32>,
+    height: Option<u32>,
+    default: (u32, u32),
+) -> Result<(u32, u32), ApiError> {
     let (w, h) = (width.unwrap_or(default.0), height.unwrap_or(default.1));
     for (name, v) in [("width", w), ("height", h)] {
         if !(160..=4096).contains(&v) {
@@ -200,9 +204,9 @@ async fn model_chart(
     };
     let spec = match which.as_str() {
         "variance" => chart::variance(m.explained_variance.as_deref().ok_or_else(not_ready)?),
-        "dl" => chart::description_length(
-            &m.description_length.as_ref().ok_or_else(not_ready)?.history,
-        ),
+        "dl" => {
+            chart::description_length(&m.description_length.as_ref().ok_or_else(not_ready)?.history)
+        }
         measure => {
             let e = m.evaluation.as_ref().ok_or_else(not_ready)?;
             let (title, unit, init, opt) = match measure {
