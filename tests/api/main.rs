@@ -2,6 +2,7 @@
 //! SQLite and blob directory in a temp dir, and jobs run to completion on demand.
 
 mod auth;
+mod browser;
 mod errors;
 mod export;
 mod fits;
@@ -15,6 +16,7 @@ mod meshes;
 mod model_fixture;
 mod models;
 mod openapi;
+mod pictures;
 mod real_meshes;
 mod robustness;
 mod runner;

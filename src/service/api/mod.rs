@@ -2,6 +2,7 @@
 //! utoipa-axum's `OpenApiRouter` so that routes and the OpenAPI document cannot drift.
 
 pub mod audit;
+pub mod dashboard;
 pub mod error;
 pub mod fits;
 pub mod health;
@@ -11,6 +12,7 @@ pub mod meshes;
 pub mod middleware;
 pub mod model_files;
 pub mod models;
+pub mod pictures;
 pub mod samples;
 pub mod surfaces;
 pub mod tenant;
@@ -44,7 +46,8 @@ use error::ApiError;
         (name = "models", description = "Statistical shape models: training, mean, modes, scores, samples, export and import"),
         (name = "fits", description = "Fits of a model to patient scans: coefficients, pose, distances, meshes"),
         (name = "jobs", description = "Durable background jobs"),
-        (name = "admin", description = "API keys, the webhook secret and the audit log (admin scope)")
+        (name = "admin", description = "API keys, the webhook secret and the audit log (admin scope)"),
+        (name = "dashboard", description = "The web page at `/` and its embedded files")
     )
 )]
 struct ApiDoc;
@@ -62,6 +65,8 @@ pub fn router() -> OpenApiRouter<AppState> {
         .merge(jobs::router())
         .merge(keys::router())
         .merge(audit::router())
+        .merge(pictures::router())
+        .merge(dashboard::router())
 }
 
 /// All routes with the security model written into their document: the bearer scheme on
