@@ -2,6 +2,7 @@
 //! machine, the inputs and the figures. Sits beside the floors it drives; it only times them.
 
 mod fit;
+pub mod image;
 mod io;
 pub(crate) mod optimize;
 mod preprocess;
@@ -11,7 +12,15 @@ use serde_json::{Value, json};
 use std::time::Instant;
 
 /// The workloads this build knows, in the order `--workload all` runs them.
-pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale", "fit", "sample"];
+pub const WORKLOADS: &[&str] = &[
+    "io",
+    "preprocess",
+    "optimize",
+    "scale",
+    "fit",
+    "sample",
+    "image",
+];
 
 /// Why a benchmark could not run.
 #[derive(Debug, thiserror::Error)]
@@ -44,6 +53,7 @@ pub fn run(workload: &str) -> Result<Vec<Value>, BenchError> {
             "scale" => optimize::scale()?,
             "fit" => fit::run()?,
             "sample" => sample::run()?,
+            "image" => image::run()?,
             other => return Err(BenchError::UnknownWorkload(other.to_string())),
         };
         let seconds = started.elapsed().as_secs_f64();

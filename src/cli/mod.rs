@@ -3,6 +3,7 @@
 
 pub mod bench;
 pub mod fit;
+pub mod mesh;
 pub mod pipe;
 pub mod sample;
 pub mod serve;
@@ -35,6 +36,8 @@ pub enum Command {
     Fit(fit::FitArgs),
     /// Sample shapes from a model file (given or seeded random coefficients).
     Sample(sample::SampleArgs),
+    /// Extract a mesh from a segmentation label image (NIfTI, NRRD): `mesh --from-image`.
+    Mesh(mesh::MeshArgs),
     /// Run job workers only (no HTTP), sharing the queue with `serve`.
     Worker(worker::WorkerArgs),
     /// Print the OpenAPI 3.1 document (regenerate the committed copy with
@@ -57,6 +60,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Worker(args) => worker::run(args),
         Command::Fit(args) => fit::run(args),
         Command::Sample(args) => sample::run(args),
+        Command::Mesh(args) => mesh::run(args),
         Command::ObjectivePipe(args) => pipe::run(args),
         Command::Openapi => {
             let doc = crate::service::api::openapi();

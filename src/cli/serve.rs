@@ -25,6 +25,9 @@ pub struct ServeArgs {
     /// Largest mesh in faces (422 beyond).
     #[arg(long, env = "AORTA_SSM_MAX_FACES", default_value_t = Config::DEFAULT_MAX_FACES)]
     pub max_faces: usize,
+    /// Largest label image in voxels (413 beyond).
+    #[arg(long, env = "AORTA_SSM_MAX_IMAGE_VOXELS", default_value_t = crate::mesh::image::ImageLimits::DEFAULT_MAX_VOXELS)]
+    pub max_image_voxels: u64,
     /// Whole-request timeout in seconds.
     #[arg(long, env = "AORTA_SSM_REQUEST_TIMEOUT_SECS", default_value_t = 120)]
     pub request_timeout_secs: u64,
@@ -40,6 +43,7 @@ impl ServeArgs {
         c.workers = self.workers;
         c.max_upload_bytes = self.max_upload_bytes;
         c.max_faces = self.max_faces;
+        c.max_image_voxels = self.max_image_voxels;
         c.max_vertices = self.max_faces.max(c.max_vertices);
         c.request_timeout = Duration::from_secs(self.request_timeout_secs.max(1));
         c.job_lease = Duration::from_secs(self.job_lease_secs.max(1));

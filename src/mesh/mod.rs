@@ -7,6 +7,7 @@ pub mod closest;
 pub mod decimate;
 pub mod geodesic;
 pub mod holes;
+pub mod image;
 pub mod io;
 pub mod repair;
 pub mod report;

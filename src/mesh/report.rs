@@ -39,6 +39,9 @@ pub struct MeshReport {
     pub duplicate_vertices: usize,
     pub bbox: BoundingBox,
     pub area: f64,
+    /// The label image the mesh was extracted from, when it came from one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image: Option<super::image::ImageInfo>,
 }
 
 /// A face is degenerate when its area is at most this times the square of its longest edge.
@@ -188,6 +191,7 @@ pub fn measure_with(mesh: &Mesh, topo: &Topology) -> MeshReport {
         duplicate_vertices,
         bbox: BoundingBox { min, max },
         area,
+        image: None,
     }
 }
 

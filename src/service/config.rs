@@ -22,6 +22,9 @@ pub struct Config {
     pub max_faces: usize,
     /// Largest accepted mesh (vertices).
     pub max_vertices: usize,
+    /// Largest accepted label image (voxels); 413 beyond. Decoded voxel data may be at most
+    /// 8 bytes per voxel of this.
+    pub max_image_voxels: u64,
     /// Whole-request timeout.
     pub request_timeout: Duration,
     /// How long a claimed job stays leased without renewal before another worker may take it.
@@ -59,6 +62,7 @@ impl Config {
             max_upload_bytes: Self::DEFAULT_MAX_UPLOAD_BYTES,
             max_faces: Self::DEFAULT_MAX_FACES,
             max_vertices: Self::DEFAULT_MAX_FACES,
+            max_image_voxels: crate::mesh::image::ImageLimits::DEFAULT_MAX_VOXELS,
             request_timeout: Duration::from_secs(120),
             job_lease: Duration::from_secs(60),
             poll_interval: Duration::from_millis(500),
@@ -90,6 +94,14 @@ impl Config {
     /// Where uploads are spooled while they stream in.
     pub fn spool_dir(&self) -> PathBuf {
         self.data_dir.join("tmp")
+    }
+
+    /// Label image limits derived from the configured maxima.
+    pub fn image_limits(&self) -> crate::mesh::image::ImageLimits {
+        crate::mesh::image::ImageLimits {
+            max_voxels: self.max_image_voxels,
+            max_bytes: self.max_image_voxels.saturating_mul(8),
+        }
     }
 
     /// Reader limits derived from the configured maxima.

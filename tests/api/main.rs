@@ -6,6 +6,7 @@ mod export;
 mod fits;
 mod fuzz;
 mod health;
+mod images;
 mod helpers;
 mod jobs;
 mod meshes;

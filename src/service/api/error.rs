@@ -8,6 +8,7 @@ use axum::response::{IntoResponse, Response};
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use crate::mesh::image::ImageError;
 use crate::mesh::io::{Location, ParseError, ParseErrorKind};
 use crate::service::store::StoreError;
 
@@ -44,6 +45,9 @@ pub enum ApiError {
     BadRequest { code: &'static str, detail: String },
     #[error("{0}")]
     Parse(#[from] ParseError),
+    /// A label image that cannot be read or gives no surface.
+    #[error("{0}")]
+    Image(#[from] ImageError),
     #[error("the body is larger than the limit of {limit} bytes")]
     PayloadTooLarge { limit: u64 },
     #[error("{detail}")]
@@ -96,6 +100,16 @@ impl ApiError {
                 ParseErrorKind::Mesh(_) => StatusCode::UNPROCESSABLE_ENTITY,
                 _ => StatusCode::BAD_REQUEST,
             },
+            ApiError::Image(e) => match e {
+                ImageError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+                ImageError::NotAnImage => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                ImageError::Truncated { .. }
+                | ImageError::BadHeader { .. }
+                | ImageError::DataLength { .. }
+                | ImageError::Compression { .. }
+                | ImageError::BadOption(_) => StatusCode::BAD_REQUEST,
+                _ => StatusCode::UNPROCESSABLE_ENTITY,
+            },
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Conflict { .. } => StatusCode::CONFLICT,
             ApiError::Unprocessable { .. } => StatusCode::UNPROCESSABLE_ENTITY,
@@ -113,6 +127,7 @@ impl ApiError {
             | ApiError::Conflict { code, .. }
             | ApiError::Unprocessable { code, .. } => (*code).to_string(),
             ApiError::Parse(e) => e.code().to_string(),
+            ApiError::Image(e) => e.code().to_string(),
             ApiError::PayloadTooLarge { .. } => "payload_too_large".into(),
             ApiError::Timeout { .. } => "timeout".into(),
             ApiError::Unavailable(_) => "not_ready".into(),

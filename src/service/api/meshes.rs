@@ -14,6 +14,7 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::error::{ApiError, Problem};
+use super::image_upload::ImageDto;
 use super::jobs::JobDto;
 use super::tenant::Tenant;
 use super::upload::spool;
@@ -51,7 +52,8 @@ pub struct Bbox {
 pub struct MeshDto {
     pub id: String,
     pub name: Option<String>,
-    /// The format the upload was read as: `obj`, `stl`, `ply` or `vtk`.
+    /// The format the upload was read as: `obj`, `stl`, `ply` or `vtk`; for a label image
+    /// `nifti-1`, `nifti-2` or `nrrd`.
     pub format: String,
     /// SHA-256 of the uploaded bytes (hex).
     pub sha256: String,
@@ -71,17 +73,30 @@ pub struct MeshDto {
     pub bbox: Bbox,
     pub area: f64,
     pub created_at: chrono::DateTime<chrono::Utc>,
+    /// For a mesh extracted from a label image: the image (its `format`, `sha256` and `bytes`
+    /// are then those of the image file; the surface downloads as PLY by default).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub image: Option<ImageDto>,
 }
 
 impl From<MeshRecord> for MeshDto {
     fn from(m: MeshRecord) -> MeshDto {
         let r = m.report;
+        // An extracted surface shows the image it came from, as uploaded.
+        let (format, sha256, bytes) = match &r.image {
+            Some(i) => (
+                i.format.clone(),
+                i.sha256.clone().unwrap_or(m.sha256),
+                i.bytes.map_or(m.bytes, |b| i64::try_from(b).unwrap_or(i64::MAX)),
+            ),
+            None => (m.format, m.sha256, m.bytes),
+        };
         MeshDto {
             id: m.id,
             name: m.name,
-            format: m.format,
-            sha256: m.sha256,
-            bytes: m.bytes,
+            format,
+            sha256,
+            bytes,
             units: m.units,
             vertices: r.vertices,
             faces: r.faces,
@@ -104,6 +119,7 @@ impl From<MeshRecord> for MeshDto {
             },
             area: r.area,
             created_at: to_datetime(m.created_at),
+            image: r.image.map(ImageDto::from),
         }
     }
 }
@@ -124,8 +140,14 @@ pub struct UploadParams {
     pub name: Option<String>,
     /// Units of the file: `mm` (default), `cm` or `m`; stored reports are in mm.
     pub units: Option<String>,
-    /// `obj`, `stl`, `ply` or `vtk`; overrides the Content-Type and byte detection.
+    /// `obj`, `stl`, `ply` or `vtk`, or a label image's `nifti` or `nrrd`; overrides the
+    /// Content-Type and byte detection.
     pub format: Option<String>,
+    /// Label images: the label value whose surface to extract (default: every non-zero voxel).
+    pub label: Option<f64>,
+    /// Label images: Gaussian smoothing of the mask before extraction, standard deviation in
+    /// mm (default 0: none; at most 8 voxels).
+    pub smooth: Option<f64>,
 }
 
 /// Pagination of a list.
@@ -240,19 +262,25 @@ pub(crate) fn parse_id(
 /// `application/vnd.vtk`, or anything with `?format=`, or bytes detection), or multipart form
 /// data with the file in field `file`. The same bytes in the same units again answer 200 with
 /// the existing mesh.
+///
+/// A segmentation label image (NIfTI-1/2 `.nii` or `.nii.gz`, `application/x-nifti`; NRRD
+/// with raw, gzip or ASCII data, `application/x-nrrd`; or `?format=nifti|nrrd`) is turned into
+/// the surface of `?label=` (default: every non-zero voxel), the largest component, in world mm
+/// of the frame the header names (`image.frame`); the report carries an `image` object.
 #[utoipa::path(post, path = "/v1/meshes", tag = "meshes", params(UploadParams),
     request_body(description = "The mesh file, or multipart with field `file`",
         content(
             (Vec<u8> = "model/stl"), (Vec<u8> = "model/obj"), (Vec<u8> = "application/x-ply"),
-            (Vec<u8> = "application/vnd.vtk"), (Vec<u8> = "application/octet-stream"),
+            (Vec<u8> = "application/vnd.vtk"), (Vec<u8> = "application/x-nifti"),
+            (Vec<u8> = "application/x-nrrd"), (Vec<u8> = "application/octet-stream"),
             ("multipart/form-data"))),
     responses(
         (status = 201, description = "Stored", body = MeshDto),
         (status = 200, description = "These bytes were stored before", body = MeshDto),
         (status = 400, description = "Unreadable file", body = Problem, content_type = "application/problem+json"),
-        (status = 413, description = "Larger than the upload limit", body = Problem, content_type = "application/problem+json"),
+        (status = 413, description = "Larger than the upload limit (or the image voxel limit)", body = Problem, content_type = "application/problem+json"),
         (status = 415, description = "Format not recognised", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "Not a usable mesh (no faces, NaN, bad index, over the face limit)", body = Problem, content_type = "application/problem+json")))]
+        (status = 422, description = "Not a usable mesh (no faces, NaN, bad index, over the face limit), or an image with an unsupported datatype, zero size, unusable transform or empty label", body = Problem, content_type = "application/problem+json")))]
 async fn upload_mesh(
     State(st): State<AppState>,
     tenant: Tenant,
@@ -286,12 +314,17 @@ pub(crate) async fn ingest(
             ApiError::bad_request("bad_units", format!("units must be mm, cm or m, not `{u}`"))
         })?,
     };
+    let named_image = q
+        .format
+        .as_deref()
+        .and_then(crate::mesh::image::ImageFormat::from_name);
     let format = match q.format.as_deref() {
         None => None,
+        Some(_) if named_image.is_some() => None,
         Some(f) => Some(Format::from_name(f).ok_or_else(|| {
             ApiError::bad_request(
                 "bad_format",
-                format!("format must be obj, stl, ply or vtk, not `{f}`"),
+                format!("format must be obj, stl, ply, vtk, nifti or nrrd, not `{f}`"),
             )
         })?),
     };
@@ -346,6 +379,16 @@ pub(crate) async fn ingest(
         return Ok((existing, false));
     }
     let bytes = spooled.read().await?;
+    // A label image (named, by Content-Type, or by its bytes) becomes its extracted surface.
+    if format.is_none()
+        && let Some(image) =
+            super::image_upload::image_format(q.format.as_deref(), hint.as_deref(), &bytes)
+    {
+        let options = super::image_upload::mask_options(q.label, q.smooth);
+        let (sha, len) = (spooled.sha256.clone(), spooled.len);
+        return super::image_upload::ingest_image(st, tenant, q.name, image, options, bytes, sha, len)
+            .await;
+    }
     let limits = st.config.read_limits();
     let parse_bytes = bytes.clone();
     let parsed = tokio::task::spawn_blocking(move || {

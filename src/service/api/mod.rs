@@ -4,6 +4,7 @@
 pub mod error;
 pub mod fits;
 pub mod health;
+mod image_upload;
 pub mod jobs;
 pub mod meshes;
 pub mod middleware;
