@@ -28,14 +28,15 @@ pub fn sniff(head: &[u8]) -> Option<(ImageKind, bool)> {
             i32::from_le_bytes(b)
         })
     };
+    // The size field alone names a file too short to hold its magic (a truncated header).
+    let magic = |at: std::ops::Range<usize>, want: &[&[u8; 3]]| match head.get(at) {
+        Some(m) => want.iter().any(|w| m == *w),
+        None => true,
+    };
     for big in [false, true] {
         match size(big)? {
-            348 if head.get(344..347) == Some(b"n+1") || head.get(344..347) == Some(b"ni1") => {
-                return Some((ImageKind::Nifti1, big));
-            }
-            540 if head.get(4..7) == Some(b"n+2") || head.get(4..7) == Some(b"ni2") => {
-                return Some((ImageKind::Nifti2, big));
-            }
+            348 if magic(344..347, &[b"n+1", b"ni1"]) => return Some((ImageKind::Nifti1, big)),
+            540 if magic(4..7, &[b"n+2", b"ni2"]) => return Some((ImageKind::Nifti2, big)),
             _ => {}
         }
     }

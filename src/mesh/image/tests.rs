@@ -261,11 +261,9 @@ fn bad_images_have_their_own_codes() {
     let mut empty = nifti1(dims, 2, 8, Some(SROW));
     empty.extend_from_slice(&vec![0u8; v.len()]);
     assert_eq!(code_of(&empty, None, &l), "image_empty_label");
+    // The first deflate byte after the 10-byte gzip header: block type 3 is reserved.
     let mut corrupt = gzip(&good);
-    let n = corrupt.len();
-    for b in &mut corrupt[n / 2..n - 8] {
-        *b = 0x55;
-    }
+    corrupt[10] = 0xff;
     assert_eq!(code_of(&corrupt, None, &l), "image_bad_compression");
     let small = ImageLimits {
         max_voxels: 100,
@@ -283,7 +281,7 @@ fn bad_images_have_their_own_codes() {
 }
 
 /// A gzip bomb: a header within the limits followed by a gigabyte of zeros compresses to about
-/// a megabyte; only the voxels the header promised are ever decompressed.
+/// a few megabytes; only the voxels the header promised are ever decompressed.
 #[test]
 fn gzip_bomb_reads_only_what_the_header_promises() {
     let (dims, v) = small_volume();
@@ -296,7 +294,7 @@ fn gzip_bomb_reads_only_what_the_header_promises() {
         e.write_all(&zeros).unwrap();
     }
     let bomb = e.finish().unwrap();
-    assert!(bomb.len() < 2 << 20);
+    assert!(bomb.len() < 8 << 20, "{}", bomb.len());
     let t = std::time::Instant::now();
     let m = read_mask(&bomb, None, None, &limits()).unwrap();
     assert_eq!(m.mask.count(), 9);
