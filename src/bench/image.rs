@@ -177,9 +177,14 @@ impl Grid {
 pub fn voxelize(solid: &SynthSolid, grid: &Grid, label: u8) -> Vec<u8> {
     let [nx, ny, nz] = grid.dims;
     let mut out = vec![0u8; nx * ny * nz];
-    voxelize_rows(solid, grid, |j, k, row| {
-        out[nx * (j + ny * k)..nx * (j + ny * k + 1)].copy_from_slice(row);
-    }, label);
+    voxelize_rows(
+        solid,
+        grid,
+        |j, k, row| {
+            out[nx * (j + ny * k)..nx * (j + ny * k + 1)].copy_from_slice(row);
+        },
+        label,
+    );
     out
 }
 
@@ -263,7 +268,11 @@ pub fn run() -> Result<Vec<Value>, BenchError> {
     let centre = [0, 1, 2].map(|a| 0.5 * (lo[a] + hi[a]));
     let dims = [512usize, 512, 400];
     let columns = [0, 1, 2].map(|c| [0, 1, 2].map(|r| rot[r][c] * spacing[c]));
-    let half = [0, 1, 2].map(|r| (0..3).map(|c| columns[c][r] * dims[c] as f64 / 2.0).sum::<f64>());
+    let half = [0, 1, 2].map(|r| {
+        (0..3)
+            .map(|c| columns[c][r] * dims[c] as f64 / 2.0)
+            .sum::<f64>()
+    });
     let origin = [0, 1, 2].map(|r| centre[r] - half[r]);
     let grid = Grid {
         dims,

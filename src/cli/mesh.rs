@@ -89,7 +89,8 @@ pub fn run(args: MeshArgs) -> anyhow::Result<()> {
         info.dimensions[2],
         info.spacing,
         info.format,
-        info.label.map_or("any non-zero".to_string(), |l| l.to_string()),
+        info.label
+            .map_or("any non-zero".to_string(), |l| l.to_string()),
         info.voxels,
         surface.mesh.n_vertices(),
         surface.mesh.n_faces(),

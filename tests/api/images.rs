@@ -19,12 +19,14 @@ use crate::helpers::{TestApp, problem};
 /// failure when `AORTA_SSM_REQUIRE_TOOLS=1`.
 fn python_with_writers() -> Option<PathBuf> {
     let require = std::env::var("AORTA_SSM_REQUIRE_TOOLS").is_ok_and(|v| v == "1");
-    let found = std::env::var_os("AORTA_SSM_PYTHON").map(PathBuf::from).filter(|p| {
-        Command::new(p)
-            .args(["-c", "import nibabel, nrrd, numpy"])
-            .status()
-            .is_ok_and(|s| s.success())
-    });
+    let found = std::env::var_os("AORTA_SSM_PYTHON")
+        .map(PathBuf::from)
+        .filter(|p| {
+            Command::new(p)
+                .args(["-c", "import nibabel, nrrd, numpy"])
+                .status()
+                .is_ok_and(|s| s.success())
+        });
     if found.is_none() {
         assert!(
             !require,
@@ -80,8 +82,16 @@ fn write_with_python(python: &Path, dir: &Path, grid: &Grid, volume: &[u8]) -> W
     std::fs::write(&spec_path, spec.to_string()).unwrap();
     let script = dir.join("write.py");
     std::fs::write(&script, WRITER).unwrap();
-    let out = Command::new(python).arg(&script).arg(&spec_path).output().unwrap();
-    assert!(out.status.success(), "writer failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(python)
+        .arg(&script)
+        .arg(&spec_path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "writer failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let [a, b, c] = paths.map(|p| std::fs::read(p).unwrap());
     Written {
         nii_gz: a,
@@ -109,9 +119,11 @@ fn case(seed: u64) -> Case {
     let mut volume = voxelize(&solid, &grid, 1);
     let [nx, ny, _] = grid.dims;
     for (idx, v) in volume.iter_mut().enumerate() {
-        let p = grid
-            .affine
-            .apply([(idx % nx) as f64, ((idx / nx) % ny) as f64, (idx / (nx * ny)) as f64]);
+        let p = grid.affine.apply([
+            (idx % nx) as f64,
+            ((idx / nx) % ny) as f64,
+            (idx / (nx * ny)) as f64,
+        ]);
         if vec3::dist(p, ball_centre) <= 7.0 {
             assert_eq!(*v, 0, "the ball must not touch the aorta");
             *v = 2;
@@ -138,7 +150,10 @@ async fn mesh_vertices(app: &TestApp, id: &str) -> Mesh {
 }
 
 fn sha256_hex(b: &[u8]) -> String {
-    Sha256::digest(b).iter().map(|x| format!("{x:02x}")).collect()
+    Sha256::digest(b)
+        .iter()
+        .map(|x| format!("{x:02x}"))
+        .collect()
 }
 
 #[tokio::test]
@@ -156,8 +171,22 @@ async fn label_images_from_nibabel_and_pynrrd_land_on_the_source_surface() {
     let label_voxels = c.volume.iter().filter(|&&v| v == 1).count() as u64;
 
     let uploads: [(&str, &Vec<u8>, Option<&str>, &str, &str, &str); 3] = [
-        ("nifti-1", &files.nii_gz, Some("application/x-nifti"), "label=1", "RAS", "sform"),
-        ("nrrd", &files.nrrd, None, "format=nrrd&label=1", "LPS", "space directions"),
+        (
+            "nifti-1",
+            &files.nii_gz,
+            Some("application/x-nifti"),
+            "label=1",
+            "RAS",
+            "sform",
+        ),
+        (
+            "nrrd",
+            &files.nrrd,
+            None,
+            "format=nrrd&label=1",
+            "LPS",
+            "space directions",
+        ),
         ("nifti-2", &files.nii2, None, "label=1", "RAS", "sform"),
     ];
     let mut first_id = None;
@@ -170,7 +199,10 @@ async fn label_images_from_nibabel_and_pynrrd_land_on_the_source_surface() {
         assert_eq!(m["bytes"], bytes.len());
         assert_eq!(img["dimensions"], json!(c.grid.dims));
         for a in 0..3 {
-            assert!((img["spacing"][a].as_f64().unwrap() - spacing[a]).abs() < 1e-4, "{img}");
+            assert!(
+                (img["spacing"][a].as_f64().unwrap() - spacing[a]).abs() < 1e-4,
+                "{img}"
+            );
         }
         assert_eq!(img["label"], 1.0);
         assert_eq!(img["labels"], json!([1.0, 2.0]));
@@ -187,7 +219,13 @@ async fn label_images_from_nibabel_and_pynrrd_land_on_the_source_surface() {
         let ras: Vec<Point3> = mesh
             .vertices()
             .iter()
-            .map(|p| if space == "LPS" { [-p[0], -p[1], p[2]] } else { *p })
+            .map(|p| {
+                if space == "LPS" {
+                    [-p[0], -p[1], p[2]]
+                } else {
+                    *p
+                }
+            })
             .collect();
         let d = distance_stats(&ras, &source);
         println!(
@@ -197,7 +235,11 @@ async fn label_images_from_nibabel_and_pynrrd_land_on_the_source_surface() {
             d.p95,
             d.max
         );
-        assert!(d.max <= diagonal, "{format}: max {} > voxel diagonal", d.max);
+        assert!(
+            d.max <= diagonal,
+            "{format}: max {} > voxel diagonal",
+            d.max
+        );
         first_id.get_or_insert(id);
     }
     // The same file and label again: the same mesh.
@@ -222,9 +264,17 @@ async fn label_images_from_nibabel_and_pynrrd_land_on_the_source_surface() {
     let job = app.job(job["id"].as_str().unwrap()).await;
     assert_eq!(job["state"], "succeeded", "{job}");
     let sid = job["result"]["surface_id"].as_str().unwrap();
-    let s: Value = app.get(&format!("/v1/surfaces/{sid}")).await.json().await.unwrap();
+    let s: Value = app
+        .get(&format!("/v1/surfaces/{sid}"))
+        .await
+        .json()
+        .await
+        .unwrap();
     let rms = s["fit_rms_mm"].as_f64().unwrap();
-    println!("preprocessed: fit RMS {rms:.4} mm, max {} mm", s["fit_max_mm"]);
+    println!(
+        "preprocessed: fit RMS {rms:.4} mm, max {} mm",
+        s["fit_max_mm"]
+    );
     assert!(rms < 0.1, "fit RMS {rms}");
 }
 
@@ -254,7 +304,10 @@ async fn a_two_label_mask_gives_only_the_chosen_structure() {
     let lps = mesh_vertices(&app, aorta["id"].as_str().unwrap()).await;
     for p in lps.vertices() {
         let ras = [-p[0], -p[1], p[2]];
-        assert!(vec3::dist(ras, centre) > radius + diagonal, "the ball leaked into label 1");
+        assert!(
+            vec3::dist(ras, centre) > radius + diagonal,
+            "the ball leaked into label 1"
+        );
     }
     // Every non-zero voxel: both structures found, the larger (the aorta) kept.
     let (_, all) = app
@@ -306,8 +359,10 @@ fn small_nifti() -> (Vec<u8>, usize) {
 async fn bad_images_are_problems_and_the_server_keeps_serving() {
     let app = TestApp::spawn_with(|c| c.max_image_voxels = 64 * 64 * 64).await;
     let (good, h) = small_nifti();
-    let set_i16 = |f: &mut Vec<u8>, at: usize, v: i16| f[at..at + 2].copy_from_slice(&v.to_le_bytes());
-    let set_f32 = |f: &mut Vec<u8>, at: usize, v: f32| f[at..at + 4].copy_from_slice(&v.to_le_bytes());
+    let set_i16 =
+        |f: &mut Vec<u8>, at: usize, v: i16| f[at..at + 2].copy_from_slice(&v.to_le_bytes());
+    let set_f32 =
+        |f: &mut Vec<u8>, at: usize, v: f32| f[at..at + 4].copy_from_slice(&v.to_le_bytes());
 
     let mut lying = good.clone();
     set_i16(&mut lying, 46, 40); // dim[3] 10 -> 40: 3x the data there is
@@ -347,25 +402,86 @@ async fn bad_images_are_problems_and_the_server_keeps_serving() {
             .to_vec();
     let mut nrrd_short = b"NRRD0004\ntype: uchar\ndimension: 3\nsizes: 4 4 4\nspace: RAS\nspace directions: (1,0,0) (0,1,0) (0,0,1)\nencoding: raw\n\n".to_vec();
     nrrd_short.extend_from_slice(&[1u8; 20]);
-    let nrrd_type = b"NRRD0004\ntype: block\ndimension: 3\nsizes: 4 4 4\nencoding: raw\n\n".to_vec();
+    let nrrd_type =
+        b"NRRD0004\ntype: block\ndimension: 3\nsizes: 4 4 4\nencoding: raw\n\n".to_vec();
 
     let nii = Some("application/x-nifti");
     let corpus: Vec<(&str, Vec<u8>, Option<&str>, u16, &str)> = vec![
-        ("truncated header", good[..200].to_vec(), nii, 400, "image_truncated"),
-        ("truncated data", good[..good.len() - 100].to_vec(), None, 400, "image_data_length"),
-        ("truncated gzip", gzip(&good)[..120].to_vec(), nii, 400, "image_bad_compression|image_data_length|image_truncated"),
-        ("lying header", lying.clone(), None, 400, "image_data_length"),
-        ("lying header, gzip", gzip(&lying), None, 400, "image_data_length"),
+        (
+            "truncated header",
+            good[..200].to_vec(),
+            nii,
+            400,
+            "image_truncated",
+        ),
+        (
+            "truncated data",
+            good[..good.len() - 100].to_vec(),
+            None,
+            400,
+            "image_data_length",
+        ),
+        (
+            "truncated gzip",
+            gzip(&good)[..120].to_vec(),
+            nii,
+            400,
+            "image_bad_compression|image_data_length|image_truncated",
+        ),
+        (
+            "lying header",
+            lying.clone(),
+            None,
+            400,
+            "image_data_length",
+        ),
+        (
+            "lying header, gzip",
+            gzip(&lying),
+            None,
+            400,
+            "image_data_length",
+        ),
         ("bad datatype", datatype, None, 422, "image_bad_datatype"),
         ("zero-sized", zero, None, 422, "image_zero_size"),
-        ("NaN transform", gzip(&nan), None, 422, "image_bad_transform"),
-        ("singular transform", singular, nii, 422, "image_bad_transform"),
+        (
+            "NaN transform",
+            gzip(&nan),
+            None,
+            422,
+            "image_bad_transform",
+        ),
+        (
+            "singular transform",
+            singular,
+            nii,
+            422,
+            "image_bad_transform",
+        ),
         ("gzip bomb", bomb, None, 413, "image_too_large"),
         ("empty label", empty, None, 422, "image_empty_label"),
         ("corrupt gzip", corrupt, nii, 400, "image_bad_compression"),
-        ("detached NRRD", nrrd_detached, None, 422, "image_unsupported"),
-        ("short NRRD", nrrd_short, Some("application/x-nrrd"), 400, "image_data_length"),
-        ("NRRD block type", nrrd_type, None, 422, "image_bad_datatype"),
+        (
+            "detached NRRD",
+            nrrd_detached,
+            None,
+            422,
+            "image_unsupported",
+        ),
+        (
+            "short NRRD",
+            nrrd_short,
+            Some("application/x-nrrd"),
+            400,
+            "image_data_length",
+        ),
+        (
+            "NRRD block type",
+            nrrd_type,
+            None,
+            422,
+            "image_bad_datatype",
+        ),
     ];
     for (what, bytes, content_type, status, code) in corpus {
         let resp = app.upload(bytes, content_type, "").await;

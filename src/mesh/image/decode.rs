@@ -181,10 +181,7 @@ fn ascii_mask(
             .ok()
             .and_then(|s| s.parse().ok())
             .ok_or_else(|| {
-                ImageError::bad_header(
-                    "NRRD",
-                    format!("ASCII datum {element} is not a number"),
-                )
+                ImageError::bad_header("NRRD", format!("ASCII datum {element} is not a number"))
             })?;
         if v != 0.0 && !v.is_nan() {
             tally.add(v);
@@ -238,10 +235,7 @@ pub fn read_nifti(
         stream_mask(&mut rest, &header, expected, select)?
     } else {
         if !skip(reader, vox_offset - got as u64)? {
-            return Err(ImageError::DataLength {
-                expected,
-                got: 0,
-            });
+            return Err(ImageError::DataLength { expected, got: 0 });
         }
         stream_mask(reader, &header, expected, select)?
     };
@@ -274,10 +268,7 @@ pub fn read_nrrd(
         DataEncoding::Gzip => {
             let mut gz = MultiGzDecoder::new(data);
             if spec.byte_skip > 0 && !skip(&mut gz, spec.byte_skip as u64)? {
-                return Err(ImageError::DataLength {
-                    expected,
-                    got: 0,
-                });
+                return Err(ImageError::DataLength { expected, got: 0 });
             }
             stream_mask(&mut gz, &header, expected, select)?
         }

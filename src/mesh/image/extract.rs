@@ -148,15 +148,18 @@ fn glue(mask: &Mask) -> Glued {
     let mut parts = UnionFind::new(faces.len());
     let mut pinches = Vec::new();
     // Glues face edge (f, q) to (g, r): the corners at the same lattice points become one.
-    let join = |corners: &mut UnionFind, parts: &mut UnionFind, (f, q): (u32, u8), (g, _): (u32, u8)| {
-        let cf = faces[f as usize].corners();
-        let cg = faces[g as usize].corners();
-        for a in [q as usize, (q as usize + 1) % 4] {
-            let b = (0..4).find(|&b| cg[b] == cf[a]).expect("glued faces share the edge");
-            corners.union(4 * f + a as u32, 4 * g + b as u32);
-        }
-        parts.union(f, g);
-    };
+    let join =
+        |corners: &mut UnionFind, parts: &mut UnionFind, (f, q): (u32, u8), (g, _): (u32, u8)| {
+            let cf = faces[f as usize].corners();
+            let cg = faces[g as usize].corners();
+            for a in [q as usize, (q as usize + 1) % 4] {
+                let b = (0..4)
+                    .find(|&b| cg[b] == cf[a])
+                    .expect("glued faces share the edge");
+                corners.union(4 * f + a as u32, 4 * g + b as u32);
+            }
+            parts.union(f, g);
+        };
     let mut i = 0;
     while i < edges.len() {
         let mut j = i + 1;
@@ -178,7 +181,12 @@ fn glue(mask: &Mask) -> Glued {
                 let (mine, theirs): (Vec<&(u64, u32, u8)>, Vec<&(u64, u32, u8)>) =
                     group.iter().partition(|e| owner(e) == first);
                 if mine.len() == 2 && theirs.len() == 2 {
-                    join(&mut corners, &mut parts, (mine[0].1, mine[0].2), (mine[1].1, mine[1].2));
+                    join(
+                        &mut corners,
+                        &mut parts,
+                        (mine[0].1, mine[0].2),
+                        (mine[1].1, mine[1].2),
+                    );
                     join(
                         &mut corners,
                         &mut parts,
@@ -190,7 +198,10 @@ fn glue(mask: &Mask) -> Glued {
                     // other.
                     let second = owner(theirs[0]);
                     let mut out = first;
-                    let d = (0..3).filter(|&a| first[a] != second[a]).nth(1).unwrap_or(0);
+                    let d = (0..3)
+                        .filter(|&a| first[a] != second[a])
+                        .nth(1)
+                        .unwrap_or(0);
                     out[d] = second[d];
                     pinches.push((mine[0].1, mine[0].2, theirs[0].1, theirs[0].2, out));
                 }
@@ -206,7 +217,12 @@ fn glue(mask: &Mask) -> Glued {
     let mut harmful = Vec::new();
     for (f, q, g, r, out) in pinches {
         let ends = |corners: &mut UnionFind, f: u32, q: u8| {
-            [q as u32, (q as u32 + 1) % 4].map(|a| (faces[f as usize].corners()[a as usize], corners.find(4 * f + a)))
+            [q as u32, (q as u32 + 1) % 4].map(|a| {
+                (
+                    faces[f as usize].corners()[a as usize],
+                    corners.find(4 * f + a),
+                )
+            })
         };
         let ef = ends(&mut corners, f, q);
         let eg = ends(&mut corners, g, r);

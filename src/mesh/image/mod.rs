@@ -79,7 +79,9 @@ impl ImageFormat {
     pub fn from_content_type(content_type: &str) -> Option<ImageFormat> {
         let essence = content_type.split(';').next()?.trim().to_ascii_lowercase();
         match essence.as_str() {
-            "application/x-nifti" | "application/x-nifti-gz" | "image/x-nifti"
+            "application/x-nifti"
+            | "application/x-nifti-gz"
+            | "image/x-nifti"
             | "application/nifti" => Some(ImageFormat::Nifti),
             "application/x-nrrd" | "image/x-nrrd" | "application/nrrd" => Some(ImageFormat::Nrrd),
             _ => None,

@@ -72,7 +72,12 @@ fn split_vectors(s: &str) -> Result<Vec<String>, ImageError> {
             let end = rest
                 .find(')')
                 .ok_or_else(|| bad(format!("unclosed vector in `{s}`")))?;
-            items.push(rest[..=end].chars().filter(|c| !c.is_whitespace()).collect());
+            items.push(
+                rest[..=end]
+                    .chars()
+                    .filter(|c| !c.is_whitespace())
+                    .collect(),
+            );
             rest = rest[end + 1..].trim_start();
         } else {
             let end = rest.find(char::is_whitespace).unwrap_or(rest.len());
@@ -138,7 +143,12 @@ pub fn parse(bytes: &[u8]) -> Result<(Header, DataSpec), ImageError> {
         }
         None => {
             if lines.iter().any(|l| {
-                let k = l.split(':').next().unwrap_or("").trim().to_ascii_lowercase();
+                let k = l
+                    .split(':')
+                    .next()
+                    .unwrap_or("")
+                    .trim()
+                    .to_ascii_lowercase();
                 k == "data file" || k == "datafile"
             }) {
                 return Err(ImageError::unsupported(
@@ -231,7 +241,12 @@ pub fn parse(bytes: &[u8]) -> Result<(Header, DataSpec), ImageError> {
                     items.len()
                 )));
             }
-            Some(items.iter().map(|i| parse_vector(i)).collect::<Result<_, _>>()?)
+            Some(
+                items
+                    .iter()
+                    .map(|i| parse_vector(i))
+                    .collect::<Result<_, _>>()?,
+            )
         }
         None => None,
     };
@@ -254,10 +269,7 @@ pub fn parse(bytes: &[u8]) -> Result<(Header, DataSpec), ImageError> {
     if spatial_axes.len() != 3 {
         return Err(ImageError::unsupported(
             NAME,
-            format!(
-                "{} spatial axes; a label volume has 3",
-                spatial_axes.len()
-            ),
+            format!("{} spatial axes; a label volume has 3", spatial_axes.len()),
         ));
     }
     // A non-spatial axis (Slicer's segmentation layers) is allowed when it is the fastest one
@@ -270,7 +282,10 @@ pub fn parse(bytes: &[u8]) -> Result<(Header, DataSpec), ImageError> {
         if a != 0 {
             return Err(ImageError::unsupported(
                 NAME,
-                format!("axis {a} is non-spatial with {} samples; only the first axis may list layers", sizes[a]),
+                format!(
+                    "axis {a} is non-spatial with {} samples; only the first axis may list layers",
+                    sizes[a]
+                ),
             ));
         }
         components = sizes[a];

@@ -73,9 +73,17 @@ impl Scalar {
             }
             "int" | "signed int" | "int32" | "int32_t" => Scalar::I32,
             "uint" | "unsigned int" | "uint32" | "uint32_t" => Scalar::U32,
-            "longlong" | "long long" | "long long int" | "signed long long"
-            | "signed long long int" | "int64" | "int64_t" => Scalar::I64,
-            "ulonglong" | "unsigned long long" | "unsigned long long int" | "uint64"
+            "longlong"
+            | "long long"
+            | "long long int"
+            | "signed long long"
+            | "signed long long int"
+            | "int64"
+            | "int64_t" => Scalar::I64,
+            "ulonglong"
+            | "unsigned long long"
+            | "unsigned long long int"
+            | "uint64"
             | "uint64_t" => Scalar::U64,
             "float" => Scalar::F32,
             "double" => Scalar::F64,

@@ -85,7 +85,10 @@ fn nifti1_sform_labels_and_gzip() {
         let one = read_mask(&bytes, None, Some(1.0), &limits()).unwrap();
         assert_eq!(one.mask.count(), 8);
         let a = m.header.affine;
-        assert_eq!(a.apply([1.0, 0.0, 0.0]), [10.0, -20.0 + 0.7f32 as f64, 30.0]);
+        assert_eq!(
+            a.apply([1.0, 0.0, 0.0]),
+            [10.0, -20.0 + 0.7f32 as f64, 30.0]
+        );
         let s = a.spacing();
         assert!((s[0] - 0.7).abs() < 1e-6 && (s[2] - 1.25).abs() < 1e-6);
     }
@@ -127,7 +130,10 @@ fn nifti1_big_endian_int16_and_qform() {
     assert_eq!(m.mask.count(), 9);
     // i steps along +y, j along -x.
     let p = m.header.affine.apply([1.0, 1.0, 0.0]);
-    assert!((p[0] - (5.0 - 0.7)).abs() < 1e-5 && (p[1] - 0.7).abs() < 1e-5, "{p:?}");
+    assert!(
+        (p[0] - (5.0 - 0.7)).abs() < 1e-5 && (p[1] - 0.7).abs() < 1e-5,
+        "{p:?}"
+    );
 }
 
 /// A NIfTI-2 header written field by field at the version-2 offsets.
@@ -146,7 +152,11 @@ fn nifti2(dims: [i64; 3], datatype: i16, bitpix: i16) -> Vec<u8> {
     }
     h[168..176].copy_from_slice(&544i64.to_le_bytes());
     h[348..352].copy_from_slice(&2i32.to_le_bytes()); // sform aligned_anat
-    let srow = [[2.0f64, 0.0, 0.0, -1.0], [0.0, 3.0, 0.0, -2.0], [0.0, 0.0, 4.0, -3.0]];
+    let srow = [
+        [2.0f64, 0.0, 0.0, -1.0],
+        [0.0, 3.0, 0.0, -2.0],
+        [0.0, 0.0, 4.0, -3.0],
+    ];
     for (r, row) in srow.iter().enumerate() {
         for (c, v) in row.iter().enumerate() {
             let at = 400 + 32 * r + 8 * c;
@@ -236,8 +246,14 @@ fn bad_images_have_their_own_codes() {
     assert_eq!(code_of(&good, None, &l), "ok");
     assert_eq!(code_of(&good[..200], None, &l), "image_truncated");
     assert_eq!(code_of(&gzip(&good[..200]), None, &l), "image_truncated");
-    assert_eq!(code_of(&good[..good.len() - 7], None, &l), "image_data_length");
-    assert_eq!(code_of(&gzip(&good[..good.len() - 7]), None, &l), "image_data_length");
+    assert_eq!(
+        code_of(&good[..good.len() - 7], None, &l),
+        "image_data_length"
+    );
+    assert_eq!(
+        code_of(&gzip(&good[..good.len() - 7]), None, &l),
+        "image_data_length"
+    );
     let mut lying = nifti1([6, 5, 40], 2, 8, Some(SROW));
     lying.extend_from_slice(&v);
     assert_eq!(code_of(&lying, None, &l), "image_data_length");
@@ -270,11 +286,15 @@ fn bad_images_have_their_own_codes() {
         max_bytes: 1000,
     };
     assert_eq!(code_of(&good, None, &small), "image_too_large");
-    assert_eq!(code_of(b"solid x\nendsolid x\n", None, &l), "image_unknown_format");
+    assert_eq!(
+        code_of(b"solid x\nendsolid x\n", None, &l),
+        "image_unknown_format"
+    );
     let nrrd_bad = nrrd_file("", "bzip2", &v);
     assert_eq!(code_of(&nrrd_bad, None, &l), "image_unsupported");
     let mut nn = nrrd_file("", "raw", &v);
-    let text = String::from_utf8_lossy(&nn[..nn.len() - v.len()]).replace("(0, 0.7, 0)", "(0, nan, 0)");
+    let text =
+        String::from_utf8_lossy(&nn[..nn.len() - v.len()]).replace("(0, 0.7, 0)", "(0, nan, 0)");
     nn = text.into_bytes();
     nn.extend_from_slice(&v);
     assert_eq!(code_of(&nn, None, &l), "image_bad_transform");
@@ -341,7 +361,10 @@ fn check_closed_outward(mesh: &Mesh) {
     let mut directed = std::collections::HashSet::new();
     for f in mesh.faces() {
         for q in 0..3 {
-            assert!(directed.insert((f[q], f[(q + 1) % 3])), "edge used twice the same way");
+            assert!(
+                directed.insert((f[q], f[(q + 1) % 3])),
+                "edge used twice the same way"
+            );
         }
     }
     assert!(signed_volume(mesh) > 0.0);
@@ -360,7 +383,9 @@ fn one_voxel_is_a_closed_box() {
 
 #[test]
 fn a_left_handed_transform_keeps_normals_outward() {
-    let m = mask_from([5, 5, 5], |i, j, k| (1..4).contains(&i) && (1..4).contains(&j) && k == 2);
+    let m = mask_from([5, 5, 5], |i, j, k| {
+        (1..4).contains(&i) && (1..4).contains(&j) && k == 2
+    });
     let lps = Affine::from_columns(
         [[-0.7, 0.0, 0.0], [0.0, -0.7, 0.0], [0.0, 0.0, 1.25]],
         [5.0, 6.0, 7.0],
@@ -376,7 +401,9 @@ fn a_left_handed_transform_keeps_normals_outward() {
 
 #[test]
 fn voxels_touching_along_an_edge_stay_apart() {
-    let m = mask_from([4, 4, 3], |i, j, k| k == 1 && ((i, j) == (1, 1) || (i, j) == (2, 2)));
+    let m = mask_from([4, 4, 3], |i, j, k| {
+        k == 1 && ((i, j) == (1, 1) || (i, j) == (2, 2))
+    });
     let ex = extract(&m, &Affine::diagonal([1.0; 3], [0.0; 3])).unwrap();
     assert_eq!(ex.components, 2);
     assert_eq!(ex.mesh.n_faces(), 12);
@@ -405,7 +432,11 @@ fn sphere_surface_lies_within_the_voxel_cell() {
     let spacing = [0.7, 0.7, 1.25];
     let dims = [29, 29, 14];
     let m = mask_from(dims, |i, j, k| {
-        let p = [i as f64 * spacing[0], j as f64 * spacing[1], k as f64 * spacing[2]];
+        let p = [
+            i as f64 * spacing[0],
+            j as f64 * spacing[1],
+            k as f64 * spacing[2],
+        ];
         crate::mesh::vec3::dist(p, c) <= r
     });
     let ex = extract(&m, &Affine::diagonal(spacing, [0.0; 3])).unwrap();

@@ -87,7 +87,8 @@ impl From<MeshRecord> for MeshDto {
             Some(i) => (
                 i.format.clone(),
                 i.sha256.clone().unwrap_or(m.sha256),
-                i.bytes.map_or(m.bytes, |b| i64::try_from(b).unwrap_or(i64::MAX)),
+                i.bytes
+                    .map_or(m.bytes, |b| i64::try_from(b).unwrap_or(i64::MAX)),
             ),
             None => (m.format, m.sha256, m.bytes),
         };
@@ -386,8 +387,10 @@ pub(crate) async fn ingest(
     {
         let options = super::image_upload::mask_options(q.label, q.smooth);
         let (sha, len) = (spooled.sha256.clone(), spooled.len);
-        return super::image_upload::ingest_image(st, tenant, q.name, image, options, bytes, sha, len)
-            .await;
+        return super::image_upload::ingest_image(
+            st, tenant, q.name, image, options, bytes, sha, len,
+        )
+        .await;
     }
     let limits = st.config.read_limits();
     let parse_bytes = bytes.clone();
