@@ -5,6 +5,7 @@ pub mod audit;
 pub mod bench;
 pub mod fit;
 pub mod keys;
+pub mod mesh;
 pub mod pipe;
 pub mod sample;
 pub mod serve;
@@ -37,6 +38,8 @@ pub enum Command {
     Fit(fit::FitArgs),
     /// Sample shapes from a model file (given or seeded random coefficients).
     Sample(sample::SampleArgs),
+    /// Extract a mesh from a segmentation label image (NIfTI, NRRD): `mesh --from-image`.
+    Mesh(mesh::MeshArgs),
     /// Run job workers only (no HTTP), sharing the queue with `serve`.
     Worker(worker::WorkerArgs),
     /// Manage API keys (create, list, revoke) and tenants' webhook secrets.
@@ -63,6 +66,7 @@ pub fn run() -> anyhow::Result<()> {
         Command::Worker(args) => worker::run(args),
         Command::Fit(args) => fit::run(args),
         Command::Sample(args) => sample::run(args),
+        Command::Mesh(args) => mesh::run(args),
         Command::ObjectivePipe(args) => pipe::run(args),
         Command::Keys(args) => keys::run(args),
         Command::Audit(args) => audit::run(args),

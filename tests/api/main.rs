@@ -10,6 +10,7 @@ mod fuzz;
 mod health;
 mod helpers;
 mod hostile;
+mod images;
 mod isolation;
 mod jobs;
 mod meshes;

@@ -6,6 +6,7 @@ pub mod dashboard;
 pub mod error;
 pub mod fits;
 pub mod health;
+mod image_upload;
 pub mod jobs;
 pub mod keys;
 pub mod meshes;

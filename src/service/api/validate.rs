@@ -356,6 +356,8 @@ pub enum MeshInFormat {
     Stl,
     Ply,
     Vtk,
+    Nifti,
+    Nrrd,
 }
 
 /// `?format=` of a fit download: a triangle mesh, or the FE shell (`inp`, `vtk-shell`).
