@@ -19,8 +19,10 @@ use aorta_ssm::mesh::vec3::dist;
 use aorta_ssm::mesh::{Mesh, Point3};
 use aorta_ssm::preprocess::{PreprocessOptions, Preprocessed, Reference, Stage, preprocess};
 use aorta_ssm::spline::BSplineSurface;
-use aorta_ssm::ssm::evaluate::ModeValue;
-use aorta_ssm::ssm::train::{CorrespondenceOptions, Method, ModelRun, build_model};
+use aorta_ssm::ssm::evaluate::{ModeValue, evaluate_reference};
+use aorta_ssm::ssm::train::{
+    CorrespondenceOptions, Method, ModelRun, build_model, evaluate_options,
+};
 use aorta_ssm::synth::{self, SynthOptions};
 use rayon::prelude::*;
 
@@ -226,6 +228,42 @@ fn mdl_on_the_synthetic_cohort_lowers_dl_and_improves_the_model() {
         t.elapsed().as_secs_f64()
     );
     check_must_show("synthetic cohort", &run);
+    matches_the_reference_evaluation("synthetic cohort", &run, &CorrespondenceOptions::default());
+}
+
+/// The fast evaluation `run` holds equals the direct computation (`evaluate_reference`: a
+/// fresh PCA per left-out shape, global projections) to 1e-9 mm, for the identity and the
+/// optimized landmarks, with the options training used.
+fn matches_the_reference_evaluation(name: &str, run: &ModelRun, options: &CorrespondenceOptions) {
+    let grid = [options.landmarks, options.landmarks];
+    let eo = evaluate_options(grid);
+    for (side, lm, fast) in [
+        ("initial", &run.initial_landmarks, &run.evaluation.initial),
+        ("optimized", &run.landmarks, &run.evaluation.optimized),
+    ] {
+        let t = std::time::Instant::now();
+        let slow = evaluate_reference(&run.surfaces, lm, grid, options.weighting, &eo)
+            .expect("reference evaluation");
+        let mut worst: f64 = 0.0;
+        for (ca, cb) in [
+            (&fast.generalization, &slow.generalization),
+            (&fast.specificity, &slow.specificity),
+            (&fast.compactness, &slow.compactness),
+        ] {
+            assert_eq!(ca.len(), cb.len(), "{name} {side}");
+            for (x, y) in ca.iter().zip(cb) {
+                assert_eq!(x.modes, y.modes);
+                worst = worst
+                    .max((x.value - y.value).abs())
+                    .max((x.std_error - y.std_error).abs());
+            }
+        }
+        println!(
+            "{name}, {side}: fast evaluation vs reference ({:.1} s): largest difference {worst:.2e}",
+            t.elapsed().as_secs_f64()
+        );
+        assert!(worst <= 1e-9, "{name} {side}: {worst:e}\n{fast:?}\n{slow:?}");
+    }
 }
 
 /// Distance (mm, in the aligned frame) from each landmark of every non-reference shape to its
@@ -290,6 +328,9 @@ fn synthaorta_run(n: usize, options: &CorrespondenceOptions) {
         100.0 * (e1 - e0) / e0
     );
     check_must_show(&name, &run);
+    if n <= 8 {
+        matches_the_reference_evaluation(&name, &run, options);
+    }
     assert!(e1 < e0, "optimized {e1} mm vs identity {e0} mm");
 }
 

@@ -6,12 +6,30 @@ mod io;
 pub(crate) mod optimize;
 mod preprocess;
 mod sample;
+mod train;
 
 use serde_json::{Value, json};
 use std::time::Instant;
 
 /// The workloads this build knows, in the order `--workload all` runs them.
-pub const WORKLOADS: &[&str] = &["io", "preprocess", "optimize", "scale", "fit", "sample"];
+pub const WORKLOADS: &[&str] = &[
+    "io",
+    "preprocess",
+    "optimize",
+    "scale",
+    "fit",
+    "sample",
+    "train",
+];
+
+/// Settings of the workloads that take any (`train`: cohort sizes and a time budget).
+#[derive(Debug, Clone, Default)]
+pub struct BenchOptions {
+    /// Cohort sizes of `train` (default 6, 25 and 100).
+    pub shapes: Vec<usize>,
+    /// Wall-clock budget of each `train` optimization (seconds).
+    pub time_budget_seconds: Option<f64>,
+}
 
 /// Why a benchmark could not run.
 #[derive(Debug, thiserror::Error)]
@@ -22,14 +40,14 @@ pub enum BenchError {
     Failed(String),
 }
 
-/// Runs one workload (or `all`: every one but `scale`, which builds 100 shapes and takes
-/// minutes) and returns its JSON lines.
-pub fn run(workload: &str) -> Result<Vec<Value>, BenchError> {
+/// Runs one workload (or `all`: every one but `scale` and `train`, which build 100 shapes and
+/// take minutes) and returns its JSON lines.
+pub fn run(workload: &str, options: &BenchOptions) -> Result<Vec<Value>, BenchError> {
     let names: Vec<&str> = if workload == "all" {
         WORKLOADS
             .iter()
             .copied()
-            .filter(|w| *w != "scale")
+            .filter(|w| *w != "scale" && *w != "train")
             .collect()
     } else {
         vec![workload]
@@ -44,6 +62,7 @@ pub fn run(workload: &str) -> Result<Vec<Value>, BenchError> {
             "scale" => optimize::scale()?,
             "fit" => fit::run()?,
             "sample" => sample::run()?,
+            "train" => train::run(&options.shapes, options.time_budget_seconds)?,
             other => return Err(BenchError::UnknownWorkload(other.to_string())),
         };
         let seconds = started.elapsed().as_secs_f64();

@@ -35,8 +35,18 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 12)]
     pub reparam_control: usize,
     /// Optimizer iteration cap.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 2000)]
     pub max_iterations: usize,
+    /// Wall-clock budget of the optimization (seconds); the report says when it ended the run.
+    #[arg(long)]
+    pub time_budget: Option<f64>,
+    /// Seeded random model samples behind specificity.
+    #[arg(long, default_value_t = train::SPECIFICITY_SAMPLES)]
+    pub specificity_samples: usize,
+    /// Generalization leaves out every shape up to this many shapes, else this many evenly
+    /// spaced ones.
+    #[arg(long, default_value_t = train::MAX_LEFT_OUT)]
+    pub max_left_out: usize,
     /// Stop when |DL_k - DL_(k-1)| / DL_0 falls below this.
     #[arg(long, default_value_t = 1e-6)]
     pub tolerance: f64,
@@ -135,8 +145,11 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     c.landmarks = args.landmarks;
     c.reparam_control = args.reparam_control;
     c.max_iterations = args.max_iterations;
+    c.time_budget_seconds = args.time_budget;
     c.tolerance = args.tolerance;
     c.weighting = weighting;
+    options.evaluation.specificity_samples = args.specificity_samples;
+    options.evaluation.max_left_out = args.max_left_out;
 
     let bar = if args.quiet {
         ProgressBar::hidden()
@@ -181,6 +194,8 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "inputs": inputs,
         "options": options,
         "n_shapes": r.n_shapes,
+        "convergence": r.description_length.convergence.map(|c| c.as_str()),
+        "convergence_message": r.description_length.convergence_message(),
         "explained_variance": trained.model.explained_variance(),
         "eigenvalues": trained.model.eigenvalues,
         "report": r,
@@ -203,5 +218,14 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         r.description_length.iterations,
         r.min_jacobian
     );
+    if let Some(m) = r.description_length.convergence_message() {
+        eprintln!("correspondence: {m}");
+    }
+    let times: Vec<String> = r
+        .timings
+        .iter()
+        .map(|t| format!("{} {:.2} s", t.stage, t.seconds))
+        .collect();
+    eprintln!("timings: {}", times.join(", "));
     Ok(())
 }

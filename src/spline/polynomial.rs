@@ -10,7 +10,7 @@
 use super::MAX_DEGREE;
 use super::basis::{BasisRow, ders_basis_funs};
 use super::knots::KnotVector;
-use super::surface::BSplineSurface;
+use super::surface::{BSplineSurface, SurfaceDerivs};
 use crate::mesh::Point3;
 
 /// The non-empty spans of one knot vector: where each starts, and the point each patch is
@@ -225,6 +225,58 @@ fn horner_d1(c: &[Point3], p: usize, q: usize, du: f64, dv: f64) -> (Point3, Poi
     (s, su, sv)
 }
 
+impl PolynomialSurface {
+    /// The point and every partial derivative up to order two (the same as
+    /// [`BSplineSurface::derivs`] up to rounding), for closest-point Newton runs.
+    #[inline]
+    pub fn d2(&self, u: f64, v: f64) -> SurfaceDerivs {
+        let (c, du, dv) = self.patch(u, v);
+        match self.degree {
+            [2, 2] => horner_d2(c, 2, 2, du, dv),
+            [3, 3] => horner_d2(c, 3, 3, du, dv),
+            [p, q] => horner_d2(c, p, q, du, dv),
+        }
+    }
+}
+
+/// [`horner_d1`] carrying the second derivatives too: per row `R_a`, `R_a'` and `R_a'' / 2`
+/// in `dv`, then the three sums over `a` in `du` with their first and second derivatives.
+#[inline(always)]
+fn horner_d2(c: &[Point3], p: usize, q: usize, du: f64, dv: f64) -> SurfaceDerivs {
+    let z = [0.0; 3];
+    let (mut s, mut su, mut suu2) = (z, z, z);
+    let (mut sv, mut suv) = (z, z);
+    let mut svv = z;
+    for a in (0..=p).rev() {
+        let row = &c[a * (q + 1)..(a + 1) * (q + 1)];
+        let mut r = row[q];
+        let (mut rp, mut rpp2) = (z, z);
+        for b in (0..q).rev() {
+            for d in 0..3 {
+                rpp2[d] = rpp2[d] * dv + rp[d];
+                rp[d] = rp[d] * dv + r[d];
+                r[d] = r[d] * dv + row[b][d];
+            }
+        }
+        for d in 0..3 {
+            suu2[d] = suu2[d] * du + su[d];
+            su[d] = su[d] * du + s[d];
+            s[d] = s[d] * du + r[d];
+            suv[d] = suv[d] * du + sv[d];
+            sv[d] = sv[d] * du + rp[d];
+            svv[d] = svv[d] * du + 2.0 * rpp2[d];
+        }
+    }
+    SurfaceDerivs {
+        s,
+        su,
+        sv,
+        suu: suu2.map(|x| 2.0 * x),
+        suv,
+        svv,
+    }
+}
+
 impl From<&BSplineSurface> for PolynomialSurface {
     fn from(s: &BSplineSurface) -> Self {
         Self::new(s)
@@ -235,6 +287,26 @@ impl From<&BSplineSurface> for PolynomialSurface {
 mod tests {
     use super::*;
     use crate::mesh::vec3;
+
+    #[test]
+    fn second_derivatives_agree_with_the_b_spline() {
+        let s = crate::spline::surface::tests::wavy([2, 2], [9, 11]);
+        let poly = PolynomialSurface::new(&s);
+        for &(u, v) in &[(0.0, 0.0), (0.13, 0.77), (0.5, 0.5), (0.91, 0.2), (1.0, 1.0)] {
+            let (a, b) = (s.derivs(u, v), poly.d2(u, v));
+            for (x, y) in [
+                (a.s, b.s),
+                (a.su, b.su),
+                (a.sv, b.sv),
+                (a.suu, b.suu),
+                (a.suv, b.suv),
+                (a.svv, b.svv),
+            ] {
+                let scale = 1.0 + vec3::norm(x);
+                assert!(vec3::dist(x, y) <= 1e-10 * scale, "({u}, {v}): {x:?} vs {y:?}");
+            }
+        }
+    }
 
     /// The patches agree with the B-spline evaluation at `(u, v)`.
     fn check(s: &BSplineSurface, u: f64, v: f64) {

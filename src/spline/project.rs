@@ -8,7 +8,8 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use super::SplineError;
-use super::surface::BSplineSurface;
+use super::polynomial::PolynomialSurface;
+use super::surface::{BSplineSurface, SurfaceDerivs};
 use crate::mesh::Point3;
 use crate::mesh::closest::{DistanceStats, stats_of};
 use crate::mesh::vec3::{dot, sub};
@@ -59,6 +60,8 @@ pub struct ClosestPoint {
 /// A surface prepared for many projections (the sample tree is built once).
 pub struct Projector<'a> {
     surface: &'a BSplineSurface,
+    /// The same surface as polynomial patches, for [`Projector::project_from`].
+    patches: PolynomialSurface,
     params: Vec<(f64, f64)>,
     tree: ImmutableKdTree<f64, 3>,
     opts: ProjectOptions,
@@ -89,6 +92,7 @@ impl<'a> Projector<'a> {
             .map_err(|_| SplineError::GridTooSmall { m, n })?;
         Ok(Self {
             surface,
+            patches: PolynomialSurface::new(surface),
             params,
             tree,
             opts,
@@ -106,12 +110,33 @@ impl<'a> Projector<'a> {
         let mut best: Option<ClosestPoint> = None;
         for s in starts {
             let (u0, v0) = self.params[s.item as usize];
-            let c = newton(self.surface, p, u0, v0, &self.opts);
+            let c = newton(self.surface, |u, v| self.surface.derivs(u, v), p, u0, v0, &self.opts);
             if best.is_none_or(|b| c.distance < b.distance) {
                 best = Some(c);
             }
         }
-        best.unwrap_or_else(|| newton(self.surface, p, 0.5, 0.5, &self.opts))
+        best.unwrap_or_else(|| {
+            newton(self.surface, |u, v| self.surface.derivs(u, v), p, 0.5, 0.5, &self.opts)
+        })
+    }
+
+    /// The closest point found by one Newton run from the parameters `(u0, v0)` (e.g. those
+    /// of a nearby point already projected), without the sample-tree search, the surface
+    /// evaluated from its polynomial patches (the same values up to rounding, several times
+    /// cheaper than the Cox-de Boor recursion). When that run does not converge or ends on
+    /// the domain's boundary, the full [`Projector::project`] too, and the closer of the two.
+    pub fn project_from(&self, p: Point3, u0: f64, v0: f64) -> ClosestPoint {
+        let c = newton(self.surface, |u, v| self.patches.d2(u, v), p, u0, v0, &self.opts);
+        let (ulo, uhi) = self.surface.knots_u().domain();
+        let (vlo, vhi) = self.surface.knots_v().domain();
+        // On the boundary the run may have stopped at a seam (a closed tube's u = 0 = 1) with
+        // the closest point just across it: the global search decides there.
+        let edge = c.u <= ulo || c.u >= uhi || c.v <= vlo || c.v >= vhi;
+        if c.converged && !edge {
+            return c;
+        }
+        let g = self.project(p);
+        if c.converged && c.distance < g.distance { c } else { g }
     }
 
     /// Projects many points in parallel (deterministic: each point is independent).
@@ -134,11 +159,19 @@ impl<'a> Projector<'a> {
 /// Bound-constrained Newton on `f(u, v) = |S(u, v) - p|^2 / 2` from `(u0, v0)`. Falls back to
 /// Gauss-Newton where the full Hessian is not positive definite (far from the surface, on the
 /// concave side of a tight bend), and backtracks so `f` never increases.
-fn newton(s: &BSplineSurface, p: Point3, u0: f64, v0: f64, opts: &ProjectOptions) -> ClosestPoint {
+/// `derivs` evaluates the surface (the B-spline itself, or its polynomial patches).
+fn newton(
+    s: &BSplineSurface,
+    derivs: impl Fn(f64, f64) -> SurfaceDerivs,
+    p: Point3,
+    u0: f64,
+    v0: f64,
+    opts: &ProjectOptions,
+) -> ClosestPoint {
     let (ulo, uhi) = s.knots_u().domain();
     let (vlo, vhi) = s.knots_v().domain();
-    let (mut u, mut v) = (u0, v0);
-    let mut d = s.derivs(u, v);
+    let (mut u, mut v) = (u0.clamp(ulo, uhi), v0.clamp(vlo, vhi));
+    let mut d = derivs(u, v);
     let mut r = sub(d.s, p);
     let mut f = 0.5 * dot(r, r);
     let mut iterations = 0;
@@ -174,7 +207,7 @@ fn newton(s: &BSplineSurface, p: Point3, u0: f64, v0: f64, opts: &ProjectOptions
         for _ in 0..40 {
             let un = (u - t * step[0]).clamp(ulo, uhi);
             let vn = (v - t * step[1]).clamp(vlo, vhi);
-            let dn = s.derivs(un, vn);
+            let dn = derivs(un, vn);
             let rn = sub(dn.s, p);
             let fn_ = 0.5 * dot(rn, rn);
             // Near the minimum the gain drops below the rounding of f; accept such steps so

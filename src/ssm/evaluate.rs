@@ -11,8 +11,10 @@
 use crate::mesh::Point3;
 use crate::spline::BSplineSurface;
 use crate::spline::SplineError;
-use crate::spline::project::{ProjectOptions, Projector};
-use crate::ssm::pca::{Pca, PcaError, Weighting, area_weights, mean_shape, pca};
+use crate::spline::project::{ClosestPoint, ProjectOptions, Projector};
+use crate::ssm::pca::{
+    Pca, PcaError, Weighting, area_weights, mean_shape, normalized_weights, pca, sorted_eigen,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -31,6 +33,14 @@ pub struct EvaluateOptions {
     pub landmark_stride: usize,
     /// Curves stop at this many modes (default 20), bounding the cost for large sets.
     pub max_modes: usize,
+    /// Generalization leaves out every shape in turn up to this many shapes (default 50);
+    /// beyond, this many evenly spaced shapes (`k n_S / max_left_out`, k = 0..max_left_out),
+    /// each against the exact model of all the others (reported as `left_out`).
+    pub max_left_out: usize,
+    /// Specificity's nearest training surface is searched among every shape up to this many
+    /// shapes (default 100); beyond, among this many shapes nearest to the sample by
+    /// landmark distance (reported as `nearest_candidates`), which can only over-estimate.
+    pub nearest_candidates: usize,
     pub project: ProjectOptions,
 }
 
@@ -41,6 +51,8 @@ impl Default for EvaluateOptions {
             seed: 0,
             landmark_stride: 1,
             max_modes: 20,
+            max_left_out: 50,
+            nearest_candidates: 100,
             project: ProjectOptions::default(),
         }
     }
@@ -53,7 +65,10 @@ pub enum EvaluateError {
     TooFewShapes(usize),
     #[error("{surfaces} surfaces but {landmarks} landmark sets; give one per shape")]
     CountMismatch { surfaces: usize, landmarks: usize },
-    #[error("specificity_samples, landmark_stride and max_modes must be at least 1")]
+    #[error(
+        "specificity_samples, landmark_stride, max_modes, max_left_out and nearest_candidates \
+         must be at least 1"
+    )]
     BadOptions,
     #[error(transparent)]
     Pca(#[from] PcaError),
@@ -83,6 +98,13 @@ pub struct ModelEvaluation {
     pub compactness: Vec<ModeValue>,
     pub specificity_samples: usize,
     pub seed: u64,
+    /// Shapes left out in turn for generalization (n_S unless `max_left_out` sampled them).
+    #[serde(default)]
+    pub left_out: usize,
+    /// Shapes searched for each specificity sample's nearest surface (n_S unless
+    /// `nearest_candidates` limited it).
+    #[serde(default)]
+    pub nearest_candidates: usize,
 }
 
 fn model(shapes: &[Vec<Point3>], grid: [usize; 2], weighting: Weighting) -> Result<Pca, PcaError> {
@@ -134,6 +156,22 @@ fn mean_distance(proj: &Projector, x: &[Point3], stride: usize) -> f64 {
 
 /// Evaluates the model of `landmarks` (one set per shape on `grid`, u slowest) against the
 /// training `surfaces` they were taken from.
+///
+/// The figures are those of [`evaluate_reference`] (the tests hold them equal to 1e-9 mm),
+/// computed without its two costs:
+/// - Generalization needs, per left-out shape, only the eigenpairs of the other shapes'
+///   n_S - 1 square Gram matrix and its cross products with the left-out shape: the
+///   coefficients `phi_k . W (x_i - mean)` are `v_k . Xc^T W (x_i - mean) / sqrt((n - 1)
+///   lambda_k)`, and the modes are formed only at the landmarks the distances use, not at
+///   every landmark for every mode. From 12 shapes on the Gram matrix is faer's blocked
+///   product (a fixed row split, so the bits do not depend on the thread count).
+/// - Every distance is one Newton run from the parameters the same landmark had a moment
+///   before: its own parameters on its own surface for the first mode count, then the closest
+///   point found with one mode fewer (the sample or reconstruction moves by one mode's share).
+///   A run that does not converge falls back to the global projection.
+/// - Specificity's nearest surface: the shapes are tried nearest first (by landmark distance)
+///   and a shape's sum of distances stops as soon as it exceeds the best complete one, which
+///   leaves the minimum exact (distances are never negative).
 pub fn evaluate(
     surfaces: &[BSplineSurface],
     landmarks: &[Vec<Point3>],
@@ -151,9 +189,443 @@ pub fn evaluate(
     if n < 3 {
         return Err(EvaluateError::TooFewShapes(n));
     }
-    if options.specificity_samples == 0 || options.landmark_stride == 0 || options.max_modes == 0 {
-        return Err(EvaluateError::BadOptions);
+    check_options(options)?;
+    let np = landmarks[0].len();
+    for (i, s) in landmarks.iter().enumerate() {
+        if s.len() != np {
+            return Err(PcaError::LandmarkCount {
+                shape: i,
+                expected: np,
+                got: s.len(),
+            }
+            .into());
+        }
     }
+    let used: Vec<usize> = (0..np).step_by(options.landmark_stride).collect();
+    let projectors = surfaces
+        .iter()
+        .map(|s| Projector::new(s, options.project.clone()))
+        .collect::<Result<Vec<_>, _>>()?;
+    // Each used landmark's parameters on its own surface (it lies on it).
+    let own: Vec<Vec<(f64, f64)>> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            used.iter()
+                .map(|&l| {
+                    let c = projectors[i].project(landmarks[i][l]);
+                    (c.u, c.v)
+                })
+                .collect()
+        })
+        .collect();
+
+    // Generalization.
+    let m_loo = (n - 2).min(options.max_modes);
+    let left_out: Vec<usize> = if n <= options.max_left_out {
+        (0..n).collect()
+    } else {
+        (0..options.max_left_out)
+            .map(|k| k * n / options.max_left_out)
+            .collect()
+    };
+    let loo: Vec<Result<Vec<f64>, PcaError>> = left_out
+        .par_iter()
+        .map(|&i| {
+            let members: Vec<usize> = (0..n).filter(|&j| j != i).collect();
+            let sub = SubModel::new(landmarks, &members, grid, weighting, &used, m_loo)?;
+            let s = sub.coefficients_scaled(landmarks, &members, &landmarks[i]);
+            let mut x: Vec<Point3> = used.iter().map(|&l| sub.mean[l]).collect();
+            let mut warm = own[i].clone();
+            Ok((0..m_loo)
+                .map(|k| {
+                    sub.add_mode(&mut x, k, s[k]);
+                    distance_sum(&projectors[i], &x, &mut warm, f64::INFINITY)
+                        .map_or(f64::INFINITY, |d| d / x.len() as f64)
+                })
+                .collect())
+        })
+        .collect();
+    let loo = loo.into_iter().collect::<Result<Vec<_>, _>>()?;
+    let generalization = curve(&loo, m_loo);
+
+    // Specificity: the draws in a fixed order up front (as the reference), so the results do
+    // not depend on the thread count; sample s with m modes uses the first m entries of draw s.
+    let all: Vec<usize> = (0..n).collect();
+    let nm = (n - 1).min(options.max_modes);
+    let full = SubModel::new(landmarks, &all, grid, weighting, &used, nm)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    let draws: Vec<Vec<f64>> = (0..options.specificity_samples)
+        .map(|_| (0..nm).map(|_| StandardNormal.sample(&mut rng)).collect())
+        .collect();
+    let candidates = n.min(options.nearest_candidates);
+    let used_lm: Vec<Vec<Point3>> = landmarks
+        .iter()
+        .map(|s| used.iter().map(|&l| s[l]).collect())
+        .collect();
+    // The mean's used landmarks projected onto every surface: the warm starts of every
+    // sample's projections and the start of its lower bounds.
+    let mean_used: Vec<Point3> = used.iter().map(|&l| full.mean[l]).collect();
+    let at_mean: Vec<Vec<ClosestPoint>> = projectors
+        .par_iter()
+        .map(|p| mean_used.iter().map(|&x| p.project(x)).collect())
+        .collect();
+    let spec: Vec<Vec<f64>> = draws
+        .par_iter()
+        .map(|beta| {
+            let mut x = mean_used.clone();
+            let mut warm: Vec<Vec<(f64, f64)>> = at_mean
+                .iter()
+                .map(|c| c.iter().map(|c| (c.u, c.v)).collect())
+                .collect();
+            // lb[j][t] <= |x_t - S_j|: exact where last projected, and lowered by how far
+            // x_t moved since (the distance to a set is 1-Lipschitz).
+            let mut lb: Vec<Vec<f64>> = at_mean
+                .iter()
+                .map(|c| c.iter().map(|c| c.distance).collect())
+                .collect();
+            let mut last_best = 0;
+            (0..nm)
+                .map(|k| {
+                    let sd = beta[k] * full.eigenvalues[k].max(0.0).sqrt();
+                    if sd != 0.0 {
+                        for (t, m) in full.modes[k].iter().enumerate() {
+                            let step = sd.abs() * crate::mesh::vec3::norm(*m);
+                            for l in lb.iter_mut() {
+                                l[t] = (l[t] - step).max(0.0);
+                            }
+                        }
+                    }
+                    full.add_mode(&mut x, k, sd);
+                    let mut order: Vec<usize> = (0..n).collect();
+                    if candidates < n {
+                        // The shapes nearest by landmark distance.
+                        let d2: Vec<f64> = used_lm
+                            .iter()
+                            .map(|y| {
+                                x.iter()
+                                    .zip(y)
+                                    .map(|(a, b)| {
+                                        let d = crate::mesh::vec3::sub(*a, *b);
+                                        crate::mesh::vec3::dot(d, d)
+                                    })
+                                    .sum::<f64>()
+                            })
+                            .collect();
+                        order.sort_by(|&a, &b| d2[a].total_cmp(&d2[b]).then(a.cmp(&b)));
+                        order.truncate(candidates);
+                    }
+                    // Last mode count's nearest first, then by the lower bounds: the best
+                    // complete sum comes early and the others stop, or never start.
+                    let bound: Vec<f64> = lb.iter().map(|l| l.iter().sum()).collect();
+                    order.sort_by(|&a, &b| {
+                        (b == last_best)
+                            .cmp(&(a == last_best))
+                            .then(bound[a].total_cmp(&bound[b]))
+                            .then(a.cmp(&b))
+                    });
+                    let mut best = f64::INFINITY;
+                    for &j in &order {
+                        if bound[j] > best {
+                            continue;
+                        }
+                        if let Some(d) =
+                            bounded_sum(&projectors[j], &x, &mut warm[j], &mut lb[j], bound[j], best)
+                            && d < best
+                        {
+                            best = d;
+                            last_best = j;
+                        }
+                    }
+                    best / x.len() as f64
+                })
+                .collect()
+        })
+        .collect();
+    let specificity = curve(&spec, nm);
+
+    let k = (2.0 / n as f64).sqrt();
+    let mut acc = 0.0;
+    let compactness = full
+        .eigenvalues
+        .iter()
+        .take(nm)
+        .enumerate()
+        .map(|(m, l)| {
+            acc += l;
+            ModeValue {
+                modes: m + 1,
+                value: acc,
+                std_error: k * acc,
+            }
+        })
+        .collect();
+    Ok(ModelEvaluation {
+        generalization,
+        specificity,
+        compactness,
+        specificity_samples: options.specificity_samples,
+        seed: options.seed,
+        left_out: left_out.len(),
+        nearest_candidates: candidates,
+    })
+}
+
+/// Mean and standard error per mode count of `values[item][m - 1]`, m = 1..=modes.
+fn curve(values: &[Vec<f64>], modes: usize) -> Vec<ModeValue> {
+    (1..=modes)
+        .map(|m| {
+            let v: Vec<f64> = values.iter().map(|e| e[m - 1]).collect();
+            let (value, std_error) = mean_and_se(&v);
+            ModeValue {
+                modes: m,
+                value,
+                std_error,
+            }
+        })
+        .collect()
+}
+
+/// Sum of the distances of `x` to the projector's surface, each Newton run started from
+/// `warm` and `lb` (lower bounds of each distance, summing to `lb_sum`) set to the exact
+/// distances found; `None` as soon as the exact partial sum plus the remaining lower bounds
+/// exceeds `bound` (a sum that cannot be the smallest).
+fn bounded_sum(
+    proj: &Projector,
+    x: &[Point3],
+    warm: &mut [(f64, f64)],
+    lb: &mut [f64],
+    lb_sum: f64,
+    bound: f64,
+) -> Option<f64> {
+    let mut sum = 0.0;
+    let mut rest = lb_sum;
+    for ((p, w), l) in x.iter().zip(warm.iter_mut()).zip(lb.iter_mut()) {
+        rest -= *l;
+        let c = proj.project_from(*p, w.0, w.1);
+        *w = (c.u, c.v);
+        *l = c.distance;
+        sum += c.distance;
+        // `rest` shrunk by a relative 1e-12, so its rounding never stops the smallest sum.
+        if sum + rest.max(0.0) * (1.0 - 1e-12) > bound {
+            return None;
+        }
+    }
+    Some(sum)
+}
+
+/// Sum of the distances of `x` to the projector's surface, each Newton run started from
+/// `warm` (updated to the closest points found); `None` as soon as the partial sum exceeds
+/// `bound` (the remaining `warm` entries are kept).
+fn distance_sum(
+    proj: &Projector,
+    x: &[Point3],
+    warm: &mut [(f64, f64)],
+    bound: f64,
+) -> Option<f64> {
+    let mut sum = 0.0;
+    for (p, w) in x.iter().zip(warm.iter_mut()) {
+        let c = proj.project_from(*p, w.0, w.1);
+        *w = (c.u, c.v);
+        sum += c.distance;
+        if sum > bound {
+            return None;
+        }
+    }
+    Some(sum)
+}
+
+/// The PCA of the shapes `members` (the same mean, weights, Gram matrix and eigenpairs as
+/// [`pca`] of those shapes), with its first modes formed only at the landmarks `used`.
+struct SubModel {
+    /// Every landmark.
+    mean: Vec<Point3>,
+    weights: Vec<f64>,
+    eigenvalues: Vec<f64>,
+    gram_vectors: Vec<Vec<f64>>,
+    /// `modes[k][t]`: mode k at landmark `used[t]`.
+    modes: Vec<Vec<Point3>>,
+}
+
+impl SubModel {
+    fn new(
+        landmarks: &[Vec<Point3>],
+        members: &[usize],
+        grid: [usize; 2],
+        weighting: Weighting,
+        used: &[usize],
+        keep: usize,
+    ) -> Result<Self, PcaError> {
+        let n = members.len();
+        if n < 2 {
+            return Err(PcaError::TooFewShapes(n));
+        }
+        let np = landmarks[members[0]].len();
+        let nf = n as f64;
+        let mean: Vec<Point3> = (0..np)
+            .map(|p| {
+                let mut m = [0.0; 3];
+                for &i in members {
+                    for d in 0..3 {
+                        m[d] += landmarks[i][p][d];
+                    }
+                }
+                m.map(|x| x / nf)
+            })
+            .collect();
+        let weights = match weighting {
+            Weighting::Area => normalized_weights(Some(&area_weights(&mean, grid)), np)?,
+            Weighting::Uniform => normalized_weights(None, np)?,
+        };
+        let mut gram = vec![0.0; n * n];
+        if n >= GRAM_BLOCKED_FROM {
+            // Xc and W Xc as column-major 3 n_P x n matrices for faer's blocked product.
+            let rows = 3 * np;
+            let mut xc = vec![0.0; rows * n];
+            let mut wxc = vec![0.0; rows * n];
+            xc.par_chunks_mut(rows)
+                .zip(wxc.par_chunks_mut(rows))
+                .zip(members.par_iter())
+                .for_each(|((c, wc), &i)| {
+                    for p in 0..np {
+                        for d in 0..3 {
+                            let v = landmarks[i][p][d] - mean[p][d];
+                            c[3 * p + d] = v;
+                            wc[3 * p + d] = weights[p] * v;
+                        }
+                    }
+                });
+            crate::ssm::objective::blocked_gram(&xc, &wxc, rows, n, &mut gram);
+        } else {
+            for a in 0..n {
+                for b in a..n {
+                    let (sa, sb) = (&landmarks[members[a]], &landmarks[members[b]]);
+                    let mut acc = 0.0;
+                    for p in 0..np {
+                        let m = mean[p];
+                        acc += weights[p]
+                            * ((sa[p][0] - m[0]) * (sb[p][0] - m[0])
+                                + (sa[p][1] - m[1]) * (sb[p][1] - m[1])
+                                + (sa[p][2] - m[2]) * (sb[p][2] - m[2]));
+                    }
+                    gram[a * n + b] = acc;
+                    gram[b * n + a] = acc;
+                }
+            }
+        }
+        let c = 1.0 / ((n - 1) as f64 * np as f64);
+        let e = nalgebra::DMatrix::from_fn(n, n, |a, b| c * gram[a.min(b) * n + a.max(b)]);
+        let (eigenvalues, gram_vectors) = sorted_eigen(e, n);
+        let modes = gram_vectors
+            .iter()
+            .zip(&eigenvalues)
+            .take(keep)
+            .map(|(v, &l)| {
+                let denom = ((n - 1) as f64 * l.max(0.0)).sqrt();
+                used.iter()
+                    .map(|&p| {
+                        let mut m = [0.0; 3];
+                        for (a, &i) in members.iter().enumerate() {
+                            for d in 0..3 {
+                                m[d] += (landmarks[i][p][d] - mean[p][d]) * v[a];
+                            }
+                        }
+                        if denom > 0.0 {
+                            m.map(|x| x / denom)
+                        } else {
+                            [0.0; 3]
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(Self {
+            mean,
+            weights,
+            eigenvalues,
+            gram_vectors,
+            modes,
+        })
+    }
+
+    /// The least-squares coefficients of `x - mean` on the formed modes (as
+    /// `project_on_modes`), times `sqrt(lambda_k)`: mm along each unit-RMS mode. Through the
+    /// Gram form: one weighted cross product of `x` with every member, no mode at every landmark.
+    fn coefficients_scaled(&self, landmarks: &[Vec<Point3>], members: &[usize], x: &[Point3]) -> Vec<f64> {
+        let n = members.len();
+        let np = x.len() as f64;
+        let cross: Vec<f64> = members
+            .iter()
+            .map(|&j| {
+                let s = &landmarks[j];
+                let mut acc = 0.0;
+                for (p, m) in self.mean.iter().enumerate() {
+                    acc += self.weights[p]
+                        * ((x[p][0] - m[0]) * (s[p][0] - m[0])
+                            + (x[p][1] - m[1]) * (s[p][1] - m[1])
+                            + (x[p][2] - m[2]) * (s[p][2] - m[2]));
+                }
+                acc
+            })
+            .collect();
+        (0..self.modes.len())
+            .map(|k| {
+                let l = self.eigenvalues[k].max(0.0);
+                let s = l.sqrt();
+                let denom = ((n - 1) as f64 * l).sqrt();
+                if s == 0.0 || denom == 0.0 {
+                    return 0.0;
+                }
+                let dot: f64 = self.gram_vectors[k]
+                    .iter()
+                    .zip(&cross)
+                    .map(|(v, g)| v * g)
+                    .sum::<f64>()
+                    / denom;
+                // beta_k sqrt(lambda_k), beta_k = dot / n_P / sqrt(lambda_k).
+                (dot / np / s) * s
+            })
+            .collect()
+    }
+
+    /// `x += sd * mode_k` at the used landmarks (nothing for a zero `sd`, as `synthesize`).
+    fn add_mode(&self, x: &mut [Point3], k: usize, sd: f64) {
+        if sd == 0.0 {
+            return;
+        }
+        for (o, m) in x.iter_mut().zip(&self.modes[k]) {
+            for d in 0..3 {
+                o[d] += sd * m[d];
+            }
+        }
+    }
+}
+
+/// Left-out models of at least this many shapes get their Gram matrix from faer's blocked
+/// product (as the objective's, `objective::BLOCKED_FROM_SHAPES`).
+const GRAM_BLOCKED_FROM: usize = 12;
+
+/// The direct computation of [`evaluate`]'s figures, kept as the reference the tests compare
+/// it with: a fresh PCA of the n_S - 1 other shapes per left-out shape, and every distance by
+/// a global projection (sample-tree search, two Newton starts). It ignores `max_left_out` and
+/// `nearest_candidates` (every shape is left out and searched). Slow: for tests and checks.
+pub fn evaluate_reference(
+    surfaces: &[BSplineSurface],
+    landmarks: &[Vec<Point3>],
+    grid: [usize; 2],
+    weighting: Weighting,
+    options: &EvaluateOptions,
+) -> Result<ModelEvaluation, EvaluateError> {
+    let n = landmarks.len();
+    if surfaces.len() != n {
+        return Err(EvaluateError::CountMismatch {
+            surfaces: surfaces.len(),
+            landmarks: n,
+        });
+    }
+    if n < 3 {
+        return Err(EvaluateError::TooFewShapes(n));
+    }
+    check_options(options)?;
     let stride = options.landmark_stride;
     let projectors = surfaces
         .iter()
@@ -245,7 +717,21 @@ pub fn evaluate(
         compactness,
         specificity_samples: options.specificity_samples,
         seed: options.seed,
+        left_out: n,
+        nearest_candidates: n,
     })
+}
+
+fn check_options(o: &EvaluateOptions) -> Result<(), EvaluateError> {
+    if o.specificity_samples == 0
+        || o.landmark_stride == 0
+        || o.max_modes == 0
+        || o.max_left_out == 0
+        || o.nearest_candidates == 0
+    {
+        return Err(EvaluateError::BadOptions);
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -298,6 +784,28 @@ mod tests {
         // Same seed, same numbers.
         let again = evaluate(&surfaces, &r0.landmarks, [15, 15], Weighting::Area, &eo).unwrap();
         assert_eq!(again, e0);
+        // The same figures as the direct computation, for both correspondences and weightings.
+        for lm in [&r0.landmarks, &r1.landmarks] {
+            for w in [Weighting::Area, Weighting::Uniform] {
+                let fast = evaluate(&surfaces, lm, [15, 15], w, &eo).unwrap();
+                let slow = evaluate_reference(&surfaces, lm, [15, 15], w, &eo).unwrap();
+                assert_same(&fast, &slow, 1e-9);
+            }
+        }
+        // Sampled schemes: fewer left out, and a nearest surface among fewer candidates
+        // (never nearer than the exact one).
+        let sampled = EvaluateOptions {
+            max_left_out: 2,
+            nearest_candidates: 1,
+            ..eo.clone()
+        };
+        let s0 = evaluate(&surfaces, &r0.landmarks, [15, 15], Weighting::Area, &sampled).unwrap();
+        assert_eq!((s0.left_out, s0.nearest_candidates), (2, 1));
+        assert_eq!((e0.left_out, e0.nearest_candidates), (4, 4));
+        for (a, b) in s0.specificity.iter().zip(&e0.specificity) {
+            assert!(a.value >= b.value - 1e-12, "{a:?} {b:?}");
+        }
+        assert_eq!(s0.compactness, e0.compactness);
         assert!(matches!(
             evaluate(
                 &surfaces[..2],
@@ -307,6 +815,48 @@ mod tests {
                 &eo
             ),
             Err(EvaluateError::TooFewShapes(2))
+        ));
+    }
+
+    /// Every figure of `a` and `b` within `tol` (mm, mm^2), the same mode counts.
+    pub(crate) fn assert_same(a: &ModelEvaluation, b: &ModelEvaluation, tol: f64) {
+        for (ca, cb) in [
+            (&a.generalization, &b.generalization),
+            (&a.specificity, &b.specificity),
+            (&a.compactness, &b.compactness),
+        ] {
+            assert_eq!(ca.len(), cb.len());
+            for (x, y) in ca.iter().zip(cb) {
+                assert_eq!(x.modes, y.modes);
+                assert!(
+                    (x.value - y.value).abs() <= tol && (x.std_error - y.std_error).abs() <= tol,
+                    "{x:?} vs {y:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn bad_options_are_refused() {
+        let surfaces: Vec<BSplineSurface> = (0..3).map(|_| reparameterized_tube(0.0, 0.0)).collect();
+        let layout = crate::ssm::reparam::Reparam::identity(&ReparamOptions::default()).unwrap();
+        let g = crate::ssm::landmarks::LandmarkGrid::new(&layout, [5, 5]).unwrap();
+        let lm: Vec<Vec<Point3>> = surfaces.iter().map(|s| g.landmarks(s, &layout).x).collect();
+        for o in [
+            EvaluateOptions { max_left_out: 0, ..Default::default() },
+            EvaluateOptions { nearest_candidates: 0, ..Default::default() },
+            EvaluateOptions { specificity_samples: 0, ..Default::default() },
+        ] {
+            assert_eq!(
+                evaluate(&surfaces, &lm, [5, 5], Weighting::Area, &o),
+                Err(EvaluateError::BadOptions)
+            );
+        }
+        let mut short = lm.clone();
+        short[2].pop();
+        assert!(matches!(
+            evaluate(&surfaces, &short, [5, 5], Weighting::Area, &EvaluateOptions::default()),
+            Err(EvaluateError::Pca(PcaError::LandmarkCount { .. }))
         ));
     }
 
@@ -337,5 +887,11 @@ mod tests {
         )
         .unwrap();
         assert!(e.generalization[0].value < 1e-6, "{:?}", e.generalization);
+        let o = EvaluateOptions {
+            specificity_samples: 5,
+            ..Default::default()
+        };
+        let r = evaluate_reference(&surfaces, &lm, [11, 11], Weighting::Uniform, &o).unwrap();
+        assert_same(&e, &r, 1e-9);
     }
 }

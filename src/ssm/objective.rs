@@ -655,7 +655,7 @@ fn product_row_blocks(rows: usize) -> Vec<std::ops::Range<usize>> {
 /// `gram = A^T B` (`n x n`, column-major) for the column-major `rows x n` matrices `a` and `b`:
 /// one sequential faer product per row block on the pool, the partial sums added in block
 /// order.
-fn blocked_gram(a: &[f64], b: &[f64], rows: usize, n: usize, gram: &mut [f64]) {
+pub(crate) fn blocked_gram(a: &[f64], b: &[f64], rows: usize, n: usize, gram: &mut [f64]) {
     let a = MatRef::from_column_major_slice(a, rows, n);
     let b = MatRef::from_column_major_slice(b, rows, n);
     let parts: Vec<Mat<f64>> = product_row_blocks(rows)

@@ -46,8 +46,13 @@ use std::time::Instant;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct OptimizeOptions {
-    /// Iteration cap (default 200).
+    /// Iteration cap (default 2,000: the bench cohorts, SynthAorta-20 and 100 shapes converge
+    /// well inside it).
     pub max_iterations: usize,
+    /// Wall-clock budget of the run (seconds; default none): the run stops after the first
+    /// iteration that ends past it, status `time_budget`. A run that stops on it depends on
+    /// the machine's speed, so it is not reproducible bit for bit.
+    pub time_budget_seconds: Option<f64>,
     /// Stop when |DL_k - DL_(k-1)| / DL_0 < tolerance (default 1e-6).
     pub tolerance: f64,
     /// Lower bound of every Bernstein coefficient of det J (default 0.2: no fold, at most 5x
@@ -76,7 +81,8 @@ pub struct OptimizeOptions {
 impl Default for OptimizeOptions {
     fn default() -> Self {
         Self {
-            max_iterations: 200,
+            max_iterations: 2000,
+            time_budget_seconds: None,
             tolerance: 1e-6,
             det_min: 0.2,
             det_max: 5.0,
@@ -95,8 +101,8 @@ impl Default for OptimizeOptions {
 pub enum OptimizeError {
     #[error(
         "need 0 < det_min < 1 < det_max, 0 < barrier_band <= 1, positive barrier_weight, \
-         max_step and tolerance, memory >= 1, barrier_stages >= 1, 0 < barrier_reduction <= 1; \
-         got {0}"
+         max_step and tolerance, memory >= 1, barrier_stages >= 1, 0 < barrier_reduction <= 1, \
+         a positive time_budget_seconds if any; got {0}"
     )]
     BadOptions(String),
     #[error(
@@ -116,6 +122,8 @@ pub enum OptimizeStatus {
     Converged,
     /// `max_iterations` reached.
     MaxIterations,
+    /// `time_budget_seconds` spent.
+    TimeBudget,
     /// No descent step found (the gradient of the barrier objective vanishes numerically).
     Stalled,
     /// The cancellation callback asked to stop; the state is the last accepted iterate.
@@ -338,7 +346,8 @@ pub fn optimize(
         && o.memory >= 1
         && o.barrier_stages >= 1
         && o.barrier_reduction > 0.0
-        && o.barrier_reduction <= 1.0;
+        && o.barrier_reduction <= 1.0
+        && o.time_budget_seconds.is_none_or(|b| b.is_finite() && b > 0.0);
     if !ok {
         return Err(OptimizeError::BadOptions(format!("{o:?}")));
     }
@@ -470,6 +479,13 @@ pub fn optimize(
             if let Some(p) = evaluate(obj, &det, cur.reps.clone(), &cur.x, &stage)? {
                 cur = p;
             }
+        }
+        if o
+            .time_budget_seconds
+            .is_some_and(|b| start.elapsed().as_secs_f64() >= b)
+        {
+            status = OptimizeStatus::TimeBudget;
+            break;
         }
     }
     let gradient_norm = dot(&cur.grad, &cur.grad).sqrt();

@@ -13,7 +13,7 @@ use super::correspond::{CorrespondenceReport, optimize_correspondence};
 use super::evaluate::{EvaluateOptions, ModelEvaluation, evaluate};
 use super::landmarks::LandmarkGrid;
 use super::model::{ModelError, ShapeModel};
-use super::optimize::OptimizeOptions;
+use super::optimize::{OptimizeOptions, OptimizeStatus};
 use super::pca::{PcaError, Weighting};
 use super::reparam::{Reparam, ReparamOptions};
 use crate::mesh::{Mesh, Point3};
@@ -43,7 +43,11 @@ pub struct CorrespondenceOptions {
     pub landmarks: usize,
     /// Stop when |DL_k - DL_(k-1)| / DL_0 falls below this.
     pub tolerance: f64,
+    /// Iteration cap (default 2,000).
     pub max_iterations: usize,
+    /// Wall-clock budget of the optimization in seconds (default none); a run that spends it
+    /// records `convergence: time_budget`.
+    pub time_budget_seconds: Option<f64>,
     /// Covariance weighting: `area` (eq. 4, the default guard against landmark crowding) or
     /// `uniform` (eq. 5).
     pub weighting: Weighting,
@@ -57,9 +61,83 @@ impl Default for CorrespondenceOptions {
             reparam_degree: 2,
             landmarks: 51,
             tolerance: 1e-6,
-            max_iterations: 200,
+            max_iterations: 2000,
+            time_budget_seconds: None,
             weighting: Weighting::Area,
         }
+    }
+}
+
+/// Evaluation options (SPEC 2 `evaluation` of `POST /v1/models`), all defaulted; recorded
+/// with the request in the provenance, and the values used in the model's `evaluation`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvaluationRequest {
+    /// Seeded random model samples behind specificity (default 100).
+    pub specificity_samples: usize,
+    /// Every `landmark_stride`-th landmark enters the distances; default (none) keeps about
+    /// 400 landmarks spread over every row and column of the grid.
+    pub landmark_stride: Option<usize>,
+    /// Mode counts evaluated: 1..=min(n_S - 1, max_modes) (default 10).
+    pub max_modes: usize,
+    /// Leave-out scheme of generalization: every shape in turn up to this many shapes
+    /// (default 50), beyond it this many evenly spaced shapes, each against the exact model of
+    /// all the others.
+    pub max_left_out: usize,
+    /// Specificity's nearest training surface: searched among every shape up to this many
+    /// (default 100), beyond it among this many nearest by landmark distance.
+    pub nearest_candidates: usize,
+}
+
+impl Default for EvaluationRequest {
+    fn default() -> Self {
+        Self {
+            specificity_samples: SPECIFICITY_SAMPLES,
+            landmark_stride: None,
+            max_modes: MAX_EVAL_MODES,
+            max_left_out: MAX_LEFT_OUT,
+            nearest_candidates: NEAREST_CANDIDATES,
+        }
+    }
+}
+
+impl EvaluationRequest {
+    /// Checks the options before any work (the API answers 400 with the message).
+    pub fn validate(&self, landmarks: usize) -> Result<(), TrainError> {
+        let bad = |m: String| Err(TrainError::BadOptions(m));
+        if !(1..=10_000).contains(&self.specificity_samples) {
+            return bad(format!(
+                "evaluation.specificity_samples must be 1..=10000, not {}",
+                self.specificity_samples
+            ));
+        }
+        let np = landmarks * landmarks;
+        if let Some(s) = self.landmark_stride
+            && !(1..=np).contains(&s)
+        {
+            return bad(format!(
+                "evaluation.landmark_stride must be 1..={np} (the landmarks), not {s}"
+            ));
+        }
+        if !(1..=100).contains(&self.max_modes) {
+            return bad(format!(
+                "evaluation.max_modes must be 1..=100, not {}",
+                self.max_modes
+            ));
+        }
+        if !(1..=100_000).contains(&self.max_left_out) {
+            return bad(format!(
+                "evaluation.max_left_out must be 1..=100000, not {}",
+                self.max_left_out
+            ));
+        }
+        if !(1..=100_000).contains(&self.nearest_candidates) {
+            return bad(format!(
+                "evaluation.nearest_candidates must be 1..=100000, not {}",
+                self.nearest_candidates
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -69,6 +147,7 @@ impl Default for CorrespondenceOptions {
 pub struct TrainOptions {
     pub preprocess: PreprocessOptions,
     pub correspondence: CorrespondenceOptions,
+    pub evaluation: EvaluationRequest,
     /// Index of the reference mesh (aligned to nothing; every other mesh is aligned to it).
     pub reference: usize,
 }
@@ -131,6 +210,71 @@ pub struct DlRecord {
     pub iterations: usize,
     /// DL after every iteration, the initial value first.
     pub history: Vec<f64>,
+    /// How the run ended (absent in models trained before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convergence: Option<Convergence>,
+}
+
+/// How the correspondence run ended (SPEC 2 `description_length.convergence`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Convergence {
+    /// The relative DL change fell below the tolerance in the last barrier stage, or no
+    /// descent step was left (the gradient vanishes to rounding), or `method: none`.
+    Converged,
+    /// The iteration cap ended the run.
+    IterationCap,
+    /// The wall-clock budget ended the run.
+    TimeBudget,
+}
+
+impl Convergence {
+    pub fn from_status(s: OptimizeStatus) -> Self {
+        match s {
+            OptimizeStatus::Converged | OptimizeStatus::Stalled | OptimizeStatus::Cancelled => {
+                Convergence::Converged
+            }
+            OptimizeStatus::MaxIterations => Convergence::IterationCap,
+            OptimizeStatus::TimeBudget => Convergence::TimeBudget,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Convergence::Converged => "converged",
+            Convergence::IterationCap => "iteration_cap",
+            Convergence::TimeBudget => "time_budget",
+        }
+    }
+}
+
+impl DlRecord {
+    /// The run's ending in words, for the API and the CLI report.
+    pub fn convergence_message(&self) -> Option<String> {
+        let c = self.convergence?;
+        let it = self.iterations;
+        let last = match self.history.as_slice() {
+            [.., a, b] if self.initial != 0.0 => Some((a - b).abs() / self.initial.abs()),
+            _ => None,
+        };
+        let still = last.map_or(String::new(), |r| {
+            format!("; the last iteration still changed DL by {r:.1e} of its initial value")
+        });
+        Some(match c {
+            Convergence::Converged => format!(
+                "converged after {it} iterations: DL {:.6} -> {:.6}",
+                self.initial, self.final_
+            ),
+            Convergence::IterationCap => format!(
+                "not converged: stopped at the iteration cap after {it} iterations{still}; \
+                 raise max_iterations to go on"
+            ),
+            Convergence::TimeBudget => format!(
+                "not converged: stopped by the time budget after {it} iterations{still}; \
+                 raise time_budget_seconds to go on"
+            ),
+        })
+    }
 }
 
 /// One stage's wall time.
@@ -206,6 +350,13 @@ pub fn validate(options: &CorrespondenceOptions) -> Result<(), TrainError> {
     if !(o.tolerance.is_finite() && o.tolerance > 0.0) {
         return bad(format!("tolerance must be positive, not {}", o.tolerance));
     }
+    if let Some(b) = o.time_budget_seconds
+        && !(b.is_finite() && b > 0.0)
+    {
+        return bad(format!(
+            "time_budget_seconds must be a positive number of seconds, not {b}"
+        ));
+    }
     if o.max_iterations > 100_000 {
         return bad(format!(
             "max_iterations must be at most 100000, not {}",
@@ -233,6 +384,9 @@ pub fn train(
         });
     }
     validate(&options.correspondence)?;
+    options
+        .evaluation
+        .validate(options.correspondence.landmarks)?;
     let mut timings = Vec::new();
 
     // The reference alone first: everything else aligns to its aligned mesh and takes its seed.
@@ -292,7 +446,13 @@ pub fn train(
     }
 
     let shapes: Vec<BSplineSurface> = surfaces.iter().map(|s| s.surface.clone()).collect();
-    let run = build_model(shapes, r, &options.correspondence, progress)?;
+    let run = build_model_with(
+        shapes,
+        r,
+        &options.correspondence,
+        &options.evaluation,
+        progress,
+    )?;
     progress("done", 1.0);
     timings.extend(run.timings.iter().cloned());
     let report = TrainReport {
@@ -350,6 +510,24 @@ pub fn build_model(
     c: &CorrespondenceOptions,
     progress: &TrainProgress<'_>,
 ) -> Result<ModelRun, TrainError> {
+    build_model_with(
+        surfaces,
+        reference,
+        c,
+        &EvaluationRequest::default(),
+        progress,
+    )
+}
+
+/// [`build_model`] with the evaluation options `e`.
+pub fn build_model_with(
+    surfaces: Vec<BSplineSurface>,
+    reference: usize,
+    c: &CorrespondenceOptions,
+    e: &EvaluationRequest,
+    progress: &TrainProgress<'_>,
+) -> Result<ModelRun, TrainError> {
+    e.validate(c.landmarks)?;
     let n = surfaces.len();
     if n < 3 {
         return Err(TrainError::TooFewShapes(n));
@@ -384,6 +562,7 @@ pub fn build_model(
         final_: d.final_,
         iterations: d.iterations,
         history: d.history.clone(),
+        convergence: Some(Convergence::from_status(rep.status)),
     };
     // The certified lower bound per shape; a map that is exactly the identity (the reference,
     // every shape under `none`) has det J = 1 everywhere, which its Bernstein coefficients
@@ -414,7 +593,7 @@ pub fn build_model(
         .par_iter()
         .map(|s| lgrid.landmarks(s, &layout).x)
         .collect();
-    let eval_options = evaluate_options(grid);
+    let eval_options = evaluate_options_with(grid, e);
     let ev = |lm: &[Vec<Point3>]| {
         evaluate(&surfaces, lm, grid, c.weighting, &eval_options)
             .map_err(|e| TrainError::Evaluate(e.to_string()))
@@ -425,6 +604,7 @@ pub fn build_model(
     } else {
         ev(&result.landmarks)?
     };
+    let (left_out, nearest_candidates) = (optimized.left_out, optimized.nearest_candidates);
     timings.push(Timing {
         stage: "evaluate".into(),
         seconds: t.elapsed().as_secs_f64(),
@@ -445,6 +625,13 @@ pub fn build_model(
             landmark_stride: eval_options.landmark_stride,
             max_modes: eval_options.max_modes,
             distance: "landmark_to_surface".into(),
+            leave_out: if left_out == n {
+                "leave_one_out".into()
+            } else {
+                "leave_one_out_evenly_spaced_subset".into()
+            },
+            left_out_shapes: left_out,
+            nearest_candidates,
         },
         correspondence: rep,
         timings,
@@ -466,6 +653,7 @@ pub fn correspondence_options(
         optimize: c.method == Method::Mdl,
         optimizer: OptimizeOptions {
             max_iterations: c.max_iterations,
+            time_budget_seconds: c.time_budget_seconds,
             tolerance: c.tolerance,
             ..Default::default()
         },
@@ -478,16 +666,26 @@ pub fn correspondence_options(
 /// per distance (coprime with the grid's row length, so the subset covers every row and
 /// column instead of a few columns).
 pub fn evaluate_options(grid: [usize; 2]) -> EvaluateOptions {
+    evaluate_options_with(grid, &EvaluationRequest::default())
+}
+
+/// [`evaluate_options`] with the request's options (its stride, if given, as is).
+pub fn evaluate_options_with(grid: [usize; 2], e: &EvaluationRequest) -> EvaluateOptions {
     let np = grid[0] * grid[1];
-    let mut stride = np.div_ceil(EVAL_LANDMARKS).max(1);
-    while stride > 1 && gcd(stride, grid[1]) != 1 {
-        stride += 1;
-    }
+    let stride = e.landmark_stride.unwrap_or_else(|| {
+        let mut stride = np.div_ceil(EVAL_LANDMARKS).max(1);
+        while stride > 1 && gcd(stride, grid[1]) != 1 {
+            stride += 1;
+        }
+        stride
+    });
     EvaluateOptions {
-        specificity_samples: SPECIFICITY_SAMPLES,
+        specificity_samples: e.specificity_samples,
         seed: EVAL_SEED,
         landmark_stride: stride,
-        max_modes: MAX_EVAL_MODES,
+        max_modes: e.max_modes,
+        max_left_out: e.max_left_out,
+        nearest_candidates: e.nearest_candidates,
         ..Default::default()
     }
 }
@@ -523,6 +721,10 @@ pub const SPECIFICITY_SAMPLES: usize = 100;
 pub const MAX_EVAL_MODES: usize = 10;
 /// About this many landmarks enter each landmark-to-surface distance (see [`evaluate_options`]).
 pub const EVAL_LANDMARKS: usize = 400;
+/// Generalization leaves out every shape up to this many (see [`EvaluationRequest`]).
+pub const MAX_LEFT_OUT: usize = 50;
+/// Specificity searches every shape's surface up to this many (see [`EvaluationRequest`]).
+pub const NEAREST_CANDIDATES: usize = 100;
 
 /// The measures for the initial (identity) and the optimized correspondence (SPEC 2
 /// `evaluation {initial, optimized}`), with the settings behind them.
@@ -538,6 +740,15 @@ pub struct Evaluation {
     pub max_modes: usize,
     /// What generalization and specificity measure: `landmark_to_surface`.
     pub distance: String,
+    /// `leave_one_out` (every shape left out in turn) or `leave_one_out_evenly_spaced_subset`
+    /// (`left_out_shapes` of them, see [`EvaluationRequest::max_left_out`]).
+    #[serde(default)]
+    pub leave_out: String,
+    #[serde(default)]
+    pub left_out_shapes: usize,
+    /// Shapes searched for each specificity sample's nearest surface.
+    #[serde(default)]
+    pub nearest_candidates: usize,
 }
 
 /// Preprocesses mesh `index`, reporting through the shared progress and stopping on cancel.

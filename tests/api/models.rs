@@ -69,6 +69,8 @@ async fn identity_model_trains_end_to_end() {
     assert_eq!(m["min_jacobian"], json!([1.0, 1.0, 1.0]));
     let dl = &m["description_length"];
     assert_eq!(dl["initial"], dl["final"]);
+    assert_eq!(dl["convergence"], "converged", "{dl}");
+    assert!(dl["convergence_message"].as_str().unwrap().contains("converged"));
     for side in ["initial", "optimized"] {
         for measure in ["generalization", "specificity", "compactness"] {
             let pts = m["evaluation"][side][measure].as_array().unwrap();
@@ -79,12 +81,17 @@ async fn identity_model_trains_end_to_end() {
     }
     let ev = &m["evaluation"];
     assert_eq!(ev["distance"], "landmark_to_surface", "{ev}");
+    assert_eq!(ev["leave_out"], "leave_one_out", "{ev}");
+    assert_eq!(ev["left_out_shapes"], 3, "{ev}");
+    assert_eq!(ev["nearest_candidates"], 3, "{ev}");
     assert!(ev["landmark_stride"].as_u64().unwrap() >= 1);
     assert!(ev["max_modes"].as_u64().unwrap() >= 1);
     let prov = &m["provenance"];
     assert_eq!(prov["inputs"].as_array().unwrap().len(), 3);
     assert_eq!(prov["reference_mesh_id"], ids[1].as_str());
     assert_eq!(prov["options"]["correspondence"]["reparam_control"], 12);
+    assert_eq!(prov["options"]["evaluation"]["specificity_samples"], 100);
+    assert_eq!(prov["options"]["evaluation"]["max_left_out"], 50);
     assert!(prov["lambda_cut"].as_f64().unwrap() > 0.0);
 
     let mean: Value = app
@@ -169,6 +176,32 @@ async fn bad_model_requests_are_problems() {
 }
 
 #[tokio::test]
+async fn bad_evaluation_and_budget_options_are_problems() {
+    let app = TestApp::spawn().await;
+    let mut ids = Vec::new();
+    for seed in 4..=6 {
+        let (_, mesh) = app.upload_ok(synth_obj(seed), Some("model/obj"), "").await;
+        ids.push(mesh["id"].as_str().unwrap().to_string());
+    }
+    for (field, value) in [
+        ("evaluation", json!({"specificity_samples": 0})),
+        ("evaluation", json!({"max_left_out": 0})),
+        ("evaluation", json!({"landmark_stride": 1_000_000})),
+        ("evaluation", json!({"leave_out": "all"})),
+        ("evaluation", json!("fast")),
+        ("correspondence", json!({"time_budget_seconds": -1.0})),
+        ("correspondence", json!({"time_budget_seconds": 0})),
+    ] {
+        let mut body = json!({"name": "x", "mesh_ids": ids});
+        body[field] = value.clone();
+        let p = problem(post_model(&app, body).await, 400).await;
+        assert_eq!(p["code"], "bad_options", "{field} {value}: {p}");
+    }
+    // Nothing was queued.
+    assert_eq!(app.run_pending_jobs().await, 0);
+}
+
+#[tokio::test]
 async fn mdl_model_lowers_dl_with_positive_jacobians_and_is_evaluated() {
     let app = TestApp::spawn().await;
     let mut ids = Vec::new();
@@ -220,6 +253,15 @@ async fn mdl_model_lowers_dl_with_positive_jacobians_and_is_evaluated() {
         assert!(w[1] <= w[0] + 1e-3 * history[0].abs(), "{history:?}");
     }
     assert!(history[iterations] < history[0], "{history:?}");
+    // 20 iterations do not converge this run: the model says so, in words too.
+    assert_eq!(dl["convergence"], "iteration_cap", "{dl}");
+    assert!(
+        dl["convergence_message"]
+            .as_str()
+            .unwrap()
+            .contains("max_iterations"),
+        "{dl}"
+    );
     let mj = m["min_jacobian"].as_array().unwrap();
     assert_eq!(mj.len(), 3);
     assert!(mj.iter().all(|j| j.as_f64().unwrap() > 0.0), "{mj:?}");

@@ -292,6 +292,7 @@ fn bare_summary(m: &ShapeModel, metadata: &serde_json::Value) -> ModelSummary {
             final_: 0.0,
             iterations: 0,
             history: Vec::new(),
+            convergence: None,
         },
         evaluation: serde_json::json!({
             "initial": empty, "optimized": empty, "seed": 0, "specificity_samples": 0

@@ -28,7 +28,7 @@ use crate::service::model_cache::{self, ModelLoad};
 use crate::service::store::models::{self, ModelRecord, ModelStatus, ModelSummary};
 use crate::service::store::{self, to_datetime};
 use crate::ssm::model::ShapeModel;
-use crate::ssm::train::{CorrespondenceOptions, TrainOptions};
+use crate::ssm::train::{CorrespondenceOptions, EvaluationRequest, TrainOptions};
 
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
@@ -52,9 +52,13 @@ pub struct CreateModel {
     #[schema(value_type = Option<Object>)]
     pub preprocess: Option<serde_json::Value>,
     /// `{method: "mdl"|"none", reparam_control, reparam_degree, landmarks, tolerance,
-    /// max_iterations}`, all defaulted.
+    /// max_iterations (2000), time_budget_seconds}`, all defaulted.
     #[schema(value_type = Option<Object>)]
     pub correspondence: Option<serde_json::Value>,
+    /// `{specificity_samples (100), landmark_stride, max_modes (10), max_left_out (50),
+    /// nearest_candidates (100)}`, all defaulted; recorded in the provenance.
+    #[schema(value_type = Option<Object>)]
+    pub evaluation: Option<serde_json::Value>,
 }
 
 /// One point of a quality curve: the measure at `modes` modes (mm; compactness mm^2).
@@ -92,6 +96,15 @@ pub struct EvaluationDto {
     /// What generalization and specificity measure: `landmark_to_surface`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub distance: Option<String>,
+    /// `leave_one_out` or `leave_one_out_evenly_spaced_subset` (large cohorts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub leave_out: Option<String>,
+    /// Shapes left out in turn for generalization.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub left_out_shapes: Option<usize>,
+    /// Shapes searched for each specificity sample's nearest surface.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nearest_candidates: Option<usize>,
 }
 
 /// The description length record of a run (eqs. 10-11).
@@ -103,6 +116,13 @@ pub struct DescriptionLengthDto {
     pub iterations: usize,
     /// DL at every iteration, the initial value first.
     pub history: Vec<f64>,
+    /// How the run ended: `converged`, `iteration_cap` or `time_budget` (absent for models
+    /// trained before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convergence: Option<String>,
+    /// The same in words, e.g. why a run is not converged and which option goes on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convergence_message: Option<String>,
 }
 
 /// One training stage's wall time.
@@ -185,6 +205,8 @@ impl TryFrom<ModelRecord> for ModelDto {
                     final_: d.final_,
                     iterations: d.iterations,
                     history: d.history.clone(),
+                    convergence: d.convergence.map(|c| c.as_str().to_string()),
+                    convergence_message: d.convergence_message(),
                 }
             }),
             evaluation,
@@ -322,6 +344,14 @@ async fn create_model(
     };
     crate::ssm::train::validate(&correspondence)
         .map_err(|e| ApiError::bad_request("bad_options", e.to_string()))?;
+    let evaluation: EvaluationRequest = match req.evaluation {
+        None => EvaluationRequest::default(),
+        Some(v) => serde_json::from_value(v)
+            .map_err(|e| ApiError::bad_request("bad_options", format!("evaluation: {e}")))?,
+    };
+    evaluation
+        .validate(correspondence.landmarks)
+        .map_err(|e| ApiError::bad_request("bad_options", e.to_string()))?;
     if correspondence.method == crate::ssm::train::Method::Mdl && !crate::ssm::train::MDL_AVAILABLE
     {
         return Err(ApiError::bad_request(
@@ -332,6 +362,7 @@ async fn create_model(
     let options = TrainOptions {
         preprocess,
         correspondence,
+        evaluation,
         reference,
     };
     let model_id = uuid::Uuid::new_v4().to_string();
