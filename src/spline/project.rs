@@ -63,6 +63,8 @@ pub struct Projector<'a> {
     /// The same surface as polynomial patches, for [`Projector::project_from`].
     patches: PolynomialSurface,
     params: Vec<(f64, f64)>,
+    /// Parameter distance between neighbouring samples, `[u, v]`.
+    spacing: [f64; 2],
     tree: ImmutableKdTree<f64, 3>,
     opts: ProjectOptions,
 }
@@ -94,6 +96,10 @@ impl<'a> Projector<'a> {
             surface,
             patches: PolynomialSurface::new(surface),
             params,
+            spacing: [
+                (us[m - 1] - us[0]) / (m - 1) as f64,
+                (vs[n - 1] - vs[0]) / (n - 1) as f64,
+            ],
             tree,
             opts,
         })
@@ -123,8 +129,9 @@ impl<'a> Projector<'a> {
     /// The closest point found by one Newton run from the parameters `(u0, v0)` (e.g. those
     /// of a nearby point already projected), without the sample-tree search, the surface
     /// evaluated from its polynomial patches (the same values up to rounding, several times
-    /// cheaper than the Cox-de Boor recursion). When that run does not converge or ends on
-    /// the domain's boundary, the full [`Projector::project`] too, and the closer of the two.
+    /// cheaper than the Cox-de Boor recursion). When that run does not converge, ends on the
+    /// domain's boundary or away from the global search's starts, [`Projector::project`]
+    /// instead, so the result is the one the global search gives.
     pub fn project_from(&self, p: Point3, u0: f64, v0: f64) -> ClosestPoint {
         let c = newton(self.surface, |u, v| self.patches.d2(u, v), p, u0, v0, &self.opts);
         let (ulo, uhi) = self.surface.knots_u().domain();
@@ -132,11 +139,27 @@ impl<'a> Projector<'a> {
         // On the boundary the run may have stopped at a seam (a closed tube's u = 0 = 1) with
         // the closest point just across it: the global search decides there.
         let edge = c.u <= ulo || c.u >= uhi || c.v <= vlo || c.v >= vhi;
-        if c.converged && !edge {
+        if c.converged && !edge && self.starts_agree(p, c.u, c.v) {
             return c;
         }
-        let g = self.project(p);
-        if c.converged && c.distance < g.distance { c } else { g }
+        self.project(p)
+    }
+
+    /// Whether every start [`Projector::project`] would take for `p` (its nearest samples)
+    /// lies within two sample spacings of `(u, v)`: then its Newton runs end at `(u, v)` too,
+    /// and a warm-started result is the one the global search gives. Where they do not (the
+    /// point is near two sheets of the surface, or far from it), the global search decides.
+    fn starts_agree(&self, p: Point3, u: f64, v: f64) -> bool {
+        let k = NonZero::new(self.opts.starts.max(1)).unwrap_or(NonZero::<usize>::MIN);
+        self.tree
+            .query(&p)
+            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .execute()
+            .iter()
+            .all(|s| {
+                let (su, sv) = self.params[s.item as usize];
+                (su - u).abs() <= 2.0 * self.spacing[0] && (sv - v).abs() <= 2.0 * self.spacing[1]
+            })
     }
 
     /// Projects many points in parallel (deterministic: each point is independent).
@@ -349,6 +372,26 @@ mod tests {
                 let scale = vec3::norm(r) * (vec3::norm(d.su) + vec3::norm(d.sv));
                 assert!(vec3::dot(r, d.su).abs() < 1e-10 * scale, "{c:?}");
                 assert!(vec3::dot(r, d.sv).abs() < 1e-10 * scale, "{c:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn warm_started_projections_give_the_global_result() {
+        // Off the tube by up to 3 mm, from good starts, poor starts and across the seam
+        // (u = 0 = 1): always what the global search finds.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        for (i, &(u, v)) in [(0.1, 0.5), (0.37, 0.2), (0.995, 0.93), (0.004, 0.61), (0.5, 1.0)]
+            .iter()
+            .enumerate()
+        {
+            let off = [2.5, -3.0, 1.0, -0.5, 0.2][i];
+            let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
+            let g = pr.project(q);
+            for (u0, v0) in [(u, v), (u + 0.02, v - 0.03), (1.0 - u, v), (0.5, 0.5)] {
+                let w = pr.project_from(q, u0.clamp(0.0, 1.0), v0.clamp(0.0, 1.0));
+                assert!((w.distance - g.distance).abs() < 1e-9, "{w:?} vs {g:?}");
             }
         }
     }

@@ -165,13 +165,18 @@ fn mean_distance(proj: &Projector, x: &[Point3], stride: usize) -> f64 {
 ///   lambda_k)`, and the modes are formed only at the landmarks the distances use, not at
 ///   every landmark for every mode. From 12 shapes on the Gram matrix is faer's blocked
 ///   product (a fixed row split, so the bits do not depend on the thread count).
-/// - Every distance is one Newton run from the parameters the same landmark had a moment
-///   before: its own parameters on its own surface for the first mode count, then the closest
-///   point found with one mode fewer (the sample or reconstruction moves by one mode's share).
-///   A run that does not converge falls back to the global projection.
-/// - Specificity's nearest surface: the shapes are tried nearest first (by landmark distance)
-///   and a shape's sum of distances stops as soon as it exceeds the best complete one, which
-///   leaves the minimum exact (distances are never negative).
+/// - Specificity's distances (samples x modes x shapes x landmarks of them) are each one
+///   Newton run on the surface's polynomial patches, started from where the same landmark's
+///   closest point was one mode count before (from the mean's closest points at first): the
+///   sample moves by one mode's share. A run that does not converge or ends on the domain's
+///   boundary (a closed tube's seam) takes the global projection too. Generalization's few
+///   distances take the global projection, as the reference.
+/// - Specificity's nearest surface: every landmark keeps a lower bound of its distance to
+///   every surface (exact where last projected, less the distance the landmark moved since:
+///   the distance to a set is 1-Lipschitz). The last mode count's nearest shape is tried
+///   first, then the others by their bounds; a shape whose bounds already exceed the best
+///   complete sum is skipped, and a sum stops once its exact part plus the remaining bounds
+///   exceeds it. The minimum stays exact.
 pub fn evaluate(
     surfaces: &[BSplineSurface],
     landmarks: &[Vec<Point3>],
@@ -206,19 +211,6 @@ pub fn evaluate(
         .iter()
         .map(|s| Projector::new(s, options.project.clone()))
         .collect::<Result<Vec<_>, _>>()?;
-    // Each used landmark's parameters on its own surface (it lies on it).
-    let own: Vec<Vec<(f64, f64)>> = (0..n)
-        .into_par_iter()
-        .map(|i| {
-            used.iter()
-                .map(|&l| {
-                    let c = projectors[i].project(landmarks[i][l]);
-                    (c.u, c.v)
-                })
-                .collect()
-        })
-        .collect();
-
     // Generalization.
     let m_loo = (n - 2).min(options.max_modes);
     let left_out: Vec<usize> = if n <= options.max_left_out {
@@ -235,12 +227,13 @@ pub fn evaluate(
             let sub = SubModel::new(landmarks, &members, grid, weighting, &used, m_loo)?;
             let s = sub.coefficients_scaled(landmarks, &members, &landmarks[i]);
             let mut x: Vec<Point3> = used.iter().map(|&l| sub.mean[l]).collect();
-            let mut warm = own[i].clone();
+            // A reconstruction can lie a few mm off its shape, where the surface (a sinus
+            // bulge, the seam) has more than one local closest point; these few projections
+            // take the global search, as the reference does.
             Ok((0..m_loo)
                 .map(|k| {
                     sub.add_mode(&mut x, k, s[k]);
-                    distance_sum(&projectors[i], &x, &mut warm, f64::INFINITY)
-                        .map_or(f64::INFINITY, |d| d / x.len() as f64)
+                    mean_distance(&projectors[i], &x, 1)
                 })
                 .collect())
         })
@@ -407,27 +400,6 @@ fn bounded_sum(
         sum += c.distance;
         // `rest` shrunk by a relative 1e-12, so its rounding never stops the smallest sum.
         if sum + rest.max(0.0) * (1.0 - 1e-12) > bound {
-            return None;
-        }
-    }
-    Some(sum)
-}
-
-/// Sum of the distances of `x` to the projector's surface, each Newton run started from
-/// `warm` (updated to the closest points found); `None` as soon as the partial sum exceeds
-/// `bound` (the remaining `warm` entries are kept).
-fn distance_sum(
-    proj: &Projector,
-    x: &[Point3],
-    warm: &mut [(f64, f64)],
-    bound: f64,
-) -> Option<f64> {
-    let mut sum = 0.0;
-    for (p, w) in x.iter().zip(warm.iter_mut()) {
-        let c = proj.project_from(*p, w.0, w.1);
-        *w = (c.u, c.v);
-        sum += c.distance;
-        if sum > bound {
             return None;
         }
     }
