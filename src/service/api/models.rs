@@ -30,7 +30,7 @@ use crate::service::model_cache::{self, ModelLoad};
 use crate::service::store::models::{self, ModelRecord, ModelStatus, ModelSummary};
 use crate::service::store::{self, to_datetime};
 use crate::ssm::model::ShapeModel;
-use crate::ssm::train::{CorrespondenceOptions, TrainOptions};
+use crate::ssm::train::{CorrespondenceOptions, EvaluationRequest, TrainOptions};
 
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
@@ -56,9 +56,13 @@ pub struct CreateModel {
     #[schema(value_type = Option<validate::PreprocessOptionsDoc>)]
     pub preprocess: Option<serde_json::Value>,
     /// `{method: "mdl"|"none", reparam_control, reparam_degree, landmarks, tolerance,
-    /// max_iterations}`, all defaulted.
+    /// max_iterations (2000), time_budget_seconds}`, all defaulted.
     #[schema(value_type = Option<validate::CorrespondenceDoc>)]
     pub correspondence: Option<serde_json::Value>,
+    /// `{specificity_samples (100), landmark_stride, max_modes (10), max_left_out (50),
+    /// nearest_candidates (100)}`, all defaulted; recorded in the provenance.
+    #[schema(value_type = Option<Object>)]
+    pub evaluation: Option<serde_json::Value>,
 }
 
 /// One point of a quality curve: the measure at `modes` modes (mm; compactness mm^2).
@@ -96,6 +100,15 @@ pub struct EvaluationDto {
     /// What generalization and specificity measure: `landmark_to_surface`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub distance: Option<String>,
+    /// `leave_one_out` or `leave_one_out_evenly_spaced_subset` (large cohorts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub leave_out: Option<String>,
+    /// Shapes left out in turn for generalization.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub left_out_shapes: Option<usize>,
+    /// Shapes searched for each specificity sample's nearest surface.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nearest_candidates: Option<usize>,
 }
 
 /// The description length record of a run (eqs. 10-11).
@@ -107,6 +120,13 @@ pub struct DescriptionLengthDto {
     pub iterations: usize,
     /// DL at every iteration, the initial value first.
     pub history: Vec<f64>,
+    /// How the run ended: `converged`, `iteration_cap` or `time_budget` (absent for models
+    /// trained before it was recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convergence: Option<String>,
+    /// The same in words, e.g. why a run is not converged and which option goes on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convergence_message: Option<String>,
 }
 
 /// One training stage's wall time.
@@ -189,6 +209,8 @@ impl TryFrom<ModelRecord> for ModelDto {
                     final_: d.final_,
                     iterations: d.iterations,
                     history: d.history.clone(),
+                    convergence: d.convergence.map(|c| c.as_str().to_string()),
+                    convergence_message: d.convergence_message(),
                 }
             }),
             evaluation,
@@ -333,6 +355,14 @@ async fn create_model(
             .map_err(|e| ApiError::bad_request("bad_options", format!("correspondence: {e}")))?,
     };
     validate::correspondence(&correspondence)?;
+    let evaluation: EvaluationRequest = match req.evaluation {
+        None => EvaluationRequest::default(),
+        Some(v) => serde_json::from_value(v)
+            .map_err(|e| ApiError::bad_request("bad_options", format!("evaluation: {e}")))?,
+    };
+    evaluation
+        .validate(correspondence.landmarks)
+        .map_err(|e| ApiError::bad_request("bad_options", e.to_string()))?;
     if correspondence.method == crate::ssm::train::Method::Mdl && !crate::ssm::train::MDL_AVAILABLE
     {
         return Err(ApiError::bad_request(
@@ -343,6 +373,7 @@ async fn create_model(
     let options = TrainOptions {
         preprocess,
         correspondence,
+        evaluation,
         reference,
     };
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());

@@ -303,6 +303,9 @@ pub struct CorrespondenceDoc {
     pub tolerance: Option<f64>,
     #[schema(minimum = 0, maximum = 100000)]
     pub max_iterations: Option<u32>,
+    /// Wall-clock budget of the optimization, seconds (`convergence: time_budget` when it ends it).
+    #[schema(exclusive_minimum = 0.0)]
+    pub time_budget_seconds: Option<f64>,
 }
 
 /// Fit options (SPEC 1.4), all defaulted; lengths in mm.
