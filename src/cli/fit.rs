@@ -9,7 +9,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::export::native::import_native;
-use crate::export::shell::{quad_shell, to_inp};
+use crate::export::shell::{ShellOptions, quad_shell, to_inp};
 use crate::mesh::Point3;
 use crate::mesh::io::{self, Encoding, Format, ReadLimits};
 use crate::ssm::fit::{FitOptions, fit};
@@ -41,6 +41,30 @@ pub struct FitArgs {
     /// Fit a rigid pose (no scale).
     #[arg(long)]
     pub no_scale: bool,
+    #[command(flatten)]
+    pub shell: ShellArgs,
+}
+
+/// Options of the FE shell (`--format inp`).
+#[derive(Debug, Clone, Args)]
+pub struct ShellArgs {
+    /// Wall thickness of the shell's `*SHELL SECTION` (mm, in (0, 50]).
+    #[arg(long, default_value_t = ShellOptions::default().thickness_mm)]
+    pub thickness_mm: f64,
+    /// Leave out the outward nodal normals (`*NORMAL`).
+    #[arg(long)]
+    pub no_normals: bool,
+}
+
+impl ShellArgs {
+    pub(crate) fn options(&self) -> anyhow::Result<ShellOptions> {
+        let o = ShellOptions {
+            thickness_mm: self.thickness_mm,
+            normals: !self.no_normals,
+        };
+        o.validate()?;
+        Ok(o)
+    }
 }
 
 /// An output format: a triangle mesh format, or the FE shell.
@@ -82,17 +106,37 @@ impl OutFormat {
     }
 }
 
-/// Writes landmarks on the model's grid as `format` to `path`.
+/// Writes landmarks on the model's grid as `format` to `path` (a closed tube with one seam);
+/// says on stderr which shell elements were thinned.
 pub(crate) fn write_landmarks(
     model: &ShapeModel,
     points: Vec<Point3>,
     format: OutFormat,
     path: &Path,
     title: &str,
+    shell: &ShellOptions,
 ) -> anyhow::Result<()> {
     let bytes = match format {
         OutFormat::Mesh(f) => io::write(&model.mesh(points)?, f, Encoding::Binary),
-        OutFormat::Inp => to_inp(&quad_shell(&points, model.grid)?, title).into_bytes(),
+        OutFormat::Inp => {
+            let q = quad_shell(&points, model.grid, model.is_closed_tube())?;
+            let deck = to_inp(&q, title, shell)?;
+            if !deck.thinned.is_empty() {
+                let ids: Vec<String> = deck
+                    .thinned
+                    .iter()
+                    .map(|e| format!("{}:{}", e.element, e.thickness_mm))
+                    .collect();
+                eprintln!(
+                    "{}: {} elements would invert at {} mm and were thinned (element:mm): {}",
+                    path.display(),
+                    ids.len(),
+                    shell.thickness_mm,
+                    ids.join(" ")
+                );
+            }
+            deck.text.into_bytes()
+        }
     };
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
@@ -107,6 +151,7 @@ pub(crate) fn read_model(path: &Path) -> anyhow::Result<ShapeModel> {
 
 pub fn run(args: FitArgs) -> anyhow::Result<()> {
     let format = OutFormat::pick(args.format.as_deref(), &args.out)?;
+    let shell = args.shell.options()?;
     let model = read_model(&args.model)?;
     let bytes =
         std::fs::read(&args.scan).with_context(|| format!("reading {}", args.scan.display()))?;
@@ -144,11 +189,25 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
         format,
         &args.out,
         "aorta-ssm fit",
+        &shell,
     )?;
     if let Some(path) = &args.report {
         let json = serde_json::to_string_pretty(r)?;
         std::fs::write(path, json).with_context(|| format!("writing {}", path.display()))?;
     }
+    let c = &r.coverage;
+    eprintln!(
+        "coverage: {:.1} % of the scan's area within 2 mm of the fit; scan beyond the fitted \
+         ends {:.1} mm (proximal) and {:.1} mm (distal); scan->fit rms {:.3} mm on the covered \
+         part ({} vertices), {:.3} mm on the whole scan ({} vertices)",
+        100.0 * c.area_within_2mm,
+        c.beyond_proximal_mm,
+        c.beyond_distal_mm,
+        c.scan_to_fit_covered.rms,
+        c.scan_to_fit_covered.n_points,
+        c.scan_to_fit_whole.rms,
+        c.scan_to_fit_whole.n_points
+    );
     eprintln!(
         "wrote {}: fit->scan rms {:.3} mm (p95 {:.3}, max {:.3}, within 1 mm {:.1} %); \
          scan->fit rms {:.3} mm (p95 {:.3}, within 1 mm {:.1} %); {} iterations, {:.2} s",

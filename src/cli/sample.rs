@@ -10,7 +10,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
-use super::fit::{OutFormat, read_model, write_landmarks};
+use super::fit::{OutFormat, ShellArgs, read_model, write_landmarks};
 
 #[derive(Debug, Clone, Args)]
 pub struct SampleArgs {
@@ -39,18 +39,28 @@ pub struct SampleArgs {
     /// `--out`, else obj.
     #[arg(long)]
     pub format: Option<String>,
+    #[command(flatten)]
+    pub shell: ShellArgs,
 }
 
 /// Random samples at most, so a typo cannot fill the disk.
 const MAX_COUNT: usize = 100_000;
 
 pub fn run(args: SampleArgs) -> anyhow::Result<()> {
+    let shell = args.shell.options()?;
     let model = read_model(&args.model)?;
     match (&args.coefficients, args.count) {
         (Some(beta), None) => {
             let format = OutFormat::pick(args.format.as_deref(), &args.out)?;
             let points = model.sample(beta)?;
-            write_landmarks(&model, points, format, &args.out, "aorta-ssm sample")?;
+            write_landmarks(
+                &model,
+                points,
+                format,
+                &args.out,
+                "aorta-ssm sample",
+                &shell,
+            )?;
             eprintln!("wrote {}", args.out.display());
             Ok(())
         }
@@ -77,6 +87,7 @@ pub fn run(args: SampleArgs) -> anyhow::Result<()> {
                     format,
                     &path,
                     "aorta-ssm sample",
+                    &shell,
                 )?;
                 all.push(beta);
                 bar.inc(1);

@@ -2,6 +2,7 @@
 //! grid's triangulation, so that sampling, fitting and export all speak one type.
 
 use super::pca::Pca;
+use crate::mesh::vec3::dist;
 use crate::mesh::{Face, Mesh, MeshError, Point3};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -114,10 +115,78 @@ impl ShapeModel {
         self.sample(&beta)
     }
 
-    /// The triangle mesh of landmark positions on this model's grid.
+    /// Whether the model is a closed tube (u around it): decided once, from the mean, by
+    /// [`seam_is_closed`]. Every shape of a closed model then has one seam by construction:
+    /// [`ShapeModel::mesh`] and the FE shell make its rows u = 0 and u = 1 one row of nodes
+    /// whatever a fit or a sample left between them.
+    pub fn is_closed_tube(&self) -> bool {
+        self.faces == grid_faces(self.grid[0], self.grid[1]) && seam_is_closed(&self.mean, self.grid)
+    }
+
+    /// The triangle mesh of landmark positions on this model's grid. For a closed tube the seam
+    /// rows are welded into one ([`weld_seam`], [`welded_grid_faces`]): `(nu - 1) nv` vertices,
+    /// watertight but for the two end rings.
     pub fn mesh(&self, points: Vec<Point3>) -> Result<Mesh, ModelError> {
+        let [nu, nv] = self.grid;
+        if points.len() != nu * nv {
+            return Err(ModelError::GridMismatch {
+                nu,
+                nv,
+                n: points.len(),
+            });
+        }
+        if self.is_closed_tube() {
+            return Ok(Mesh::new(
+                weld_seam(&points, self.grid),
+                welded_grid_faces(nu, nv),
+            )?);
+        }
         Ok(Mesh::new(points, self.faces.clone())?)
     }
+}
+
+/// Whether a `grid` of points (u slowest) is a closed tube: at least 4 rows, and on every ring
+/// j the gap between rows u = 0 and u = 1 is under half the spacing to their neighbour rows.
+/// A trained model's seam closes to a few micrometres (its two rows are one cut of the tube,
+/// evaluated on both sides), its rows are millimetres apart, so the rule has a wide margin; it
+/// classifies the model, and the merge itself then needs no tolerance.
+pub fn seam_is_closed(points: &[Point3], grid: [usize; 2]) -> bool {
+    let [nu, nv] = grid;
+    if nu < 4 || nv == 0 || points.len() != nu * nv {
+        return false;
+    }
+    let p = |i: usize, j: usize| points[i * nv + j];
+    (0..nv).all(|j| {
+        let gap = dist(p(0, j), p(nu - 1, j));
+        let spacing = dist(p(0, j), p(1, j)).min(dist(p(nu - 2, j), p(nu - 1, j)));
+        gap.is_finite() && gap < 0.5 * spacing
+    })
+}
+
+/// The `(nu - 1) nv` points of a closed tube's grid: rows 0..nu-1, row 0 the midpoint of the
+/// two seam rows (so neither side of the seam is favoured).
+pub fn weld_seam(points: &[Point3], grid: [usize; 2]) -> Vec<Point3> {
+    let [nu, nv] = grid;
+    let mut out = points[..(nu - 1) * nv].to_vec();
+    for (j, o) in out.iter_mut().take(nv).enumerate() {
+        let q = points[(nu - 1) * nv + j];
+        *o = [
+            0.5 * (o[0] + q[0]),
+            0.5 * (o[1] + q[1]),
+            0.5 * (o[2] + q[2]),
+        ];
+    }
+    out
+}
+
+/// [`grid_faces`] of a closed tube whose row u = 1 is row u = 0: indices into the
+/// `(nu - 1) nv` points of [`weld_seam`], the last quad row wrapping around.
+pub fn welded_grid_faces(nu: usize, nv: usize) -> Vec<Face> {
+    let ncol = nu - 1;
+    grid_faces(nu, nv)
+        .into_iter()
+        .map(|f| f.map(|k| (k / nv % ncol) * nv + k % nv))
+        .collect()
 }
 
 /// Two triangles per grid quad, u slowest (`i * nv + j`), wound along S_u x S_v like
@@ -199,5 +268,50 @@ mod tests {
         ));
         assert!(matches!(m.mode(7, 1.0), Err(ModelError::NoSuchMode { .. })));
         assert_eq!(grid_faces(3, 4).len(), 12);
+    }
+
+    /// A closed tube's grid, seam row duplicated, with the second copy moved by `crack` mm.
+    fn tube(nu: usize, nv: usize, crack: f64) -> Vec<Point3> {
+        let mut pts: Vec<Point3> = (0..nu)
+            .flat_map(|i| {
+                let th = std::f64::consts::TAU * i as f64 / (nu - 1) as f64;
+                (0..nv).map(move |j| [10.0 * th.cos(), 10.0 * th.sin(), 3.0 * j as f64])
+            })
+            .collect();
+        for p in &mut pts[(nu - 1) * nv..] {
+            p[0] += crack;
+        }
+        pts
+    }
+
+    #[test]
+    fn a_closed_tube_meshes_watertight_but_for_its_two_ends_whatever_the_seam_gap() {
+        let (nu, nv) = (13, 6);
+        let shapes: Vec<Vec<Point3>> = (0..3)
+            .map(|k| {
+                let mut t = tube(nu, nv, 0.0);
+                t.iter_mut().for_each(|p| p[2] *= 1.0 + 0.1 * k as f64);
+                t
+            })
+            .collect();
+        let model = ShapeModel::from_pca(&pca(&shapes, None).unwrap(), [nu, nv]).unwrap();
+        assert!(model.is_closed_tube());
+        // A fit that left 0.3 mm (or 2 mm) between the seam rows still gives one seam.
+        for crack in [0.0, 0.3, 2.0] {
+            let mesh = model.mesh(tube(nu, nv, crack)).unwrap();
+            assert_eq!(mesh.n_vertices(), (nu - 1) * nv);
+            let topo = crate::mesh::topology::Topology::build(&mesh);
+            let loops = topo.boundary_loops();
+            assert_eq!(loops.len(), 2, "crack {crack}");
+            assert!(loops.iter().all(|l| l.len() == nu - 1));
+            assert!((mesh.vertices()[0][0] - (10.0 + 0.5 * crack)).abs() < 1e-12);
+        }
+        // An open sheet (seam rows far apart) is left as it is.
+        let sheet: Vec<Point3> = (0..nu)
+            .flat_map(|i| (0..nv).map(move |j| [i as f64, j as f64, 0.0]))
+            .collect();
+        assert!(!seam_is_closed(&sheet, [nu, nv]));
+        assert!(seam_is_closed(&tube(nu, nv, 0.3), [nu, nv]));
+        assert!(!seam_is_closed(&tube(nu, nv, 4.0), [nu, nv]));
     }
 }

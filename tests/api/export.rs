@@ -108,7 +108,7 @@ async fn statismo_export_has_the_statismo_layout() {
         .as_str()
         .unwrap()
         .to_string();
-    let resp = export(&app, &id, "statismo").await;
+    let resp = export(&app, &id, "statismo-json").await;
     assert_eq!(resp.status(), 200);
     assert_eq!(
         resp.headers()["content-type"].to_str().unwrap(),

@@ -58,7 +58,7 @@ fn parse_inp(inp: &str) -> (usize, Vec<[usize; 4]>, HashMap<String, Vec<usize>>)
             continue;
         }
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
-        if section == "NODE" {
+        if section.starts_with("NODE") && !section.starts_with("NODE ") {
             assert_eq!(f.len(), 4, "node line {line}");
             assert_eq!(f[0].parse::<usize>().unwrap(), nodes + 1);
             assert!(f[1..].iter().all(|x| x.parse::<f64>().unwrap().is_finite()));
@@ -156,11 +156,16 @@ async fn a_fit_by_mesh_id_runs_and_its_shell_parses() {
         .json()
         .await
         .unwrap();
-    assert_eq!(json_mesh["vertices"].as_array().unwrap().len(), np);
+    // One seam: the closed tube's rows u = 0 and u = 1 are one row of vertices.
+    assert_eq!(json_mesh["vertices"].as_array().unwrap().len(), np - GRID[1]);
 
     // The Abaqus shell: the landmark grid's seam is closed, so nu - 1 columns of nodes.
     let resp = app.get(&format!("/v1/fits/{fit_id}/file?format=inp")).await;
     assert_eq!(resp.status(), 200);
+    let resp_thinned = resp.headers()["x-shell-thinned-elements"]
+        .to_str()
+        .unwrap()
+        .to_string();
     let inp = resp.text().await.unwrap();
     let (nodes, elems, sets) = parse_inp(&inp);
     let [nu, nv] = GRID;
@@ -186,6 +191,25 @@ async fn a_fit_by_mesh_id_runs_and_its_shell_parses() {
     assert_eq!(interior, 2 * ((nu - 1) * (nv - 2) + (nu - 1) * (nv - 1)));
     assert_eq!(sets["END_PROXIMAL"].len(), nu - 1);
     assert_eq!(sets["END_DISTAL"].len(), nu - 1);
+    assert!(inp.contains("*SURFACE, NAME=INNER, TYPE=ELEMENT\nWALL, SNEG\n"));
+    assert!(inp.contains("*SHELL SECTION, ELSET=WALL"));
+    assert!(inp.contains("MATERIAL=WALL_MATERIAL\n2\n"));
+    assert!(resp_thinned.starts_with(char::is_numeric), "{resp_thinned}");
+    // A thickness option, and a bad one.
+    let thin = app
+        .get(&format!("/v1/fits/{fit_id}/file?format=inp&thickness_mm=1.5&normals=false"))
+        .await;
+    assert_eq!(thin.status(), 200);
+    let thin = thin.text().await.unwrap();
+    assert!(thin.contains("MATERIAL=WALL_MATERIAL\n1.5\n") && !thin.contains("*NORMAL"));
+    for bad in ["0", "-1", "NaN", "1000", "abc"] {
+        problem(
+            app.get(&format!("/v1/fits/{fit_id}/file?format=inp&thickness_mm={bad}"))
+                .await,
+            400,
+        )
+        .await;
+    }
     let vtk = app
         .get(&format!("/v1/fits/{fit_id}/file?format=vtk-shell"))
         .await

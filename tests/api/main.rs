@@ -15,3 +15,4 @@ mod openapi;
 mod real_meshes;
 mod runner;
 mod samples;
+mod statismo_h5;

@@ -96,7 +96,9 @@ async fn zero_coefficients_give_the_mean_and_modes_move_by_three_sqrt_lambda() {
     );
     let ply = resp.bytes().await.unwrap();
     let mesh = io::read(&ply, Format::Ply, &ReadLimits::default()).unwrap();
-    assert_eq!(mesh.n_vertices(), model.n_landmarks());
+    // A closed tube's seam rows are one row of vertices in every mesh file.
+    assert!(model.is_closed_tube());
+    assert_eq!(mesh.n_vertices(), (model.grid[0] - 1) * model.grid[1]);
     assert_eq!(mesh.n_faces(), model.faces.len());
     let resp = sample(&app, id, "?format=obj", json!({"count": 1, "seed": 5})).await;
     assert_eq!(resp.status(), 200);

@@ -25,6 +25,7 @@ use crate::service::mesh_files;
 use crate::service::store::fits::{self, FitRecord, FitSummary};
 use crate::service::store::{self, to_datetime};
 use crate::ssm::fit::FitOptions;
+use crate::ssm::model::seam_is_closed;
 
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
@@ -82,6 +83,23 @@ impl From<&crate::mesh::closest::DistanceStats> for DistancesDto {
     }
 }
 
+/// How much of the scan the fit covers (SPEC 1.4).
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct CoverageDto {
+    /// Share (0..1) of the scan's area within 2 mm of the fitted surface.
+    pub area_within_2mm: f64,
+    /// Scan length (mm) beyond the fitted proximal end (grid ring v = 0), along the tube's
+    /// axis there; 0 when the fit reaches the scan's end.
+    pub beyond_proximal_mm: f64,
+    /// Scan length (mm) beyond the fitted distal end (grid ring v = 1).
+    pub beyond_distal_mm: f64,
+    /// Scan-to-fit distances on the covered part: scan vertices whose closest fitted point
+    /// lies between the fit's end rings.
+    pub covered: DistancesDto,
+    /// Scan-to-fit distances on the whole scan (every vertex; equal to `scan_to_fit`).
+    pub whole: DistancesDto,
+}
+
 /// A fit (SPEC 2). `rms_mm`, `p95_mm`, `max_mm` and `within_1mm` are the fitted surface's
 /// landmarks to the scan (`fit_to_scan`); `scan_to_fit` is the other way, over every scan
 /// vertex (it includes scan parts beyond the model's ends that no fit can reach).
@@ -101,6 +119,8 @@ pub struct FitDto {
     pub within_1mm: f64,
     pub fit_to_scan: DistancesDto,
     pub scan_to_fit: DistancesDto,
+    /// How much of the scan the fit covers (zeros for fits stored before it was reported).
+    pub coverage: CoverageDto,
     pub iterations: usize,
     pub converged: bool,
     /// Closest-point pairs kept in the last model iteration.
@@ -140,6 +160,13 @@ impl TryFrom<FitRecord> for FitDto {
             within_1mm: rep.fit_to_scan.within_1mm,
             fit_to_scan: (&rep.fit_to_scan).into(),
             scan_to_fit: (&rep.scan_to_fit).into(),
+            coverage: CoverageDto {
+                area_within_2mm: rep.coverage.area_within_2mm,
+                beyond_proximal_mm: rep.coverage.beyond_proximal_mm,
+                beyond_distal_mm: rep.coverage.beyond_distal_mm,
+                covered: (&rep.coverage.scan_to_fit_covered).into(),
+                whole: (&rep.coverage.scan_to_fit_whole).into(),
+            },
             iterations: rep.iterations,
             converged: rep.converged,
             pairs: rep.pairs,
@@ -180,6 +207,12 @@ pub struct FitFileParams {
     pub format: Option<String>,
     /// `binary` (default) or `ascii`, for STL and PLY.
     pub encoding: Option<String>,
+    /// For `inp`: the wall thickness of `*SHELL SECTION` in mm, in (0, 50] (default 2).
+    /// Elements that would invert at it are thinned and listed in the deck's comments and the
+    /// `X-Shell-Thinned-Elements` header.
+    pub thickness_mm: Option<f64>,
+    /// For `inp`: write the outward nodal normals (`*NORMAL`; default true).
+    pub normals: Option<bool>,
 }
 
 /// Fit a model to a scan.
@@ -348,8 +381,9 @@ enum FitOut {
     responses(
         (status = 200, description = "The mesh or shell file, or `{vertices, faces}` for json",
             content((Vec<u8> = "model/obj"), (Vec<u8> = "model/stl"), (Vec<u8> = "application/x-ply"),
-                (Vec<u8> = "application/vnd.vtk"), ("application/json"), (String = "text/plain"))),
-        (status = 400, description = "Unknown format or encoding", body = Problem, content_type = "application/problem+json"),
+                (Vec<u8> = "application/vnd.vtk"), ("application/json"), (String = "text/plain")),
+            headers(("X-Shell-Thinned-Elements" = String, description = "For `inp`: how many elements were thinned so they do not invert at `thickness_mm`, then up to 200 of them as `element:mm` (1-based ids; the deck's comments list all)"))),
+        (status = 400, description = "Unknown format or encoding, or a thickness out of range", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such fit", body = Problem, content_type = "application/problem+json")))]
 async fn fit_file(
     State(st): State<AppState>,
@@ -385,24 +419,41 @@ async fn fit_file(
         .get(&fits::fit_key(&id))
         .await?
         .ok_or_else(|| ApiError::Internal(format!("the mesh of fit {id} is missing")))?;
+    let shell_opts = shell::ShellOptions {
+        thickness_mm: q.thickness_mm.unwrap_or(shell::ShellOptions::default().thickness_mm),
+        normals: q.normals.unwrap_or(true),
+    };
+    shell_opts
+        .validate()
+        .map_err(|e| ApiError::bad_request("bad_thickness", e.to_string()))?;
     let limits = st.config.read_limits();
     let title = format!("aorta-ssm fit {id} of model {}", r.model_id);
-    let (body, content_type) = tokio::task::spawn_blocking(move || {
+    let (body, content_type, thinned) = tokio::task::spawn_blocking(move || {
         let mesh = io::read(&bytes, Format::Ply, &limits)
             .map_err(|e| ApiError::Internal(format!("stored fit {id} no longer parses: {e}")))?;
         let shell_of = || {
-            shell::quad_shell(mesh.vertices(), summary.grid)
+            let [nu, nv] = summary.grid;
+            // A closed model's fit is stored welded ((nu - 1) nv vertices); a fit stored before
+            // the seam rule has the whole grid, judged by the model's rule on its own points.
+            let v = mesh.vertices();
+            let closed = v.len() == (nu.max(1) - 1) * nv || seam_is_closed(v, summary.grid);
+            shell::quad_shell(v, summary.grid, closed)
                 .map_err(|e| ApiError::Internal(format!("shell of fit {id}: {e}")))
         };
         Ok::<_, ApiError>(match out {
-            FitOut::Mesh(o) => mesh_files::render(&mesh, o),
-            FitOut::Inp => (
-                shell::to_inp(&shell_of()?, &title).into_bytes(),
-                "text/plain",
-            ),
+            FitOut::Mesh(o) => {
+                let (b, ct) = mesh_files::render(&mesh, o);
+                (b, ct, Vec::new())
+            }
+            FitOut::Inp => {
+                let deck = shell::to_inp(&shell_of()?, &title, &shell_opts)
+                    .map_err(|e| ApiError::bad_request("bad_thickness", e.to_string()))?;
+                (deck.text.into_bytes(), "text/plain", deck.thinned)
+            }
             FitOut::VtkShell => (
                 shell::to_vtk(&shell_of()?, &title).into_bytes(),
                 "application/vnd.vtk",
+                Vec::new(),
             ),
         })
     })
@@ -421,14 +472,30 @@ async fn fit_file(
                 r.id
             ))
             .unwrap_or_else(|_| HeaderValue::from_static("attachment"));
-            (
+            let mut resp = (
                 [
                     (header::CONTENT_TYPE, HeaderValue::from_static(content_type)),
                     (header::CONTENT_DISPOSITION, disposition),
                 ],
                 body,
             )
-                .into_response()
+                .into_response();
+            if matches!(out, FitOut::Inp) {
+                resp.headers_mut().insert(
+                    "x-shell-thinned-elements",
+                    thinned_header(&thinned),
+                );
+            }
+            resp
         }
     })
+}
+
+/// `X-Shell-Thinned-Elements`: the count, then up to 200 `element:mm` (the deck lists all).
+fn thinned_header(thinned: &[shell::ThinnedElement]) -> HeaderValue {
+    let mut v = thinned.len().to_string();
+    for e in thinned.iter().take(200) {
+        v.push_str(&format!(" {}:{}", e.element, e.thickness_mm));
+    }
+    HeaderValue::from_str(&v).unwrap_or_else(|_| HeaderValue::from_static("0"))
 }

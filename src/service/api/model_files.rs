@@ -1,5 +1,5 @@
-//! Portable model files: `GET /v1/models/{id}/export?format=native|statismo` and
-//! `POST /v1/models/import` (a native file; the model is ready at once). The native file
+//! Portable model files: `GET /v1/models/{id}/export?format=native|statismo|statismo-json` and
+//! `POST /v1/models/import` (a native file or a statismo `.h5`; the model is ready at once). The native file
 //! carries the model's summary, request and name in its metadata, so an export, import and
 //! export again gives the same arrays bit for bit and the same model fields.
 
@@ -20,6 +20,9 @@ use super::models::{ModelDto, load_model};
 use super::tenant::Tenant;
 use crate::export::native::{export_native, import_native};
 use crate::export::statismo::{StatismoInfo, export_statismo_json};
+use crate::export::statismo_h5::{
+    StatismoImportError, export_statismo_h5, import_statismo_h5, is_hdf5,
+};
 use crate::service::app::AppState;
 use crate::service::store::models::{self, ModelRecord, ModelStatus, ModelSummary};
 use crate::service::store::{self, to_datetime};
@@ -37,8 +40,9 @@ const METADATA_KIND: &str = "aorta-ssm model";
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct ExportParams {
-    /// `native` (default: the binary file of the README, loadable with numpy) or `statismo`
-    /// (the statismo 0.9 layout as hdf5-json, for Scalismo; `jsontoh5` makes an `.h5` of it).
+    /// `native` (default: the binary file of the README, loadable with numpy), `statismo` (a
+    /// statismo 0.9 HDF5 file, as Statismo and Scalismo read it) or `statismo-json` (the same
+    /// layout as hdf5-json).
     pub format: Option<String>,
 }
 
@@ -53,8 +57,8 @@ pub struct ImportParams {
 #[utoipa::path(get, path = "/v1/models/{id}/export", tag = "models",
     params(("id" = String, Path, description = "Model id"), ExportParams),
     responses(
-        (status = 200, description = "The native file, or the statismo layout as hdf5-json",
-            content((Vec<u8> = "application/octet-stream"), ("application/json"))),
+        (status = 200, description = "The native file, the statismo HDF5 file (`application/x-hdf5`), or the statismo layout as hdf5-json",
+            content((Vec<u8> = "application/octet-stream"), (Vec<u8> = "application/x-hdf5"), ("application/json"))),
         (status = 400, description = "Unknown format", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json")))]
@@ -66,18 +70,25 @@ async fn export_model(
 ) -> Result<Response, ApiError> {
     let id = parse_id("model", id)?;
     let Query(q) = query?;
-    let statismo = match q.format.as_deref() {
-        None | Some("native") => false,
-        Some("statismo") => true,
+    #[derive(PartialEq)]
+    enum Out {
+        Native,
+        Statismo,
+        StatismoJson,
+    }
+    let format = match q.format.as_deref() {
+        None | Some("native") => Out::Native,
+        Some("statismo") => Out::Statismo,
+        Some("statismo-json") => Out::StatismoJson,
         Some(f) => {
             return Err(ApiError::bad_request(
                 "bad_format",
-                format!("format must be native or statismo, not `{f}`"),
+                format!("format must be native, statismo or statismo-json, not `{f}`"),
             ));
         }
     };
     let (record, model) = load_model(&st, &tenant, &id).await?;
-    let (body, content_type, ext) = if statismo {
+    let (body, content_type, ext) = if format != Out::Native {
         let method = record
             .request
             .pointer("/options/correspondence/method")
@@ -92,14 +103,24 @@ async fn export_model(
                 env!("CARGO_PKG_VERSION")
             ),
         };
+        let h5 = format == Out::Statismo;
         let doc = tokio::task::spawn_blocking(move || {
-            export_statismo_json(&model, &info).map(|d| serde_json::to_vec(&d))
+            if h5 {
+                export_statismo_h5(&model, &info).map_err(|e| e.to_string())
+            } else {
+                export_statismo_json(&model, &info)
+                    .map_err(|e| e.to_string())
+                    .and_then(|d| serde_json::to_vec(&d).map_err(|e| e.to_string()))
+            }
         })
         .await
         .map_err(|e| ApiError::Internal(format!("export task failed: {e}")))?
-        .map_err(|e| ApiError::Internal(format!("statismo export of {id}: {e}")))?
-        .map_err(|e| ApiError::Internal(format!("serialising the statismo export: {e}")))?;
-        (doc, "application/json", "statismo.json")
+        .map_err(|e| ApiError::Internal(format!("statismo export of {id}: {e}")))?;
+        if h5 {
+            (doc, "application/x-hdf5", "h5")
+        } else {
+            (doc, "application/json", "statismo.json")
+        }
     } else {
         let metadata = serde_json::json!({
             "kind": METADATA_KIND,
@@ -129,10 +150,11 @@ async fn export_model(
         .into_response())
 }
 
-/// Import a native model file (as `GET /v1/models/{id}/export` writes it). The body is the
-/// file itself; the model is stored with a new id and is `ready` at once.
+/// Import a native model file or a statismo 0.9 `.h5` on a landmark grid (as
+/// `GET /v1/models/{id}/export` writes them; told apart by their bytes). The body is the file
+/// itself; the model is stored with a new id and is `ready` at once.
 #[utoipa::path(post, path = "/v1/models/import", tag = "models", params(ImportParams),
-    request_body(description = "A native model file", content((Vec<u8> = "application/octet-stream"))),
+    request_body(description = "A native model file, or a statismo 0.9 HDF5 file", content((Vec<u8> = "application/octet-stream"), (Vec<u8> = "application/x-hdf5"))),
     responses(
         (status = 201, description = "Imported", body = ModelDto,
             headers(("Location" = String, description = "/v1/models/{id}"))),
@@ -164,8 +186,18 @@ async fn import_model(
         ));
     }
     let (model, metadata, blob) = tokio::task::spawn_blocking(move || {
-        let (model, metadata) = import_native(&body)
-            .map_err(|e| ApiError::bad_request("bad_model_file", e.to_string()))?;
+        let (model, metadata) = if is_hdf5(&body) {
+            let model = import_statismo_h5(&body).map_err(|e| match e {
+                StatismoImportError::NotAGrid { .. } | StatismoImportError::Unusable(_) => {
+                    ApiError::unprocessable("bad_model", e.to_string())
+                }
+                _ => ApiError::bad_request("bad_model_file", e.to_string()),
+            })?;
+            (model, serde_json::json!({"kind": "statismo"}))
+        } else {
+            import_native(&body)
+                .map_err(|e| ApiError::bad_request("bad_model_file", e.to_string()))?
+        };
         check_usable(&model)?;
         let blob = serde_json::to_vec(&model)
             .map_err(|e| ApiError::Internal(format!("serialising the model: {e}")))?;

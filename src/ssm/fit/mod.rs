@@ -3,6 +3,8 @@
 //! ways with boundary, normal and distance rejection and joint Gauss-Newton steps of pose and
 //! Mahalanobis-regularized mode coefficients; optionally a smooth non-rigid refinement.
 
+pub mod coverage;
+mod ends;
 mod pairs;
 mod refine;
 mod solve;
@@ -14,7 +16,7 @@ use rayon::prelude::*;
 
 use super::model::{ModelError, ShapeModel};
 use crate::mesh::align::{AlignError, Similarity};
-use crate::mesh::closest::{DistanceStats, MeshLocator, distance_stats};
+use crate::mesh::closest::{DistanceStats, distance_stats};
 use crate::mesh::vec3::{add, dist, scale};
 use crate::mesh::{Mesh, Point3};
 use pairs::{PairRules, Scan, Surface};
@@ -93,6 +95,9 @@ pub struct FitOptions {
     pub scale_sd: f64,
     /// The non-rigid refinement; `None` returns the pure model fit.
     pub refine: Option<RefineOptions>,
+    /// When the scan holds both of the model's ends (two end loops, or two caps, of the
+    /// model's size and span), pull the fitted end rings onto them (`ends.rs`).
+    pub end_to_end: bool,
 }
 
 impl Default for FitOptions {
@@ -109,6 +114,7 @@ impl Default for FitOptions {
             allow_scale: true,
             scale_sd: 0.1,
             refine: Some(RefineOptions::default()),
+            end_to_end: true,
         }
     }
 }
@@ -123,9 +129,13 @@ pub struct FitReport {
     /// Distances from the fitted landmarks to the scan surface (includes landmarks over the
     /// scan's holes and beyond its cut ends, where the scan has no data).
     pub fit_to_scan: DistanceStats,
-    /// Distances from every scan vertex to the fitted surface (includes scan parts beyond the
-    /// model's ends, which no fit can reach).
+    /// Distances from every scan vertex to the fitted surface (the whole scan, parts beyond
+    /// the fitted ends included).
     pub scan_to_fit: DistanceStats,
+    /// How much of the scan the fit covers, with the scan-to-fit distances on the covered part
+    /// and on the whole scan (absent from fits stored before it existed: zeros).
+    #[serde(default)]
+    pub coverage: coverage::Coverage,
     /// Pose-and-coefficient iterations from the chosen start.
     pub iterations: usize,
     pub converged: bool,
@@ -197,6 +207,11 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
         lap = Instant::now();
     };
     let scan_data = Scan::new(scan);
+    let scan_ends = if opts.end_to_end {
+        ends::scan_ends(scan, &scan_data.topo)
+    } else {
+        None
+    };
     mark("setup");
     let basis = scaled_basis(model);
     let np = model.n_landmarks();
@@ -223,6 +238,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
             min_outlier_mm: opts.min_outlier_mm,
         },
         tolerance: opts.tolerance_mm,
+        scan_ends: scan_ends.as_ref(),
     };
 
     // Every start gets a few full pose-and-coefficient iterations on a coarse sample; the best
@@ -318,16 +334,18 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let model_points = pose.apply_all(&model_pts);
     mark("refine");
     let fitted = model.mesh(points.clone())?;
-    let (fit_to_scan, scan_to_fit) = rayon::join(
+    let (fit_to_scan, coverage) = rayon::join(
         || distance_stats(&points, &scan_data.loc),
-        || distance_stats(scan.vertices(), &MeshLocator::new(&fitted)),
+        || coverage::coverage(scan, &fitted, model.grid[1]),
     );
+    let scan_to_fit = coverage.scan_to_fit_whole;
     mark("statistics");
     let report = FitReport {
         coefficients: beta,
         pose,
         fit_to_scan,
         scan_to_fit,
+        coverage,
         iterations: run.iterations,
         converged: run.converged,
         pairs: run.pairs,
@@ -359,6 +377,7 @@ struct Engine<'a> {
     step: Step<'a>,
     rules: PairRules,
     tolerance: f64,
+    scan_ends: Option<&'a [ends::ScanEnd; 2]>,
 }
 
 struct Run {
@@ -395,7 +414,7 @@ impl Engine<'_> {
                 self.model.grid[1],
                 self.sign,
             );
-            let (pairs, rms) = pairs::collect(
+            let (mut pairs, rms) = pairs::collect(
                 self.scan,
                 &surface,
                 &t,
@@ -405,6 +424,14 @@ impl Engine<'_> {
             );
             if pairs.is_empty() {
                 return Err(FitError::NoPairs);
+            }
+            if let Some(e) = self.scan_ends {
+                let end = ends::end_pairs(e, &surface, &t, self.model.grid[0]);
+                if !end.is_empty() {
+                    let keep = 1.0 - ends::END_WEIGHT;
+                    pairs.iter_mut().for_each(|p| p.weight *= keep);
+                    pairs.extend(end);
+                }
             }
             run.iterations = it;
             run.pairs = pairs.len();
@@ -532,7 +559,7 @@ fn scaled_basis(model: &ShapeModel) -> Vec<Vec<Point3>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::closest::stats_of;
+    use crate::mesh::closest::{MeshLocator, stats_of};
     use crate::ssm::pca::pca;
     use crate::synth::{CorruptOptions, SynthAorta, SynthOptions, TubeShape, corrupt, generate};
 
@@ -726,7 +753,7 @@ mod tests {
         assert!(fitted.report.scan_to_fit.within_1mm > 0.9);
         // The refinement keeps the closed tube closed: the seam columns are one.
         let [nu, nv] = GRID;
-        assert!(refine::seam_closed(&model.mean, GRID));
+        assert!(model.is_closed_tube());
         assert!((0..nv).all(|j| fitted.points[j] == fitted.points[(nu - 1) * nv + j]));
     }
 

@@ -33,8 +33,8 @@ pub(super) fn refine(
     let rot = |v: Point3| normalize(sub(t.apply(v), origin));
     let cos_max = opts.max_normal_angle_deg.to_radians().cos();
     // On a closed tube the seam columns u = 0 and u = 1 are one column of unknowns, so the
-    // refined surface closes exactly (its FE shell wraps around instead of cracking).
-    let closed = seam_closed(model_pts, model.grid);
+    // refined surface closes as the model fit did (its meshes weld the seam in any case).
+    let closed = model.is_closed_tube();
     let var = |k: usize| {
         if closed && k >= (nu - 1) * nv {
             k - (nu - 1) * nv
@@ -106,19 +106,4 @@ pub(super) fn refine(
         }
     }
     Ok(pts)
-}
-
-/// Whether the seam columns u = 0 and u = 1 of `points` coincide (to 1e-9 of the extent): a
-/// closed tube.
-pub(super) fn seam_closed(points: &[Point3], grid: [usize; 2]) -> bool {
-    let [nu, nv] = grid;
-    if nu <= 3 || nv == 0 || points.len() != nu * nv {
-        return false;
-    }
-    let extent = points
-        .iter()
-        .map(|p| dist(*p, points[0]))
-        .fold(0.0, f64::max);
-    let tol = 1e-9 * extent.max(1.0);
-    (0..nv).all(|j| dist(points[j], points[(nu - 1) * nv + j]) <= tol)
 }
