@@ -97,7 +97,7 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
             .map(|i| grids[i].clone())
             .collect();
         let model = ShapeModel::from_pca(&pca(&others, None).unwrap(), GRID).unwrap();
-        let gen = g
+        let generalization = g
             .generalization
             .iter()
             .find(|m| m.modes == model.n_modes())
@@ -122,10 +122,10 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
                 )
             })
             .collect();
-        let ratio = r.scan_to_fit.rms / gen;
+        let ratio = r.scan_to_fit.rms / generalization;
         eprintln!(
             "case {k} (length x{:.2}): fitted ends {:.2} / {:.2} mm from the scan's; \
-             scan->fit rms whole {:.3} mm, covered {:.3} mm; generalization at {} modes {gen:.3} \
+             scan->fit rms whole {:.3} mm, covered {:.3} mm; generalization at {} modes {generalization:.3} \
              mm (ratio {ratio:.2}); area within 2 mm {:.3}; beyond ends {:.1} / {:.1} mm; \
              {} iterations, {:.1} s",
             share(k) / 0.8,

@@ -110,7 +110,8 @@ fn run(
         .env("OMP_NUM_THREADS", "1")
         .output()
         .expect("running ccx");
-    let log = String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    let log =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{job}: ccx failed\n{log}");
     assert!(
         !log.contains("*ERROR") && !log.to_lowercase().contains("nonpositive jacobian"),
@@ -132,7 +133,11 @@ fn run(
             u.insert(id, [x, y, z]);
         }
     }
-    assert_eq!(u.len(), shell.nodes.len(), "{job}: displacements of every node");
+    assert_eq!(
+        u.len(),
+        shell.nodes.len(),
+        "{job}: displacements of every node"
+    );
     let displacement: Vec<Point3> = (1..=shell.nodes.len()).map(|k| u[&k]).collect();
     assert!(displacement.iter().flatten().all(|x| x.is_finite()));
     Run {
@@ -201,7 +206,10 @@ fn exported_shells_hold_pressure_in_calculix() {
             .unwrap()
         })
         .collect();
-    let shapes: Vec<Vec<Point3>> = cases[..5].iter().map(|c| landmarks(&c.truth.shape)).collect();
+    let shapes: Vec<Vec<Point3>> = cases[..5]
+        .iter()
+        .map(|c| landmarks(&c.truth.shape))
+        .collect();
     let model = ShapeModel::from_pca(&pca(&shapes, None).unwrap(), GRID).unwrap();
     assert!(model.is_closed_tube());
     let [nu, nv] = GRID;
@@ -239,7 +247,10 @@ fn exported_shells_hold_pressure_in_calculix() {
             );
             assert!(gap < 0.01, "{name} t = {t}: seam gap {gap} mm");
             // A pressurized tube inflates: no sheet opening up (the issue saw 48 mm medians).
-            assert!(umed > 0.05 && umed < 10.0, "{name} t = {t}: median |u| {umed}");
+            assert!(
+                umed > 0.05 && umed < 10.0,
+                "{name} t = {t}: median |u| {umed}"
+            );
         }
     }
 
@@ -254,8 +265,24 @@ fn exported_shells_hold_pressure_in_calculix() {
     let tube_model = ShapeModel::from_pca(&pca(&tubes, None).unwrap(), GRID).unwrap();
     for t in [1.0, 2.0] {
         let laplace = P_MPA * radius * radius / (E_MPA * t);
-        let free = run(&ccx, dir.path(), "straight_free", &tube_model, &tube_model.mean, t, "1, 2");
-        let held = run(&ccx, dir.path(), "straight_held", &tube_model, &tube_model.mean, t, "1, 3");
+        let free = run(
+            &ccx,
+            dir.path(),
+            "straight_free",
+            &tube_model,
+            &tube_model.mean,
+            t,
+            "1, 2",
+        );
+        let held = run(
+            &ccx,
+            dir.path(),
+            "straight_held",
+            &tube_model,
+            &tube_model.mean,
+            t,
+            "1, 3",
+        );
         let (uf, uh) = (radial_median(&free, len), radial_median(&held, len));
         eprintln!(
             "straight tube r = {radius} t = {t}: median radial displacement {uf:.4} mm with a \
@@ -263,7 +290,10 @@ fn exported_shells_hold_pressure_in_calculix() {
              (1 - nu^2) Laplace {:.4} mm",
             (1.0 - NU * NU) * laplace
         );
-        assert!((uf / laplace - 1.0).abs() < 0.10, "t = {t}: {uf} vs {laplace}");
+        assert!(
+            (uf / laplace - 1.0).abs() < 0.10,
+            "t = {t}: {uf} vs {laplace}"
+        );
         assert!(
             (uh / ((1.0 - NU * NU) * laplace) - 1.0).abs() < 0.10,
             "t = {t}: {uh} vs (1 - nu^2) {laplace}"

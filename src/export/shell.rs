@@ -141,10 +141,7 @@ pub fn quad_shell(
         for (k, q) in quads.iter().enumerate() {
             let j = k % (nv - 1);
             let c = scale(add(centres[j], centres[j + 1]), 0.5);
-            let mid = scale(
-                q.iter().fold([0.0; 3], |a, &v| add(a, nodes[v])),
-                0.25,
-            );
+            let mid = scale(q.iter().fold([0.0; 3], |a, &v| add(a, nodes[v])), 0.25);
             outward += dot(quad_area(&nodes, q), sub(mid, c));
         }
         if outward < 0.0 {
@@ -283,7 +280,9 @@ pub fn to_inp(shell: &QuadShell, title: &str, opts: &ShellOptions) -> Result<Inp
             shell.seam_gap_mm
         );
     } else {
-        s.push_str("** Open sheet: the grid's seam rows are not one (the model is not a closed tube).\n");
+        s.push_str(
+            "** Open sheet: the grid's seam rows are not one (the model is not a closed tube).\n",
+        );
     }
     s.push_str(
         "** Element normals point out of the vessel; surface INNER (SNEG) is the lumen side.\n",
@@ -338,10 +337,7 @@ pub fn to_inp(shell: &QuadShell, title: &str, opts: &ShellOptions) -> Result<Inp
         s.push_str("*ELSET, ELSET=WALL_FULL\n");
         let mut is_thin = vec![false; shell.quads.len()];
         thinned.iter().for_each(|e| is_thin[e.element - 1] = true);
-        id_lines(
-            &mut s,
-            (1..=shell.quads.len()).filter(|&e| !is_thin[e - 1]),
-        );
+        id_lines(&mut s, (1..=shell.quads.len()).filter(|&e| !is_thin[e - 1]));
         for (k, (_, ids)) in groups.iter().enumerate() {
             let _ = writeln!(s, "*ELSET, ELSET=WALL_THIN_{}", k + 1);
             id_lines(&mut s, ids.iter().copied());
@@ -355,7 +351,15 @@ pub fn to_inp(shell: &QuadShell, title: &str, opts: &ShellOptions) -> Result<Inp
         for (e, q) in shell.quads.iter().enumerate() {
             for &v in q {
                 let n = shell.normals[v];
-                let _ = writeln!(s, "{}, {}, {:.9e}, {:.9e}, {:.9e}", e + 1, v + 1, n[0], n[1], n[2]);
+                let _ = writeln!(
+                    s,
+                    "{}, {}, {:.9e}, {:.9e}, {:.9e}",
+                    e + 1,
+                    v + 1,
+                    n[0],
+                    n[1],
+                    n[2]
+                );
             }
         }
     }
@@ -407,7 +411,11 @@ pub fn to_vtk(shell: &QuadShell, title: &str) -> String {
     for _ in &shell.quads {
         s.push_str("9\n");
     }
-    let _ = writeln!(s, "POINT_DATA {}\nNORMALS normals double", shell.nodes.len());
+    let _ = writeln!(
+        s,
+        "POINT_DATA {}\nNORMALS normals double",
+        shell.nodes.len()
+    );
     for n in &shell.normals {
         let _ = writeln!(s, "{:.9e} {:.9e} {:.9e}", n[0], n[1], n[2]);
     }
@@ -540,17 +548,27 @@ mod tests {
 
     #[test]
     fn elements_that_would_invert_are_thinned_and_listed() {
-        // A tube of radius 10 with a sharp inward crease along one row: curvature radius there
-        // far below 1 mm.
+        // A tube of radius 10 pinched to 0.8 mm at ring 2: there the wall curves tighter than
+        // half of 2 mm, and the inner offset layer crosses the axis.
         let (nu, nv) = (25, 5);
         let mut pts = tube(nu, nv, false);
-        for j in 0..nv {
-            let k = 6 * nv + j;
-            pts[k] = scale(pts[k], 0.55);
+        for i in 0..nu {
+            let k = i * nv + 2;
+            pts[k] = [0.08 * pts[k][0], 0.08 * pts[k][1], pts[k][2]];
         }
         let shell = quad_shell(&pts, [nu, nv], true).unwrap();
         let deck = to_inp(&shell, "crease", &ShellOptions::default()).unwrap();
-        assert!(!deck.thinned.is_empty());
+        // Every element on the pinched ring, and nothing two rings away from it.
+        let ids: Vec<usize> = deck.thinned.iter().map(|e| e.element).collect();
+        for (e, q) in shell.quads.iter().enumerate() {
+            let rings: Vec<usize> = q.iter().map(|v| v % nv).collect();
+            if rings.contains(&2) {
+                assert!(ids.contains(&(e + 1)), "element {} on the pinch", e + 1);
+            }
+            if rings.iter().all(|&j| j == 0) || rings.iter().all(|&j| j >= 4) {
+                assert!(!ids.contains(&(e + 1)));
+            }
+        }
         assert!(deck.thinned.iter().all(|e| e.thickness_mm < 2.0));
         for e in &deck.thinned {
             let q = &shell.quads[e.element - 1];
@@ -559,14 +577,17 @@ mod tests {
         }
         assert!(deck.text.contains("** THINNED: "));
         assert!(deck.text.contains("*ELSET, ELSET=WALL_THIN_1\n"));
-        assert!(deck.text.contains("*SHELL SECTION, ELSET=WALL_FULL, MATERIAL=WALL_MATERIAL\n2\n"));
-        // A thin shell of the same grid needs no thinning where the crease is gentle enough.
+        assert!(
+            deck.text
+                .contains("*SHELL SECTION, ELSET=WALL_FULL, MATERIAL=WALL_MATERIAL\n2\n")
+        );
+        // A shell thinner than the pinch's radius needs no thinning.
         let thin = ShellOptions {
-            thickness_mm: 0.05,
+            thickness_mm: 0.5,
             normals: false,
         };
-        let deck = to_inp(&shell, "crease", &thin).unwrap();
-        assert!(deck.thinned.len() < thinned_elements(&shell, 2.0).len());
+        let deck = to_inp(&shell, "pinch", &thin).unwrap();
+        assert!(deck.thinned.is_empty(), "{:?}", deck.thinned);
         assert!(!deck.text.contains("*NORMAL"));
     }
 

@@ -120,7 +120,8 @@ impl ShapeModel {
     /// [`ShapeModel::mesh`] and the FE shell make its rows u = 0 and u = 1 one row of nodes
     /// whatever a fit or a sample left between them.
     pub fn is_closed_tube(&self) -> bool {
-        self.faces == grid_faces(self.grid[0], self.grid[1]) && seam_is_closed(&self.mean, self.grid)
+        self.faces == grid_faces(self.grid[0], self.grid[1])
+            && seam_is_closed(&self.mean, self.grid)
     }
 
     /// The triangle mesh of landmark positions on this model's grid. For a closed tube the seam

@@ -157,7 +157,10 @@ async fn a_fit_by_mesh_id_runs_and_its_shell_parses() {
         .await
         .unwrap();
     // One seam: the closed tube's rows u = 0 and u = 1 are one row of vertices.
-    assert_eq!(json_mesh["vertices"].as_array().unwrap().len(), np - GRID[1]);
+    assert_eq!(
+        json_mesh["vertices"].as_array().unwrap().len(),
+        np - GRID[1]
+    );
 
     // The Abaqus shell: the landmark grid's seam is closed, so nu - 1 columns of nodes.
     let resp = app.get(&format!("/v1/fits/{fit_id}/file?format=inp")).await;
@@ -197,15 +200,19 @@ async fn a_fit_by_mesh_id_runs_and_its_shell_parses() {
     assert!(resp_thinned.starts_with(char::is_numeric), "{resp_thinned}");
     // A thickness option, and a bad one.
     let thin = app
-        .get(&format!("/v1/fits/{fit_id}/file?format=inp&thickness_mm=1.5&normals=false"))
+        .get(&format!(
+            "/v1/fits/{fit_id}/file?format=inp&thickness_mm=1.5&normals=false"
+        ))
         .await;
     assert_eq!(thin.status(), 200);
     let thin = thin.text().await.unwrap();
     assert!(thin.contains("MATERIAL=WALL_MATERIAL\n1.5\n") && !thin.contains("*NORMAL"));
     for bad in ["0", "-1", "NaN", "1000", "abc"] {
         problem(
-            app.get(&format!("/v1/fits/{fit_id}/file?format=inp&thickness_mm={bad}"))
-                .await,
+            app.get(&format!(
+                "/v1/fits/{fit_id}/file?format=inp&thickness_mm={bad}"
+            ))
+            .await,
             400,
         )
         .await;

@@ -48,7 +48,9 @@ fn python_with_h5py() -> Option<String> {
     if ok {
         return Some(py);
     }
-    let why = format!("{py} has no h5py/numpy (set AORTA_SSM_PYTHON to the venv of .ci/requirements.txt)");
+    let why = format!(
+        "{py} has no h5py/numpy (set AORTA_SSM_PYTHON to the venv of .ci/requirements.txt)"
+    );
     if std::env::var("AORTA_SSM_REQUIRE_TOOLS").as_deref() == Ok("1") {
         panic!("{why}");
     }
@@ -119,7 +121,11 @@ async fn statismo_h5_reads_in_h5py_and_imports_back() {
     let arrays = statismo_arrays(&model).unwrap();
     let k = arrays.pca_variance.len();
     let alpha: Vec<f64> = (0..k)
-        .map(|c| (0..beta.len()).map(|m| beta[m] * arrays.coefficient_map[m][c]).sum())
+        .map(|c| {
+            (0..beta.len())
+                .map(|m| beta[m] * arrays.coefficient_map[m][c])
+                .sum()
+        })
         .collect();
 
     if let Some(py) = python_with_h5py() {
@@ -148,7 +154,11 @@ async fn statismo_h5_reads_in_h5py_and_imports_back() {
         assert_eq!(r["points_shape"], serde_json::json!([3, np]));
         assert_eq!(r["cells_shape"], serde_json::json!([3, model.faces.len()]));
         assert_eq!(r["cells_dtype"], "uint32");
-        assert!(r["orthonormality"].as_f64().unwrap() < 1e-9, "{}", r["orthonormality"]);
+        assert!(
+            r["orthonormality"].as_f64().unwrap() < 1e-9,
+            "{}",
+            r["orthonormality"].as_f64().unwrap()
+        );
         assert!(r["points_vs_mean"].as_f64().unwrap() == 0.0);
         assert!(!r["build_time"].as_str().unwrap().is_empty());
         let sample: Vec<f64> = serde_json::from_value(r["sample"].clone()).unwrap();
@@ -163,7 +173,10 @@ async fn statismo_h5_reads_in_h5py_and_imports_back() {
         let scores: Vec<Vec<f64>> = serde_json::from_value(r["scores"].clone()).unwrap();
         assert_eq!(scores.len(), k);
         assert_eq!(scores[0].len(), model.scores.len());
-        eprintln!("statismo .h5 in h5py: sample within {worst:.1e} mm, U^T U - I {:.1e}", r["orthonormality"]);
+        eprintln!(
+            "statismo .h5 in h5py: sample within {worst:.1e} mm, U^T U - I {:.1e}",
+            r["orthonormality"].as_f64().unwrap()
+        );
     }
 
     // The .h5 imports back: a ready model whose sample for alpha is the native sample.
@@ -195,7 +208,10 @@ async fn statismo_h5_reads_in_h5py_and_imports_back() {
         .zip(&native)
         .map(|(a, b)| aorta_ssm::mesh::vec3::dist(*a, *b))
         .fold(0.0, f64::max);
-    assert!(worst < 1e-9, "imported model's sample differs by {worst} mm");
+    assert!(
+        worst < 1e-9,
+        "imported model's sample differs by {worst} mm"
+    );
 
     // Damaged HDF5 is a clear 400, never a 500.
     for cut in [16, h5.len() / 3, h5.len() - 3] {

@@ -420,7 +420,9 @@ async fn fit_file(
         .await?
         .ok_or_else(|| ApiError::Internal(format!("the mesh of fit {id} is missing")))?;
     let shell_opts = shell::ShellOptions {
-        thickness_mm: q.thickness_mm.unwrap_or(shell::ShellOptions::default().thickness_mm),
+        thickness_mm: q
+            .thickness_mm
+            .unwrap_or(shell::ShellOptions::default().thickness_mm),
         normals: q.normals.unwrap_or(true),
     };
     shell_opts
@@ -481,10 +483,8 @@ async fn fit_file(
             )
                 .into_response();
             if matches!(out, FitOut::Inp) {
-                resp.headers_mut().insert(
-                    "x-shell-thinned-elements",
-                    thinned_header(&thinned),
-                );
+                resp.headers_mut()
+                    .insert("x-shell-thinned-elements", thinned_header(&thinned));
             }
             resp
         }

@@ -79,7 +79,10 @@ pub fn coverage(scan: &Mesh, fitted: &Mesh, nv: usize) -> Coverage {
     }
     // Each fitted end: its ring's centroid and the axis pointing out of the fit there.
     let ring_centroid = |j: usize| {
-        let pts: Vec<Point3> = (0..fv.len()).filter(|&k| ring(k) == j).map(|k| fv[k]).collect();
+        let pts: Vec<Point3> = (0..fv.len())
+            .filter(|&k| ring(k) == j)
+            .map(|k| fv[k])
+            .collect();
         scale(
             pts.iter().fold([0.0; 3], |a, &p| add(a, p)),
             1.0 / pts.len().max(1) as f64,

@@ -4,11 +4,16 @@
 //! end, measured along the tube's axis there. Without it the pairs never see the scan beyond the
 //! model's end rings (those pairs are rejected, rightly, while the model is shorter), and a fit
 //! slid along the tube stays half covered.
+//!
+//! The pull is one-sided: a landmark is paired only while the scan's end lies beyond it
+//! (outward along the axis). A scan that stops short of the model (a cut end, a partial scan)
+//! has its end inside the fitted ring and does not squeeze the model onto the cut: its
+//! uncovered part is reported by `coverage.rs` instead.
 
 use super::pairs::{Pair, Surface};
 use crate::mesh::align::Similarity;
 use crate::mesh::centerline::find_ends;
-use crate::mesh::vec3::{add, dist, normalize, scale, sub};
+use crate::mesh::vec3::{add, dist, dot, normalize, scale, sub};
 use crate::mesh::{Mesh, Point3, Topology};
 
 /// Share of the data term the end pairs carry together.
@@ -51,7 +56,12 @@ fn mean(points: &[Point3]) -> Point3 {
 /// the share of `END_WEIGHT`; empty when the scan's ends are not the model's: a scan end's
 /// radius (model frame) outside 0.5..2 times its ring's, or the scan's ends much closer
 /// together than the model's (a partial scan whose cut or hole was taken for an end).
-pub(super) fn end_pairs(ends: &[ScanEnd; 2], surface: &Surface, t: &Similarity, nu: usize) -> Vec<Pair> {
+pub(super) fn end_pairs(
+    ends: &[ScanEnd; 2],
+    surface: &Surface,
+    t: &Similarity,
+    nu: usize,
+) -> Vec<Pair> {
     let nv = surface.nv;
     let ring = |j: usize| -> Vec<usize> { (0..nu).map(|i| i * nv + j).collect() };
     let rings = [ring(0), ring(nv - 1)];
@@ -60,7 +70,11 @@ pub(super) fn end_pairs(ends: &[ScanEnd; 2], surface: &Surface, t: &Similarity, 
     let ring_c = [centre(&rings[0]), centre(&rings[1])];
     let ring_r: Vec<f64> = (0..2)
         .map(|e| {
-            rings[e].iter().map(|&k| dist(surface.points[k], ring_c[e])).sum::<f64>() / nu as f64
+            rings[e]
+                .iter()
+                .map(|&k| dist(surface.points[k], ring_c[e]))
+                .sum::<f64>()
+                / nu as f64
         })
         .collect();
     let scan_c = [t.apply(ends[0].centroid), t.apply(ends[1].centroid)];
@@ -91,6 +105,9 @@ pub(super) fn end_pairs(ends: &[ScanEnd; 2], surface: &Surface, t: &Similarity, 
                 .copied()
                 .min_by(|a, b| dist(*a, x).total_cmp(&dist(*b, x)))
                 .expect("an end has points");
+            if dot(sub(t.apply(q), surface.points[k]), axis) <= 0.0 {
+                continue;
+            }
             out.push(Pair {
                 scan: q,
                 verts: [k; 3],
