@@ -324,7 +324,10 @@ fn cli_fit_and_sample_write_their_outputs() {
         &ReadLimits::default(),
     )
     .unwrap();
-    assert_eq!(mesh.n_vertices(), trained.model.n_landmarks());
+    // One seam: a trained model is a closed tube, its rows u = 0 and u = 1 one row of vertices.
+    assert!(trained.model.is_closed_tube());
+    let [nu, nv] = trained.model.grid;
+    assert_eq!(mesh.n_vertices(), (nu - 1) * nv);
     let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
     let rms = r["fit_to_scan"]["rms"].as_f64().unwrap();
     assert!(rms.is_finite() && rms < 3.0, "fit->scan rms {rms}");

@@ -5,7 +5,8 @@
 //! whole-scan scan-to-fit RMS must stay within 1.5 times the model's generalization error.
 //!
 //! Slow in a debug build: `cargo test --release --test fit_coverage -- --ignored --nocapture`
-//! (figures in BENCHMARKS.md, "Fit coverage").
+//! (figures in BENCHMARKS.md, "Fit coverage"); `AORTA_SSM_END_TO_END=1` switches the end-to-end
+//! term on.
 
 use aorta_ssm::mesh::align::Similarity;
 use aorta_ssm::mesh::vec3::dist;
@@ -111,7 +112,16 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
             welded_grid_faces(dense[0], dense[1]),
         )
         .unwrap();
-        let fitted = fit(&model, &scan, &FitOptions::default()).unwrap();
+        let end_to_end = std::env::var("AORTA_SSM_END_TO_END").as_deref() == Ok("1");
+        let fitted = fit(
+            &model,
+            &scan,
+            &FitOptions {
+                end_to_end,
+                ..FitOptions::default()
+            },
+        )
+        .unwrap();
         let r = &fitted.report;
         let ends: Vec<f64> = [(0, 0), (GRID[1] - 1, dense[1] - 1)]
             .iter()

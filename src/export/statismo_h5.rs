@@ -158,6 +158,14 @@ pub fn import_statismo_h5(bytes: &[u8]) -> Result<ShapeModel, StatismoImportErro
 fn import_inner(bytes: &[u8]) -> Result<ShapeModel, StatismoImportError> {
     let damaged = |e: hdf5_pure::Error| StatismoImportError::Damaged(e.to_string());
     let file = File::from_bytes(bytes.to_vec()).map_err(damaged)?;
+    // A file cut short: the superblock says where it ends.
+    let eof = file.superblock().eof_address;
+    if eof > bytes.len() as u64 {
+        return Err(StatismoImportError::Damaged(format!(
+            "the file is cut short: {} bytes of the {eof} its superblock gives",
+            bytes.len()
+        )));
+    }
     // Each dataset: its shape, checked against the bytes present (8 bytes an element at most,
     // 4 at least for the u32 cells), before anything is read.
     let shape = |path: &'static str, min_elem_bytes: u64| {

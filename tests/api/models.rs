@@ -93,7 +93,8 @@ async fn identity_model_trains_end_to_end() {
         .json()
         .await
         .unwrap();
-    assert_eq!(mean["vertices"].as_array().unwrap().len(), 441);
+    // A trained model is a closed tube: its mesh has one seam row, 20 x 21 of the 21 x 21.
+    assert_eq!(mean["vertices"].as_array().unwrap().len(), 420);
     let resp = app
         .get(&format!("/v1/models/{id}/modes/0?sd=2&format=json"))
         .await;

@@ -96,7 +96,9 @@ pub struct FitOptions {
     /// The non-rigid refinement; `None` returns the pure model fit.
     pub refine: Option<RefineOptions>,
     /// When the scan holds both of the model's ends (two end loops, or two caps, of the
-    /// model's size and span), pull the fitted end rings onto them (`ends.rs`).
+    /// model's size and span), pull the fitted end rings out onto them (`ends.rs`). Off by
+    /// default: as it stands it spoils the recovery of a model sample and the corrupted-scan
+    /// leave-one-out case of this module's tests (issue 15 leaves it to finish).
     pub end_to_end: bool,
 }
 
@@ -114,7 +116,7 @@ impl Default for FitOptions {
             allow_scale: true,
             scale_sd: 0.1,
             refine: Some(RefineOptions::default()),
-            end_to_end: true,
+            end_to_end: false,
         }
     }
 }
