@@ -52,7 +52,7 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
     let shapes: Vec<TubeShape> = (1..=CASES)
         .map(|seed| {
             generate(&SynthOptions {
-                target_faces: 2_000,
+                target_faces: 10_000,
                 ..SynthOptions::with_seed(seed)
             })
             .unwrap()

@@ -25,7 +25,7 @@ fn weighted_model() -> ShapeModel {
     let shapes: Vec<Vec<Point3>> = (1..=5)
         .map(|seed| {
             let a = generate(&SynthOptions {
-                target_faces: 5_000,
+                target_faces: 10_000,
                 ..SynthOptions::with_seed(seed)
             })
             .unwrap();
