@@ -26,4 +26,5 @@ mod schemathesis;
 mod security_helpers;
 mod serve_bind;
 mod states;
+mod statismo_h5;
 mod webhooks;

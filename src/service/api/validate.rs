@@ -413,6 +413,8 @@ pub enum ScoresFormat {
 pub enum ExportFormat {
     Native,
     Statismo,
+    #[schema(rename = "statismo-json")]
+    StatismoJson,
 }
 
 /// `?state=` of the job list.
