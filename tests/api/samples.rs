@@ -64,7 +64,11 @@ async fn zero_coefficients_give_the_mean_and_modes_move_by_three_sqrt_lambda() {
                 .json()
                 .await
                 .unwrap();
-            let p = points(&s["samples"][0]["vertices"]);
+            // The closed tube's sample has one seam row; the mode's RMS counts the grid's
+            // rows u = 0 and u = 1 both, so row 0 is counted again.
+            let mut p = points(&s["samples"][0]["vertices"]);
+            assert_eq!(p.len(), (model.grid[0] - 1) * model.grid[1]);
+            p.extend(p[..model.grid[1]].to_vec());
             let ms = p
                 .iter()
                 .zip(&model.mean)

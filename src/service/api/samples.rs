@@ -22,7 +22,7 @@ use super::tenant::Tenant;
 use crate::mesh::io::Format;
 use crate::service::app::AppState;
 use crate::service::mesh_files::{self, OutFormat};
-use crate::ssm::model::{ModelError, ShapeModel};
+use crate::ssm::model::{ModelError, ShapeModel, weld_seam, welded_grid_faces};
 
 pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new().routes(routes!(sample_model))
@@ -247,18 +247,31 @@ fn render(model: &ShapeModel, id: &str, plan: Plan, out: OutFormat) -> Result<Re
                     f
                 })
                 .collect();
+            // A closed tube's samples have one seam, as the mean's mesh does.
+            let closed = model.is_closed_tube();
+            let [nu, nv] = model.grid;
+            let welded: Vec<Vec<[f64; 3]>> = if closed {
+                shapes.iter().map(|v| weld_seam(v, model.grid)).collect()
+            } else {
+                shapes.clone()
+            };
+            let faces = if closed {
+                welded_grid_faces(nu, nv)
+            } else {
+                model.faces.clone()
+            };
             let body = SamplesOut {
                 model_id: id,
                 seed,
                 samples: full
                     .iter()
-                    .zip(&shapes)
+                    .zip(&welded)
                     .map(|(c, v)| SampleOut {
                         coefficients: c,
                         vertices: v,
                     })
                     .collect(),
-                faces: &model.faces,
+                faces: &faces,
             };
             let bytes = serde_json::to_vec(&body)
                 .map_err(|e| ApiError::Internal(format!("serialising samples: {e}")))?;
