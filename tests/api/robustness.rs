@@ -210,12 +210,14 @@ fn native_byte_cases(parts: &NativeParts) -> Vec<(String, Vec<u8>)> {
         "the issue's 720-byte file".to_string(),
         issue_720_byte_file(),
     )];
+    // The header is padded with spaces, so a length a few bytes off can still be valid JSON;
+    // these reach into the JSON itself or well into the arrays.
     for h_len in [
         0u32,
         1,
         u32::MAX,
-        parts.h_len as u32 + 1,
-        parts.h_len as u32 - 1,
+        parts.h_len as u32 + 64,
+        parts.h_len as u32 - 300,
     ] {
         let mut b = f.clone();
         b[12..16].copy_from_slice(&h_len.to_le_bytes());

@@ -38,7 +38,19 @@ use error::ApiError;
         (name = "models", description = "Statistical shape models: training, mean, modes, scores, samples, export and import"),
         (name = "fits", description = "Fits of a model to patient scans: coefficients, pose, distances, meshes"),
         (name = "jobs", description = "Durable background jobs")
-    )
+    ),
+    // The enums of query parameters (`value_type` does not register them on its own).
+    components(schemas(
+        validate::MeshOutFormat,
+        validate::MeshInFormat,
+        validate::FitOutFormat,
+        validate::EncodingParam,
+        validate::UnitsParam,
+        validate::ScoresFormat,
+        validate::ExportFormat,
+        validate::JobStateParam,
+        validate::StageParam
+    ))
 )]
 struct ApiDoc;
 
