@@ -49,7 +49,19 @@ use error::ApiError;
         (name = "jobs", description = "Durable background jobs"),
         (name = "admin", description = "API keys, the webhook secret and the audit log (admin scope)"),
         (name = "dashboard", description = "The web page at `/` and its embedded files")
-    )
+    ),
+    // The enums of query parameters (`value_type` does not register them on its own).
+    components(schemas(
+        validate::MeshOutFormat,
+        validate::MeshInFormat,
+        validate::FitOutFormat,
+        validate::EncodingParam,
+        validate::UnitsParam,
+        validate::ScoresFormat,
+        validate::ExportFormat,
+        validate::JobStateParam,
+        validate::StageParam
+    ))
 )]
 struct ApiDoc;
 
