@@ -376,8 +376,12 @@ fn cli_fit_and_sample_write_their_outputs() {
         &ReadLimits::default(),
     )
     .unwrap();
-    let expected = trained.model.sample(&[1.0, -0.5]).unwrap();
-    assert_eq!(sampled.vertices(), expected.as_slice());
+    // A closed tube's mesh has one seam row (the model's `mesh` welds it, as the CLI does).
+    let expected = trained
+        .model
+        .mesh(trained.model.sample(&[1.0, -0.5]).unwrap())
+        .unwrap();
+    assert_eq!(sampled.vertices(), expected.vertices());
 
     let many = dir.path().join("many");
     let out = run(&[

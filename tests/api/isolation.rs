@@ -23,6 +23,10 @@ const EXEMPT: &[(&str, &str, &str)] = &[];
 /// Routes outside `/v1/` that are open by design (README: "Keys").
 const OPEN: &[&str] = &["/health", "/ready", "/metrics", "/"];
 
+/// Templated routes outside `/v1/` that are open by design, with the path a test requests: the
+/// dashboard's embedded files.
+const OPEN_TEMPLATES: &[(&str, &str)] = &[("/assets/{name}", "/assets/app.js")];
+
 /// One tenant's keys and resources.
 struct Tenant {
     name: &'static str,
@@ -188,6 +192,8 @@ fn call_for(method: &str, path: &str, t: &Tenant) -> Option<Call> {
         concrete = concrete.replace("{id}", id);
     }
     concrete = concrete.replace("{k}", "0");
+    // The dashboard's charts: any one of them reads the same model.
+    concrete = concrete.replace("{chart}", "variance");
     if concrete.contains('{') {
         return None;
     }
@@ -228,8 +234,13 @@ async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder:
             continue;
         }
         if !path.starts_with("/v1/") {
-            if OPEN.contains(&path.as_str()) && method == "GET" {
-                let resp = get(app, path, None).await;
+            let concrete = OPEN_TEMPLATES
+                .iter()
+                .find(|(template, _)| *template == path.as_str())
+                .map(|(_, concrete)| *concrete)
+                .or(OPEN.contains(&path.as_str()).then_some(path.as_str()));
+            if let (Some(concrete), "GET") = (concrete, method.as_str()) {
+                let resp = get(app, concrete, None).await;
                 assert!(resp.status().is_success(), "{op} is open: {}", resp.status());
             } else {
                 unhandled.push(format!("{op} (outside /v1 but not in OPEN)"));
