@@ -262,7 +262,10 @@ fn matches_the_reference_evaluation(name: &str, run: &ModelRun, options: &Corres
             "{name}, {side}: fast evaluation vs reference ({:.1} s): largest difference {worst:.2e}",
             t.elapsed().as_secs_f64()
         );
-        assert!(worst <= 1e-9, "{name} {side}: {worst:e}\n{fast:?}\n{slow:?}");
+        assert!(
+            worst <= 1e-9,
+            "{name} {side}: {worst:e}\n{fast:?}\n{slow:?}"
+        );
     }
 }
 

@@ -123,8 +123,8 @@ fn reference_evaluation(
         &crate::ssm::train::correspondence_options(c, grid).reparam,
     )
     .map_err(|e| fail(e.to_string()))?;
-    let lg = crate::ssm::landmarks::LandmarkGrid::new(&layout, grid)
-        .map_err(|e| fail(e.to_string()))?;
+    let lg =
+        crate::ssm::landmarks::LandmarkGrid::new(&layout, grid).map_err(|e| fail(e.to_string()))?;
     let initial: Vec<_> = trained
         .surfaces
         .iter()
@@ -136,8 +136,9 @@ fn reference_evaluation(
     let ev = &trained.report.evaluation;
     let mut by_measure = [0.0f64; 3];
     for (lm, fast) in [(&initial, &ev.initial), (&trained.landmarks, &ev.optimized)] {
-        let slow: ModelEvaluation = evaluate_reference(&trained.surfaces, lm, grid, c.weighting, &eo)
-            .map_err(|e| fail(e.to_string()))?;
+        let slow: ModelEvaluation =
+            evaluate_reference(&trained.surfaces, lm, grid, c.weighting, &eo)
+                .map_err(|e| fail(e.to_string()))?;
         for (k, (ca, cb)) in [
             (&fast.generalization, &slow.generalization),
             (&fast.specificity, &slow.specificity),
@@ -147,7 +148,9 @@ fn reference_evaluation(
         .enumerate()
         {
             for (x, y) in ca.iter().zip(cb) {
-                let d = (x.value - y.value).abs().max((x.std_error - y.std_error).abs());
+                let d = (x.value - y.value)
+                    .abs()
+                    .max((x.std_error - y.std_error).abs());
                 by_measure[k] = by_measure[k].max(d);
                 worst = worst.max(d);
             }

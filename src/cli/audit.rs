@@ -49,8 +49,8 @@ pub fn run(args: AuditArgs) -> anyhow::Result<()> {
         let mut cursor = None;
         let mut printed = 0;
         while printed < args.limit {
-            let page = audit::list(&db, args.tenant.as_deref(), &filter, 200, cursor.as_ref())
-                .await?;
+            let page =
+                audit::list(&db, args.tenant.as_deref(), &filter, 200, cursor.as_ref()).await?;
             for r in page.items.iter().take(args.limit - printed) {
                 let line = serde_json::json!({
                     "id": r.id,

@@ -7,11 +7,11 @@ use std::sync::Arc;
 use tokio::sync::{Notify, watch};
 use tokio::task::JoinHandle;
 
+use super::auth::destination::AllowList;
 use super::config::Config;
 use super::jobs::{JobRegistry, Runner};
 use super::metrics::Metrics;
 use super::model_cache::ModelCache;
-use super::auth::destination::AllowList;
 use super::store::{self, BlobStore, Db, StoreError};
 
 /// What every handler and job can reach. Cheap to clone.
@@ -98,7 +98,8 @@ impl Server {
     pub async fn start_with_jobs(config: Config, jobs: JobRegistry) -> anyhow::Result<Server> {
         let bind = config.bind;
         let workers = config.workers;
-        let allow = AllowList::parse(config.webhook_allow.as_slice()).map_err(anyhow::Error::msg)?;
+        let allow =
+            AllowList::parse(config.webhook_allow.as_slice()).map_err(anyhow::Error::msg)?;
         let mut state = AppState::open(config).await?;
         state.jobs = Arc::new(jobs);
         refuse_open_exposure(&state, bind).await?;

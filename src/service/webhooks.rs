@@ -34,10 +34,7 @@ pub fn sign(secret: &str, body: &[u8]) -> String {
     let mut mac = <hmac::Hmac<Sha256> as KeyInit>::new_from_slice(secret.as_bytes())
         .expect("HMAC takes keys of any length");
     mac.update(body);
-    format!(
-        "sha256={}",
-        super::auth::hex(&mac.finalize().into_bytes())
-    )
+    format!("sha256={}", super::auth::hex(&mac.finalize().into_bytes()))
 }
 
 /// Longest wait between two attempts.

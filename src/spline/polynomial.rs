@@ -292,7 +292,13 @@ mod tests {
     fn second_derivatives_agree_with_the_b_spline() {
         let s = crate::spline::surface::tests::wavy([2, 2], [9, 11]);
         let poly = PolynomialSurface::new(&s);
-        for &(u, v) in &[(0.0, 0.0), (0.13, 0.77), (0.5, 0.5), (0.91, 0.2), (1.0, 1.0)] {
+        for &(u, v) in &[
+            (0.0, 0.0),
+            (0.13, 0.77),
+            (0.5, 0.5),
+            (0.91, 0.2),
+            (1.0, 1.0),
+        ] {
             let (a, b) = (s.derivs(u, v), poly.d2(u, v));
             for (x, y) in [
                 (a.s, b.s),
@@ -303,7 +309,10 @@ mod tests {
                 (a.svv, b.svv),
             ] {
                 let scale = 1.0 + vec3::norm(x);
-                assert!(vec3::dist(x, y) <= 1e-10 * scale, "({u}, {v}): {x:?} vs {y:?}");
+                assert!(
+                    vec3::dist(x, y) <= 1e-10 * scale,
+                    "({u}, {v}): {x:?} vs {y:?}"
+                );
             }
         }
     }

@@ -116,13 +116,27 @@ impl<'a> Projector<'a> {
         let mut best: Option<ClosestPoint> = None;
         for s in starts {
             let (u0, v0) = self.params[s.item as usize];
-            let c = newton(self.surface, |u, v| self.surface.derivs(u, v), p, u0, v0, &self.opts);
+            let c = newton(
+                self.surface,
+                |u, v| self.surface.derivs(u, v),
+                p,
+                u0,
+                v0,
+                &self.opts,
+            );
             if best.is_none_or(|b| c.distance < b.distance) {
                 best = Some(c);
             }
         }
         best.unwrap_or_else(|| {
-            newton(self.surface, |u, v| self.surface.derivs(u, v), p, 0.5, 0.5, &self.opts)
+            newton(
+                self.surface,
+                |u, v| self.surface.derivs(u, v),
+                p,
+                0.5,
+                0.5,
+                &self.opts,
+            )
         })
     }
 
@@ -133,7 +147,14 @@ impl<'a> Projector<'a> {
     /// domain's boundary or away from the global search's starts, [`Projector::project`]
     /// instead, so the result is the one the global search gives.
     pub fn project_from(&self, p: Point3, u0: f64, v0: f64) -> ClosestPoint {
-        let c = newton(self.surface, |u, v| self.patches.d2(u, v), p, u0, v0, &self.opts);
+        let c = newton(
+            self.surface,
+            |u, v| self.patches.d2(u, v),
+            p,
+            u0,
+            v0,
+            &self.opts,
+        );
         let (ulo, uhi) = self.surface.knots_u().domain();
         let (vlo, vhi) = self.surface.knots_v().domain();
         // On the boundary the run may have stopped at a seam (a closed tube's u = 0 = 1) with
@@ -382,9 +403,15 @@ mod tests {
         // (u = 0 = 1): always what the global search finds.
         let s = tube();
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
-        for (i, &(u, v)) in [(0.1, 0.5), (0.37, 0.2), (0.995, 0.93), (0.004, 0.61), (0.5, 1.0)]
-            .iter()
-            .enumerate()
+        for (i, &(u, v)) in [
+            (0.1, 0.5),
+            (0.37, 0.2),
+            (0.995, 0.93),
+            (0.004, 0.61),
+            (0.5, 1.0),
+        ]
+        .iter()
+        .enumerate()
         {
             let off = [2.5, -3.0, 1.0, -0.5, 0.2][i];
             let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));

@@ -321,9 +321,14 @@ pub fn evaluate(
                         if bound[j] > best {
                             continue;
                         }
-                        if let Some(d) =
-                            bounded_sum(&projectors[j], &x, &mut warm[j], &mut lb[j], bound[j], best)
-                            && d < best
+                        if let Some(d) = bounded_sum(
+                            &projectors[j],
+                            &x,
+                            &mut warm[j],
+                            &mut lb[j],
+                            bound[j],
+                            best,
+                        ) && d < best
                         {
                             best = d;
                             last_best = j;
@@ -522,7 +527,12 @@ impl SubModel {
     /// The least-squares coefficients of `x - mean` on the formed modes (as
     /// `project_on_modes`), times `sqrt(lambda_k)`: mm along each unit-RMS mode. Through the
     /// Gram form: one weighted cross product of `x` with every member, no mode at every landmark.
-    fn coefficients_scaled(&self, landmarks: &[Vec<Point3>], members: &[usize], x: &[Point3]) -> Vec<f64> {
+    fn coefficients_scaled(
+        &self,
+        landmarks: &[Vec<Point3>],
+        members: &[usize],
+        x: &[Point3],
+    ) -> Vec<f64> {
         let n = members.len();
         let np = x.len() as f64;
         let cross: Vec<f64> = members
@@ -771,7 +781,14 @@ mod tests {
             nearest_candidates: 1,
             ..eo.clone()
         };
-        let s0 = evaluate(&surfaces, &r0.landmarks, [15, 15], Weighting::Area, &sampled).unwrap();
+        let s0 = evaluate(
+            &surfaces,
+            &r0.landmarks,
+            [15, 15],
+            Weighting::Area,
+            &sampled,
+        )
+        .unwrap();
         assert_eq!((s0.left_out, s0.nearest_candidates), (2, 1));
         assert_eq!((e0.left_out, e0.nearest_candidates), (4, 4));
         for (a, b) in s0.specificity.iter().zip(&e0.specificity) {
@@ -810,14 +827,24 @@ mod tests {
 
     #[test]
     fn bad_options_are_refused() {
-        let surfaces: Vec<BSplineSurface> = (0..3).map(|_| reparameterized_tube(0.0, 0.0)).collect();
+        let surfaces: Vec<BSplineSurface> =
+            (0..3).map(|_| reparameterized_tube(0.0, 0.0)).collect();
         let layout = crate::ssm::reparam::Reparam::identity(&ReparamOptions::default()).unwrap();
         let g = crate::ssm::landmarks::LandmarkGrid::new(&layout, [5, 5]).unwrap();
         let lm: Vec<Vec<Point3>> = surfaces.iter().map(|s| g.landmarks(s, &layout).x).collect();
         for o in [
-            EvaluateOptions { max_left_out: 0, ..Default::default() },
-            EvaluateOptions { nearest_candidates: 0, ..Default::default() },
-            EvaluateOptions { specificity_samples: 0, ..Default::default() },
+            EvaluateOptions {
+                max_left_out: 0,
+                ..Default::default()
+            },
+            EvaluateOptions {
+                nearest_candidates: 0,
+                ..Default::default()
+            },
+            EvaluateOptions {
+                specificity_samples: 0,
+                ..Default::default()
+            },
         ] {
             assert_eq!(
                 evaluate(&surfaces, &lm, [5, 5], Weighting::Area, &o),
@@ -827,7 +854,13 @@ mod tests {
         let mut short = lm.clone();
         short[2].pop();
         assert!(matches!(
-            evaluate(&surfaces, &short, [5, 5], Weighting::Area, &EvaluateOptions::default()),
+            evaluate(
+                &surfaces,
+                &short,
+                [5, 5],
+                Weighting::Area,
+                &EvaluateOptions::default()
+            ),
             Err(EvaluateError::Pca(PcaError::LandmarkCount { .. }))
         ));
     }

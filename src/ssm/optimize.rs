@@ -347,7 +347,8 @@ pub fn optimize(
         && o.barrier_stages >= 1
         && o.barrier_reduction > 0.0
         && o.barrier_reduction <= 1.0
-        && o.time_budget_seconds.is_none_or(|b| b.is_finite() && b > 0.0);
+        && o.time_budget_seconds
+            .is_none_or(|b| b.is_finite() && b > 0.0);
     if !ok {
         return Err(OptimizeError::BadOptions(format!("{o:?}")));
     }
@@ -480,8 +481,7 @@ pub fn optimize(
                 cur = p;
             }
         }
-        if o
-            .time_budget_seconds
+        if o.time_budget_seconds
             .is_some_and(|b| start.elapsed().as_secs_f64() >= b)
         {
             status = OptimizeStatus::TimeBudget;

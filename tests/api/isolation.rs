@@ -86,14 +86,25 @@ async fn upload(app: &TestApp, key: &str, bytes: Vec<u8>, ct: &str) -> Value {
 }
 
 /// Makes one of every resource for `name`; jobs are queued, to be run by the caller.
-async fn setup(app: &TestApp, name: &'static str, scan_ply: &[u8], model_file: &[u8]) -> (Tenant, String, String) {
+async fn setup(
+    app: &TestApp,
+    name: &'static str,
+    scan_ply: &[u8],
+    model_file: &[u8],
+) -> (Tenant, String, String) {
     let (_, admin) = make_key(app, name, "admin").await;
     let (_, read) = make_key(app, name, "read").await;
     let (spare_key, _) = make_key(app, name, "read").await;
     let mesh = upload(app, &admin, tube_obj(), "model/obj").await;
     let mut three = Vec::new();
     for n in [13, 14, 15] {
-        let m = upload(app, &admin, io::write(&tube(n, 4), Format::Obj, Encoding::Ascii), "model/obj").await;
+        let m = upload(
+            app,
+            &admin,
+            io::write(&tube(n, 4), Format::Obj, Encoding::Ascii),
+            "model/obj",
+        )
+        .await;
         three.push(m["id"].as_str().unwrap().to_string());
     }
     let scan = upload(app, &admin, scan_ply.to_vec(), "application/x-ply").await;
@@ -105,17 +116,33 @@ async fn setup(app: &TestApp, name: &'static str, scan_ply: &[u8], model_file: &
         .unwrap();
     let model = json_of(resp, "import").await;
     let model_id = model["id"].as_str().unwrap().to_string();
-    let resp = request(app, Method::POST, &format!("/v1/meshes/{scan_id}/preprocess"), Some(&admin))
-        .send()
-        .await
-        .unwrap();
-    let pre = json_of(resp, "preprocess").await["id"].as_str().unwrap().to_string();
-    let resp = request(app, Method::POST, &format!("/v1/models/{model_id}/fit"), Some(&admin))
-        .json(&json!({"mesh_id": scan_id}))
-        .send()
-        .await
-        .unwrap();
-    let fit = json_of(resp, "fit").await["id"].as_str().unwrap().to_string();
+    let resp = request(
+        app,
+        Method::POST,
+        &format!("/v1/meshes/{scan_id}/preprocess"),
+        Some(&admin),
+    )
+    .send()
+    .await
+    .unwrap();
+    let pre = json_of(resp, "preprocess").await["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let resp = request(
+        app,
+        Method::POST,
+        &format!("/v1/models/{model_id}/fit"),
+        Some(&admin),
+    )
+    .json(&json!({"mesh_id": scan_id}))
+    .send()
+    .await
+    .unwrap();
+    let fit = json_of(resp, "fit").await["id"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let t = Tenant {
         name,
         admin,
@@ -200,8 +227,13 @@ fn call_for(method: &str, path: &str, t: &Tenant) -> Option<Call> {
     let (body, body_names) = match (method, path) {
         ("GET", _) | ("DELETE", _) => (Body::None, false),
         ("POST", "/v1/meshes") => (Body::Bytes("model/obj", tube_obj()), false),
-        ("POST", "/v1/meshes/{id}/preprocess" | "/v1/meshes/{id}/report" | "/v1/jobs/{id}/cancel"
-            | "/v1/webhooks/secret/rotate") => (Body::None, false),
+        (
+            "POST",
+            "/v1/meshes/{id}/preprocess"
+            | "/v1/meshes/{id}/report"
+            | "/v1/jobs/{id}/cancel"
+            | "/v1/webhooks/secret/rotate",
+        ) => (Body::None, false),
         ("POST", "/v1/models") => (
             Body::Json(json!({"name": "walk", "mesh_ids": t.three,
                 "correspondence": {"method": "none", "landmarks": 21}})),
@@ -209,9 +241,10 @@ fn call_for(method: &str, path: &str, t: &Tenant) -> Option<Call> {
         ),
         ("POST", "/v1/models/{id}/fit") => (Body::Json(json!({"mesh_id": t.scan})), true),
         ("POST", "/v1/models/{id}/samples") => (Body::Json(json!({"count": 1, "seed": 1})), false),
-        ("POST", "/v1/models/import") => {
-            (Body::Bytes("application/octet-stream", t.model_file.clone()), false)
-        }
+        ("POST", "/v1/models/import") => (
+            Body::Bytes("application/octet-stream", t.model_file.clone()),
+            false,
+        ),
         ("POST", "/v1/keys") => (Body::Json(json!({"scopes": ["read"]})), false),
         _ => return None,
     };
@@ -224,7 +257,12 @@ fn call_for(method: &str, path: &str, t: &Tenant) -> Option<Call> {
 }
 
 /// Walks every operation for `owner`, with `intruder` as the other tenant.
-async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder: &Tenant) -> Vec<String> {
+async fn walk(
+    app: &TestApp,
+    ops: &[(String, String)],
+    owner: &Tenant,
+    intruder: &Tenant,
+) -> Vec<String> {
     let mut unhandled = Vec::new();
     let mut exercised = 0;
     let owner_ids = owner.ids();
@@ -241,7 +279,11 @@ async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder:
                 .or(OPEN.contains(&path.as_str()).then_some(path.as_str()));
             if let (Some(concrete), "GET") = (concrete, method.as_str()) {
                 let resp = get(app, concrete, None).await;
-                assert!(resp.status().is_success(), "{op} is open: {}", resp.status());
+                assert!(
+                    resp.status().is_success(),
+                    "{op} is open: {}",
+                    resp.status()
+                );
             } else {
                 unhandled.push(format!("{op} (outside /v1 but not in OPEN)"));
             }
@@ -257,7 +299,9 @@ async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder:
         assert_eq!(resp.status(), 401, "{op} without a key");
         assert!(resp.headers().contains_key("www-authenticate"), "{op}");
         // A read-only key on anything beyond reading.
-        let admin_route = ["/v1/keys", "/v1/audit", "/v1/webhooks"].iter().any(|a| path.starts_with(a));
+        let admin_route = ["/v1/keys", "/v1/audit", "/v1/webhooks"]
+            .iter()
+            .any(|a| path.starts_with(a));
         if method != "GET" || admin_route {
             let resp = call.send(app, Some(&owner.read)).send().await.unwrap();
             assert_eq!(resp.status(), 403, "{op} with a read-only key");
@@ -269,8 +313,15 @@ async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder:
             let body = resp.text().await.unwrap_or_default();
             assert_eq!(status, 404, "{op} by another tenant: {body}");
         } else {
-            let body = if path.ends_with("/events") { String::new() } else { resp.text().await.unwrap_or_default() };
-            assert!(status.is_success(), "{op} by another tenant on its own: {status} {body}");
+            let body = if path.ends_with("/events") {
+                String::new()
+            } else {
+                resp.text().await.unwrap_or_default()
+            };
+            assert!(
+                status.is_success(),
+                "{op} by another tenant on its own: {status} {body}"
+            );
             if path == "/v1/audit" {
                 // Its log may hold ids it sent itself (its own 404s); every entry is its own.
                 let v: Value = serde_json::from_str(&body).unwrap();
@@ -281,7 +332,11 @@ async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder:
                 continue;
             }
             for id in &owner_ids {
-                assert!(!body.contains(id), "{op} shows {} another tenant's id {id}", intruder.name);
+                assert!(
+                    !body.contains(id),
+                    "{op} shows {} another tenant's id {id}",
+                    intruder.name
+                );
             }
         }
         continue_owner(app, &call, owner, &op).await;
@@ -296,14 +351,26 @@ async fn walk(app: &TestApp, ops: &[(String, String)], owner: &Tenant, intruder:
 async fn continue_owner(app: &TestApp, call: &Call, owner: &Tenant, op: &str) {
     let resp = call.send(app, Some(&owner.admin)).send().await.unwrap();
     let status = resp.status();
-    let body = if op.ends_with("/events") { String::new() } else { resp.text().await.unwrap_or_default() };
-    assert!(status.is_success(), "{op} by its owner {}: {status} {body}", owner.name);
+    let body = if op.ends_with("/events") {
+        String::new()
+    } else {
+        resp.text().await.unwrap_or_default()
+    };
+    assert!(
+        status.is_success(),
+        "{op} by its owner {}: {status} {body}",
+        owner.name
+    );
 }
 
 #[tokio::test]
 async fn every_operation_keeps_tenants_apart() {
     let app = TestApp::spawn().await;
-    let scan = generate(&SynthOptions { target_faces: 12_000, ..SynthOptions::with_seed(21) }).unwrap();
+    let scan = generate(&SynthOptions {
+        target_faces: 12_000,
+        ..SynthOptions::with_seed(21)
+    })
+    .unwrap();
     let scan_ply = io::write(&scan.mesh, Format::Ply, Encoding::Binary);
     let model_file = export_native(&synth_model(4, [17, 15]), &json!({"note": "isolation"}));
     let (mut a, a_pre, a_fit) = setup(&app, "alpha", &scan_ply, &model_file).await;
@@ -315,17 +382,30 @@ async fn every_operation_keeps_tenants_apart() {
         t.surface = result_of(&app, &t.admin, &pre, "surface_id").await;
         t.fit = result_of(&app, &t.admin, &fit, "fit_id").await;
         t.done_job = fit;
-        let resp = request(&app, Method::POST, &format!("/v1/meshes/{}/report", t.mesh), Some(&t.admin))
-            .send()
-            .await
-            .unwrap();
-        t.queued_job = json_of(resp, "report").await["id"].as_str().unwrap().to_string();
+        let resp = request(
+            &app,
+            Method::POST,
+            &format!("/v1/meshes/{}/report", t.mesh),
+            Some(&t.admin),
+        )
+        .send()
+        .await
+        .unwrap();
+        t.queued_job = json_of(resp, "report").await["id"]
+            .as_str()
+            .unwrap()
+            .to_string();
     }
 
     let doc: Value = app.get("/openapi.json").await.json().await.unwrap();
     let mut ops: Vec<(String, String)> = Vec::new();
     for (path, item) in doc["paths"].as_object().unwrap() {
-        for method in item.as_object().unwrap().keys().filter(|m| aorta_ssm::service::api::middleware::is_method(m)) {
+        for method in item
+            .as_object()
+            .unwrap()
+            .keys()
+            .filter(|m| aorta_ssm::service::api::middleware::is_method(m))
+        {
             ops.push((method.to_ascii_uppercase(), path.clone()));
         }
     }
@@ -333,7 +413,10 @@ async fn every_operation_keeps_tenants_apart() {
     ops.sort_by_key(|(m, p)| (m == "DELETE", p.clone(), m.clone()));
     let exempt: BTreeSet<_> = EXEMPT.iter().map(|(m, p, _)| format!("{m} {p}")).collect();
     let known: BTreeSet<_> = ops.iter().map(|(m, p)| format!("{m} {p}")).collect();
-    assert!(exempt.is_subset(&known), "EXEMPT names operations that no longer exist");
+    assert!(
+        exempt.is_subset(&known),
+        "EXEMPT names operations that no longer exist"
+    );
 
     let mut unhandled = walk(&app, &ops, &a, &b).await;
     // Deleting alpha's mesh left beta's identical one (and the shared blob) intact.
@@ -349,11 +432,18 @@ async fn every_operation_keeps_tenants_apart() {
     );
     // Alpha uploaded the tube again during the second walk (as the other tenant); once that
     // copy is deleted too, no mesh refers to the bytes and the shared blob is gone.
-    let list = json_of(get(&app, "/v1/meshes?limit=200", Some(&a.admin)).await, "list").await;
+    let list = json_of(
+        get(&app, "/v1/meshes?limit=200", Some(&a.admin)).await,
+        "list",
+    )
+    .await;
     for m in list["items"].as_array().unwrap() {
         if m["sha256"] == b.mesh_sha.as_str() {
             let path = format!("/v1/meshes/{}", m["id"].as_str().unwrap());
-            let resp = request(&app, Method::DELETE, &path, Some(&a.admin)).send().await.unwrap();
+            let resp = request(&app, Method::DELETE, &path, Some(&a.admin))
+                .send()
+                .await
+                .unwrap();
             assert_eq!(resp.status(), 204);
         }
     }

@@ -70,7 +70,12 @@ async fn identity_model_trains_end_to_end() {
     let dl = &m["description_length"];
     assert_eq!(dl["initial"], dl["final"]);
     assert_eq!(dl["convergence"], "converged", "{dl}");
-    assert!(dl["convergence_message"].as_str().unwrap().contains("converged"));
+    assert!(
+        dl["convergence_message"]
+            .as_str()
+            .unwrap()
+            .contains("converged")
+    );
     for side in ["initial", "optimized"] {
         for measure in ["generalization", "specificity", "compactness"] {
             let pts = m["evaluation"][side][measure].as_array().unwrap();

@@ -20,7 +20,12 @@ pub async fn make_key(app: &TestApp, tenant: &str, scopes: &str) -> (String, Str
 }
 
 /// A request builder with `Authorization: Bearer key` when a key is given.
-pub fn request(app: &TestApp, method: Method, path: &str, key: Option<&str>) -> reqwest::RequestBuilder {
+pub fn request(
+    app: &TestApp,
+    method: Method,
+    path: &str,
+    key: Option<&str>,
+) -> reqwest::RequestBuilder {
     let mut b = app.client.request(method, app.url(path));
     if let Some(k) = key {
         b = b.bearer_auth(k);
@@ -29,7 +34,10 @@ pub fn request(app: &TestApp, method: Method, path: &str, key: Option<&str>) -> 
 }
 
 pub async fn get(app: &TestApp, path: &str, key: Option<&str>) -> reqwest::Response {
-    request(app, Method::GET, path, key).send().await.expect("GET")
+    request(app, Method::GET, path, key)
+        .send()
+        .await
+        .expect("GET")
 }
 
 /// One request the receiver got.
@@ -96,7 +104,9 @@ pub fn files_under(dir: &std::path::Path) -> Vec<(std::path::PathBuf, Vec<u8>)> 
     let mut out = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(&d) else { continue };
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
         for e in entries.flatten() {
             let p = e.path();
             if p.is_dir() {

@@ -36,7 +36,11 @@ fn keys(data: &Path, args: &[&str]) -> std::process::Output {
 
 /// Starts `serve` with its stdout and stderr in `log`.
 fn serve(data: &Path, bind: &str, log: &Path, extra: &[&str]) -> Child {
-    let out = std::fs::OpenOptions::new().create(true).append(true).open(log).unwrap();
+    let out = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .unwrap();
     bin()
         .arg("serve")
         .arg("--bind")
@@ -81,10 +85,20 @@ async fn serve_beyond_loopback_needs_a_key_and_enforces_it() {
         .unwrap();
     assert!(!out.status.success(), "serve started without a key");
     let msg = String::from_utf8_lossy(&out.stderr);
-    assert!(msg.contains("aorta-ssm keys create --tenant"), "no hint: {msg}");
+    assert!(
+        msg.contains("aorta-ssm keys create --tenant"),
+        "no hint: {msg}"
+    );
 
-    let out = keys(&data, &["create", "--tenant", "cardiology", "--scopes", "read,write"]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = keys(
+        &data,
+        &["create", "--tenant", "cardiology", "--scopes", "read,write"],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8(out.stdout).unwrap();
     let lines: Vec<&str> = stdout.lines().collect();
     assert_eq!(lines.len(), 1, "the key alone: {stdout:?}");
@@ -97,7 +111,10 @@ async fn serve_beyond_loopback_needs_a_key_and_enforces_it() {
 
     let listed = String::from_utf8(keys(&data, &["list"]).stdout).unwrap();
     assert!(!listed.contains(&key), "keys list shows the key");
-    let row = listed.lines().find(|l| l.contains("cardiology")).expect("listed");
+    let row = listed
+        .lines()
+        .find(|l| l.contains("cardiology"))
+        .expect("listed");
     let key_id = row.split('\t').next().unwrap().to_string();
     assert!(row.contains("read,write"), "{row}");
 
@@ -105,9 +122,18 @@ async fn serve_beyond_loopback_needs_a_key_and_enforces_it() {
     let base = format!("http://127.0.0.1:{port}");
     wait_healthy(&base, &mut child).await;
     let client = reqwest::Client::new();
-    let r = client.get(format!("{base}/v1/meshes")).send().await.unwrap();
+    let r = client
+        .get(format!("{base}/v1/meshes"))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), 401);
-    let r = client.get(format!("{base}/v1/meshes")).bearer_auth(&key).send().await.unwrap();
+    let r = client
+        .get(format!("{base}/v1/meshes"))
+        .bearer_auth(&key)
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status(), 200);
     let mesh = aorta_ssm::mesh::io::write(
         &crate::helpers::tube(12, 4),
@@ -125,9 +151,27 @@ async fn serve_beyond_loopback_needs_a_key_and_enforces_it() {
     assert_eq!(r.status(), 201);
     let revoked = keys(&data, &["revoke", &key_id]);
     assert!(revoked.status.success());
-    let r = client.get(format!("{base}/v1/meshes")).bearer_auth(&key).send().await.unwrap();
-    assert_eq!(r.status(), 401, "revocation takes effect on the next request");
-    let audit = String::from_utf8(bin().arg("audit").arg("--data-dir").arg(&data).output().unwrap().stdout).unwrap();
+    let r = client
+        .get(format!("{base}/v1/meshes"))
+        .bearer_auth(&key)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        r.status(),
+        401,
+        "revocation takes effect on the next request"
+    );
+    let audit = String::from_utf8(
+        bin()
+            .arg("audit")
+            .arg("--data-dir")
+            .arg(&data)
+            .output()
+            .unwrap()
+            .stdout,
+    )
+    .unwrap();
     let first: Value = serde_json::from_str(audit.lines().next().expect("an audit line")).unwrap();
     assert_eq!(first["route"], "/v1/meshes");
     assert_eq!(first["key_id"], key_id.as_str());
@@ -136,12 +180,29 @@ async fn serve_beyond_loopback_needs_a_key_and_enforces_it() {
     child.wait().unwrap();
 
     let log_text = std::fs::read_to_string(&log).unwrap();
-    assert!(log_text.contains("request_id"), "requests are logged: {log_text}");
-    assert!(!log_text.contains(&key) && !log_text.contains(&key[5..]), "the log holds the key");
-    assert!(!log_text.contains("Secret-Patient-Name"), "the log holds a client-given name");
+    assert!(
+        log_text.contains("request_id"),
+        "requests are logged: {log_text}"
+    );
+    assert!(
+        !log_text.contains(&key) && !log_text.contains(&key[5..]),
+        "the log holds the key"
+    );
+    assert!(
+        !log_text.contains("Secret-Patient-Name"),
+        "the log holds a client-given name"
+    );
     for (path, bytes) in files_under(&data) {
-        assert!(!contains(&bytes, key.as_bytes()), "{} holds the key", path.display());
-        assert!(!contains(&bytes, key[5..].as_bytes()), "{} holds the key", path.display());
+        assert!(
+            !contains(&bytes, key.as_bytes()),
+            "{} holds the key",
+            path.display()
+        );
+        assert!(
+            !contains(&bytes, key[5..].as_bytes()),
+            "{} holds the key",
+            path.display()
+        );
     }
 }
 
@@ -154,7 +215,12 @@ async fn a_delivery_pending_at_sigkill_is_sent_after_the_restart() {
     let bind = format!("127.0.0.1:{port}");
     let base = format!("http://{bind}");
     let rx = Receiver::start(vec![500; 1000]).await;
-    let extra = ["--webhook-allow", "127.0.0.1", "--webhook-backoff-secs", "1"];
+    let extra = [
+        "--webhook-allow",
+        "127.0.0.1",
+        "--webhook-backoff-secs",
+        "1",
+    ];
     let mut child = serve(&data, &bind, &log, &extra);
     wait_healthy(&base, &mut child).await;
     let client = reqwest::Client::new();
@@ -197,12 +263,26 @@ async fn a_delivery_pending_at_sigkill_is_sent_after_the_restart() {
     wait_healthy(&base, &mut child).await;
     let got = rx.wait_for(before + 1, 30).await;
     assert!(got.len() > before, "not delivered after the restart");
-    let j: Value = client.get(format!("{base}/v1/jobs/{job_id}")).send().await.unwrap().json().await.unwrap();
+    let j: Value = client
+        .get(format!("{base}/v1/jobs/{job_id}"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     let deadline = Instant::now() + Duration::from_secs(10);
     let mut j = j;
     while j["webhook"]["state"] != "delivered" && Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(100)).await;
-        j = client.get(format!("{base}/v1/jobs/{job_id}")).send().await.unwrap().json().await.unwrap();
+        j = client
+            .get(format!("{base}/v1/jobs/{job_id}"))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
     }
     assert_eq!(j["webhook"]["state"], "delivered", "{j}");
     assert_eq!(j["webhook"]["last_status"], 200);

@@ -38,7 +38,12 @@ fn verify(secret: &str, body: &[u8], header: &str) -> bool {
     };
     let mut mac = <hmac::Hmac<sha2::Sha256> as KeyInit>::new_from_slice(secret.as_bytes()).unwrap();
     mac.update(body);
-    let want: String = mac.finalize().into_bytes().iter().map(|b| format!("{b:02x}")).collect();
+    let want: String = mac
+        .finalize()
+        .into_bytes()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
     want == hex
 }
 
@@ -49,23 +54,41 @@ async fn each_ended_job_is_delivered_once_with_a_valid_signature() {
     let rx = Receiver::start(vec![]).await;
     let mesh = upload(&app, Some(&key)).await;
     // Once in the query, once in a JSON body.
-    let resp = request(&app, Method::POST, &format!("/v1/meshes/{mesh}/report?callback_url={}", rx.url), Some(&key))
-        .send()
-        .await
-        .unwrap();
+    let resp = request(
+        &app,
+        Method::POST,
+        &format!("/v1/meshes/{mesh}/report?callback_url={}", rx.url),
+        Some(&key),
+    )
+    .send()
+    .await
+    .unwrap();
     assert_eq!(resp.status(), 202);
     let j1: Value = resp.json().await.unwrap();
     assert_eq!(j1["webhook"]["state"], "pending", "{j1}");
     assert_eq!(j1["webhook"]["attempts"], 0);
-    let resp = request(&app, Method::POST, &format!("/v1/meshes/{mesh}/preprocess"), Some(&key))
-        .json(&json!({"callback_url": rx.url}))
-        .send()
-        .await
-        .unwrap();
+    let resp = request(
+        &app,
+        Method::POST,
+        &format!("/v1/meshes/{mesh}/preprocess"),
+        Some(&key),
+    )
+    .json(&json!({"callback_url": rx.url}))
+    .send()
+    .await
+    .unwrap();
     assert_eq!(resp.status(), 202, "{}", resp.text().await.unwrap());
     let j2: Value = resp.json().await.unwrap();
     // A job without a callback has no webhook field.
-    let resp = request(&app, Method::POST, &format!("/v1/meshes/{mesh}/report"), Some(&key)).send().await.unwrap();
+    let resp = request(
+        &app,
+        Method::POST,
+        &format!("/v1/meshes/{mesh}/report"),
+        Some(&key),
+    )
+    .send()
+    .await
+    .unwrap();
     let j3: Value = resp.json().await.unwrap();
     assert!(j3.get("webhook").is_none(), "{j3}");
 
@@ -74,20 +97,36 @@ async fn each_ended_job_is_delivered_once_with_a_valid_signature() {
     tokio::time::sleep(Duration::from_millis(600)).await;
     let got_after = rx.received();
     assert_eq!(got_after.len(), 2, "each ended job exactly once");
-    let secret: Value = get(&app, "/v1/webhooks/secret", Some(&key)).await.json().await.unwrap();
+    let secret: Value = get(&app, "/v1/webhooks/secret", Some(&key))
+        .await
+        .json()
+        .await
+        .unwrap();
     let secret = secret["secret"].as_str().unwrap();
     let mut jobs = Vec::new();
     for r in &got {
         let sig = r.headers["x-aorta-ssm-signature"].to_str().unwrap();
-        assert!(verify(secret, &r.body, sig), "signature {sig} does not verify");
+        assert!(
+            verify(secret, &r.body, sig),
+            "signature {sig} does not verify"
+        );
         assert!(!verify("wrong", &r.body, sig));
         let job: Value = serde_json::from_slice(&r.body).unwrap();
-        assert!(["succeeded", "failed"].contains(&job["state"].as_str().unwrap()), "{job}");
-        assert_eq!(r.headers["x-aorta-ssm-job"].to_str().unwrap(), job["id"].as_str().unwrap());
+        assert!(
+            ["succeeded", "failed"].contains(&job["state"].as_str().unwrap()),
+            "{job}"
+        );
+        assert_eq!(
+            r.headers["x-aorta-ssm-job"].to_str().unwrap(),
+            job["id"].as_str().unwrap()
+        );
         jobs.push(job["id"].as_str().unwrap().to_string());
     }
     jobs.sort();
-    let mut want = vec![j1["id"].as_str().unwrap().to_string(), j2["id"].as_str().unwrap().to_string()];
+    let mut want = vec![
+        j1["id"].as_str().unwrap().to_string(),
+        j2["id"].as_str().unwrap().to_string(),
+    ];
     want.sort();
     assert_eq!(jobs, want);
     let job = app_job(&app, &key, j1["id"].as_str().unwrap()).await;
@@ -96,12 +135,22 @@ async fn each_ended_job_is_delivered_once_with_a_valid_signature() {
     assert_eq!(job["webhook"]["last_status"], 200);
 
     // A rotated secret signs what comes next; the old one no longer verifies.
-    let rotated: Value = request(&app, Method::POST, "/v1/webhooks/secret/rotate", Some(&key)).send().await.unwrap().json().await.unwrap();
+    let rotated: Value = request(&app, Method::POST, "/v1/webhooks/secret/rotate", Some(&key))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
     assert_ne!(rotated["secret"], secret);
 }
 
 async fn app_job(app: &TestApp, key: &str, id: &str) -> Value {
-    get(app, &format!("/v1/jobs/{id}"), Some(key)).await.json().await.unwrap()
+    get(app, &format!("/v1/jobs/{id}"), Some(key))
+        .await
+        .json()
+        .await
+        .unwrap()
 }
 
 #[tokio::test]
@@ -154,7 +203,10 @@ async fn private_destinations_are_refused_unless_allowed() {
             .await
             .unwrap();
         let p = problem(resp, status).await;
-        assert!(["callback_refused", "bad_callback_url"].contains(&p["code"].as_str().unwrap()), "{url}: {p}");
+        assert!(
+            ["callback_refused", "bad_callback_url"].contains(&p["code"].as_str().unwrap()),
+            "{url}: {p}"
+        );
     }
     let resp = app
         .client
@@ -175,15 +227,18 @@ async fn a_training_request_takes_callback_url_in_its_body() {
     let rx = Receiver::start(vec![]).await;
     let mut ids = Vec::new();
     for n in [12, 13, 14] {
-        let bytes = aorta_ssm::mesh::io::write(&crate::helpers::tube(n, 4), Format::Obj, Encoding::Ascii);
+        let bytes =
+            aorta_ssm::mesh::io::write(&crate::helpers::tube(n, 4), Format::Obj, Encoding::Ascii);
         let (_, m) = app.upload_ok(bytes, Some("model/obj"), "").await;
         ids.push(m["id"].as_str().unwrap().to_string());
     }
     let resp = app
         .client
         .post(app.url("/v1/models"))
-        .json(&json!({"name": "hooked", "mesh_ids": ids, "callback_url": rx.url,
-                      "correspondence": {"method": "none", "landmarks": 21}}))
+        .json(
+            &json!({"name": "hooked", "mesh_ids": ids, "callback_url": rx.url,
+                      "correspondence": {"method": "none", "landmarks": 21}}),
+        )
         .send()
         .await
         .unwrap();
@@ -191,5 +246,8 @@ async fn a_training_request_takes_callback_url_in_its_body() {
     let accepted: Value = resp.json().await.unwrap();
     assert_eq!(accepted["job"]["webhook"]["state"], "pending", "{accepted}");
     let listed: Value = app.get("/v1/jobs").await.json().await.unwrap();
-    assert_eq!(listed["items"][0]["webhook"]["state"], "pending", "{listed}");
+    assert_eq!(
+        listed["items"][0]["webhook"]["state"], "pending",
+        "{listed}"
+    );
 }

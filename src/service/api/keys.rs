@@ -130,8 +130,8 @@ async fn create_key(
 ) -> Result<Response, ApiError> {
     let req: CreateKey = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request("bad_request", format!("key request: {e}")))?;
-    let scopes = Scopes::parse(&req.scopes.join(","))
-        .map_err(|e| ApiError::bad_request("bad_scopes", e))?;
+    let scopes =
+        Scopes::parse(&req.scopes.join(",")).map_err(|e| ApiError::bad_request("bad_scopes", e))?;
     let (record, secret) = keys::create(&st.db, tenant.id(), &scopes).await?;
     let location = HeaderValue::from_str(&format!("/v1/keys/{}", record.id))
         .unwrap_or_else(|_| HeaderValue::from_static("/v1/keys"));

@@ -76,7 +76,9 @@ impl RouteTable {
             return t;
         };
         for (path, item) in paths {
-            let Some(ops) = item.as_object() else { continue };
+            let Some(ops) = item.as_object() else {
+                continue;
+            };
             for (method, op) in ops.iter().filter(|(m, _)| is_method(m)) {
                 let key = (method.to_ascii_uppercase(), path.clone());
                 if op.pointer("/responses/202").is_some() {
@@ -211,9 +213,9 @@ pub async fn guard(
         }
     }
     let ms = start.elapsed().as_secs_f64() * 1e3;
-    let (tenant, key_id) = principal
-        .as_ref()
-        .map_or(("-", "-"), |p| (p.tenant.as_str(), p.key_id.as_deref().unwrap_or("-")));
+    let (tenant, key_id) = principal.as_ref().map_or(("-", "-"), |p| {
+        (p.tenant.as_str(), p.key_id.as_deref().unwrap_or("-"))
+    });
     if is_open(&route) {
         tracing::debug!(%request_id, %method, %route, status, ms, "request");
     } else {
@@ -361,16 +363,21 @@ async fn take_callback(
         .headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .is_some_and(|c| c.trim_start().to_ascii_lowercase().starts_with("application/json"));
+        .is_some_and(|c| {
+            c.trim_start()
+                .to_ascii_lowercase()
+                .starts_with("application/json")
+        });
     let body = if is_json {
         // Job requests' JSON bodies are options objects: small. The limit keeps a hostile one
         // from being buffered whole.
         const LIMIT: usize = 4 * 1024 * 1024;
-        let bytes = axum::body::to_bytes(body, LIMIT)
-            .await
-            .map_err(|_| ApiError::PayloadTooLarge {
-                limit: LIMIT as u64,
-            })?;
+        let bytes =
+            axum::body::to_bytes(body, LIMIT)
+                .await
+                .map_err(|_| ApiError::PayloadTooLarge {
+                    limit: LIMIT as u64,
+                })?;
         match serde_json::from_slice::<serde_json::Value>(&bytes) {
             Ok(serde_json::Value::Object(mut map)) if map.contains_key("callback_url") => {
                 let v = map.remove("callback_url");

@@ -15,9 +15,9 @@ pub mod model_files;
 pub mod models;
 pub mod pictures;
 pub mod samples;
+mod security;
 pub mod surfaces;
 pub mod tenant;
-mod security;
 mod upload;
 pub mod validate;
 

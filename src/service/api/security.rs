@@ -42,12 +42,13 @@ pub fn document(doc: &mut OpenApi, table: &RouteTable) {
                 let Ok(m) = Method::from_bytes(method.to_ascii_uppercase().as_bytes()) else {
                     continue;
                 };
-                let scope = super::middleware::required_scope(&m, path)
-                    .map_or("read", |s| s.as_str());
+                let scope =
+                    super::middleware::required_scope(&m, path).map_or("read", |s| s.as_str());
                 op["security"] = json!([{"bearer": []}]);
                 let responses = &mut op["responses"];
-                responses["401"] =
-                    problem("No API key, or one that is unknown or revoked (`WWW-Authenticate: Bearer`)");
+                responses["401"] = problem(
+                    "No API key, or one that is unknown or revoked (`WWW-Authenticate: Bearer`)",
+                );
                 responses["403"] = problem(&format!("The key lacks the `{scope}` scope"));
                 let queuing = table.is_queuing(&m, path);
                 if queuing || table.is_upload(&m, path) {

@@ -45,7 +45,11 @@ impl AllowList {
     /// From `--webhook-allow` entries: a CIDR, an IP address or a host name each.
     pub fn parse<S: AsRef<str>>(entries: &[S]) -> Result<AllowList, String> {
         let mut out = AllowList::default();
-        for e in entries.iter().map(|e| e.as_ref().trim()).filter(|e| !e.is_empty()) {
+        for e in entries
+            .iter()
+            .map(|e| e.as_ref().trim())
+            .filter(|e| !e.is_empty())
+        {
             if let Ok(net) = e.parse::<IpNet>() {
                 out.nets.push(net);
             } else if let Ok(ip) = e.parse::<IpAddr>() {

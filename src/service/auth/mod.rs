@@ -54,7 +54,9 @@ impl Scopes {
             top = top.max(Some(s));
         }
         let top = top.ok_or("at least one scope is needed: read, write or admin")?;
-        Ok(Scopes(Scope::ALL.into_iter().filter(|s| *s <= top).collect()))
+        Ok(Scopes(
+            Scope::ALL.into_iter().filter(|s| *s <= top).collect(),
+        ))
     }
 
     pub fn allows(&self, s: Scope) -> bool {

@@ -177,7 +177,9 @@ pub async fn get(db: &Db, tenant: &str, id: &str) -> Result<Option<JobRecord>, S
     let Some(mut job) = row.map(decode_row).transpose()? else {
         return Ok(None);
     };
-    job.webhook = super::webhooks::for_jobs(db, tenant, &[id]).await?.remove(id);
+    job.webhook = super::webhooks::for_jobs(db, tenant, &[id])
+        .await?
+        .remove(id);
     Ok(Some(job))
 }
 

@@ -53,7 +53,11 @@ pub fn valid_tenant(name: &str) -> bool {
 }
 
 /// Creates a key for `tenant`; returns the record and the secret (shown once, never stored).
-pub async fn create(db: &Db, tenant: &str, scopes: &Scopes) -> Result<(KeyRecord, String), StoreError> {
+pub async fn create(
+    db: &Db,
+    tenant: &str,
+    scopes: &Scopes,
+) -> Result<(KeyRecord, String), StoreError> {
     let key = auth::generate_key().map_err(|e| StoreError::Corrupt(format!("random: {e}")))?;
     let record = KeyRecord {
         id: uuid::Uuid::new_v4().to_string(),
@@ -86,14 +90,21 @@ pub async fn authenticate(db: &Db, secret: &str) -> Result<Option<KeyRecord>, St
         return Ok(None);
     }
     let hash = auth::hash_key(secret);
-    let row: Option<(String, String, String, i64, Option<i64>, Option<i64>, String)> =
-        sqlx::query_as(
-            "SELECT id, tenant_id, scopes, created_at, last_used_at, revoked_at, key_hash \
+    let row: Option<(
+        String,
+        String,
+        String,
+        i64,
+        Option<i64>,
+        Option<i64>,
+        String,
+    )> = sqlx::query_as(
+        "SELECT id, tenant_id, scopes, created_at, last_used_at, revoked_at, key_hash \
              FROM api_keys WHERE key_hash = $1",
-        )
-        .bind(&hash)
-        .fetch_optional(&db.pool)
-        .await?;
+    )
+    .bind(&hash)
+    .fetch_optional(&db.pool)
+    .await?;
     let Some((id, tenant_id, scopes, created_at, last_used_at, revoked_at, stored)) = row else {
         return Ok(None);
     };

@@ -137,7 +137,9 @@ pub async fn set_body(db: &Db, id: &str, body: &str, at: i64) -> Result<(), Stor
 /// What one attempt gave.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Attempt {
-    Delivered { status: i64 },
+    Delivered {
+        status: i64,
+    },
     /// Not delivered; `retry_at` is the next attempt, or `None` when the window is over.
     Failed {
         status: Option<i64>,
