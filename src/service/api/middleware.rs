@@ -198,7 +198,9 @@ pub async fn guard(
     {
         let resource_id = path_id.or_else(|| created_id(response.headers()));
         let record = AuditRecord {
-            id: uuid::Uuid::new_v4().to_string(),
+            // Time-ordered (v7, monotonic within the process): rows written in the same
+            // millisecond still list in the order they were written.
+            id: uuid::Uuid::now_v7().to_string(),
             created_at: store::now_ms(),
             key_id: p.key_id.clone(),
             tenant_id: p.tenant.clone(),
