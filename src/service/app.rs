@@ -37,7 +37,7 @@ impl AppState {
         let db = Db::connect(&config.database_url()).await?;
         // A crash between a job's end and its model's update leaves a model `training`.
         super::store::models::settle(&db, None).await?;
-        let blobs = BlobStore::local(&config.blob_dir())?;
+        let blobs = BlobStore::open(&config.blob_url(), &config.s3)?;
         let models = Arc::new(ModelCache::new(config.model_cache_bytes));
         Ok(AppState {
             db,

@@ -14,6 +14,10 @@ pub struct Config {
     pub data_dir: PathBuf,
     /// `sqlite://...`; `None` means `<data_dir>/aorta-ssm.db`.
     pub database_url: Option<String>,
+    /// Where blobs live: `file:///DIR` or `s3://BUCKET/PREFIX`; `None` means `<data_dir>/blobs`.
+    pub blob_url: Option<String>,
+    /// S3 connection settings that override the `AWS_*` environment variables.
+    pub s3: S3Options,
     /// Job workers in this process (0: the API only; jobs wait for another process).
     pub workers: usize,
     /// Largest accepted upload body (bytes); 413 beyond.
@@ -64,6 +68,36 @@ pub struct Config {
     pub webhook_timeout: Duration,
 }
 
+/// S3 settings given as flags; each one left `None` falls back to the usual `AWS_*`
+/// environment variable (`AWS_ENDPOINT_URL`, `AWS_REGION`, `AWS_ACCESS_KEY_ID`,
+/// `AWS_SECRET_ACCESS_KEY`, `AWS_SESSION_TOKEN`, `AWS_ALLOW_HTTP`), then to the AWS default.
+#[derive(Clone, Default)]
+pub struct S3Options {
+    /// Endpoint of an S3-compatible server (`http://127.0.0.1:9000`); `None`: AWS itself.
+    pub endpoint: Option<String>,
+    pub region: Option<String>,
+    pub access_key_id: Option<String>,
+    pub secret_access_key: Option<String>,
+    /// Allow a plain-HTTP endpoint (a server on the same host or private network).
+    pub allow_http: Option<bool>,
+}
+
+impl std::fmt::Debug for S3Options {
+    /// Never prints the secret.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("S3Options")
+            .field("endpoint", &self.endpoint)
+            .field("region", &self.region)
+            .field("access_key_id", &self.access_key_id)
+            .field(
+                "secret_access_key",
+                &self.secret_access_key.as_ref().map(|_| "<set>"),
+            )
+            .field("allow_http", &self.allow_http)
+            .finish()
+    }
+}
+
 impl Config {
     pub const DEFAULT_MAX_UPLOAD_BYTES: u64 = 256 * 1024 * 1024;
     pub const DEFAULT_MAX_FACES: usize = 5_000_000;
@@ -81,6 +115,8 @@ impl Config {
             bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
             data_dir: data_dir.into(),
             database_url: None,
+            blob_url: None,
+            s3: S3Options::default(),
             workers: 2,
             max_upload_bytes: Self::DEFAULT_MAX_UPLOAD_BYTES,
             max_faces: Self::DEFAULT_MAX_FACES,
@@ -117,9 +153,17 @@ impl Config {
         }
     }
 
-    /// Where blobs live (the local object store root).
+    /// Where blobs live (the local object store root when `blob_url` is unset).
     pub fn blob_dir(&self) -> PathBuf {
         self.data_dir.join("blobs")
+    }
+
+    /// The blob store URL in effect (`file://` URL of `blob_dir()` by default).
+    pub fn blob_url(&self) -> String {
+        match &self.blob_url {
+            Some(url) => url.clone(),
+            None => format!("file://{}", self.blob_dir().to_string_lossy()),
+        }
     }
 
     /// Where uploads are spooled while they stream in.

@@ -40,6 +40,7 @@ impl TestApp {
         config.bind = "127.0.0.1:0".parse().unwrap();
         config.workers = 0;
         config.poll_interval = Duration::from_millis(50);
+        config.blob_url = test_blob_url(data_dir);
         adjust(&mut config);
         let server = Server::start(config).await.expect("server starts");
         TestApp {
@@ -137,6 +138,26 @@ impl TestApp {
         }
         self._dir.take()
     }
+}
+
+/// The blob store of a test server: `AORTA_SSM_TEST_BLOB_URL` (`s3://BUCKET/PREFIX`, with the
+/// endpoint and credentials in the `AWS_*` variables) plus a prefix of its own per data
+/// directory, so a restart on the same directory finds its blobs and no two tests share any;
+/// unset, the default `file://` store under the data directory.
+pub fn test_blob_url(data_dir: &Path) -> Option<String> {
+    let base = std::env::var("AORTA_SSM_TEST_BLOB_URL").ok()?;
+    let name: String = data_dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+        .chars()
+        .filter(char::is_ascii_alphanumeric)
+        .collect();
+    Some(format!(
+        "{}/{}-{name}",
+        base.trim_end_matches('/'),
+        std::process::id()
+    ))
 }
 
 /// Reads a problem+json response, checking its content type and status.

@@ -21,6 +21,7 @@ mod pictures;
 mod real_meshes;
 mod robustness;
 mod runner;
+mod s3_store;
 mod samples;
 mod schemathesis;
 mod security_helpers;

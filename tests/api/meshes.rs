@@ -220,11 +220,8 @@ async fn get_and_delete_and_404() {
     problem(app.get("/v1/meshes/not-a-uuid").await, 404).await;
     problem(app.get(&format!("/v1/meshes/{id}/file")).await, 404).await;
     // The blob went with the last mesh that used it.
-    let blob = app
-        .data_dir
-        .join("blobs/meshes")
-        .join(m["sha256"].as_str().unwrap());
-    assert!(!blob.exists());
+    let sha = m["sha256"].as_str().unwrap();
+    assert!(!app.state().blobs.has_mesh(sha).await.unwrap());
 }
 
 #[tokio::test]

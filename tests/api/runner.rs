@@ -203,6 +203,7 @@ async fn shutdown_leaves_a_long_job_to_its_lease_and_a_restart_takes_it_up() {
     config.poll_interval = Duration::from_millis(20);
     config.job_lease = Duration::from_millis(300);
     config.shutdown_grace = Duration::from_millis(100);
+    config.blob_url = crate::helpers::test_blob_url(dir.path());
     let registry = JobRegistry::default().with(Sleepy);
     let server = aorta_ssm::service::Server::start_with_jobs(config, registry)
         .await

@@ -161,7 +161,8 @@ pub(crate) async fn ingest_image(
         return Ok((existing, false));
     }
     let len = ply.len();
-    st.blobs.put_mesh(&sha256, ply).await?;
+    let _shared = st.blobs.lock_mesh(&sha256).await;
+    st.blobs.put_mesh(&sha256, ply.clone()).await?;
     let record = MeshRecord {
         id: uuid::Uuid::new_v4().to_string(),
         tenant_id: tenant.id().to_string(),
@@ -173,5 +174,9 @@ pub(crate) async fn ingest_image(
         report,
         created_at: now_ms(),
     };
-    Ok(store::meshes::insert_or_get(&st.db, &record).await?)
+    let stored = store::meshes::insert_or_get(&st.db, &record).await?;
+    // Another process may have removed the blob between the put and the insert.
+    let sha256 = stored.0.sha256.clone();
+    st.blobs.ensure_mesh(&sha256, ply).await?;
+    Ok(stored)
 }

@@ -418,7 +418,7 @@ pub(crate) async fn ingest(
     // Blob first, then the row that refers to it: a crash in between leaves an unreferenced
     // blob (harmless, content-addressed), never a row without its file.
     let _shared = st.blobs.lock_mesh(&spooled.sha256).await;
-    st.blobs.put_mesh(&spooled.sha256, bytes).await?;
+    st.blobs.put_mesh(&spooled.sha256, bytes.clone()).await?;
     let record = MeshRecord {
         id: uuid::Uuid::new_v4().to_string(),
         tenant_id: tenant.id().to_string(),
@@ -430,7 +430,10 @@ pub(crate) async fn ingest(
         report: parsed.report,
         created_at: now_ms(),
     };
-    Ok(store::meshes::insert_or_get(&st.db, &record).await?)
+    let stored = store::meshes::insert_or_get(&st.db, &record).await?;
+    // Another process may have removed the blob between the put and the insert.
+    st.blobs.ensure_mesh(&spooled.sha256, bytes).await?;
+    Ok(stored)
 }
 
 fn location(id: &str) -> [(header::HeaderName, HeaderValue); 1] {
@@ -505,9 +508,11 @@ async fn delete_mesh(
         .await?
         .ok_or_else(|| ApiError::not_found("mesh", &id))?;
     let _shared = st.blobs.lock_mesh(&deleted.sha256).await;
-    if store::meshes::count_by_hash(&st.db, &deleted.sha256).await? == 0 {
-        st.blobs.delete_mesh(&deleted.sha256).await?;
-    }
+    st.blobs
+        .delete_mesh_unreferenced(&deleted.sha256, || {
+            store::meshes::count_by_hash(&st.db, &deleted.sha256)
+        })
+        .await?;
     Ok(StatusCode::NO_CONTENT)
 }
 

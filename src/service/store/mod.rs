@@ -31,6 +31,8 @@ pub enum StoreError {
     UnsupportedDatabase(String),
     #[error("io: {0}")]
     Io(#[from] std::io::Error),
+    #[error("blob store URL {0}")]
+    BadBlobUrl(String),
 }
 
 /// Milliseconds since the Unix epoch, the time unit of every stored timestamp.
