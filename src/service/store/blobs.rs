@@ -231,7 +231,7 @@ impl BlobStore {
             return Ok(false);
         }
         let live = Self::mesh_path(sha256);
-        let parked = Self::parked_dir(sha256).child(uuid::Uuid::new_v4().to_string());
+        let parked = Self::parked_dir(sha256).join(uuid::Uuid::new_v4().to_string());
         match self.inner.copy(&live, &parked).await {
             Ok(()) => {}
             // Already gone: whoever deleted it watches for late rows itself.
@@ -333,9 +333,8 @@ impl BlobStore {
 
     /// Readiness: a listing round trip (an empty store is fine), within `PING_TIMEOUT`.
     pub async fn ping(&self) -> Result<(), StoreError> {
-        let list = self
-            .inner
-            .list_with_delimiter(Some(&ObjectPath::from("meshes")));
+        let meshes = ObjectPath::from("meshes");
+        let list = self.inner.list_with_delimiter(Some(&meshes));
         match tokio::time::timeout(PING_TIMEOUT, list).await {
             Ok(result) => {
                 result?;
