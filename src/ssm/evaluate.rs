@@ -185,16 +185,7 @@ pub fn evaluate(
     options: &EvaluateOptions,
 ) -> Result<ModelEvaluation, EvaluateError> {
     let n = landmarks.len();
-    if surfaces.len() != n {
-        return Err(EvaluateError::CountMismatch {
-            surfaces: surfaces.len(),
-            landmarks: n,
-        });
-    }
-    if n < 3 {
-        return Err(EvaluateError::TooFewShapes(n));
-    }
-    check_options(options)?;
+    check_inputs(surfaces.len(), n, options)?;
     let np = landmarks[0].len();
     for (i, s) in landmarks.iter().enumerate() {
         if s.len() != np {
@@ -246,10 +237,7 @@ pub fn evaluate(
     let all: Vec<usize> = (0..n).collect();
     let nm = (n - 1).min(options.max_modes);
     let full = SubModel::new(landmarks, &all, grid, weighting, &used, nm)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let draws: Vec<Vec<f64>> = (0..options.specificity_samples)
-        .map(|_| (0..nm).map(|_| StandardNormal.sample(&mut rng)).collect())
-        .collect();
+    let draws = draws(options, nm);
     let candidates = n.min(options.nearest_candidates);
     let used_lm: Vec<Vec<Point3>> = landmarks
         .iter()
@@ -340,23 +328,7 @@ pub fn evaluate(
         })
         .collect();
     let specificity = curve(&spec, nm);
-
-    let k = (2.0 / n as f64).sqrt();
-    let mut acc = 0.0;
-    let compactness = full
-        .eigenvalues
-        .iter()
-        .take(nm)
-        .enumerate()
-        .map(|(m, l)| {
-            acc += l;
-            ModeValue {
-                modes: m + 1,
-                value: acc,
-                std_error: k * acc,
-            }
-        })
-        .collect();
+    let compactness = compactness(&full.eigenvalues, nm, n);
     Ok(ModelEvaluation {
         generalization,
         specificity,
@@ -378,6 +350,35 @@ fn curve(values: &[Vec<f64>], modes: usize) -> Vec<ModeValue> {
                 modes: m,
                 value,
                 std_error,
+            }
+        })
+        .collect()
+}
+
+/// The specificity samples' standard normal coefficients, `nm` per sample, drawn up front in
+/// a fixed order from the seed (so nothing depends on the thread count).
+fn draws(options: &EvaluateOptions, nm: usize) -> Vec<Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    (0..options.specificity_samples)
+        .map(|_| (0..nm).map(|_| StandardNormal.sample(&mut rng)).collect())
+        .collect()
+}
+
+/// Cumulative variance of the first `modes` eigenvalues of an `n`-shape model, each with
+/// its standard error `sqrt(2 / n)` times the value (the sampling error of eigenvalues).
+fn compactness(eigenvalues: &[f64], modes: usize, n: usize) -> Vec<ModeValue> {
+    let k = (2.0 / n as f64).sqrt();
+    let mut acc = 0.0;
+    eigenvalues
+        .iter()
+        .take(modes)
+        .enumerate()
+        .map(|(m, l)| {
+            acc += l;
+            ModeValue {
+                modes: m + 1,
+                value: acc,
+                std_error: k * acc,
             }
         })
         .collect()
@@ -490,8 +491,7 @@ impl SubModel {
             }
         }
         let c = 1.0 / ((n - 1) as f64 * np as f64);
-        let e = nalgebra::DMatrix::from_fn(n, n, |a, b| c * gram[a.min(b) * n + a.max(b)]);
-        let (eigenvalues, gram_vectors) = sorted_eigen(e, n);
+        let (eigenvalues, gram_vectors) = sorted_eigen(n, |a, b| c * gram[a.min(b) * n + a.max(b)]);
         let modes = gram_vectors
             .iter()
             .zip(&eigenvalues)
@@ -598,16 +598,7 @@ pub fn evaluate_reference(
     options: &EvaluateOptions,
 ) -> Result<ModelEvaluation, EvaluateError> {
     let n = landmarks.len();
-    if surfaces.len() != n {
-        return Err(EvaluateError::CountMismatch {
-            surfaces: surfaces.len(),
-            landmarks: n,
-        });
-    }
-    if n < 3 {
-        return Err(EvaluateError::TooFewShapes(n));
-    }
-    check_options(options)?;
+    check_inputs(surfaces.len(), n, options)?;
     let stride = options.landmark_stride;
     let projectors = surfaces
         .iter()
@@ -631,26 +622,13 @@ pub fn evaluate_reference(
         })
         .collect();
     let loo = loo.into_iter().collect::<Result<Vec<_>, _>>()?;
-    let generalization = (1..=m_loo)
-        .map(|m| {
-            let v: Vec<f64> = loo.iter().map(|e| e[m - 1]).collect();
-            let (value, std_error) = mean_and_se(&v);
-            ModeValue {
-                modes: m,
-                value,
-                std_error,
-            }
-        })
-        .collect();
+    let generalization = curve(&loo, m_loo);
 
     // Specificity: the draws are made up front in a fixed order, so results do not depend on
     // the thread count; sample s with m modes uses the first m entries of draw s.
     let full = model(landmarks, grid, weighting)?;
     let nm = full.modes.len().min(options.max_modes);
-    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let draws: Vec<Vec<f64>> = (0..options.specificity_samples)
-        .map(|_| (0..nm).map(|_| StandardNormal.sample(&mut rng)).collect())
-        .collect();
+    let draws = draws(options, nm);
     let spec: Vec<Vec<f64>> = draws
         .par_iter()
         .map(|beta| {
@@ -665,34 +643,8 @@ pub fn evaluate_reference(
                 .collect()
         })
         .collect();
-    let specificity = (1..=nm)
-        .map(|m| {
-            let v: Vec<f64> = spec.iter().map(|e| e[m - 1]).collect();
-            let (value, std_error) = mean_and_se(&v);
-            ModeValue {
-                modes: m,
-                value,
-                std_error,
-            }
-        })
-        .collect();
-
-    let k = (2.0 / n as f64).sqrt();
-    let mut acc = 0.0;
-    let compactness = full
-        .eigenvalues
-        .iter()
-        .take(nm)
-        .enumerate()
-        .map(|(m, l)| {
-            acc += l;
-            ModeValue {
-                modes: m + 1,
-                value: acc,
-                std_error: k * acc,
-            }
-        })
-        .collect();
+    let specificity = curve(&spec, nm);
+    let compactness = compactness(&full.eigenvalues, nm, n);
     Ok(ModelEvaluation {
         generalization,
         specificity,
@@ -702,6 +654,19 @@ pub fn evaluate_reference(
         left_out: n,
         nearest_candidates: n,
     })
+}
+
+fn check_inputs(surfaces: usize, n: usize, options: &EvaluateOptions) -> Result<(), EvaluateError> {
+    if surfaces != n {
+        return Err(EvaluateError::CountMismatch {
+            surfaces,
+            landmarks: n,
+        });
+    }
+    if n < 3 {
+        return Err(EvaluateError::TooFewShapes(n));
+    }
+    check_options(options)
 }
 
 fn check_options(o: &EvaluateOptions) -> Result<(), EvaluateError> {

@@ -22,7 +22,6 @@ use crate::ssm::pca::{
 use crate::ssm::reparam::{Landmarks, Reparam, ReparamError, ReparamOptions};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, MatMut, MatRef, Par};
-use nalgebra::DMatrix;
 use rayon::prelude::*;
 
 /// Why the objective could not be set up or evaluated.
@@ -509,8 +508,8 @@ impl<'a> Objective<'a> {
             }
         }
         let c = 1.0 / ((n - 1) as f64 * np as f64);
-        let e = DMatrix::from_fn(n, n, |i, j| c * ws.gram[i.min(j) * n + i.max(j)]);
-        let (eigenvalues, vectors) = sorted_eigen(e, n);
+        let gram = &ws.gram;
+        let (eigenvalues, vectors) = sorted_eigen(n, |i, j| c * gram[i.min(j) * n + i.max(j)]);
         ws.v = vectors;
         Ok(Evaluation {
             value: description_length(&eigenvalues, self.lambda_cut),
@@ -541,13 +540,34 @@ impl<'a> Objective<'a> {
         // g_(i,l) = w_l sum_k 2 c f'_k v_(k,i) y_(k,l) with y_(k,l) = sum_j v_(k,j) xc_(j,l),
         // that is g_l = w_l M xc_l with M = 2 c V F' V^T (n_S x n_S), and df/dw_l = c sum_k
         // f'_k |y_(k,l)|^2 = xc_l^T M xc_l / 2: one pass over the landmarks, no modes stored.
-        ws.m.iter_mut().for_each(|m| *m = 0.0);
-        for (v, &l) in ws.v.iter().zip(&e.eigenvalues) {
-            let f = 2.0 * c * mode_length_derivative(l, self.lambda_cut);
-            for (i, &vi) in v.iter().enumerate() {
-                let a = f * vi;
-                for (m, &vj) in ws.m[i * n..(i + 1) * n].iter_mut().zip(v) {
-                    *m += a * vj;
+        if n >= self.blocked_from {
+            // M = (V F') V^T as one faer product (n_S^3: a second at 1,000 shapes in loops),
+            // stored column-major: m[j n + i] = sum_k f_k v_(k,i) v_(k,j), as the loop below.
+            let k = ws.v.len();
+            let f: Vec<f64> = e
+                .eigenvalues
+                .iter()
+                .map(|&l| 2.0 * c * mode_length_derivative(l, self.lambda_cut))
+                .collect();
+            let vs = Mat::<f64>::from_fn(n, k, |i, kk| f[kk] * ws.v[kk][i]);
+            let vm = Mat::<f64>::from_fn(n, k, |j, kk| ws.v[kk][j]);
+            matmul(
+                MatMut::from_column_major_slice_mut(&mut ws.m, n, n),
+                Accum::Replace,
+                vm.as_ref(),
+                vs.transpose(),
+                1.0,
+                Par::Seq,
+            );
+        } else {
+            ws.m.iter_mut().for_each(|m| *m = 0.0);
+            for (v, &l) in ws.v.iter().zip(&e.eigenvalues) {
+                let f = 2.0 * c * mode_length_derivative(l, self.lambda_cut);
+                for (i, &vi) in v.iter().enumerate() {
+                    let a = f * vi;
+                    for (m, &vj) in ws.m[i * n..(i + 1) * n].iter_mut().zip(v) {
+                        *m += a * vj;
+                    }
                 }
             }
         }

@@ -3,7 +3,7 @@
 //! discretized continuous covariance of eq. 4 (area elements of the mean shape).
 
 use crate::mesh::Point3;
-use nalgebra::{DMatrix, SymmetricEigen};
+use nalgebra::DMatrix;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PcaError {
@@ -108,8 +108,7 @@ pub fn pca(shapes: &[Vec<Point3>], weights: Option<&[f64]>) -> Result<Pca, PcaEr
     let mean = mean_shape(shapes);
     let gram = gram_matrix(shapes, &mean, &w);
     let c = 1.0 / ((n - 1) as f64 * np as f64);
-    let e = gram * c;
-    let (eigenvalues, gram_vectors) = sorted_eigen(e, n);
+    let (eigenvalues, gram_vectors) = sorted_eigen(n, |i, j| c * gram[(i, j)]);
     let modes = gram_vectors
         .iter()
         .zip(&eigenvalues)
@@ -363,21 +362,50 @@ fn gram_matrix(shapes: &[Vec<Point3>], mean: &[Point3], w: &[f64]) -> DMatrix<f6
     g
 }
 
-/// The n - 1 largest eigenpairs of the symmetric matrix `e`, descending, eigenvectors with a
-/// deterministic sign (largest-magnitude entry positive) and projected orthogonal to the ones
-/// vector (which centering makes exact up to rounding).
-pub fn sorted_eigen(e: DMatrix<f64>, n: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
-    let eig = SymmetricEigen::new(e);
+/// The n - 1 largest eigenpairs of the symmetric `n x n` matrix `e(i, j)` (only `i >= j` is
+/// read), descending, eigenvectors with a deterministic sign (largest-magnitude entry positive)
+/// and projected orthogonal to the ones vector (which centering makes exact up to rounding).
+///
+/// faer's tridiagonalization and divide-and-conquer solver, on one thread (`Par::Seq`), so the
+/// bits do not depend on the pool; O(n^3) but blocked, which is what matters from a few hundred
+/// shapes on (the objective calls it once per evaluation). A matrix the solver cannot
+/// decompose (non-finite entries) gives NaN eigenvalues, which every caller reports.
+pub fn sorted_eigen(n: usize, e: impl Fn(usize, usize) -> f64) -> (Vec<f64>, Vec<Vec<f64>>) {
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::linalg::evd::{ComputeEigenvectors, self_adjoint_evd, self_adjoint_evd_scratch};
+    if n == 0 {
+        return (Vec::new(), Vec::new());
+    }
+    let a = faer::Mat::<f64>::from_fn(n, n, |i, j| if i >= j { e(i, j) } else { 0.0 });
+    let mut s = faer::diag::Diag::<f64>::zeros(n);
+    let mut u = faer::Mat::<f64>::zeros(n, n);
+    let par = faer::Par::Seq;
+    let mut buf = MemBuffer::new(self_adjoint_evd_scratch::<f64>(
+        n,
+        ComputeEigenvectors::Yes,
+        par,
+        Default::default(),
+    ));
+    let ok = (0..n).all(|j| (j..n).all(|i| a[(i, j)].is_finite()))
+        && self_adjoint_evd(
+            a.as_ref(),
+            s.as_mut(),
+            Some(u.as_mut()),
+            par,
+            MemStack::new(&mut buf),
+            Default::default(),
+        )
+        .is_ok();
+    if !ok {
+        return (vec![f64::NAN; n - 1], vec![vec![0.0; n]; n - 1]);
+    }
+    let s = s.column_vector();
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&a, &b| {
-        eig.eigenvalues[b]
-            .total_cmp(&eig.eigenvalues[a])
-            .then(a.cmp(&b))
-    });
+    order.sort_by(|&a, &b| s[b].total_cmp(&s[a]).then(a.cmp(&b)));
     let mut values = Vec::with_capacity(n - 1);
     let mut vectors = Vec::with_capacity(n - 1);
     for &k in order.iter().take(n - 1) {
-        let mut v: Vec<f64> = eig.eigenvectors.column(k).iter().copied().collect();
+        let mut v: Vec<f64> = u.col(k).iter().copied().collect();
         let mean = v.iter().sum::<f64>() / n as f64;
         v.iter_mut().for_each(|x| *x -= mean);
         let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
@@ -391,7 +419,7 @@ pub fn sorted_eigen(e: DMatrix<f64>, n: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
         if big < 0.0 {
             v.iter_mut().for_each(|x| *x = -*x);
         }
-        values.push(eig.eigenvalues[k].max(0.0));
+        values.push(s[k].max(0.0));
         vectors.push(v);
     }
     (values, vectors)
@@ -400,6 +428,7 @@ pub fn sorted_eigen(e: DMatrix<f64>, n: usize) -> (Vec<f64>, Vec<Vec<f64>>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::SymmetricEigen;
 
     fn random_shapes(n: usize, np: usize, seed: u64) -> Vec<Vec<Point3>> {
         // A small deterministic generator: the test needs variety, not statistics.
@@ -413,6 +442,83 @@ mod tests {
         (0..n)
             .map(|_| (0..np).map(|_| [next(), next(), next()]).collect())
             .collect()
+    }
+
+    /// A centred Gram matrix of `n` random shapes of `np` landmarks (n x n, column-major).
+    fn random_gram(n: usize, np: usize, seed: u64) -> DMatrix<f64> {
+        let shapes = random_shapes(n, np, seed);
+        let mean = mean_shape(&shapes);
+        gram_matrix(&shapes, &mean, &vec![1.0; np]) / ((n - 1) as f64 * np as f64)
+    }
+
+    /// faer's decomposition against nalgebra's on the same matrix: eigenvalues to 1e-12 of the
+    /// largest, eigenvectors (sign-fixed and centred the same way) to 1e-8 where the
+    /// eigenvalues are well separated, and the n - 1 vectors orthonormal.
+    fn check_against_nalgebra(n: usize, np: usize, seed: u64) -> (f64, f64) {
+        let e = random_gram(n, np, seed);
+        let t = std::time::Instant::now();
+        let (values, vectors) = sorted_eigen(n, |i, j| e[(i, j)]);
+        let faer_s = t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
+        let eig = SymmetricEigen::new(e.clone());
+        let nalgebra_s = t.elapsed().as_secs_f64();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let top = eig.eigenvalues[order[0]];
+        assert_eq!(values.len(), n - 1);
+        for (k, &o) in order.iter().take(n - 1).enumerate() {
+            let l = eig.eigenvalues[o].max(0.0);
+            assert!(
+                (values[k] - l).abs() <= 1e-12 * top,
+                "{k}: {} vs {l}",
+                values[k]
+            );
+            let gap = |a: usize, b: usize| (eig.eigenvalues[a] - eig.eigenvalues[b]).abs();
+            let separated =
+                (k == 0 || gap(order[k - 1], o) > 1e-3 * top) && gap(o, order[k + 1]) > 1e-3 * top;
+            if separated {
+                let mut v: Vec<f64> = eig.eigenvectors.column(o).iter().copied().collect();
+                let mean = v.iter().sum::<f64>() / n as f64;
+                v.iter_mut().for_each(|x| *x -= mean);
+                let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+                let sign = v
+                    .iter()
+                    .zip(&vectors[k])
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>()
+                    .signum();
+                for (a, b) in v.iter().zip(&vectors[k]) {
+                    assert!((sign * a / norm - b).abs() < 1e-8, "vector {k}");
+                }
+            }
+        }
+        for a in 0..n - 1 {
+            for b in a..n - 1 {
+                let d: f64 = vectors[a].iter().zip(&vectors[b]).map(|(x, y)| x * y).sum();
+                let want = if a == b { 1.0 } else { 0.0 };
+                assert!((d - want).abs() < 1e-9, "v{a} . v{b} = {d}");
+            }
+        }
+        (faer_s, nalgebra_s)
+    }
+
+    #[test]
+    fn faer_eigenpairs_match_nalgebra() {
+        for (n, seed) in [(3, 1), (6, 2), (13, 3), (60, 4)] {
+            check_against_nalgebra(n, 30, seed);
+        }
+        // A non-finite matrix gives NaN eigenvalues, not a panic or a hang.
+        let (values, _) = sorted_eigen(4, |i, j| if i == 2 && j == 1 { f64::NAN } else { 1.0 });
+        assert!(values.iter().all(|v| v.is_nan()));
+    }
+
+    #[test]
+    #[ignore = "timing at 1,000 shapes (a few seconds): cargo test --lib pca::tests::eigen_at_1000 -- --ignored --nocapture"]
+    fn eigen_at_1000_shapes_faer_and_nalgebra() {
+        let (f, a) = check_against_nalgebra(1000, 400, 5);
+        println!(
+            "1000 x 1000 Gram eigendecomposition: faer (Par::Seq) {f:.3} s, nalgebra {a:.3} s"
+        );
     }
 
     #[test]
