@@ -172,8 +172,8 @@ fn mean_distance(proj: &Projector, x: &[Point3], stride: usize) -> f64 {
 ///   boundary (a closed tube's seam) takes the global projection too. Generalization's few
 ///   distances take the global projection, as the reference.
 /// - Specificity's nearest surface: every landmark keeps a lower bound of its distance to
-///   every surface (exact where last projected, less the distance the landmark moved since:
-///   the distance to a set is 1-Lipschitz). The last mode count's nearest shape is tried
+///   every surface (exact where last projected, less the distance from there to where the
+///   landmark is now: the distance to a set is 1-Lipschitz). The last mode count's nearest shape is tried
 ///   first, then the others by their bounds; a shape whose bounds already exceed the best
 ///   complete sum is skipped, and a sum stops once its exact part plus the remaining bounds
 ///   exceeds it. The minimum stays exact.
@@ -258,8 +258,20 @@ pub fn evaluate(
                 .iter()
                 .map(|c| c.iter().map(|c| (c.u, c.v)).collect())
                 .collect();
-            // lb[j][t] <= |x_t - S_j|: exact where last projected, and lowered by how far
-            // x_t moved since (the distance to a set is 1-Lipschitz).
+            // lb[j][t] <= |x_t - S_j|: the exact distance d where x_t was last projected onto
+            // S_j (at the point a, kept in `anchor`), less |x_t - a| (the distance to a set is
+            // 1-Lipschitz). Measured from a, not summed over the modes' steps since: steps
+            // along different modes partly cancel, so this bound is never looser.
+            let mut anchor: Vec<Vec<(Point3, f64)>> = at_mean
+                .iter()
+                .map(|c| {
+                    mean_used
+                        .iter()
+                        .zip(c)
+                        .map(|(&a, c)| (a, c.distance))
+                        .collect()
+                })
+                .collect();
             let mut lb: Vec<Vec<f64>> = at_mean
                 .iter()
                 .map(|c| c.iter().map(|c| c.distance).collect())
@@ -268,15 +280,15 @@ pub fn evaluate(
             (0..nm)
                 .map(|k| {
                     let sd = beta[k] * full.eigenvalues[k].max(0.0).sqrt();
+                    full.add_mode(&mut x, k, sd);
                     if sd != 0.0 {
-                        for (t, m) in full.modes[k].iter().enumerate() {
-                            let step = sd.abs() * crate::mesh::vec3::norm(*m);
-                            for l in lb.iter_mut() {
-                                l[t] = (l[t] - step).max(0.0);
+                        for (l, a) in lb.iter_mut().zip(&anchor) {
+                            for ((l, &(p, d)), xt) in l.iter_mut().zip(a).zip(&x) {
+                                let moved = crate::mesh::vec3::norm(crate::mesh::vec3::sub(*xt, p));
+                                *l = (d - moved).max(0.0);
                             }
                         }
                     }
-                    full.add_mode(&mut x, k, sd);
                     let mut order: Vec<usize> = (0..n).collect();
                     if candidates < n {
                         // The shapes nearest by landmark distance.
@@ -314,6 +326,7 @@ pub fn evaluate(
                             &x,
                             &mut warm[j],
                             &mut lb[j],
+                            &mut anchor[j],
                             bound[j],
                             best,
                         ) && d < best
@@ -385,24 +398,31 @@ fn compactness(eigenvalues: &[f64], modes: usize, n: usize) -> Vec<ModeValue> {
 }
 
 /// Sum of the distances of `x` to the projector's surface, each Newton run started from
-/// `warm` and `lb` (lower bounds of each distance, summing to `lb_sum`) set to the exact
-/// distances found; `None` as soon as the exact partial sum plus the remaining lower bounds
-/// exceeds `bound` (a sum that cannot be the smallest).
+/// `warm`; `lb` (lower bounds of each distance, summing to `lb_sum`) set to the exact
+/// distances found and `anchor` to where they were found; `None` as soon as the exact partial
+/// sum plus the remaining lower bounds exceeds `bound` (a sum that cannot be the smallest).
 fn bounded_sum(
     proj: &Projector,
     x: &[Point3],
     warm: &mut [(f64, f64)],
     lb: &mut [f64],
+    anchor: &mut [(Point3, f64)],
     lb_sum: f64,
     bound: f64,
 ) -> Option<f64> {
     let mut sum = 0.0;
     let mut rest = lb_sum;
-    for ((p, w), l) in x.iter().zip(warm.iter_mut()).zip(lb.iter_mut()) {
+    for (((p, w), l), a) in x
+        .iter()
+        .zip(warm.iter_mut())
+        .zip(lb.iter_mut())
+        .zip(anchor.iter_mut())
+    {
         rest -= *l;
         let c = proj.project_from(*p, w.0, w.1);
         *w = (c.u, c.v);
         *l = c.distance;
+        *a = (*p, c.distance);
         sum += c.distance;
         // `rest` shrunk by a relative 1e-12, so its rounding never stops the smallest sum.
         if sum + rest.max(0.0) * (1.0 - 1e-12) > bound {
