@@ -172,8 +172,8 @@ fn mean_distance(proj: &Projector, x: &[Point3], stride: usize) -> f64 {
 ///   boundary (a closed tube's seam) takes the global projection too. Generalization's few
 ///   distances take the global projection, as the reference.
 /// - Specificity's nearest surface: every landmark keeps a lower bound of its distance to
-///   every surface (exact where last projected, less the distance the landmark moved since:
-///   the distance to a set is 1-Lipschitz). The last mode count's nearest shape is tried
+///   every surface (exact where last projected, less the distance from there to where the
+///   landmark is now: the distance to a set is 1-Lipschitz). The last mode count's nearest shape is tried
 ///   first, then the others by their bounds; a shape whose bounds already exceed the best
 ///   complete sum is skipped, and a sum stops once its exact part plus the remaining bounds
 ///   exceeds it. The minimum stays exact.
@@ -185,16 +185,7 @@ pub fn evaluate(
     options: &EvaluateOptions,
 ) -> Result<ModelEvaluation, EvaluateError> {
     let n = landmarks.len();
-    if surfaces.len() != n {
-        return Err(EvaluateError::CountMismatch {
-            surfaces: surfaces.len(),
-            landmarks: n,
-        });
-    }
-    if n < 3 {
-        return Err(EvaluateError::TooFewShapes(n));
-    }
-    check_options(options)?;
+    check_inputs(surfaces.len(), n, options)?;
     let np = landmarks[0].len();
     for (i, s) in landmarks.iter().enumerate() {
         if s.len() != np {
@@ -246,10 +237,7 @@ pub fn evaluate(
     let all: Vec<usize> = (0..n).collect();
     let nm = (n - 1).min(options.max_modes);
     let full = SubModel::new(landmarks, &all, grid, weighting, &used, nm)?;
-    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let draws: Vec<Vec<f64>> = (0..options.specificity_samples)
-        .map(|_| (0..nm).map(|_| StandardNormal.sample(&mut rng)).collect())
-        .collect();
+    let draws = draws(options, nm);
     let candidates = n.min(options.nearest_candidates);
     let used_lm: Vec<Vec<Point3>> = landmarks
         .iter()
@@ -270,8 +258,20 @@ pub fn evaluate(
                 .iter()
                 .map(|c| c.iter().map(|c| (c.u, c.v)).collect())
                 .collect();
-            // lb[j][t] <= |x_t - S_j|: exact where last projected, and lowered by how far
-            // x_t moved since (the distance to a set is 1-Lipschitz).
+            // lb[j][t] <= |x_t - S_j|: the exact distance d where x_t was last projected onto
+            // S_j (at the point a, kept in `anchor`), less |x_t - a| (the distance to a set is
+            // 1-Lipschitz). Measured from a, not summed over the modes' steps since: steps
+            // along different modes partly cancel, so this bound is never looser.
+            let mut anchor: Vec<Vec<(Point3, f64)>> = at_mean
+                .iter()
+                .map(|c| {
+                    mean_used
+                        .iter()
+                        .zip(c)
+                        .map(|(&a, c)| (a, c.distance))
+                        .collect()
+                })
+                .collect();
             let mut lb: Vec<Vec<f64>> = at_mean
                 .iter()
                 .map(|c| c.iter().map(|c| c.distance).collect())
@@ -280,15 +280,15 @@ pub fn evaluate(
             (0..nm)
                 .map(|k| {
                     let sd = beta[k] * full.eigenvalues[k].max(0.0).sqrt();
+                    full.add_mode(&mut x, k, sd);
                     if sd != 0.0 {
-                        for (t, m) in full.modes[k].iter().enumerate() {
-                            let step = sd.abs() * crate::mesh::vec3::norm(*m);
-                            for l in lb.iter_mut() {
-                                l[t] = (l[t] - step).max(0.0);
+                        for (l, a) in lb.iter_mut().zip(&anchor) {
+                            for ((l, &(p, d)), xt) in l.iter_mut().zip(a).zip(&x) {
+                                let moved = crate::mesh::vec3::norm(crate::mesh::vec3::sub(*xt, p));
+                                *l = (d - moved).max(0.0);
                             }
                         }
                     }
-                    full.add_mode(&mut x, k, sd);
                     let mut order: Vec<usize> = (0..n).collect();
                     if candidates < n {
                         // The shapes nearest by landmark distance.
@@ -326,6 +326,7 @@ pub fn evaluate(
                             &x,
                             &mut warm[j],
                             &mut lb[j],
+                            &mut anchor[j],
                             bound[j],
                             best,
                         ) && d < best
@@ -340,23 +341,7 @@ pub fn evaluate(
         })
         .collect();
     let specificity = curve(&spec, nm);
-
-    let k = (2.0 / n as f64).sqrt();
-    let mut acc = 0.0;
-    let compactness = full
-        .eigenvalues
-        .iter()
-        .take(nm)
-        .enumerate()
-        .map(|(m, l)| {
-            acc += l;
-            ModeValue {
-                modes: m + 1,
-                value: acc,
-                std_error: k * acc,
-            }
-        })
-        .collect();
+    let compactness = compactness(&full.eigenvalues, nm, n);
     Ok(ModelEvaluation {
         generalization,
         specificity,
@@ -383,25 +368,61 @@ fn curve(values: &[Vec<f64>], modes: usize) -> Vec<ModeValue> {
         .collect()
 }
 
+/// The specificity samples' standard normal coefficients, `nm` per sample, drawn up front in
+/// a fixed order from the seed (so nothing depends on the thread count).
+fn draws(options: &EvaluateOptions, nm: usize) -> Vec<Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+    (0..options.specificity_samples)
+        .map(|_| (0..nm).map(|_| StandardNormal.sample(&mut rng)).collect())
+        .collect()
+}
+
+/// Cumulative variance of the first `modes` eigenvalues of an `n`-shape model, each with
+/// its standard error `sqrt(2 / n)` times the value (the sampling error of eigenvalues).
+fn compactness(eigenvalues: &[f64], modes: usize, n: usize) -> Vec<ModeValue> {
+    let k = (2.0 / n as f64).sqrt();
+    let mut acc = 0.0;
+    eigenvalues
+        .iter()
+        .take(modes)
+        .enumerate()
+        .map(|(m, l)| {
+            acc += l;
+            ModeValue {
+                modes: m + 1,
+                value: acc,
+                std_error: k * acc,
+            }
+        })
+        .collect()
+}
+
 /// Sum of the distances of `x` to the projector's surface, each Newton run started from
-/// `warm` and `lb` (lower bounds of each distance, summing to `lb_sum`) set to the exact
-/// distances found; `None` as soon as the exact partial sum plus the remaining lower bounds
-/// exceeds `bound` (a sum that cannot be the smallest).
+/// `warm`; `lb` (lower bounds of each distance, summing to `lb_sum`) set to the exact
+/// distances found and `anchor` to where they were found; `None` as soon as the exact partial
+/// sum plus the remaining lower bounds exceeds `bound` (a sum that cannot be the smallest).
 fn bounded_sum(
     proj: &Projector,
     x: &[Point3],
     warm: &mut [(f64, f64)],
     lb: &mut [f64],
+    anchor: &mut [(Point3, f64)],
     lb_sum: f64,
     bound: f64,
 ) -> Option<f64> {
     let mut sum = 0.0;
     let mut rest = lb_sum;
-    for ((p, w), l) in x.iter().zip(warm.iter_mut()).zip(lb.iter_mut()) {
+    for (((p, w), l), a) in x
+        .iter()
+        .zip(warm.iter_mut())
+        .zip(lb.iter_mut())
+        .zip(anchor.iter_mut())
+    {
         rest -= *l;
         let c = proj.project_from(*p, w.0, w.1);
         *w = (c.u, c.v);
         *l = c.distance;
+        *a = (*p, c.distance);
         sum += c.distance;
         // `rest` shrunk by a relative 1e-12, so its rounding never stops the smallest sum.
         if sum + rest.max(0.0) * (1.0 - 1e-12) > bound {
@@ -490,8 +511,7 @@ impl SubModel {
             }
         }
         let c = 1.0 / ((n - 1) as f64 * np as f64);
-        let e = nalgebra::DMatrix::from_fn(n, n, |a, b| c * gram[a.min(b) * n + a.max(b)]);
-        let (eigenvalues, gram_vectors) = sorted_eigen(e, n);
+        let (eigenvalues, gram_vectors) = sorted_eigen(n, |a, b| c * gram[a.min(b) * n + a.max(b)]);
         let modes = gram_vectors
             .iter()
             .zip(&eigenvalues)
@@ -598,16 +618,7 @@ pub fn evaluate_reference(
     options: &EvaluateOptions,
 ) -> Result<ModelEvaluation, EvaluateError> {
     let n = landmarks.len();
-    if surfaces.len() != n {
-        return Err(EvaluateError::CountMismatch {
-            surfaces: surfaces.len(),
-            landmarks: n,
-        });
-    }
-    if n < 3 {
-        return Err(EvaluateError::TooFewShapes(n));
-    }
-    check_options(options)?;
+    check_inputs(surfaces.len(), n, options)?;
     let stride = options.landmark_stride;
     let projectors = surfaces
         .iter()
@@ -631,26 +642,13 @@ pub fn evaluate_reference(
         })
         .collect();
     let loo = loo.into_iter().collect::<Result<Vec<_>, _>>()?;
-    let generalization = (1..=m_loo)
-        .map(|m| {
-            let v: Vec<f64> = loo.iter().map(|e| e[m - 1]).collect();
-            let (value, std_error) = mean_and_se(&v);
-            ModeValue {
-                modes: m,
-                value,
-                std_error,
-            }
-        })
-        .collect();
+    let generalization = curve(&loo, m_loo);
 
     // Specificity: the draws are made up front in a fixed order, so results do not depend on
     // the thread count; sample s with m modes uses the first m entries of draw s.
     let full = model(landmarks, grid, weighting)?;
     let nm = full.modes.len().min(options.max_modes);
-    let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
-    let draws: Vec<Vec<f64>> = (0..options.specificity_samples)
-        .map(|_| (0..nm).map(|_| StandardNormal.sample(&mut rng)).collect())
-        .collect();
+    let draws = draws(options, nm);
     let spec: Vec<Vec<f64>> = draws
         .par_iter()
         .map(|beta| {
@@ -665,34 +663,8 @@ pub fn evaluate_reference(
                 .collect()
         })
         .collect();
-    let specificity = (1..=nm)
-        .map(|m| {
-            let v: Vec<f64> = spec.iter().map(|e| e[m - 1]).collect();
-            let (value, std_error) = mean_and_se(&v);
-            ModeValue {
-                modes: m,
-                value,
-                std_error,
-            }
-        })
-        .collect();
-
-    let k = (2.0 / n as f64).sqrt();
-    let mut acc = 0.0;
-    let compactness = full
-        .eigenvalues
-        .iter()
-        .take(nm)
-        .enumerate()
-        .map(|(m, l)| {
-            acc += l;
-            ModeValue {
-                modes: m + 1,
-                value: acc,
-                std_error: k * acc,
-            }
-        })
-        .collect();
+    let specificity = curve(&spec, nm);
+    let compactness = compactness(&full.eigenvalues, nm, n);
     Ok(ModelEvaluation {
         generalization,
         specificity,
@@ -702,6 +674,19 @@ pub fn evaluate_reference(
         left_out: n,
         nearest_candidates: n,
     })
+}
+
+fn check_inputs(surfaces: usize, n: usize, options: &EvaluateOptions) -> Result<(), EvaluateError> {
+    if surfaces != n {
+        return Err(EvaluateError::CountMismatch {
+            surfaces,
+            landmarks: n,
+        });
+    }
+    if n < 3 {
+        return Err(EvaluateError::TooFewShapes(n));
+    }
+    check_options(options)
 }
 
 fn check_options(o: &EvaluateOptions) -> Result<(), EvaluateError> {
