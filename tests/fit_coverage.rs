@@ -4,11 +4,23 @@
 //! other tubes' landmark grids. Each fitted end must land within 3 mm of the scan's end, and the
 //! whole-scan scan-to-fit RMS must stay within 1.5 times the model's generalization error.
 //!
-//! Slow in a debug build: `cargo test --release --test fit_coverage -- --ignored --nocapture`
-//! (figures in BENCHMARKS.md, "Fit coverage"); `AORTA_SSM_END_TO_END=1` switches the end-to-end
-//! term on.
+//! The second test does the same over the 20 SynthAorta cases (capped tubes with branch stubs):
+//! each preprocessed whole length (trim fractions 0 and 1), a model of the other 19, the raw case
+//! fitted in a far pose.
+//!
+//! Slow in a debug build: `cargo test --test fit_coverage -- --ignored --nocapture --test-threads 1`
+//! (figures in BENCHMARKS.md, "Fit coverage"). Both fit with `end_to_end` on and the model's
+//! whole-length trim (`whole_length_trim`); `AORTA_SSM_END_TO_END=0` switches the term off, for
+//! the comparison.
+
+use std::path::PathBuf;
 
 use aorta_ssm::mesh::align::Similarity;
+use aorta_ssm::mesh::holes::{HoleOptions, open_caps};
+use aorta_ssm::mesh::io::{self, Format, ReadLimits};
+use aorta_ssm::mesh::trim::TrimOptions;
+use aorta_ssm::mesh::Topology;
+use aorta_ssm::preprocess::{PreprocessOptions, Reference, Stage, preprocess};
 use aorta_ssm::mesh::vec3::dist;
 use aorta_ssm::mesh::{Mesh, Point3};
 use aorta_ssm::spline::GridOrder;
@@ -21,6 +33,30 @@ use aorta_ssm::synth::{SynthOptions, TubeShape, generate};
 
 const GRID: [usize; 2] = [33, 41];
 const CASES: u64 = 10;
+
+/// The trimming of a whole-length model: planes at the ends themselves (the first and last of
+/// 256 cross-sections, a fraction of a mm inside an end loop or a cap's rim).
+fn whole_length_trim() -> TrimOptions {
+    TrimOptions {
+        fractions: [0.0, 1.0],
+        margin_mm: 0.0,
+        sections: 256,
+        ..TrimOptions::default()
+    }
+}
+
+fn end_to_end() -> bool {
+    std::env::var("AORTA_SSM_END_TO_END").as_deref() != Ok("0")
+}
+
+fn far_pose() -> Similarity {
+    let (s, c) = 0.4f64.sin_cos();
+    Similarity {
+        rotation: [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
+        translation: [30.0, -20.0, 15.0],
+        scale: 1.0,
+    }
+}
 
 /// A tube's grid over `share` of the safe length between the cuts (u around, seam duplicated).
 fn tube_grid(shape: &TubeShape, share: f64, [nu, nv]: [usize; 2]) -> Vec<Point3> {
@@ -85,12 +121,11 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
         },
     )
     .unwrap();
-    let (s, c) = 0.4f64.sin_cos();
-    let pose = Similarity {
-        rotation: [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
-        translation: [30.0, -20.0, 15.0],
-        scale: 1.0,
-    };
+    let pose = far_pose();
+    eprintln!(
+        "| case | length | fitted ends from the scan's (mm) | scan->fit RMS whole / covered (mm) \
+         | ratio to generalization | area within 2 mm | scan beyond the ends (mm) | iterations |"
+    );
     let mut failures = Vec::new();
     for k in 0..CASES as usize {
         let others: Vec<Vec<Point3>> = (0..CASES as usize)
@@ -112,12 +147,12 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
             welded_grid_faces(dense[0], dense[1]),
         )
         .unwrap();
-        let end_to_end = std::env::var("AORTA_SSM_END_TO_END").as_deref() == Ok("1");
         let fitted = fit(
             &model,
             &scan,
             &FitOptions {
-                end_to_end,
+                end_to_end: end_to_end(),
+                end_trim: whole_length_trim(),
                 ..FitOptions::default()
             },
         )
@@ -150,8 +185,195 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
             r.iterations,
             r.seconds
         );
+        eprintln!(
+            "| {k} | {:.2} | {:.2} / {:.2} | {:.3} / {:.3} | {ratio:.2} | {:.3} | {:.1} / {:.1} | {} |",
+            share(k) / 0.8,
+            ends[0],
+            ends[1],
+            r.scan_to_fit.rms,
+            r.coverage.scan_to_fit_covered.rms,
+            r.coverage.area_within_2mm,
+            r.coverage.beyond_proximal_mm,
+            r.coverage.beyond_distal_mm,
+            r.iterations
+        );
         if ends.iter().any(|&e| e > 3.0) || ratio > 1.5 {
             failures.push(k);
+        }
+    }
+    assert!(failures.is_empty(), "cases failing: {failures:?}");
+}
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/aorta/synthaorta");
+    if dir.is_dir() {
+        Some(dir)
+    } else {
+        eprintln!("skipping: no SynthAorta meshes at {}", dir.display());
+        None
+    }
+}
+
+/// The mesh of the vertices `mesh`'s faces use (opened caps leave their interiors unused).
+fn used_part(mesh: &Mesh) -> Mesh {
+    let mut index = vec![usize::MAX; mesh.n_vertices()];
+    let mut vertices = Vec::new();
+    let faces = mesh
+        .faces()
+        .iter()
+        .map(|f| {
+            f.map(|v| {
+                if index[v] == usize::MAX {
+                    index[v] = vertices.len();
+                    vertices.push(mesh.vertices()[v]);
+                }
+                index[v]
+            })
+        })
+        .collect();
+    Mesh::new(vertices, faces).unwrap()
+}
+
+/// Issue 15: leave-one-out over the 20 SynthAorta cases, whole length. Every case is
+/// preprocessed with the whole-length trim (flat caps opened, branch stubs filled, planes at the
+/// ends), a model is the PCA of the other 19 landmark grids, and the raw left-out case (capped,
+/// with its branch stubs) is fitted in a far pose. Each fitted end ring must land within 3 mm of
+/// the left-out case's own whole-length end ring (its preprocessed grid, put back in the scan's
+/// frame), and the scan-to-fit RMS over the whole scan wall (every vertex but the two flat end
+/// caps, which are lids, not wall; the branch stubs count) within 1.5 times the model's
+/// generalization error at its mode count.
+#[test]
+#[ignore = "a 20-case leave-one-out: run with -- --ignored"]
+fn leave_one_out_fits_cover_the_synthaorta_cases() {
+    let Some(dir) = data_dir() else { return };
+    let raw: Vec<Mesh> = (1..=20)
+        .map(|k| {
+            let bytes = std::fs::read(dir.join(format!("synthaorta_case{k:03}.obj"))).unwrap();
+            io::read(&bytes, Format::Obj, &ReadLimits::default()).unwrap()
+        })
+        .collect();
+    let options = PreprocessOptions {
+        trim: whole_length_trim(),
+        ..PreprocessOptions::default()
+    };
+    let first = preprocess(&raw[0], None, &options, &mut |_, _| true).expect("case 1");
+    let reference = Reference {
+        mesh: first
+            .meshes
+            .iter()
+            .find(|(s, _)| *s == Stage::Aligned)
+            .map(|(_, m)| m.clone())
+            .expect("aligned mesh kept"),
+        anchors: first.report.anchors,
+        seed_point: first.report.seed_point,
+    };
+    let quiet = PreprocessOptions {
+        keep_meshes: false,
+        ..options.clone()
+    };
+    let mut pre = vec![first];
+    for (i, m) in raw.iter().enumerate().skip(1) {
+        pre.push(
+            preprocess(m, Some(&reference), &quiet, &mut |_, _| true)
+                .unwrap_or_else(|e| panic!("case {}: {e}", i + 1)),
+        );
+    }
+    let grids: Vec<Vec<Point3>> = pre
+        .iter()
+        .map(|p| p.surface.sample_grid(GRID[0], GRID[1]))
+        .collect();
+    let surfaces: Vec<_> = pre.iter().map(|p| p.surface.clone()).collect();
+    let g = evaluate(
+        &surfaces,
+        &grids,
+        GRID,
+        Weighting::Uniform,
+        &EvaluateOptions {
+            specificity_samples: 4,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let pose = far_pose();
+    let holes = HoleOptions::default();
+    eprintln!(
+        "| case | fitted ends from the case's ends (mm) | scan->fit RMS wall / covered (mm) \
+         | generalization (mm) | ratio | area within 2 mm | scan beyond the ends (mm) | iterations |"
+    );
+    let mut failures = Vec::new();
+    for k in 0..raw.len() {
+        let others: Vec<Vec<Point3>> = (0..raw.len())
+            .filter(|&i| i != k)
+            .map(|i| grids[i].clone())
+            .collect();
+        let model = ShapeModel::from_pca(&pca(&others, None).unwrap(), GRID).unwrap();
+        let generalization = g
+            .generalization
+            .iter()
+            .find(|m| m.modes == model.n_modes())
+            .map(|m| m.value)
+            .unwrap();
+        let scan = pose.apply_mesh(&raw[k]);
+        let fitted = fit(
+            &model,
+            &scan,
+            &FitOptions {
+                end_to_end: end_to_end(),
+                end_trim: whole_length_trim(),
+                ..FitOptions::default()
+            },
+        )
+        .unwrap();
+        // The case's own whole-length end rings, in the scan's frame.
+        let back = pose.after(&pre[k].report.transform.inverse());
+        let truth = back.apply_all(&grids[k]);
+        let ends: Vec<f64> = [0, GRID[1] - 1]
+            .iter()
+            .map(|&j| {
+                dist(
+                    ring_centroid(&fitted.points, GRID, j),
+                    ring_centroid(&truth, GRID, j),
+                )
+            })
+            .collect();
+        // The wall: the scan without its two flat end caps.
+        let (opened, caps) = open_caps(&scan, &holes);
+        let wall = used_part(&opened);
+        let loops = Topology::build(&wall).boundary_loops().len();
+        let fitted_mesh = model.mesh(fitted.points.clone()).unwrap();
+        let on_wall = aorta_ssm::ssm::fit::coverage::coverage(&wall, &fitted_mesh, GRID[1]);
+        let r = &fitted.report;
+        let ratio = on_wall.scan_to_fit_whole.rms / generalization;
+        eprintln!(
+            "| {} | {:.2} / {:.2} | {:.3} / {:.3} | {generalization:.3} | {ratio:.2} | {:.3} | {:.1} / {:.1} | {} |",
+            k + 1,
+            ends[0],
+            ends[1],
+            on_wall.scan_to_fit_whole.rms,
+            on_wall.scan_to_fit_covered.rms,
+            on_wall.area_within_2mm,
+            r.coverage.beyond_proximal_mm,
+            r.coverage.beyond_distal_mm,
+            r.iterations,
+        );
+        eprintln!(
+            "  case {}: {} modes; caps opened {}, wall loops {loops}; report scan->fit rms \
+             (caps included) {:.3}, fit->scan {:.3}; scale {:.4}; start {} of {:?}; {:.1} s",
+            k + 1,
+            model.n_modes(),
+            caps.opened,
+            r.scan_to_fit.rms,
+            r.fit_to_scan.rms,
+            r.pose.scale,
+            r.chosen_start,
+            r.start_scores
+                .iter()
+                .map(|s| (s * 100.0).round() / 100.0)
+                .collect::<Vec<_>>(),
+            r.seconds
+        );
+        if ends.iter().any(|&e| e > 3.0) || ratio > 1.5 {
+            failures.push(k + 1);
         }
     }
     assert!(failures.is_empty(), "cases failing: {failures:?}");

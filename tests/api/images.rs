@@ -513,3 +513,89 @@ async fn bad_images_are_problems_and_the_server_keeps_serving() {
     assert_eq!(smoothed["image"]["smooth_mm"], 0.7);
     assert_ne!(smoothed["id"], m["id"]);
 }
+
+/// Trains a model (`POST /v1/models`, correspondence `none`) from `ids` and returns its JSON.
+async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
+    let resp = app
+        .client
+        .post(app.url("/v1/models"))
+        .json(&json!({"name": name, "mesh_ids": ids,
+                      "correspondence": {"method": "none", "landmarks": 31}}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), 202);
+    let accepted: Value = resp.json().await.unwrap();
+    assert_eq!(app.run_pending_jobs().await, 1);
+    let job = app.job(accepted["job"]["id"].as_str().unwrap()).await;
+    assert_eq!(job["state"], "succeeded", "{job}");
+    let id = accepted["model"]["id"].as_str().unwrap();
+    let m: Value = app
+        .get(&format!("/v1/models/{id}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(m["status"], "ready", "{m}");
+    m
+}
+
+/// Issue 16: six synthetic aortas, each voxelized on an oblique CT-like grid (0.7 x 0.7 x 1.25
+/// mm) and uploaded as a gzip NIfTI-1 label image (our own writer, the benchmark's), train a
+/// model over HTTP from the mesh ids the uploads gave; the same six solids' surfaces, uploaded
+/// as meshes, train another. Generalization, specificity and compactness of the two agree
+/// within 10 % at every mode count.
+#[tokio::test]
+async fn models_from_label_images_and_from_meshes_agree() {
+    let app = TestApp::spawn().await;
+    let (mut from_images, mut from_meshes) = (Vec::new(), Vec::new());
+    for seed in 1..=6u64 {
+        let solid = SynthSolid::new(seed, [-25.0 + seed as f64, 140.0, -380.0]).unwrap();
+        let (lo, hi) = solid.bounds();
+        let grid = Grid::covering(lo, hi, [0.7, 0.7, 1.25], rotation([0.3, -0.2, 0.25]));
+        let mut file = nifti1_header(&grid);
+        file.extend_from_slice(&voxelize(&solid, &grid, 1));
+        let (status, m) = app
+            .upload_ok(gzip(&file), Some("application/x-nifti"), "")
+            .await;
+        assert_eq!(status, 201, "{m}");
+        assert_eq!(m["image"]["dimensions"], json!(grid.dims), "{m}");
+        from_images.push(m["id"].as_str().unwrap().to_string());
+        let stl = aorta_ssm::mesh::io::write(
+            &solid.surface(1.0),
+            aorta_ssm::mesh::io::Format::Stl,
+            aorta_ssm::mesh::io::Encoding::Binary,
+        );
+        let (_, m) = app.upload_ok(stl, Some("model/stl"), "").await;
+        from_meshes.push(m["id"].as_str().unwrap().to_string());
+    }
+    let a = train_from(&app, "from images", &from_images).await;
+    let b = train_from(&app, "from meshes", &from_meshes).await;
+    assert_eq!(a["n_shapes"], 6);
+    assert_eq!(
+        a["provenance"]["inputs"].as_array().unwrap().len(),
+        6,
+        "{}",
+        a["provenance"]
+    );
+    let mut worst: f64 = 0.0;
+    for measure in ["generalization", "specificity", "compactness"] {
+        let pa = a["evaluation"]["optimized"][measure].as_array().unwrap();
+        let pb = b["evaluation"]["optimized"][measure].as_array().unwrap();
+        assert_eq!(pa.len(), pb.len(), "{measure}");
+        assert!(!pa.is_empty());
+        for (x, y) in pa.iter().zip(pb) {
+            assert_eq!(x["modes"], y["modes"]);
+            let modes = x["modes"].clone();
+            let (x, y) = (x["value"].as_f64().unwrap(), y["value"].as_f64().unwrap());
+            let rel = (x - y).abs() / x.max(y);
+            worst = worst.max(rel);
+            println!(
+                "{measure} at {modes} modes: from images {x:.4}, from meshes {y:.4} ({:.1} %)",
+                100.0 * rel
+            );
+            assert!(rel <= 0.10, "{measure}: {x} (images) vs {y} (meshes)");
+        }
+    }
+    println!("largest relative difference {:.1} %", 100.0 * worst);
+}

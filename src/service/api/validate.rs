@@ -330,6 +330,24 @@ pub struct FitOptionsDoc {
     pub allow_scale: Option<bool>,
     #[schema(minimum = 0.0)]
     pub scale_sd: Option<f64>,
+    /// Pull the fitted end rings onto the scan's ends, where `end_trim` cuts the scan (the
+    /// model's ends), when the scan holds both (default false).
+    pub end_to_end: Option<bool>,
+    pub end_trim: Option<EndTrimDoc>,
+}
+
+/// The trimming that made the model's ends (SPEC 1.2 stage 3); the preprocessing default
+/// (fractions 0.05 / 0.95, margin 1 mm) unless given; [0, 1] and margin 0 for a whole-length
+/// model.
+#[derive(Serialize, ToSchema)]
+pub struct EndTrimDoc {
+    /// Plane positions as fractions of the scan's centerline length, 0 <= bottom < top <= 1.
+    #[schema(min_items = 2, max_items = 2)]
+    pub fractions: Option<Vec<f64>>,
+    #[schema(minimum = 0.0)]
+    pub margin_mm: Option<f64>,
+    #[schema(minimum = 3, maximum = 1024)]
+    pub sections: Option<u32>,
 }
 
 /// A mesh format by its exact lower-case name, as the OpenAPI enums list them (`OBJ` is not

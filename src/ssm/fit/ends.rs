@@ -1,48 +1,85 @@
-//! The end-to-end term: when the scan holds both of the model's ends (an open tube's two end
-//! loops, or a capped tube's two caps, as `mesh::centerline::find_ends` finds them), every
-//! landmark of the model's two end rings is paired with the nearest point of the matching scan
-//! end, measured along the tube's axis there. Without it the pairs never see the scan beyond the
-//! model's end rings (those pairs are rejected, rightly, while the model is shorter), and a fit
-//! slid along the tube stays half covered.
+//! The end-to-end term: where a model's end rings belong on a scan that holds both of its ends.
 //!
-//! The pull is one-sided: a landmark is paired only while the scan's end lies beyond it
-//! (outward along the axis). A scan that stops short of the model (a cut end, a partial scan)
-//! has its end inside the fitted ring and does not squeeze the model onto the cut: its
-//! uncovered part is reported by `coverage.rs` instead.
+//! A trained model's end rings are where preprocessing trimmed its training meshes (SPEC 1.2
+//! stage 3: planes at fractions of the centerline, moved past ragged ends and caps). The same
+//! trimming applied to the scan (`FitOptions::end_trim`, the model's training trim: caps opened
+//! and holes filled first, as preprocessing does) says where the model's ends lie on it. Every
+//! landmark of the model's two end rings is then paired with its projection on the matching
+//! plane, so the fit is pulled along the tube until its ends sit there, from either side.
+//! Without it the pairs never see the scan beyond the model's end rings (those pairs are
+//! rejected, rightly, while the model is shorter), and a fit slid along the tube stays half
+//! covered.
+//!
+//! A scan whose ends do not match the model's (a radius far from the end ring's, ends much
+//! closer together than the model's, a trim that fails) gets no end pairs: a partial scan is
+//! fitted by its surface alone and its uncovered part reported by `coverage.rs`.
 
 use super::pairs::{Pair, Surface};
 use crate::mesh::align::Similarity;
-use crate::mesh::centerline::find_ends;
+use crate::mesh::holes::{self, HoleOptions};
+use crate::mesh::trim::{self, TrimOptions};
 use crate::mesh::vec3::{add, dist, dot, normalize, scale, sub};
 use crate::mesh::{Mesh, Point3, Topology};
 
 /// Share of the data term the end pairs carry together.
 pub(super) const END_WEIGHT: f64 = 0.15;
 
-/// One end of the scan: its vertices (scan frame), centroid and mean radius (mm).
+/// One end of the scan where the model's end belongs: a point on the trimming plane (the cut
+/// loop's centroid), the plane's unit normal pointing out of the tube, and the loop's mean
+/// radius (mm), all in the scan's frame.
+#[derive(Debug, Clone)]
 pub(super) struct ScanEnd {
-    pub points: Vec<Point3>,
-    pub centroid: Point3,
+    pub point: Point3,
+    pub normal: Point3,
     pub radius: f64,
 }
 
-/// The scan's two ends, when it has two.
-pub(super) fn scan_ends(mesh: &Mesh, topo: &Topology) -> Option<[ScanEnd; 2]> {
-    let ends = find_ends(mesh, topo, None).ok()?;
-    let make = |set: &[usize]| -> Option<ScanEnd> {
-        if set.len() < 3 {
-            return None;
+/// The scan's two ends under `trim_options`, bottom first; `None` when the scan is not a tube
+/// the trimming can cut at both ends.
+pub(super) fn scan_ends(scan: &Mesh, trim_options: &TrimOptions) -> Option<[ScanEnd; 2]> {
+    let hole_options = HoleOptions::default();
+    let (opened, _) = holes::open_caps(scan, &hole_options);
+    // As preprocessing does: a tube open at both ends has its holes filled before the cut (so
+    // a hole is not taken for an end); a capped one is cut as it is.
+    let open_ends = Topology::build(&opened).boundary_loops().len() >= 2;
+    let base = if open_ends {
+        match holes::fill_holes(&opened, &hole_options) {
+            Ok((filled, _)) => filled,
+            Err(_) => opened,
         }
-        let points: Vec<Point3> = set.iter().map(|&v| mesh.vertices()[v]).collect();
-        let centroid = mean(&points);
-        let radius = points.iter().map(|p| dist(*p, centroid)).sum::<f64>() / points.len() as f64;
-        (radius > 0.0).then_some(ScanEnd {
-            points,
-            centroid,
+    } else {
+        opened
+    };
+    let (cut, report, _) = trim::trim(&base, trim_options).ok()?;
+    let loops = Topology::build(&cut).boundary_loops();
+    let p = cut.vertices();
+    let end = |plane: &trim::Plane| -> Option<ScanEnd> {
+        let n = normalize(plane.normal);
+        // The cut's loop on this plane: the boundary loop lying closest to it.
+        let off = |l: &Vec<usize>| {
+            l.iter()
+                .map(|&v| dot(sub(p[v], plane.point), n).abs())
+                .fold(0.0, f64::max)
+                + 1e-3 * dist(centroid(p, l), plane.point)
+        };
+        let l = loops
+            .iter()
+            .filter(|l| l.len() >= 3)
+            .min_by(|a, b| off(a).total_cmp(&off(b)))?;
+        let c = centroid(p, l);
+        let radius = l.iter().map(|&v| dist(p[v], c)).sum::<f64>() / l.len() as f64;
+        (radius > 0.0 && radius.is_finite()).then(|| ScanEnd {
+            // The plane's point nearest the loop's centroid.
+            point: sub(c, scale(n, dot(sub(c, plane.point), n))),
+            normal: scale(n, -1.0),
             radius,
         })
     };
-    Some([make(&ends.bottom)?, make(&ends.top)?])
+    Some([end(&report.planes[0])?, end(&report.planes[1])?])
+}
+
+fn centroid(p: &[Point3], vs: &[usize]) -> Point3 {
+    mean(&vs.iter().map(|&v| p[v]).collect::<Vec<_>>())
 }
 
 fn mean(points: &[Point3]) -> Point3 {
@@ -53,9 +90,9 @@ fn mean(points: &[Point3]) -> Point3 {
 }
 
 /// The end pairs for the current surface and pose (`t`: scan -> model), each pair's weight
-/// the share of `END_WEIGHT`; empty when the scan's ends are not the model's: a scan end's
-/// radius (model frame) outside 0.5..2 times its ring's, or the scan's ends much closer
-/// together than the model's (a partial scan whose cut or hole was taken for an end).
+/// its share of `END_WEIGHT`; empty when the scan's ends are not the model's: a scan end's
+/// radius (model frame) outside 0.5..2 times its ring's, the scan's ends much closer together
+/// than the model's, or a plane turned more than 60 degrees from its ring's axis.
 pub(super) fn end_pairs(
     ends: &[ScanEnd; 2],
     surface: &Surface,
@@ -77,7 +114,7 @@ pub(super) fn end_pairs(
                 / nu as f64
         })
         .collect();
-    let scan_c = [t.apply(ends[0].centroid), t.apply(ends[1].centroid)];
+    let scan_c = [t.apply(ends[0].point), t.apply(ends[1].point)];
     // Which scan end is the proximal one: the assignment with the nearer centroids.
     let straight = dist(scan_c[0], ring_c[0]) + dist(scan_c[1], ring_c[1]);
     let crossed = dist(scan_c[1], ring_c[0]) + dist(scan_c[0], ring_c[1]);
@@ -86,33 +123,36 @@ pub(super) fn end_pairs(
     if dist(scan_c[0], scan_c[1]) < 0.5 * model_span {
         return Vec::new();
     }
+    let origin = t.apply([0.0; 3]);
+    let rot = |v: Point3| normalize(sub(t.apply(v), origin));
+    let mut planes = Vec::with_capacity(2);
     for e in 0..2 {
-        let r = ends[order[e]].radius * t.scale;
+        let end = &ends[order[e]];
+        let r = end.radius * t.scale;
         if !(r > 0.5 * ring_r[e] && r < 2.0 * ring_r[e]) {
             return Vec::new();
         }
+        let axis = normalize(sub(ring_c[e], centre(&inner[e])));
+        let n = rot(end.normal);
+        if dot(n, axis) < 0.5 {
+            return Vec::new();
+        }
+        planes.push((t.apply(end.point), n));
     }
     let inv = t.inverse();
     let mut out = Vec::with_capacity(2 * nu);
     for e in 0..2 {
-        let axis = normalize(sub(ring_c[e], centre(&inner[e])));
-        let end = &ends[order[e]];
+        let (q, n) = planes[e];
         for &k in &rings[e] {
-            let x = inv.apply(surface.points[k]);
-            let q = end
-                .points
-                .iter()
-                .copied()
-                .min_by(|a, b| dist(*a, x).total_cmp(&dist(*b, x)))
-                .expect("an end has points");
-            if dot(sub(t.apply(q), surface.points[k]), axis) <= 0.0 {
-                continue;
-            }
+            let x = surface.points[k];
+            // The landmark's projection on the plane: both the point-to-plane and the
+            // point-to-point rows then measure the distance along the plane's normal.
+            let target = sub(x, scale(n, dot(sub(x, q), n)));
             out.push(Pair {
-                scan: q,
+                scan: inv.apply(target),
                 verts: [k; 3],
                 bary: [1.0, 0.0, 0.0],
-                normal: axis,
+                normal: n,
                 weight: 0.0,
             });
         }

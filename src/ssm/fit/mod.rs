@@ -17,6 +17,7 @@ use rayon::prelude::*;
 use super::model::{ModelError, ShapeModel};
 use crate::mesh::align::{AlignError, Similarity};
 use crate::mesh::closest::{DistanceStats, distance_stats};
+use crate::mesh::trim::TrimOptions;
 use crate::mesh::vec3::{add, dist, scale};
 use crate::mesh::{Mesh, Point3};
 use pairs::{PairRules, Scan, Surface};
@@ -95,11 +96,16 @@ pub struct FitOptions {
     pub scale_sd: f64,
     /// The non-rigid refinement; `None` returns the pure model fit.
     pub refine: Option<RefineOptions>,
-    /// When the scan holds both of the model's ends (two end loops, or two caps, of the
-    /// model's size and span), pull the fitted end rings out onto them (`ends.rs`). Off by
-    /// default: as it stands it spoils the recovery of a model sample and the corrupted-scan
-    /// leave-one-out case of this module's tests (issue 15 leaves it to finish).
+    /// When the scan holds both of the model's ends, pull the fitted end rings onto them
+    /// (`ends.rs`): the model's ends lie where `end_trim` (the trimming its training meshes
+    /// went through) cuts the scan, and the end-ring landmarks are paired with those planes.
+    /// Scans whose ends do not match the model's in size, span and direction get no end pairs.
     pub end_to_end: bool,
+    /// The trimming that made the model's ends (SPEC 1.2 stage 3): the preprocessing default
+    /// (`fractions` 0.05 / 0.95) for a model trained with it; `fractions` [0, 1] and
+    /// `margin_mm` 0 for a model of whole-length shapes (its ends the scan's end loops or the
+    /// rims of its caps).
+    pub end_trim: TrimOptions,
 }
 
 impl Default for FitOptions {
@@ -117,6 +123,7 @@ impl Default for FitOptions {
             scale_sd: 0.1,
             refine: Some(RefineOptions::default()),
             end_to_end: false,
+            end_trim: TrimOptions::default(),
         }
     }
 }
@@ -170,6 +177,8 @@ pub struct Fit {
     pub report: FitReport,
 }
 
+/// Most cross-sections the end trimming may sample (work bound).
+const MAX_END_SECTIONS: usize = 1024;
 /// Iterations every starting pose gets before the starts are compared.
 const START_ITERATIONS: usize = 5;
 /// Scan samples and landmarks per iteration while comparing starts.
@@ -210,7 +219,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     };
     let scan_data = Scan::new(scan);
     let scan_ends = if opts.end_to_end {
-        ends::scan_ends(scan, &scan_data.topo)
+        ends::scan_ends(scan, &opts.end_trim)
     } else {
         None
     };
@@ -253,7 +262,11 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let cap = (SCORE_CAP_SHARE * mean_radius(model)).max(opts.min_outlier_mm);
     // The starts are independent: they run in parallel, and the best is chosen in index order
     // afterwards (the first of equal scores), so the result does not depend on the threads.
-    let candidates = start::candidates(scan.vertices(), &model.mean, opts.allow_scale);
+    // The mean as a scan of it would be: a closed tube's seam row once, not twice (a doubled
+    // row shifts the centroid and tilts the principal axes towards the seam, which turns the
+    // start about the tube's axis when its cross-axes are nearly equal).
+    let mean_mesh = model.mesh(model.mean.clone())?;
+    let candidates = start::candidates(scan.vertices(), mean_mesh.vertices(), opts.allow_scale);
     let tried: Vec<Result<Option<Scored>, FitError>> = candidates
         .into_par_iter()
         .map(|t0| {
@@ -538,6 +551,28 @@ pub fn validate(o: &FitOptions) -> Result<(), FitError> {
     if !(o.tolerance_mm.is_finite() && o.tolerance_mm >= 0.0) {
         return Err(FitError::BadOption("tolerance_mm must be finite and >= 0"));
     }
+    let t = &o.end_trim;
+    let [f0, f1] = t.fractions;
+    if !((0.0..=1.0).contains(&f0) && (0.0..=1.0).contains(&f1) && f0 < f1) {
+        return Err(FitError::BadOption(
+            "end_trim.fractions must satisfy 0 <= bottom < top <= 1",
+        ));
+    }
+    let finite = |p: &Point3| p.iter().all(|x| x.is_finite());
+    if !(t.margin_mm.is_finite() && t.margin_mm >= 0.0)
+        || !(t.min_aspect.is_finite() && t.min_aspect >= 0.0)
+        || !(3..=MAX_END_SECTIONS).contains(&t.sections)
+        || t
+            .planes
+            .iter()
+            .flatten()
+            .any(|p| !finite(&p.point) || !finite(&p.normal))
+        || t.ends.iter().flatten().any(|p| !finite(p))
+    {
+        return Err(FitError::BadOption(
+            "end_trim: margin_mm and min_aspect finite and >= 0, sections 3..=1024, points finite",
+        ));
+    }
     if let Some(r) = &o.refine
         && !(r.smoothness >= 0.0 && r.stay > 0.0 && r.smoothness.is_finite() && r.stay.is_finite())
     {
@@ -760,7 +795,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "regressed by the one-seam meshes (issue 15): the welded scan's start picks a wrong pose; to be fixed"]
     fn a_model_sample_in_a_new_pose_is_recovered() {
         let cases = cohort(5);
         let shapes = landmarks(&cases, true);
