@@ -9,20 +9,21 @@
 //! fitted in a far pose.
 //!
 //! Slow in a debug build: `cargo test --test fit_coverage -- --ignored --nocapture --test-threads 1`
-//! (figures in BENCHMARKS.md, "Fit coverage"). Both fit with `end_to_end` on and the model's
-//! whole-length trim (`whole_length_trim`); `AORTA_SSM_END_TO_END=0` switches the term off, for
-//! the comparison.
+//! (figures in BENCHMARKS.md, "Fit coverage"). Both fit with `end_to_end` on, the first with
+//! `end_trim: None` (the model's shapes are untrimmed grids: its ends are the scan's end loops),
+//! the second with the whole-length trim its training used; `AORTA_SSM_END_TO_END=0` switches
+//! the term off, for the comparison.
 
 use std::path::PathBuf;
 
+use aorta_ssm::mesh::Topology;
 use aorta_ssm::mesh::align::Similarity;
 use aorta_ssm::mesh::holes::{HoleOptions, open_caps};
 use aorta_ssm::mesh::io::{self, Format, ReadLimits};
 use aorta_ssm::mesh::trim::TrimOptions;
-use aorta_ssm::mesh::Topology;
-use aorta_ssm::preprocess::{PreprocessOptions, Reference, Stage, preprocess};
 use aorta_ssm::mesh::vec3::dist;
 use aorta_ssm::mesh::{Mesh, Point3};
+use aorta_ssm::preprocess::{PreprocessOptions, Reference, Stage, preprocess};
 use aorta_ssm::spline::GridOrder;
 use aorta_ssm::spline::fit::{FitOptions as SplineFit, fit_uniform_grid};
 use aorta_ssm::ssm::evaluate::{EvaluateOptions, evaluate};
@@ -152,7 +153,8 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
             &scan,
             &FitOptions {
                 end_to_end: end_to_end(),
-                end_trim: whole_length_trim(),
+                // The model's shapes are untrimmed grids: its ends are the scan's end loops.
+                end_trim: None,
                 ..FitOptions::default()
             },
         )
@@ -172,7 +174,7 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
             "case {k} (length x{:.2}): fitted ends {:.2} / {:.2} mm from the scan's; \
              scan->fit rms whole {:.3} mm, covered {:.3} mm; generalization at {} modes {generalization:.3} \
              mm (ratio {ratio:.2}); area within 2 mm {:.3}; beyond ends {:.1} / {:.1} mm; \
-             {} iterations, {:.1} s",
+             {} iterations, end pairs rms {:?} mm, {:.1} s",
             share(k) / 0.8,
             ends[0],
             ends[1],
@@ -183,6 +185,7 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
             r.coverage.beyond_proximal_mm,
             r.coverage.beyond_distal_mm,
             r.iterations,
+            r.end_rms_mm,
             r.seconds
         );
         eprintln!(
@@ -319,7 +322,7 @@ fn leave_one_out_fits_cover_the_synthaorta_cases() {
             &scan,
             &FitOptions {
                 end_to_end: end_to_end(),
-                end_trim: whole_length_trim(),
+                end_trim: Some(whole_length_trim()),
                 ..FitOptions::default()
             },
         )

@@ -15,14 +15,15 @@
 //! fitted by its surface alone and its uncovered part reported by `coverage.rs`.
 
 use super::pairs::{Pair, Surface};
-use crate::mesh::align::Similarity;
+use crate::mesh::align::{Similarity, principal_axes};
+use crate::mesh::centerline::{EndSource, find_ends};
 use crate::mesh::holes::{self, HoleOptions};
 use crate::mesh::trim::{self, TrimOptions};
 use crate::mesh::vec3::{add, dist, dot, normalize, scale, sub};
 use crate::mesh::{Mesh, Point3, Topology};
 
 /// Share of the data term the end pairs carry together.
-pub(super) const END_WEIGHT: f64 = 0.15;
+pub(super) const END_WEIGHT: f64 = 0.3;
 
 /// One end of the scan where the model's end belongs: a point on the trimming plane (the cut
 /// loop's centroid), the plane's unit normal pointing out of the tube, and the loop's mean
@@ -34,9 +35,10 @@ pub(super) struct ScanEnd {
     pub radius: f64,
 }
 
-/// The scan's two ends under `trim_options`, bottom first; `None` when the scan is not a tube
-/// the trimming can cut at both ends.
-pub(super) fn scan_ends(scan: &Mesh, trim_options: &TrimOptions) -> Option<[ScanEnd; 2]> {
+/// The scan's two ends, bottom first: where `trim_options` cuts the scan, or with `None` the
+/// scan's two end loops themselves (after its flat caps are opened); `None` when the scan is
+/// not a tube with two such ends.
+pub(super) fn scan_ends(scan: &Mesh, trim_options: Option<&TrimOptions>) -> Option<[ScanEnd; 2]> {
     let hole_options = HoleOptions::default();
     let (opened, _) = holes::open_caps(scan, &hole_options);
     // As preprocessing does: a tube open at both ends has its holes filled before the cut (so
@@ -50,7 +52,21 @@ pub(super) fn scan_ends(scan: &Mesh, trim_options: &TrimOptions) -> Option<[Scan
     } else {
         opened
     };
-    let (cut, report, _) = trim::trim(&base, trim_options).ok()?;
+    let Some(trim_options) = trim_options else {
+        let topo = Topology::build(&base);
+        let ends = find_ends(&base, &topo, None).ok()?;
+        if ends.source != EndSource::Loops {
+            return None;
+        }
+        return Some([loop_end(&base, &ends.bottom)?, loop_end(&base, &ends.top)?]);
+    };
+    // The aspect rule refuses blobs as training inputs; here the model says the scan is a tube.
+    let trim_options = TrimOptions {
+        min_aspect: 0.0,
+        ..trim_options.clone()
+    };
+    let trimmed = trim::trim(&base, &trim_options);
+    let (cut, report, _) = trimmed.ok()?;
     let loops = Topology::build(&cut).boundary_loops();
     let p = cut.vertices();
     let end = |plane: &trim::Plane| -> Option<ScanEnd> {
@@ -76,6 +92,36 @@ pub(super) fn scan_ends(scan: &Mesh, trim_options: &TrimOptions) -> Option<[Scan
         })
     };
     Some([end(&report.planes[0])?, end(&report.planes[1])?])
+}
+
+/// An end loop as an end: its centroid, the normal of its best-fit plane turned away from the
+/// tube's nearby wall, its mean radius.
+fn loop_end(mesh: &Mesh, l: &[usize]) -> Option<ScanEnd> {
+    let p = mesh.vertices();
+    if l.len() < 3 {
+        return None;
+    }
+    let points: Vec<Point3> = l.iter().map(|&v| p[v]).collect();
+    let (c, axes, _) = principal_axes(&points);
+    let radius = points.iter().map(|q| dist(*q, c)).sum::<f64>() / points.len() as f64;
+    let mut n = normalize([axes[(0, 2)], axes[(1, 2)], axes[(2, 2)]]);
+    // The wall within two radii of the loop lies on the tube's side of it.
+    let on_loop: std::collections::HashSet<usize> = l.iter().copied().collect();
+    let near: Vec<Point3> = (0..p.len())
+        .filter(|v| !on_loop.contains(v) && dist(p[*v], c) <= 2.0 * radius)
+        .map(|v| p[v])
+        .collect();
+    if near.is_empty() || !(radius > 0.0 && radius.is_finite()) {
+        return None;
+    }
+    if dot(n, sub(c, mean(&near))) < 0.0 {
+        n = scale(n, -1.0);
+    }
+    Some(ScanEnd {
+        point: c,
+        normal: n,
+        radius,
+    })
 }
 
 fn centroid(p: &[Point3], vs: &[usize]) -> Point3 {

@@ -102,10 +102,10 @@ pub struct FitOptions {
     /// Scans whose ends do not match the model's in size, span and direction get no end pairs.
     pub end_to_end: bool,
     /// The trimming that made the model's ends (SPEC 1.2 stage 3): the preprocessing default
-    /// (`fractions` 0.05 / 0.95) for a model trained with it; `fractions` [0, 1] and
-    /// `margin_mm` 0 for a model of whole-length shapes (its ends the scan's end loops or the
-    /// rims of its caps).
-    pub end_trim: TrimOptions,
+    /// (`fractions` 0.05 / 0.95) for a model trained with it, `fractions` [0, 1] and
+    /// `margin_mm` 0 for one trained whole length; `null` for a model of untrimmed shapes,
+    /// whose ends are the scan's end loops themselves (the rims of its caps once opened).
+    pub end_trim: Option<TrimOptions>,
 }
 
 impl Default for FitOptions {
@@ -123,7 +123,7 @@ impl Default for FitOptions {
             scale_sd: 0.1,
             refine: Some(RefineOptions::default()),
             end_to_end: false,
-            end_trim: TrimOptions::default(),
+            end_trim: Some(TrimOptions::default()),
         }
     }
 }
@@ -150,6 +150,11 @@ pub struct FitReport {
     pub converged: bool,
     /// Pairs (both directions) kept in the last model iteration.
     pub pairs: usize,
+    /// With `end_to_end`: whether the scan's ends were taken for the model's (end pairs in
+    /// the last model iteration), and the RMS distance (mm) of the fitted end rings (before
+    /// the refinement) from the planes there; `null` without end pairs.
+    #[serde(default)]
+    pub end_rms_mm: Option<f64>,
     /// RMS (mm) of the pairs kept in the last model iteration.
     pub pair_rms_mm: f64,
     /// Robust score (truncated symmetric mean square, mm^2) of every starting pose tried, after
@@ -191,6 +196,8 @@ const MEDIUM_LANDMARKS: usize = 1200;
 const FULL_ITERATIONS: usize = 2;
 /// The pair RMS counts as settled when an iteration improves it by less than this share.
 const PLATEAU: f64 = 0.01;
+/// End pairs closer than this RMS (mm) count as settled.
+const END_SETTLED_MM: f64 = 0.2;
 /// The start score truncates distances at this share of the model's mean radius.
 const SCORE_CAP_SHARE: f64 = 0.2;
 
@@ -219,7 +226,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     };
     let scan_data = Scan::new(scan);
     let scan_ends = if opts.end_to_end {
-        ends::scan_ends(scan, &opts.end_trim)
+        ends::scan_ends(scan, opts.end_trim.as_ref())
     } else {
         None
     };
@@ -364,6 +371,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
         iterations: run.iterations,
         converged: run.converged,
         pairs: run.pairs,
+        end_rms_mm: run.end_rms,
         pair_rms_mm: run.rms,
         start_scores,
         chosen_start,
@@ -402,6 +410,8 @@ struct Run {
     converged: bool,
     pairs: usize,
     rms: f64,
+    /// RMS (mm, scan frame) of the end pairs in the last iteration, when there were any.
+    end_rms: Option<f64>,
 }
 
 impl Engine<'_> {
@@ -420,8 +430,10 @@ impl Engine<'_> {
             converged: false,
             pairs: 0,
             rms: f64::INFINITY,
+            end_rms: None,
         };
         let mut prev_rms = f64::INFINITY;
+        let mut prev_end_rms = None;
         for it in 1..=max_iterations {
             let surface = Surface::new(
                 self.model.sample(&beta)?,
@@ -440,9 +452,16 @@ impl Engine<'_> {
             if pairs.is_empty() {
                 return Err(FitError::NoPairs);
             }
+            let mut end_rms = None;
             if let Some(e) = self.scan_ends {
                 let end = ends::end_pairs(e, &surface, &t, self.model.grid[0]);
                 if !end.is_empty() {
+                    let ms = end
+                        .iter()
+                        .map(|p| dist(t.apply(p.scan), surface.points[p.verts[0]]).powi(2))
+                        .sum::<f64>()
+                        / end.len() as f64;
+                    end_rms = Some(ms.sqrt() / t.scale);
                     let keep = 1.0 - ends::END_WEIGHT;
                     pairs.iter_mut().for_each(|p| p.weight *= keep);
                     pairs.extend(end);
@@ -451,6 +470,7 @@ impl Engine<'_> {
             run.iterations = it;
             run.pairs = pairs.len();
             run.rms = rms;
+            run.end_rms = end_rms;
             let (next, b) = solve::step(&self.step, &pairs, &t, &beta);
             if !(next.scale.is_finite() && next.scale > 1e-3 && next.scale < 1e3) {
                 return Err(FitError::Align(AlignError::Diverged(next.scale)));
@@ -464,12 +484,22 @@ impl Engine<'_> {
             run.beta = beta.clone();
             // Pair re-selection jitters the surface by a few hundredths of a mm per
             // iteration along the tube's flat directions, so a plateau of the pair RMS is
-            // convergence too.
-            if moved < self.tolerance || (it >= 2 && rms > prev_rms * (1.0 - PLATEAU)) {
+            // convergence too; with end pairs, only once the ends have settled as well (the
+            // surface pairs barely change while the fit slides along the tube to its ends).
+            let ends_settled = match (end_rms, prev_end_rms) {
+                (None, _) => true,
+                (Some(e), _) if e < END_SETTLED_MM => true,
+                (Some(e), Some(p)) => e > p * (1.0 - PLATEAU),
+                (Some(_), None) => false,
+            };
+            if moved < self.tolerance
+                || (it >= 2 && rms > prev_rms * (1.0 - PLATEAU) && ends_settled)
+            {
                 run.converged = true;
                 break;
             }
             prev_rms = rms;
+            prev_end_rms = end_rms;
         }
         Ok(run)
     }
@@ -551,7 +581,21 @@ pub fn validate(o: &FitOptions) -> Result<(), FitError> {
     if !(o.tolerance_mm.is_finite() && o.tolerance_mm >= 0.0) {
         return Err(FitError::BadOption("tolerance_mm must be finite and >= 0"));
     }
-    let t = &o.end_trim;
+    if let Some(t) = &o.end_trim {
+        validate_trim(t)?;
+    }
+    if let Some(r) = &o.refine
+        && !(r.smoothness >= 0.0 && r.stay > 0.0 && r.smoothness.is_finite() && r.stay.is_finite())
+    {
+        return Err(FitError::BadOption(
+            "refine.smoothness must be >= 0 and refine.stay > 0",
+        ));
+    }
+    Ok(())
+}
+
+/// The end trimming's rules (`FitOptions::end_trim`).
+fn validate_trim(t: &TrimOptions) -> Result<(), FitError> {
     let [f0, f1] = t.fractions;
     if !((0.0..=1.0).contains(&f0) && (0.0..=1.0).contains(&f1) && f0 < f1) {
         return Err(FitError::BadOption(
@@ -562,8 +606,7 @@ pub fn validate(o: &FitOptions) -> Result<(), FitError> {
     if !(t.margin_mm.is_finite() && t.margin_mm >= 0.0)
         || !(t.min_aspect.is_finite() && t.min_aspect >= 0.0)
         || !(3..=MAX_END_SECTIONS).contains(&t.sections)
-        || t
-            .planes
+        || t.planes
             .iter()
             .flatten()
             .any(|p| !finite(&p.point) || !finite(&p.normal))
@@ -571,13 +614,6 @@ pub fn validate(o: &FitOptions) -> Result<(), FitError> {
     {
         return Err(FitError::BadOption(
             "end_trim: margin_mm and min_aspect finite and >= 0, sections 3..=1024, points finite",
-        ));
-    }
-    if let Some(r) = &o.refine
-        && !(r.smoothness >= 0.0 && r.stay > 0.0 && r.smoothness.is_finite() && r.stay.is_finite())
-    {
-        return Err(FitError::BadOption(
-            "refine.smoothness must be >= 0 and refine.stay > 0",
         ));
     }
     Ok(())
