@@ -333,6 +333,8 @@ pub struct FitOptionsDoc {
     /// Pull the fitted end rings onto the scan's ends, where `end_trim` cuts the scan (the
     /// model's ends), when the scan holds both (default false).
     pub end_to_end: Option<bool>,
+    /// The model's training trim (default: the preprocessing's); `null` for a model of
+    /// untrimmed shapes, whose ends are the scan's own end loops.
     pub end_trim: Option<EndTrimDoc>,
 }
 
