@@ -269,11 +269,19 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let cap = (SCORE_CAP_SHARE * mean_radius(model)).max(opts.min_outlier_mm);
     // The starts are independent: they run in parallel, and the best is chosen in index order
     // afterwards (the first of equal scores), so the result does not depend on the threads.
-    // The mean as a scan of it would be: a closed tube's seam row once, not twice (a doubled
+    // The mean as it is, and as a scan of it would be: a closed tube's seam row once, not twice (a doubled
     // row shifts the centroid and tilts the principal axes towards the seam, which turns the
     // start about the tube's axis when its cross-axes are nearly equal).
+    // Both are tried: which of the two starts best is the scan's matter, and the score decides.
     let mean_mesh = model.mesh(model.mean.clone())?;
-    let candidates = start::candidates(scan.vertices(), mean_mesh.vertices(), opts.allow_scale);
+    let mut candidates = start::candidates(scan.vertices(), &model.mean, opts.allow_scale);
+    if mean_mesh.n_vertices() != model.mean.len() {
+        candidates.extend(start::candidates(
+            scan.vertices(),
+            mean_mesh.vertices(),
+            opts.allow_scale,
+        ));
+    }
     let tried: Vec<Result<Option<Scored>, FitError>> = candidates
         .into_par_iter()
         .map(|t0| {
@@ -714,7 +722,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "regressed by the starts' welded mean (issue 15 round 2): this case now fits to 0.513 mm of the clean surface against the 1.5 x 0.261 mm bound (0.380 mm before); the welded mean fixed the model-sample recovery"]
     fn leave_one_out_fit_of_a_corrupted_scan_follows_the_clean_surface() {
         let cases = cohort(6);
         // Rigidly aligned landmarks keep the size in the modes, so the pose is rigid. (A
