@@ -8,7 +8,8 @@
 //! each preprocessed whole length (trim fractions 0 and 1), a model of the other 19, the raw case
 //! fitted in a far pose.
 //!
-//! Slow in a debug build: `cargo test --test fit_coverage -- --ignored --nocapture --test-threads 1`
+//! The cohort runs in about 10 s in a debug build; the SynthAorta one (about a minute) is
+//! ignored: `cargo test --test fit_coverage -- --include-ignored --nocapture --test-threads 1`
 //! (figures in BENCHMARKS.md, "Fit coverage"). Both fit with `end_to_end` on, the first with
 //! `end_trim: None` (the model's shapes are untrimmed grids: its ends are the scan's end loops),
 //! the second with the whole-length trim its training used; `AORTA_SSM_END_TO_END=0` switches
@@ -83,7 +84,6 @@ fn ring_centroid(points: &[Point3], [nu, nv]: [usize; 2], j: usize) -> Point3 {
 }
 
 #[test]
-#[ignore = "a leave-one-out cohort: run with --release -- --ignored"]
 fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
     // Lengths 0.8 .. 1.2 of a common 80 % of each tube's safe length: +-20 %.
     let shapes: Vec<TubeShape> = (1..=CASES)
