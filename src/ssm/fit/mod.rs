@@ -17,6 +17,7 @@ use rayon::prelude::*;
 use super::model::{ModelError, ShapeModel};
 use crate::mesh::align::{AlignError, Similarity};
 use crate::mesh::closest::{DistanceStats, distance_stats};
+use crate::mesh::trim::TrimOptions;
 use crate::mesh::vec3::{add, dist, scale};
 use crate::mesh::{Mesh, Point3};
 use pairs::{PairRules, Scan, Surface};
@@ -95,11 +96,16 @@ pub struct FitOptions {
     pub scale_sd: f64,
     /// The non-rigid refinement; `None` returns the pure model fit.
     pub refine: Option<RefineOptions>,
-    /// When the scan holds both of the model's ends (two end loops, or two caps, of the
-    /// model's size and span), pull the fitted end rings out onto them (`ends.rs`). Off by
-    /// default: as it stands it spoils the recovery of a model sample and the corrupted-scan
-    /// leave-one-out case of this module's tests (issue 15 leaves it to finish).
+    /// When the scan holds both of the model's ends, pull the fitted end rings onto them
+    /// (`ends.rs`): the model's ends lie where `end_trim` (the trimming its training meshes
+    /// went through) cuts the scan, and the end-ring landmarks are paired with those planes.
+    /// Scans whose ends do not match the model's in size, span and direction get no end pairs.
     pub end_to_end: bool,
+    /// The trimming that made the model's ends (SPEC 1.2 stage 3): the preprocessing default
+    /// (`fractions` 0.05 / 0.95) for a model trained with it, `fractions` [0, 1] and
+    /// `margin_mm` 0 for one trained whole length; `null` for a model of untrimmed shapes,
+    /// whose ends are the scan's end loops themselves (the rims of its caps once opened).
+    pub end_trim: Option<TrimOptions>,
 }
 
 impl Default for FitOptions {
@@ -117,6 +123,7 @@ impl Default for FitOptions {
             scale_sd: 0.1,
             refine: Some(RefineOptions::default()),
             end_to_end: false,
+            end_trim: Some(TrimOptions::default()),
         }
     }
 }
@@ -143,6 +150,11 @@ pub struct FitReport {
     pub converged: bool,
     /// Pairs (both directions) kept in the last model iteration.
     pub pairs: usize,
+    /// With `end_to_end`: whether the scan's ends were taken for the model's (end pairs in
+    /// the last model iteration), and the RMS distance (mm) of the fitted end rings (before
+    /// the refinement) from the planes there; `null` without end pairs.
+    #[serde(default)]
+    pub end_rms_mm: Option<f64>,
     /// RMS (mm) of the pairs kept in the last model iteration.
     pub pair_rms_mm: f64,
     /// Robust score (truncated symmetric mean square, mm^2) of every starting pose tried, after
@@ -170,6 +182,8 @@ pub struct Fit {
     pub report: FitReport,
 }
 
+/// Most cross-sections the end trimming may sample (work bound).
+const MAX_END_SECTIONS: usize = 1024;
 /// Iterations every starting pose gets before the starts are compared.
 const START_ITERATIONS: usize = 5;
 /// Scan samples and landmarks per iteration while comparing starts.
@@ -182,6 +196,8 @@ const MEDIUM_LANDMARKS: usize = 1200;
 const FULL_ITERATIONS: usize = 2;
 /// The pair RMS counts as settled when an iteration improves it by less than this share.
 const PLATEAU: f64 = 0.01;
+/// End pairs closer than this RMS (mm) count as settled.
+const END_SETTLED_MM: f64 = 0.2;
 /// The start score truncates distances at this share of the model's mean radius.
 const SCORE_CAP_SHARE: f64 = 0.2;
 
@@ -210,7 +226,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     };
     let scan_data = Scan::new(scan);
     let scan_ends = if opts.end_to_end {
-        ends::scan_ends(scan, &scan_data.topo)
+        ends::scan_ends(scan, opts.end_trim.as_ref())
     } else {
         None
     };
@@ -253,7 +269,19 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let cap = (SCORE_CAP_SHARE * mean_radius(model)).max(opts.min_outlier_mm);
     // The starts are independent: they run in parallel, and the best is chosen in index order
     // afterwards (the first of equal scores), so the result does not depend on the threads.
-    let candidates = start::candidates(scan.vertices(), &model.mean, opts.allow_scale);
+    // The mean as it is, and as a scan of it would be: a closed tube's seam row once, not twice (a doubled
+    // row shifts the centroid and tilts the principal axes towards the seam, which turns the
+    // start about the tube's axis when its cross-axes are nearly equal).
+    // Both are tried: which of the two starts best is the scan's matter, and the score decides.
+    let mean_mesh = model.mesh(model.mean.clone())?;
+    let mut candidates = start::candidates(scan.vertices(), &model.mean, opts.allow_scale);
+    if mean_mesh.n_vertices() != model.mean.len() {
+        candidates.extend(start::candidates(
+            scan.vertices(),
+            mean_mesh.vertices(),
+            opts.allow_scale,
+        ));
+    }
     let tried: Vec<Result<Option<Scored>, FitError>> = candidates
         .into_par_iter()
         .map(|t0| {
@@ -351,6 +379,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
         iterations: run.iterations,
         converged: run.converged,
         pairs: run.pairs,
+        end_rms_mm: run.end_rms,
         pair_rms_mm: run.rms,
         start_scores,
         chosen_start,
@@ -389,6 +418,8 @@ struct Run {
     converged: bool,
     pairs: usize,
     rms: f64,
+    /// RMS (mm, scan frame) of the end pairs in the last iteration, when there were any.
+    end_rms: Option<f64>,
 }
 
 impl Engine<'_> {
@@ -407,8 +438,10 @@ impl Engine<'_> {
             converged: false,
             pairs: 0,
             rms: f64::INFINITY,
+            end_rms: None,
         };
         let mut prev_rms = f64::INFINITY;
+        let mut prev_end_rms = None;
         for it in 1..=max_iterations {
             let surface = Surface::new(
                 self.model.sample(&beta)?,
@@ -427,9 +460,16 @@ impl Engine<'_> {
             if pairs.is_empty() {
                 return Err(FitError::NoPairs);
             }
+            let mut end_rms = None;
             if let Some(e) = self.scan_ends {
                 let end = ends::end_pairs(e, &surface, &t, self.model.grid[0]);
                 if !end.is_empty() {
+                    let ms = end
+                        .iter()
+                        .map(|p| dist(t.apply(p.scan), surface.points[p.verts[0]]).powi(2))
+                        .sum::<f64>()
+                        / end.len() as f64;
+                    end_rms = Some(ms.sqrt() / t.scale);
                     let keep = 1.0 - ends::END_WEIGHT;
                     pairs.iter_mut().for_each(|p| p.weight *= keep);
                     pairs.extend(end);
@@ -438,6 +478,7 @@ impl Engine<'_> {
             run.iterations = it;
             run.pairs = pairs.len();
             run.rms = rms;
+            run.end_rms = end_rms;
             let (next, b) = solve::step(&self.step, &pairs, &t, &beta);
             if !(next.scale.is_finite() && next.scale > 1e-3 && next.scale < 1e3) {
                 return Err(FitError::Align(AlignError::Diverged(next.scale)));
@@ -451,12 +492,22 @@ impl Engine<'_> {
             run.beta = beta.clone();
             // Pair re-selection jitters the surface by a few hundredths of a mm per
             // iteration along the tube's flat directions, so a plateau of the pair RMS is
-            // convergence too.
-            if moved < self.tolerance || (it >= 2 && rms > prev_rms * (1.0 - PLATEAU)) {
+            // convergence too; with end pairs, only once the ends have settled as well (the
+            // surface pairs barely change while the fit slides along the tube to its ends).
+            let ends_settled = match (end_rms, prev_end_rms) {
+                (None, _) => true,
+                (Some(e), _) if e < END_SETTLED_MM => true,
+                (Some(e), Some(p)) => e > p * (1.0 - PLATEAU),
+                (Some(_), None) => false,
+            };
+            if moved < self.tolerance
+                || (it >= 2 && rms > prev_rms * (1.0 - PLATEAU) && ends_settled)
+            {
                 run.converged = true;
                 break;
             }
             prev_rms = rms;
+            prev_end_rms = end_rms;
         }
         Ok(run)
     }
@@ -538,11 +589,39 @@ pub fn validate(o: &FitOptions) -> Result<(), FitError> {
     if !(o.tolerance_mm.is_finite() && o.tolerance_mm >= 0.0) {
         return Err(FitError::BadOption("tolerance_mm must be finite and >= 0"));
     }
+    if let Some(t) = &o.end_trim {
+        validate_trim(t)?;
+    }
     if let Some(r) = &o.refine
         && !(r.smoothness >= 0.0 && r.stay > 0.0 && r.smoothness.is_finite() && r.stay.is_finite())
     {
         return Err(FitError::BadOption(
             "refine.smoothness must be >= 0 and refine.stay > 0",
+        ));
+    }
+    Ok(())
+}
+
+/// The end trimming's rules (`FitOptions::end_trim`).
+fn validate_trim(t: &TrimOptions) -> Result<(), FitError> {
+    let [f0, f1] = t.fractions;
+    if !((0.0..=1.0).contains(&f0) && (0.0..=1.0).contains(&f1) && f0 < f1) {
+        return Err(FitError::BadOption(
+            "end_trim.fractions must satisfy 0 <= bottom < top <= 1",
+        ));
+    }
+    let finite = |p: &Point3| p.iter().all(|x| x.is_finite());
+    if !(t.margin_mm.is_finite() && t.margin_mm >= 0.0)
+        || !(t.min_aspect.is_finite() && t.min_aspect >= 0.0)
+        || !(3..=MAX_END_SECTIONS).contains(&t.sections)
+        || t.planes
+            .iter()
+            .flatten()
+            .any(|p| !finite(&p.point) || !finite(&p.normal))
+        || t.ends.iter().flatten().any(|p| !finite(p))
+    {
+        return Err(FitError::BadOption(
+            "end_trim: margin_mm and min_aspect finite and >= 0, sections 3..=1024, points finite",
         ));
     }
     Ok(())
@@ -760,7 +839,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "regressed by the one-seam meshes (issue 15): the welded scan's start picks a wrong pose; to be fixed"]
     fn a_model_sample_in_a_new_pose_is_recovered() {
         let cases = cohort(5);
         let shapes = landmarks(&cases, true);
