@@ -32,7 +32,7 @@ pub struct ServeArgs {
     #[arg(long, env = "AORTA_SSM_REQUEST_TIMEOUT_SECS", default_value_t = 120)]
     pub request_timeout_secs: u64,
     /// Seconds a job lease lasts without renewal before another worker may take the job.
-    #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 60)]
+    #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 10)]
     pub job_lease_secs: u64,
     /// Estimated peak memory one job may use, in bytes (422 beyond; 0: no check).
     #[arg(long, env = "AORTA_SSM_JOB_MEMORY_BYTES", default_value_t = Config::DEFAULT_JOB_MEMORY_BYTES)]

@@ -1,5 +1,6 @@
 //! `aorta-ssm worker`: job workers without the HTTP API, on the same data directory or database
-//! as `serve` (scale-out: several worker processes share one queue through leases).
+//! as `serve` (scale-out: several worker processes share one queue through leases). SIGTERM
+//! hands running jobs back to the queue at their next checkpoint.
 
 use clap::Args;
 use tokio::sync::watch;
@@ -20,7 +21,7 @@ pub struct WorkerArgs {
     #[arg(long, env = "AORTA_SSM_MAX_FACES", default_value_t = crate::service::Config::DEFAULT_MAX_FACES)]
     pub max_faces: usize,
     /// Seconds a job lease lasts without renewal before another worker may take the job.
-    #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 60)]
+    #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 10)]
     pub job_lease_secs: u64,
 }
 
@@ -37,13 +38,25 @@ pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
         let n = config.workers.max(1);
         let state = AppState::open(config).await?;
         let (tx, rx) = watch::channel(false);
-        let workers = Runner::new(state.clone()).spawn(n, rx);
-        println!("aorta-ssm worker running {n} workers");
+        let runner = Runner::new(state.clone());
+        let mut workers = runner.spawn(n, rx);
+        println!("aorta-ssm worker {} running {n} workers", runner.id());
         shutdown_signal().await;
-        tracing::info!("stopping workers");
+        // Running jobs stop at their next checkpoint and go back to the queue; one that
+        // reaches none within the grace period is aborted and handed back all the same.
+        tracing::info!("stopping workers: releasing running jobs");
         let _ = tx.send(true);
-        for w in workers {
-            let _ = w.await;
+        let grace = state.config.shutdown_grace;
+        if tokio::time::timeout(grace, futures::future::join_all(workers.iter_mut()))
+            .await
+            .is_err()
+        {
+            tracing::warn!("jobs still running after the grace period; aborting them");
+            workers.iter().for_each(|w| w.abort());
+            futures::future::join_all(workers.iter_mut()).await;
+            if let Err(e) = runner.abandon().await {
+                tracing::warn!(error = %e, "aborted jobs left to their leases");
+            }
         }
         state.db.close().await;
         Ok(())

@@ -86,6 +86,7 @@ pub struct Server {
     shutdown: watch::Sender<bool>,
     http: JoinHandle<std::io::Result<()>>,
     workers: Vec<JoinHandle<()>>,
+    runner: Runner,
 }
 
 impl Server {
@@ -115,7 +116,8 @@ impl Server {
                 })
                 .await
         });
-        let mut workers = Runner::new(state.clone()).spawn(workers, rx.clone());
+        let runner = Runner::new(state.clone());
+        let mut workers = runner.spawn(workers, rx.clone());
         workers.push(super::webhooks::spawn(state.clone(), allow, rx)?);
         tracing::info!(%addr, workers = workers.len(), "aorta-ssm serving");
         Ok(Server {
@@ -124,26 +126,31 @@ impl Server {
             shutdown,
             http,
             workers,
+            runner,
         })
     }
 
     /// Stops accepting requests and claiming jobs, waits for in-flight requests and (up to
-    /// `shutdown_grace`) for running jobs, and closes the database. A job still running after
-    /// the grace period is abandoned: its lease expires and the next worker runs it again.
+    /// `shutdown_grace`) for the workers, which release their running jobs to the queue at the
+    /// next checkpoint, and closes the database. A job still running after the grace period
+    /// (no checkpoint reached) is aborted and its lease expired, so the next worker runs it
+    /// again at once.
     pub async fn shutdown(self) {
         let _ = self.shutdown.send(true);
         let _ = self.http.await;
         let grace = self.state.config.shutdown_grace;
-        let workers = self.workers;
-        let aborts: Vec<_> = workers.iter().map(|w| w.abort_handle()).collect();
-        if tokio::time::timeout(grace, futures::future::join_all(workers))
+        let mut workers = self.workers;
+        if tokio::time::timeout(grace, futures::future::join_all(workers.iter_mut()))
             .await
             .is_err()
         {
-            tracing::warn!(
-                "jobs still running after the grace period; leaving them to their leases"
-            );
-            aborts.iter().for_each(|a| a.abort());
+            tracing::warn!("jobs still running after the grace period; aborting them");
+            workers.iter().for_each(|w| w.abort());
+            futures::future::join_all(workers.iter_mut()).await;
+            match self.runner.abandon().await {
+                Ok(n) => tracing::info!(jobs = n, "aborted jobs handed back to the queue"),
+                Err(e) => tracing::warn!(error = %e, "aborted jobs left to their leases"),
+            }
         }
         self.state.db.close().await;
     }

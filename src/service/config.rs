@@ -87,7 +87,7 @@ impl Config {
             max_vertices: Self::DEFAULT_MAX_FACES,
             max_image_voxels: crate::mesh::image::ImageLimits::DEFAULT_MAX_VOXELS,
             request_timeout: Duration::from_secs(120),
-            job_lease: Duration::from_secs(60),
+            job_lease: Duration::from_secs(10),
             poll_interval: Duration::from_millis(500),
             job_max_attempts: 3,
             retry_backoff: Duration::from_secs(1),

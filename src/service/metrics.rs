@@ -82,6 +82,71 @@ fn esc(s: &str) -> String {
         .replace('\n', "\\n")
 }
 
+/// What the database says about every process sharing it (read at scrape time).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ClusterGauges {
+    /// Queued jobs by kind.
+    pub queued_by_kind: Vec<(String, i64)>,
+    /// Ended jobs by kind and state: how many, and their seconds from first start to end.
+    pub ended: Vec<crate::service::store::jobs::EndedJobs>,
+    /// Worker processes registered and not stopped, with a heartbeat in the last 10 s.
+    pub live_workers: i64,
+}
+
+impl ClusterGauges {
+    /// The text exposition of these gauges (appended to `Metrics::render`).
+    pub fn render(&self) -> String {
+        let mut out = String::new();
+        out.push_str(
+            "# HELP aorta_ssm_queue_depth_by_kind Jobs waiting to be claimed, by kind, \
+             across every process.\n",
+        );
+        out.push_str("# TYPE aorta_ssm_queue_depth_by_kind gauge\n");
+        for (kind, n) in &self.queued_by_kind {
+            let _ = writeln!(
+                out,
+                "aorta_ssm_queue_depth_by_kind{{kind=\"{}\"}} {n}",
+                esc(kind)
+            );
+        }
+        out.push_str(
+            "# HELP aorta_ssm_jobs_ended_total Ended jobs by kind and state, across every \
+             process (from the database).\n",
+        );
+        out.push_str("# TYPE aorta_ssm_jobs_ended_total counter\n");
+        for e in &self.ended {
+            let _ = writeln!(
+                out,
+                "aorta_ssm_jobs_ended_total{{kind=\"{}\",state=\"{}\"}} {}",
+                esc(&e.kind),
+                esc(&e.state),
+                e.count
+            );
+        }
+        out.push_str(
+            "# HELP aorta_ssm_job_seconds_total Seconds from first start to end of ended \
+             jobs, by kind and state, across every process (from the database).\n",
+        );
+        out.push_str("# TYPE aorta_ssm_job_seconds_total counter\n");
+        for e in &self.ended {
+            let _ = writeln!(
+                out,
+                "aorta_ssm_job_seconds_total{{kind=\"{}\",state=\"{}\"}} {:.3}",
+                esc(&e.kind),
+                esc(&e.state),
+                e.seconds
+            );
+        }
+        out.push_str(
+            "# HELP aorta_ssm_worker_processes Worker processes with a heartbeat in the last \
+             10 s.\n",
+        );
+        out.push_str("# TYPE aorta_ssm_worker_processes gauge\n");
+        let _ = writeln!(out, "aorta_ssm_worker_processes {}", self.live_workers);
+        out
+    }
+}
+
 impl Metrics {
     pub fn new() -> Self {
         Self::default()

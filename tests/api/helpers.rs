@@ -1,4 +1,9 @@
 //! `TestApp`: a spawned server with typed request helpers, and small meshes to upload.
+//!
+//! The database: SQLite in the test's data directory by default. With
+//! `AORTA_SSM_TEST_DATABASE_URL=postgres://...` every data directory gets its own fresh schema
+//! of that PostgreSQL database instead (`test_database_url`), so the whole suite runs on either
+//! backend unchanged; a restart on the same directory finds the same schema.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -36,7 +41,7 @@ impl TestApp {
 
     /// A server on an existing data directory (restart tests).
     pub async fn spawn_in(data_dir: &Path, adjust: impl FnOnce(&mut Config)) -> TestApp {
-        let mut config = Config::new(data_dir);
+        let mut config = test_config(data_dir);
         config.bind = "127.0.0.1:0".parse().unwrap();
         config.workers = 0;
         config.poll_interval = Duration::from_millis(50);
@@ -136,6 +141,100 @@ impl TestApp {
             s.shutdown().await;
         }
         self._dir.take()
+    }
+}
+
+/// The PostgreSQL database the suite runs on, when `AORTA_SSM_TEST_DATABASE_URL` names one.
+pub fn test_postgres() -> Option<String> {
+    std::env::var("AORTA_SSM_TEST_DATABASE_URL")
+        .ok()
+        .filter(|u| !u.trim().is_empty())
+}
+
+/// `Config::new(data_dir)` on the suite's database (see `test_database_url`).
+pub fn test_config(data_dir: &Path) -> Config {
+    let mut config = Config::new(data_dir);
+    config.database_url = test_database_url(data_dir);
+    config
+}
+
+/// The database URL of the server on `data_dir`: `None` (SQLite in the directory) unless the
+/// suite runs on PostgreSQL, where the directory's first use creates a fresh schema
+/// `aorta_test_<unix seconds>_<uuid>` and records its URL in the directory, so a restart on the
+/// same directory (and every process a test starts on it) uses the same schema. Schemas of
+/// earlier runs older than six hours are dropped on first use.
+pub fn test_database_url(data_dir: &Path) -> Option<String> {
+    let base = test_postgres()?;
+    std::fs::create_dir_all(data_dir).expect("data dir");
+    let file = data_dir.join("test-database-url");
+    if let Ok(url) = std::fs::read_to_string(&file) {
+        return Some(url);
+    }
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_secs();
+    let schema = format!("aorta_test_{now}_{}", uuid::Uuid::new_v4().simple());
+    let (create_base, create_schema) = (base.clone(), schema.clone());
+    // On a thread of its own: callers may be inside or outside a runtime.
+    std::thread::spawn(move || {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+            .block_on(create_test_schema(&create_base, &create_schema, now))
+    })
+    .join()
+    .expect("schema creation");
+    let sep = if base.contains('?') { '&' } else { '?' };
+    let url = format!("{base}{sep}options[search_path]={schema}");
+    std::fs::write(&file, &url).expect("record the test database");
+    Some(url)
+}
+
+async fn create_test_schema(base: &str, schema: &str, now: u64) {
+    use sqlx::Connection;
+    let mut conn = sqlx::postgres::PgConnection::connect(base)
+        .await
+        .expect("the test PostgreSQL answers (AORTA_SSM_TEST_DATABASE_URL)");
+    static CLEANED: std::sync::Once = std::sync::Once::new();
+    let mut clean = false;
+    CLEANED.call_once(|| clean = true);
+    if clean {
+        let old: Vec<(String,)> = sqlx::query_as(
+            "SELECT nspname::text FROM pg_namespace WHERE nspname LIKE 'aorta\\_test\\_%'",
+        )
+        .fetch_all(&mut conn)
+        .await
+        .unwrap_or_default();
+        for (name,) in old {
+            let born: u64 = name
+                .split('_')
+                .nth(2)
+                .and_then(|t| t.parse().ok())
+                .unwrap_or(u64::MAX);
+            if born.saturating_add(6 * 3600) < now {
+                let _ = sqlx::query(sqlx::AssertSqlSafe(format!(
+                    "DROP SCHEMA IF EXISTS \"{name}\" CASCADE"
+                )))
+                .execute(&mut conn)
+                .await;
+            }
+        }
+    }
+    sqlx::query(sqlx::AssertSqlSafe(format!("CREATE SCHEMA \"{schema}\"")))
+        .execute(&mut conn)
+        .await
+        .expect("create the test schema");
+    let _ = conn.close().await;
+}
+
+/// The store flags of a CLI process on `data_dir` in this suite (`--database-url` on
+/// PostgreSQL, nothing on SQLite).
+pub fn database_args(data_dir: &Path) -> Vec<String> {
+    match test_database_url(data_dir) {
+        Some(url) => vec!["--database-url".to_string(), url],
+        None => Vec::new(),
     }
 }
 

@@ -22,6 +22,7 @@ mod real_meshes;
 mod robustness;
 mod runner;
 mod samples;
+mod scale_out;
 mod schemathesis;
 mod security_helpers;
 mod serve_bind;

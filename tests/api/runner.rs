@@ -193,42 +193,96 @@ async fn cancelling_a_running_job_stops_it_at_a_checkpoint() {
     assert_eq!(jobs.last().unwrap()["state"], "cancelled");
 }
 
-#[tokio::test]
-async fn shutdown_leaves_a_long_job_to_its_lease_and_a_restart_takes_it_up() {
-    // A server whose own worker runs a job that outlives the shutdown grace period.
-    let dir = tempfile::tempdir().unwrap();
-    let mut config = aorta_ssm::service::Config::new(dir.path());
+/// Sleeps without a checkpoint: only aborting stops it.
+struct Stubborn;
+
+impl Job for Stubborn {
+    const KIND: &'static str = "stubborn";
+    type Payload = Value;
+    async fn run(&self, ctx: JobContext, _payload: Value) -> Result<Value, JobError> {
+        ctx.progress(0.5, "napping");
+        tokio::time::sleep(Duration::from_secs(20)).await;
+        Ok(json!({}))
+    }
+}
+
+/// A server whose own worker runs `kind`, shut down while the job runs.
+async fn shut_down_mid_job(
+    dir: &std::path::Path,
+    kind: &str,
+    lease: Duration,
+) -> (String, Duration) {
+    let mut config = crate::helpers::test_config(dir);
     config.bind = "127.0.0.1:0".parse().unwrap();
     config.workers = 1;
     config.poll_interval = Duration::from_millis(20);
-    config.job_lease = Duration::from_millis(300);
-    config.shutdown_grace = Duration::from_millis(100);
-    let registry = JobRegistry::default().with(Sleepy);
+    config.job_lease = lease;
+    config.shutdown_grace = Duration::from_millis(300);
+    let registry = JobRegistry::default().with(Sleepy).with(Stubborn);
     let server = aorta_ssm::service::Server::start_with_jobs(config, registry)
         .await
         .unwrap();
-    let id = store::jobs::insert(&server.state.db, "default", "sleepy", &json!({}), 3)
+    let id = store::jobs::insert(&server.state.db, "default", kind, &json!({}), 3)
         .await
         .unwrap()
         .id;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let job = store::jobs::get(&server.state.db, "default", &id)
+            .await
+            .unwrap()
+            .unwrap();
+        if job.progress > 0.0 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the job did not start");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
     let started = Instant::now();
     server.shutdown().await;
-    assert!(
-        started.elapsed() < Duration::from_secs(2),
-        "shutdown waits only the grace period"
-    );
+    (id, started.elapsed())
+}
 
-    let app = TestApp::spawn_in(dir.path(), |c| c.job_lease = Duration::from_millis(300)).await;
+#[tokio::test]
+async fn shutdown_releases_a_running_job_at_its_checkpoint_for_the_next_worker_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    // A long lease: nothing below waits for it.
+    let (id, took) = shut_down_mid_job(dir.path(), "sleepy", Duration::from_secs(60)).await;
+    assert!(took < Duration::from_secs(2), "shutdown took {took:?}");
+    let app = TestApp::spawn_in(dir.path(), |_| {}).await;
     let job = app.job(&id).await;
-    assert_eq!(job["state"], "running", "left to its lease: {job}");
+    assert_eq!(job["state"], "queued", "handed back: {job}");
+    assert_eq!(
+        job["attempts"], 0,
+        "the interrupted run is not counted: {job}"
+    );
     assert!(job["progress"].as_f64().unwrap() > 0.0);
-    tokio::time::sleep(Duration::from_millis(400)).await;
     let claimed =
         aorta_ssm::service::jobs::queue::claim(&app.state().db, "next", Duration::from_secs(5))
             .await
             .unwrap()
-            .expect("the expired lease makes it claimable");
+            .expect("claimable at once");
+    assert_eq!(claimed.id, id);
+    assert_eq!(claimed.attempts, 1);
+}
+
+#[tokio::test]
+async fn shutdown_past_the_grace_period_aborts_the_job_and_expires_its_lease() {
+    let dir = tempfile::tempdir().unwrap();
+    let (id, took) = shut_down_mid_job(dir.path(), "stubborn", Duration::from_secs(60)).await;
+    assert!(
+        took < Duration::from_secs(2),
+        "shutdown waits only the grace period: {took:?}"
+    );
+    let app = TestApp::spawn_in(dir.path(), |_| {}).await;
+    let job = app.job(&id).await;
+    assert_eq!(job["state"], "running", "aborted, not ended: {job}");
+    // The 60 s lease was expired when the job was aborted: the next worker takes it now.
+    let claimed =
+        aorta_ssm::service::jobs::queue::claim(&app.state().db, "next", Duration::from_secs(5))
+            .await
+            .unwrap()
+            .expect("the aborted job's lease was expired");
     assert_eq!(claimed.id, id);
     assert_eq!(claimed.attempts, 2);
 }

@@ -30,6 +30,7 @@ fn keys(data: &Path, args: &[&str]) -> std::process::Output {
         .args(args)
         .arg("--data-dir")
         .arg(data)
+        .args(crate::helpers::database_args(data))
         .output()
         .expect("keys runs")
 }
@@ -47,6 +48,7 @@ fn serve(data: &Path, bind: &str, log: &Path, extra: &[&str]) -> Child {
         .arg(bind)
         .arg("--data-dir")
         .arg(data)
+        .args(crate::helpers::database_args(data))
         .args(extra)
         .env("RUST_LOG", "debug")
         .stdout(out.try_clone().unwrap())
@@ -81,6 +83,7 @@ async fn serve_beyond_loopback_needs_a_key_and_enforces_it() {
     let out = bin()
         .args(["serve", "--bind", &bind, "--data-dir"])
         .arg(&data)
+        .args(crate::helpers::database_args(&data))
         .output()
         .unwrap();
     assert!(!out.status.success(), "serve started without a key");
@@ -167,6 +170,7 @@ async fn serve_beyond_loopback_needs_a_key_and_enforces_it() {
             .arg("audit")
             .arg("--data-dir")
             .arg(&data)
+            .args(crate::helpers::database_args(&data))
             .output()
             .unwrap()
             .stdout,

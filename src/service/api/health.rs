@@ -60,8 +60,9 @@ async fn ready(State(st): State<AppState>) -> Result<Json<Status>, ApiError> {
     }))
 }
 
-/// Prometheus text: requests by route and status, latency, jobs by state, queue depth, job
-/// seconds.
+/// Prometheus text: requests by route and status, latency, job run seconds of this process;
+/// and from the database, so the same for every process sharing it: jobs by state, queue depth
+/// (in all and by kind), ended jobs and their seconds by kind and state, live worker processes.
 #[utoipa::path(get, path = "/metrics", tag = "health",
     responses((status = 200, description = "Prometheus text exposition", body = String,
         content_type = "text/plain")))]
@@ -69,8 +70,12 @@ async fn metrics(State(st): State<AppState>) -> Result<impl IntoResponse, ApiErr
     let by_state = store::jobs::count_by_state(&st.db).await?;
     let depth = queue::depth(&st.db).await?;
     let by_state: Vec<(&str, i64)> = by_state.iter().map(|(s, n)| (s.as_str(), *n)).collect();
-    Ok((
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        st.metrics.render(&by_state, depth),
-    ))
+    let cluster = crate::service::metrics::ClusterGauges {
+        queued_by_kind: store::jobs::queued_by_kind(&st.db).await?,
+        ended: store::jobs::ended_by_kind(&st.db).await?,
+        live_workers: store::jobs::live_workers(&st.db, 10_000).await?,
+    };
+    let mut text = st.metrics.render(&by_state, depth);
+    text.push_str(&cluster.render());
+    Ok(([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text))
 }

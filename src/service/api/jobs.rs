@@ -68,6 +68,10 @@ pub struct JobDto {
     pub max_attempts: i64,
     /// Cancellation was asked for; a running job stops at its next checkpoint.
     pub cancel_requested: bool,
+    /// The worker that ran (or runs) the latest attempt: `<process incarnation>/<worker>`.
+    /// Absent before the first run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worker_id: Option<String>,
     pub created_at: chrono::DateTime<chrono::Utc>,
     pub started_at: Option<chrono::DateTime<chrono::Utc>>,
     pub finished_at: Option<chrono::DateTime<chrono::Utc>>,
@@ -100,6 +104,7 @@ impl From<JobRecord> for JobDto {
             attempts: j.attempts,
             max_attempts: j.max_attempts,
             cancel_requested: j.cancel_requested,
+            worker_id: j.worker_id,
             created_at: to_datetime(j.created_at),
             started_at: j.started_at.map(to_datetime),
             finished_at: j.finished_at.map(to_datetime),

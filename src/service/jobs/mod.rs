@@ -7,6 +7,7 @@
 
 pub mod budget;
 pub mod fit;
+pub mod incarnation;
 pub mod preprocess;
 pub mod queue;
 pub mod report;
@@ -271,6 +272,9 @@ pub struct JobContext {
     pub(crate) progress: Arc<Mutex<Progress>>,
     pub(crate) progress_changed: Arc<tokio::sync::Notify>,
     pub(crate) cancel: Arc<AtomicBool>,
+    /// Set with `cancel` when the worker's process shuts down: the job stops at its next
+    /// checkpoint and goes back to the queue instead of ending as cancelled.
+    pub(crate) released: Arc<AtomicBool>,
 }
 
 impl JobContext {
@@ -292,6 +296,12 @@ impl JobContext {
     /// Whether cancellation was requested (or the lease was lost to another worker).
     pub fn is_cancelled(&self) -> bool {
         self.cancel.load(Ordering::Relaxed)
+    }
+
+    /// Whether the stop asked for is the process shutting down (the job will run again
+    /// elsewhere), not a cancellation: a job must then leave its outputs as they are.
+    pub fn is_released(&self) -> bool {
+        self.released.load(Ordering::Relaxed)
     }
 
     /// A checkpoint: `Err(Cancelled)` when the job should stop here.

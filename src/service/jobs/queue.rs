@@ -2,11 +2,17 @@
 //! record how it ended. Every write after the claim is conditional on still holding the lease,
 //! so a worker that lost its lease (paused, partitioned) cannot overwrite the new owner's work.
 //!
-//! SQLite serialises writers, so one `UPDATE ... WHERE id = (SELECT ... LIMIT 1) RETURNING`
-//! claims atomically. The PostgreSQL variant, to sit beside it, is the same statement with
-//! `FOR UPDATE SKIP LOCKED` in the subquery so concurrent claimers skip each other's rows:
-//! `UPDATE jobs SET ... WHERE id = (SELECT id FROM jobs WHERE <claimable> ORDER BY created_at,
-//! id LIMIT 1 FOR UPDATE SKIP LOCKED) RETURNING ...`.
+//! One statement claims: `UPDATE jobs SET ... WHERE id = (SELECT id FROM jobs WHERE
+//! <claimable> ORDER BY created_at, id LIMIT 1 [FOR UPDATE SKIP LOCKED]) RETURNING ...`. SQLite
+//! serialises writers, so the statement is atomic as it is; on PostgreSQL the subquery takes
+//! the row lock with `SKIP LOCKED`, so concurrent claimers in any number of processes skip each
+//! other's rows instead of queueing behind them or claiming the same one.
+//!
+//! The lease rule: a running job whose lease expired (its worker died or hangs) is claimable
+//! again while attempts remain, and fails with `lease_expired` once they are used up. A worker
+//! process that is known dead (`incarnation.rs`: same host, its pid gone) has its leases
+//! expired at once, so a restarted process does not wait them out; a process stopped by
+//! SIGTERM hands its running jobs back (`release`) without spending an attempt.
 
 use std::time::Duration;
 
@@ -36,13 +42,17 @@ pub async fn claim(db: &Db, owner: &str, lease: Duration) -> Result<Option<JobRe
     if expired.rows_affected() > 0 {
         crate::service::store::models::settle(db, None).await?;
     }
+    // The outer conditions repeat the claimable test, so a claimer that waited on the row (it
+    // cannot with SKIP LOCKED, but an operator's own UPDATE may hold it) re-checks the
+    // committed version and never takes a job another worker just claimed.
+    let lock = db.skip_locked(None);
     let row: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "UPDATE jobs SET state = 'running', lease_owner = $1, lease_expires_at = $2, \
-         attempts = attempts + 1, started_at = COALESCE(started_at, $3), updated_at = $3 \
-         WHERE id = (SELECT id FROM jobs WHERE \
-             (state = 'queued' AND run_after <= $3) \
-             OR (state = 'running' AND lease_expires_at < $3 AND attempts < max_attempts) \
-           ORDER BY created_at, id LIMIT 1) \
+        "UPDATE jobs SET state = 'running', lease_owner = $1, worker_id = $1, \
+         lease_expires_at = $2, attempts = attempts + 1, started_at = COALESCE(started_at, $3), \
+         updated_at = $3 \
+         WHERE id = (SELECT id FROM jobs WHERE {CLAIMABLE} \
+           ORDER BY created_at, id LIMIT 1{lock}) \
+         AND {CLAIMABLE} \
          RETURNING {COLUMNS}"
     )))
     .bind(owner)
@@ -52,6 +62,11 @@ pub async fn claim(db: &Db, owner: &str, lease: Duration) -> Result<Option<JobRe
     .await?;
     row.map(decode_row).transpose()
 }
+
+/// A job a worker may take at time `$3`: queued with its back-off passed, or running on an
+/// expired lease with attempts left.
+const CLAIMABLE: &str = "((state = 'queued' AND run_after <= $3) \
+    OR (state = 'running' AND lease_expires_at < $3 AND attempts < max_attempts))";
 
 /// What a lease renewal learned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -72,7 +87,7 @@ pub async fn renew(
     stage: Option<&str>,
 ) -> Result<Renewal, StoreError> {
     let now = now_ms();
-    let row: Option<(bool,)> = sqlx::query_as(
+    let row: Option<(i64,)> = sqlx::query_as(
         "UPDATE jobs SET lease_expires_at = $1, progress = $2, stage = COALESCE($3, stage), \
          updated_at = $4 WHERE id = $5 AND lease_owner = $6 AND state = 'running' \
          RETURNING cancel_requested",
@@ -86,7 +101,9 @@ pub async fn renew(
     .fetch_optional(&db.pool)
     .await?;
     Ok(match row {
-        Some((cancel_requested,)) => Renewal::Held { cancel_requested },
+        Some((flag,)) => Renewal::Held {
+            cancel_requested: flag != 0,
+        },
         None => Renewal::Lost,
     })
 }
@@ -107,6 +124,9 @@ pub enum Outcome {
         retry_in: Duration,
     },
     Cancelled,
+    /// Interrupted by the worker's shutdown: back to the queue at once, the run not counted
+    /// (`release`); recorded as `Cancelled` when a cancel request arrived meanwhile.
+    Released,
 }
 
 /// Records the outcome if `owner` still holds the lease; returns whether it did.
@@ -147,6 +167,12 @@ pub async fn finish(db: &Db, id: &str, owner: &str, outcome: &Outcome) -> Result
         .bind(now)
         .bind(id)
         .bind(owner),
+        Outcome::Released => {
+            if release(db, id, owner).await? {
+                return Ok(true);
+            }
+            return Box::pin(finish(db, id, owner, &Outcome::Cancelled)).await;
+        }
         Outcome::Cancelled => sqlx::query(
             "UPDATE jobs SET state = 'cancelled', finished_at = $1, updated_at = $1, \
              lease_owner = NULL, lease_expires_at = NULL \
@@ -157,6 +183,44 @@ pub async fn finish(db: &Db, id: &str, owner: &str, outcome: &Outcome) -> Result
         .bind(owner),
     };
     Ok(q.execute(&db.pool).await?.rows_affected() == 1)
+}
+
+/// Hands a running job back to the queue, claimable at once by any worker, when `owner` still
+/// holds it and no cancellation was asked for (SIGTERM: the process stops, the job does not).
+/// The interrupted run does not count as an attempt. Returns whether it was released; `false`
+/// when the lease was lost or a cancel request is pending (the caller records the cancel).
+pub async fn release(db: &Db, id: &str, owner: &str) -> Result<bool, StoreError> {
+    let now = now_ms();
+    let done = sqlx::query(
+        "UPDATE jobs SET state = 'queued', run_after = $1, updated_at = $1, \
+         attempts = CASE WHEN attempts > 0 THEN attempts - 1 ELSE 0 END, \
+         lease_owner = NULL, lease_expires_at = NULL \
+         WHERE id = $2 AND lease_owner = $3 AND state = 'running' AND cancel_requested = 0",
+    )
+    .bind(now)
+    .bind(id)
+    .bind(owner)
+    .execute(&db.pool)
+    .await?;
+    Ok(done.rows_affected() == 1)
+}
+
+/// Expires at once every lease held by the workers of process incarnation `incarnation`
+/// (owners `<incarnation>/<n>`), known dead: its jobs become claimable now instead of when
+/// their leases run out (or fail, by the lease rule, when their attempts are used up).
+/// Returns how many leases were expired.
+pub async fn expire_incarnation(db: &Db, incarnation: &str) -> Result<u64, StoreError> {
+    let now = now_ms();
+    let done = sqlx::query(
+        "UPDATE jobs SET lease_expires_at = $1, updated_at = $2 \
+         WHERE state = 'running' AND lease_owner LIKE $3 AND lease_expires_at >= $2",
+    )
+    .bind(now - 1)
+    .bind(now)
+    .bind(format!("{incarnation}/%"))
+    .execute(&db.pool)
+    .await?;
+    Ok(done.rows_affected())
 }
 
 /// Jobs waiting to be claimed (metrics).

@@ -1,6 +1,10 @@
 //! The runner: N workers that claim jobs, run them with a lease kept alive in the background,
-//! and record the outcome. Shutdown stops claiming and lets running jobs finish; a job cut off
-//! by a killed process is picked up again when its lease expires.
+//! and record the outcome. The process registers an incarnation (`incarnation.rs`) and beats
+//! it; at start and on every beat it expires the leases of dead processes of its host, so their
+//! jobs are taken up at once. Shutdown (SIGTERM) stops claiming and releases running jobs at
+//! their next checkpoint: they go back to the queue without spending an attempt and another
+//! worker takes them at once. A job cut off by a process killed on another host is picked up
+//! when its (short) lease expires.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -9,6 +13,7 @@ use std::time::{Duration, Instant};
 use tokio::sync::{Notify, watch};
 use tokio::task::JoinHandle;
 
+use super::incarnation::Incarnation;
 use super::queue::{self, Outcome, Renewal};
 use super::{JobContext, JobError, Progress};
 use crate::service::app::AppState;
@@ -19,26 +24,88 @@ use crate::service::store::jobs::JobRecord;
 #[derive(Clone)]
 pub struct Runner {
     state: AppState,
-    /// Prefix of lease owners: identifies this process in the `jobs` table.
-    owner: String,
+    /// This process's registration; lease owners are `<incarnation id>/<worker>`.
+    incarnation: Arc<Incarnation>,
 }
 
 impl Runner {
     pub fn new(state: AppState) -> Runner {
-        let owner = format!("{}-{}", std::process::id(), uuid::Uuid::new_v4().simple());
-        Runner { state, owner }
+        Runner {
+            state,
+            incarnation: Arc::new(Incarnation::new()),
+        }
     }
 
-    /// Starts `n` workers; they stop claiming when `shutdown` turns true.
+    /// The incarnation id: the prefix of this runner's lease owners and `worker_id`s.
+    pub fn id(&self) -> &str {
+        &self.incarnation.id
+    }
+
+    /// Starts `n` workers under one supervisor task (the handle returned; none when `n` is 0):
+    /// it registers the incarnation, reaps dead ones, beats, and when `shutdown` turns true
+    /// waits for the workers (each releases its running job at the next checkpoint) and marks
+    /// the incarnation stopped. Aborting the handle aborts the workers.
     pub fn spawn(&self, n: usize, shutdown: watch::Receiver<bool>) -> Vec<JoinHandle<()>> {
-        (0..n)
+        if n == 0 {
+            return Vec::new();
+        }
+        let runner = self.clone();
+        vec![tokio::spawn(
+            async move { runner.supervise(n, shutdown).await },
+        )]
+    }
+
+    async fn supervise(self, n: usize, shutdown: watch::Receiver<bool>) {
+        let db = self.state.db.clone();
+        let me = self.incarnation.clone();
+        if let Err(e) = me.register(&db).await {
+            tracing::warn!(error = %e, "could not register the worker process");
+        }
+        if let Err(e) = me.reap(&db).await {
+            tracing::warn!(error = %e, "could not look for dead worker processes");
+        }
+        let mut workers: Vec<AbortOnDrop<()>> = (0..n)
             .map(|i| {
                 let runner = self.clone();
-                let owner = format!("{}/{i}", self.owner);
+                let owner = format!("{}/{i}", me.id);
                 let shutdown = shutdown.clone();
-                tokio::spawn(async move { runner.worker_loop(owner, shutdown).await })
+                AbortOnDrop(tokio::spawn(async move {
+                    runner.worker_loop(owner, shutdown).await
+                }))
             })
-            .collect()
+            .collect();
+        let beat = {
+            let (db, me, mut shutdown) = (db.clone(), me.clone(), shutdown.clone());
+            AbortOnDrop(tokio::spawn(async move {
+                loop {
+                    tokio::select! {
+                        _ = shutdown.wait_for(|stop| *stop) => return,
+                        _ = tokio::time::sleep(super::incarnation::HEARTBEAT) => {}
+                    }
+                    if let Err(e) = me.beat(&db).await {
+                        tracing::warn!(error = %e, "worker heartbeat failed");
+                    }
+                    if let Err(e) = me.reap(&db).await {
+                        tracing::warn!(error = %e, "could not look for dead worker processes");
+                    }
+                }
+            }))
+        };
+        for w in &mut workers {
+            let _ = (&mut w.0).await;
+        }
+        drop(beat);
+        if let Err(e) = me.stop(&db).await {
+            tracing::warn!(error = %e, "could not mark the worker process stopped");
+        }
+    }
+
+    /// After the workers were aborted (shutdown past its grace period): their jobs are not
+    /// running any more, so their leases are expired now for another worker to take them.
+    pub async fn abandon(&self) -> Result<u64, StoreError> {
+        let n = super::queue::expire_incarnation(&self.state.db, &self.incarnation.id).await?;
+        self.incarnation.stop(&self.state.db).await?;
+        Ok(n)
     }
 
     async fn worker_loop(&self, owner: String, mut shutdown: watch::Receiver<bool>) {
@@ -46,7 +113,7 @@ impl Runner {
             if *shutdown.borrow() {
                 return;
             }
-            match self.run_one(&owner).await {
+            match self.run_claimed(&owner, Some(shutdown.clone())).await {
                 Ok(Some(_)) => continue,
                 Ok(None) => {}
                 Err(e) => tracing::warn!(error = %e, "job queue unavailable"),
@@ -63,6 +130,16 @@ impl Runner {
 
     /// Claims one job and runs it to its outcome; `None` when nothing was claimable.
     pub async fn run_one(&self, owner: &str) -> Result<Option<JobRecord>, StoreError> {
+        self.run_claimed(owner, None).await
+    }
+
+    /// `run_one`; when `shutdown` turns true meanwhile, the job is asked to stop at its next
+    /// checkpoint and is released to the queue.
+    async fn run_claimed(
+        &self,
+        owner: &str,
+        mut shutdown: Option<watch::Receiver<bool>>,
+    ) -> Result<Option<JobRecord>, StoreError> {
         let lease = self.state.config.job_lease;
         let Some(job) = queue::claim(&self.state.db, owner, lease).await? else {
             return Ok(None);
@@ -81,6 +158,7 @@ impl Runner {
             })),
             progress_changed: Arc::new(Notify::new()),
             cancel: Arc::new(AtomicBool::new(job.cancel_requested)),
+            released: Arc::new(AtomicBool::new(false)),
         };
         let (done_tx, done_rx) = watch::channel(false);
         let mut lease_task = AbortOnDrop(tokio::spawn(keep_lease(
@@ -100,7 +178,19 @@ impl Runner {
             registry.run(&kind, run_ctx, payload).await
         }));
         // A panic is a final failure (the same input panics again), logged with its message.
-        let result = (&mut job_task.0).await.unwrap_or_else(|e| {
+        let joined = loop {
+            tokio::select! {
+                joined = &mut job_task.0 => break joined,
+                _ = stopping(&mut shutdown) => {
+                    // Stop at the next checkpoint; the outcome below hands the job back.
+                    shutdown = None;
+                    tracing::info!(job = %job.id, "shutting down: releasing the job at its next checkpoint");
+                    ctx.released.store(true, Ordering::Relaxed);
+                    ctx.cancel.store(true, Ordering::Relaxed);
+                }
+            }
+        };
+        let result = joined.unwrap_or_else(|e| {
             Err(super::panicked(
                 &job.id,
                 &format!("the {} job", job.kind),
@@ -112,6 +202,7 @@ impl Runner {
 
         let outcome = match result {
             Ok(value) => Outcome::Succeeded(value),
+            Err(JobError::Cancelled) if ctx.is_released() => Outcome::Released,
             Err(JobError::Cancelled) => Outcome::Cancelled,
             Err(JobError::Invalid { code, message }) => Outcome::Failed { code, message },
             Err(JobError::Transient { code, message }) if job.attempts >= job.max_attempts => {
@@ -127,7 +218,7 @@ impl Runner {
         };
         let seconds = started.elapsed().as_secs_f64();
         let recorded = queue::finish(&self.state.db, &job.id, owner, &outcome).await?;
-        if recorded && !matches!(outcome, Outcome::Retry { .. }) {
+        if recorded && !matches!(outcome, Outcome::Retry { .. } | Outcome::Released) {
             // Whatever ended the job (its own code, a panic, a cancel), a model it trained does
             // not stay `training`.
             crate::service::store::models::settle(&self.state.db, Some(&job.id)).await?;
@@ -137,6 +228,7 @@ impl Runner {
             Outcome::Failed { .. } => "failed",
             Outcome::Retry { .. } => "retry",
             Outcome::Cancelled => "cancelled",
+            Outcome::Released => "released",
         };
         self.state.metrics.observe_job(&job.kind, label, seconds);
         if recorded {
@@ -152,12 +244,22 @@ impl Runner {
     /// Runs claimable jobs one after another until none is left (tests, one-shot CLI use).
     /// Returns how many ran.
     pub async fn run_until_idle(&self) -> Result<usize, StoreError> {
-        let owner = format!("{}/drain", self.owner);
+        let owner = format!("{}/drain", self.incarnation.id);
         let mut n = 0;
         while self.run_one(&owner).await?.is_some() {
             n += 1;
         }
         Ok(n)
+    }
+}
+
+/// Resolves when `shutdown` turns true (or its sender is gone); never without a receiver.
+async fn stopping(shutdown: &mut Option<watch::Receiver<bool>>) {
+    match shutdown {
+        Some(rx) => {
+            let _ = rx.wait_for(|stop| *stop).await;
+        }
+        None => std::future::pending::<()>().await,
     }
 }
 

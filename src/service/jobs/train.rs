@@ -37,7 +37,9 @@ impl Job for TrainJob {
             // A transient error is retried, so the model stays `training` until the last attempt.
             let last = ctx.attempt >= i64::from(ctx.state.config.job_max_attempts);
             let final_failure = match e {
-                JobError::Invalid { .. } | JobError::Cancelled => true,
+                JobError::Invalid { .. } => true,
+                // Released at shutdown: the job runs again on another worker.
+                JobError::Cancelled => !ctx.is_released(),
                 JobError::Transient { .. } => last,
             };
             if final_failure {

@@ -63,6 +63,8 @@ pub struct JobRecord {
     pub cancel_requested: bool,
     pub lease_owner: Option<String>,
     pub lease_expires_at: Option<i64>,
+    /// The lease owner of the latest run (`<process incarnation>/<worker>`), kept after it ends.
+    pub worker_id: Option<String>,
     pub created_at: i64,
     pub started_at: Option<i64>,
     pub finished_at: Option<i64>,
@@ -85,9 +87,11 @@ pub(crate) struct JobRow {
     result: Option<String>,
     error_code: Option<String>,
     error_message: Option<String>,
-    cancel_requested: bool,
+    /// 0/1 (an integer on both backends, so one row type decodes either).
+    cancel_requested: i64,
     lease_owner: Option<String>,
     lease_expires_at: Option<i64>,
+    worker_id: Option<String>,
     created_at: i64,
     started_at: Option<i64>,
     finished_at: Option<i64>,
@@ -96,7 +100,7 @@ pub(crate) struct JobRow {
 
 pub(crate) const COLUMNS: &str = "id, tenant_id, kind, state, progress, stage, attempts, \
     max_attempts, payload, result, error_code, error_message, cancel_requested, lease_owner, \
-    lease_expires_at, created_at, started_at, finished_at, updated_at";
+    lease_expires_at, worker_id, created_at, started_at, finished_at, updated_at";
 
 impl TryFrom<JobRow> for JobRecord {
     type Error = StoreError;
@@ -123,9 +127,10 @@ impl TryFrom<JobRow> for JobRecord {
             result,
             error_code: r.error_code,
             error_message: r.error_message,
-            cancel_requested: r.cancel_requested,
+            cancel_requested: r.cancel_requested != 0,
             lease_owner: r.lease_owner,
             lease_expires_at: r.lease_expires_at,
+            worker_id: r.worker_id,
             created_at: r.created_at,
             started_at: r.started_at,
             finished_at: r.finished_at,
@@ -279,4 +284,53 @@ pub async fn count_by_state(db: &Db) -> Result<Vec<(JobState, i64)>, StoreError>
             (st, n)
         })
         .collect())
+}
+
+/// Ended jobs of one kind and state (metrics, over all tenants and processes).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EndedJobs {
+    pub kind: String,
+    pub state: String,
+    pub count: i64,
+    /// Sum over them of the seconds from first start to end.
+    pub seconds: f64,
+}
+
+/// Ended jobs by kind and state, with their run seconds (metrics).
+pub async fn ended_by_kind(db: &Db) -> Result<Vec<EndedJobs>, StoreError> {
+    let rows: Vec<(String, String, i64, Option<i64>)> = sqlx::query_as(
+        "SELECT kind, state, COUNT(*), CAST(SUM(finished_at - started_at) AS BIGINT) FROM jobs \
+         WHERE finished_at IS NOT NULL AND started_at IS NOT NULL \
+         GROUP BY kind, state ORDER BY kind, state",
+    )
+    .fetch_all(&db.pool)
+    .await?;
+    Ok(rows
+        .into_iter()
+        .map(|(kind, state, count, ms)| EndedJobs {
+            kind,
+            state,
+            count,
+            seconds: ms.unwrap_or(0) as f64 / 1000.0,
+        })
+        .collect())
+}
+
+/// Queued jobs by kind (metrics).
+pub async fn queued_by_kind(db: &Db) -> Result<Vec<(String, i64)>, StoreError> {
+    Ok(sqlx::query_as(
+        "SELECT kind, COUNT(*) FROM jobs WHERE state = 'queued' GROUP BY kind ORDER BY kind",
+    )
+    .fetch_all(&db.pool)
+    .await?)
+}
+
+/// Worker processes registered, not stopped, with a heartbeat in the last `within_ms`.
+pub async fn live_workers(db: &Db, within_ms: i64) -> Result<i64, StoreError> {
+    Ok(sqlx::query_scalar(
+        "SELECT COUNT(*) FROM workers WHERE stopped_at IS NULL AND heartbeat_at >= $1",
+    )
+    .bind(now_ms() - within_ms)
+    .fetch_one(&db.pool)
+    .await?)
 }

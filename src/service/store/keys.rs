@@ -140,7 +140,7 @@ pub async fn touch(db: &Db, key: &KeyRecord) -> Result<(), StoreError> {
 /// Whether any key was ever created: from then on every `/v1` request needs one. Revoked keys
 /// count, so revoking the last key locks the API instead of opening it.
 pub async fn any_exist(db: &Db) -> Result<bool, StoreError> {
-    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM (SELECT 1 FROM api_keys LIMIT 1)")
+    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM (SELECT 1 FROM api_keys LIMIT 1) AS k")
         .fetch_one(&db.pool)
         .await?;
     Ok(n > 0)

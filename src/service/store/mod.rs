@@ -27,7 +27,9 @@ pub enum StoreError {
     Blob(#[from] object_store::Error),
     #[error("stored data is corrupt: {0}")]
     Corrupt(String),
-    #[error("database URL scheme `{0}` is not supported by this build; use sqlite://PATH")]
+    #[error(
+        "database URL scheme `{0}` is not supported by this build; use sqlite://PATH or postgres://..."
+    )]
     UnsupportedDatabase(String),
     #[error("io: {0}")]
     Io(#[from] std::io::Error),
@@ -119,7 +121,7 @@ pub(crate) async fn list_children<Row, R>(
     key: impl Fn(&R) -> (i64, &str),
 ) -> Result<Page<R>, StoreError>
 where
-    Row: for<'r> sqlx::FromRow<'r, sqlx::sqlite::SqliteRow> + Send + Unpin,
+    Row: for<'r> sqlx::FromRow<'r, sqlx::any::AnyRow> + Send + Unpin,
     R: TryFrom<Row, Error = StoreError>,
 {
     let (t, id) = match cursor {

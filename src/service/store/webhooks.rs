@@ -102,16 +102,20 @@ pub async fn for_jobs(
 /// leased by another sender. `None` when nothing is due.
 pub async fn claim_due(db: &Db, lease: Duration) -> Result<Option<Delivery>, StoreError> {
     let now = now_ms();
-    let row: Option<Delivery> = sqlx::query_as(
+    // The outer conditions repeat the lease test: a claimer that waited on the row re-checks
+    // it against the committed version (PostgreSQL), so two senders never both win it.
+    let lock = db.skip_locked(Some("d"));
+    let row: Option<Delivery> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "UPDATE webhook_deliveries SET lease_expires_at = $1, updated_at = $2 \
          WHERE id = (SELECT d.id FROM webhook_deliveries d \
              JOIN jobs j ON j.id = d.job_id AND j.tenant_id = d.tenant_id \
              WHERE d.state = 'pending' AND d.next_attempt_at <= $2 \
                AND (d.lease_expires_at IS NULL OR d.lease_expires_at < $2) \
                AND j.state IN ('succeeded', 'failed', 'cancelled') \
-             ORDER BY d.next_attempt_at, d.id LIMIT 1) \
-         RETURNING id, tenant_id, job_id, url, attempts, first_attempt_at, body",
-    )
+             ORDER BY d.next_attempt_at, d.id LIMIT 1{lock}) \
+           AND state = 'pending' AND (lease_expires_at IS NULL OR lease_expires_at < $2) \
+         RETURNING id, tenant_id, job_id, url, attempts, first_attempt_at, body"
+    )))
     .bind(now.saturating_add(ms(lease)))
     .bind(now)
     .fetch_optional(&db.pool)
