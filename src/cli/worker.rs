@@ -53,7 +53,8 @@ pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
         {
             tracing::warn!("jobs still running after the grace period; aborting them");
             workers.iter().for_each(|w| w.abort());
-            futures::future::join_all(workers.iter_mut()).await;
+            // Those that ended within the grace period were polled to completion already.
+            futures::future::join_all(workers.iter_mut().filter(|w| !w.is_finished())).await;
             if let Err(e) = runner.abandon().await {
                 tracing::warn!(error = %e, "aborted jobs left to their leases");
             }

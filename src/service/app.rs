@@ -146,7 +146,8 @@ impl Server {
         {
             tracing::warn!("jobs still running after the grace period; aborting them");
             workers.iter().for_each(|w| w.abort());
-            futures::future::join_all(workers.iter_mut()).await;
+            // Those that ended within the grace period were polled to completion already.
+            futures::future::join_all(workers.iter_mut().filter(|w| !w.is_finished())).await;
             match self.runner.abandon().await {
                 Ok(n) => tracing::info!(jobs = n, "aborted jobs handed back to the queue"),
                 Err(e) => tracing::warn!(error = %e, "aborted jobs left to their leases"),

@@ -142,7 +142,10 @@ async fn surface_hash(app: &TestApp, job: &Value) -> String {
         .await;
     assert_eq!(resp.status(), 200);
     let bytes = resp.bytes().await.unwrap();
-    format!("{:x}", Sha256::digest(&bytes))
+    Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 fn running_with_progress(j: &Value) -> bool {
