@@ -45,6 +45,13 @@ impl WorkerProc {
         WorkerProc { child }
     }
 
+    /// A process that has already exited (`true`), standing in for a moved-out worker.
+    fn placeholder() -> WorkerProc {
+        let mut child = Command::new("true").spawn().expect("true runs");
+        let _ = child.wait();
+        WorkerProc { child }
+    }
+
     pub fn pid(&self) -> u32 {
         self.child.id()
     }
@@ -167,31 +174,47 @@ async fn a_worker_killed_mid_preprocess_is_replaced_within_15_s_with_the_same_su
     let expected = surface_hash(&app, &undisturbed).await;
 
     // Three kills: the replacement started after the kill (a restart: it reclaims the dead
-    // process's job as it starts), then one already running beside the victim (it notices the
-    // death on its next heartbeat), then a restart again.
+    // process's job as it starts), then two workers running side by side and the one holding
+    // the job killed (the other notices the death on its next heartbeat), then a restart again.
     for round in 0..3 {
         let victim_log = log_of(&app, &format!("victim{round}"));
         let heir_log = log_of(&app, &format!("heir{round}"));
-        let mut victim = WorkerProc::start(&app.data_dir, &victim_log, &[]);
+        let side_by_side = round == 1;
+        let mut first = WorkerProc::start(&app.data_dir, &victim_log, &[]);
+        let second = side_by_side.then(|| WorkerProc::start(&app.data_dir, &heir_log, &[]));
+        if side_by_side {
+            // Both up and idle before the job exists.
+            tokio::time::sleep(Duration::from_millis(1500)).await;
+        }
         let id = enqueue_preprocess(&app, &mesh_id).await;
         let running = wait_job(
             &app,
             &id,
             Duration::from_secs(60),
-            &[&victim_log],
+            &[&victim_log, &heir_log],
             running_with_progress,
         )
         .await;
         let victim_worker = running["worker_id"].as_str().unwrap().to_string();
-        let neighbour_first = round == 1;
-        let heir_early = neighbour_first.then(|| WorkerProc::start(&app.data_dir, &heir_log, &[]));
-        if neighbour_first {
-            // Let the neighbour come up (it is idle: the only job is the victim's).
-            tokio::time::sleep(Duration::from_millis(1500)).await;
-        }
+        let holder_pid: u32 = victim_worker.split('-').next().unwrap().parse().unwrap();
+        // The victim is whichever process holds the job; the other one stays.
+        let (mut victim, other) = match second {
+            Some(s) if s.pid() == holder_pid => (s, Some(first)),
+            Some(s) => {
+                assert_eq!(first.pid(), holder_pid);
+                (first, Some(s))
+            }
+            None => {
+                assert_eq!(first.pid(), holder_pid);
+                (
+                    std::mem::replace(&mut first, WorkerProc::placeholder()),
+                    None,
+                )
+            }
+        };
         victim.kill9();
         let killed = Instant::now();
-        let _heir = heir_early.unwrap_or_else(|| WorkerProc::start(&app.data_dir, &heir_log, &[]));
+        let _heir = other.unwrap_or_else(|| WorkerProc::start(&app.data_dir, &heir_log, &[]));
         let done = wait_job(
             &app,
             &id,
