@@ -23,6 +23,7 @@ mod robustness;
 mod runner;
 mod s3_store;
 mod samples;
+mod scale_out;
 mod schemathesis;
 mod security_helpers;
 mod serve_bind;
