@@ -12,6 +12,7 @@ pub mod serve;
 pub mod store_args;
 pub mod synth;
 pub mod train;
+pub mod webhook_args;
 pub mod worker;
 
 use clap::{Parser, Subcommand};

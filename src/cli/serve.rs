@@ -7,6 +7,7 @@ use std::time::Duration;
 use clap::Args;
 
 use super::store_args::StoreArgs;
+use super::webhook_args::WebhookArgs;
 use crate::service::{Config, Server};
 
 #[derive(Debug, Clone, Args)]
@@ -47,16 +48,8 @@ pub struct ServeArgs {
     /// Most bytes of stored uploads per tenant (429 beyond; 0: no limit).
     #[arg(long, env = "AORTA_SSM_MAX_TENANT_BYTES", default_value_t = Config::DEFAULT_MAX_TENANT_BYTES)]
     pub max_tenant_bytes: u64,
-    /// Webhook destinations allowed although loopback, link-local or private: networks
-    /// (`10.0.0.0/8`), addresses or host names, comma-separated.
-    #[arg(long, env = "AORTA_SSM_WEBHOOK_ALLOW", value_delimiter = ',')]
-    pub webhook_allow: Vec<String>,
-    /// Seconds a webhook delivery keeps being retried after its first attempt (at least 600).
-    #[arg(long, env = "AORTA_SSM_WEBHOOK_RETRY_SECS", default_value_t = Config::DEFAULT_WEBHOOK_RETRY_SECS)]
-    pub webhook_retry_secs: u64,
-    /// Seconds before the second webhook attempt; doubled after each failure, up to 300.
-    #[arg(long, env = "AORTA_SSM_WEBHOOK_BACKOFF_SECS", default_value_t = 5)]
-    pub webhook_backoff_secs: u64,
+    #[command(flatten)]
+    pub webhooks: WebhookArgs,
 }
 
 impl ServeArgs {
@@ -74,9 +67,7 @@ impl ServeArgs {
         c.require_auth = self.require_auth;
         c.max_tenant_jobs = self.max_tenant_jobs;
         c.max_tenant_bytes = self.max_tenant_bytes;
-        c.webhook_allow = self.webhook_allow.clone();
-        c.webhook_retry_window = Duration::from_secs(self.webhook_retry_secs.max(600));
-        c.webhook_backoff = Duration::from_secs(self.webhook_backoff_secs.max(1));
+        self.webhooks.apply(&mut c);
         c
     }
 }

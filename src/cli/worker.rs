@@ -1,12 +1,15 @@
 //! `aorta-ssm worker`: job workers without the HTTP API, on the same data directory or database
-//! as `serve` (scale-out: several worker processes share one queue through leases).
+//! as `serve` (scale-out: several worker processes share one queue through leases), and the
+//! webhook delivery loop (deliveries are leased too, so each is sent by one process).
 
 use clap::Args;
 use tokio::sync::watch;
 
 use super::serve::shutdown_signal;
 use super::store_args::StoreArgs;
+use super::webhook_args::WebhookArgs;
 use crate::service::AppState;
+use crate::service::auth::destination::AllowList;
 use crate::service::jobs::Runner;
 
 #[derive(Debug, Clone, Args)]
@@ -22,6 +25,8 @@ pub struct WorkerArgs {
     /// Seconds a job lease lasts without renewal before another worker may take the job.
     #[arg(long, env = "AORTA_SSM_JOB_LEASE_SECS", default_value_t = 60)]
     pub job_lease_secs: u64,
+    #[command(flatten)]
+    pub webhooks: WebhookArgs,
 }
 
 /// Runs workers until a shutdown signal; running jobs finish first.
@@ -34,10 +39,14 @@ pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
         config.max_faces = args.max_faces;
         config.max_vertices = args.max_faces.max(config.max_vertices);
         config.job_lease = std::time::Duration::from_secs(args.job_lease_secs.max(1));
+        args.webhooks.apply(&mut config);
+        let allow =
+            AllowList::parse(config.webhook_allow.as_slice()).map_err(anyhow::Error::msg)?;
         let n = config.workers.max(1);
         let state = AppState::open(config).await?;
         let (tx, rx) = watch::channel(false);
-        let workers = Runner::new(state.clone()).spawn(n, rx);
+        let mut workers = Runner::new(state.clone()).spawn(n, rx.clone());
+        workers.push(crate::service::webhooks::spawn(state.clone(), allow, rx)?);
         println!("aorta-ssm worker running {n} workers");
         shutdown_signal().await;
         tracing::info!("stopping workers");

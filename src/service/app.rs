@@ -37,6 +37,8 @@ impl AppState {
         let db = Db::connect(&config.database_url()).await?;
         // A crash between a job's end and its model's update leaves a model `training`.
         super::store::models::settle(&db, None).await?;
+        // A crash between a model's row and its job's insert leaves a model with no job.
+        super::store::models::settle_orphans(&db).await?;
         let blobs = BlobStore::local(&config.blob_dir())?;
         let models = Arc::new(ModelCache::new(config.model_cache_bytes));
         Ok(AppState {

@@ -62,6 +62,9 @@ pub struct Config {
     pub webhook_retry_window: Duration,
     /// Time limit of one webhook attempt.
     pub webhook_timeout: Duration,
+    /// PEM certificates (one or more) trusted for `https` webhook receivers besides the
+    /// system's roots: a hospital's own certificate authority.
+    pub webhook_ca_file: Option<PathBuf>,
 }
 
 impl Config {
@@ -103,6 +106,7 @@ impl Config {
             webhook_backoff: Duration::from_secs(5),
             webhook_retry_window: Duration::from_secs(Self::DEFAULT_WEBHOOK_RETRY_SECS),
             webhook_timeout: Duration::from_secs(10),
+            webhook_ca_file: None,
         }
     }
 

@@ -68,22 +68,63 @@ impl reqwest::dns::Resolve for GuardedResolver {
     }
 }
 
-/// Sends due deliveries until `shutdown` turns true.
+/// The webhook HTTP client: http and https (rustls with the ring provider; the system's roots,
+/// plus the certificates of `config.webhook_ca_file`), no redirects, no proxy, names resolved
+/// under the destination rules.
+pub fn client(config: &super::Config, allow: &AllowList) -> anyhow::Result<reqwest::Client> {
+    // The process-wide rustls provider; another part of the process may have installed it.
+    let _ = rustls::crypto::ring::default_provider().install_default();
+    let base = || {
+        reqwest::Client::builder()
+            // A redirect could lead anywhere, past the destination rules.
+            .redirect(reqwest::redirect::Policy::none())
+            .no_proxy()
+            .timeout(config.webhook_timeout)
+            .dns_resolver(Arc::new(GuardedResolver {
+                allow: allow.clone(),
+            }))
+            .user_agent(concat!("aorta-ssm/", env!("CARGO_PKG_VERSION")))
+    };
+    let built = match &config.webhook_ca_file {
+        Some(path) => {
+            let pem = std::fs::read(path).map_err(|e| {
+                anyhow::anyhow!("reading the webhook CA file {}: {e}", path.display())
+            })?;
+            let certs = reqwest::Certificate::from_pem_bundle(&pem).map_err(|e| {
+                anyhow::anyhow!(
+                    "the webhook CA file {} is not PEM certificates: {e}",
+                    path.display()
+                )
+            })?;
+            if certs.is_empty() {
+                anyhow::bail!(
+                    "the webhook CA file {} holds no certificate",
+                    path.display()
+                );
+            }
+            base().tls_certs_merge(certs).build()
+        }
+        None => base().build().or_else(|e| {
+            // No system roots (a bare container): http webhooks still work, https ones fail
+            // at delivery with an unknown issuer until a CA file is given.
+            tracing::warn!(
+                error = %e,
+                "no CA certificates on this system; https webhooks need --webhook-ca-file"
+            );
+            base().tls_certs_only([]).build()
+        }),
+    };
+    built.map_err(|e| anyhow::anyhow!("building the webhook client: {e}"))
+}
+
+/// Sends due deliveries until `shutdown` turns true (in `serve` and in every `worker`
+/// process: each delivery is claimed with a lease in the database, so one process sends it).
 pub fn spawn(
     state: AppState,
     allow: AllowList,
     mut shutdown: watch::Receiver<bool>,
-) -> Result<JoinHandle<()>, reqwest::Error> {
-    let client = reqwest::Client::builder()
-        // A redirect could lead anywhere, past the destination rules.
-        .redirect(reqwest::redirect::Policy::none())
-        .no_proxy()
-        .timeout(state.config.webhook_timeout)
-        .dns_resolver(Arc::new(GuardedResolver {
-            allow: allow.clone(),
-        }))
-        .user_agent(concat!("aorta-ssm/", env!("CARGO_PKG_VERSION")))
-        .build()?;
+) -> anyhow::Result<JoinHandle<()>> {
+    let client = client(&state.config, &allow)?;
     let sender = Sender {
         state,
         client,

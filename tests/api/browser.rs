@@ -1,7 +1,9 @@
-//! The dashboard in a real browser: starts the server with its worker pool and runs
-//! `tests/browser/dashboard.js` (playwright-core driving Debian's Chromium), which uploads three
-//! synthetic aortas, trains, moves a mode slider, preprocesses, fits and writes the README's
-//! screenshots to `docs/`. Skips with a reason when node, playwright-core or Chromium is missing,
+//! The dashboard in a real browser: starts the server with its worker pool and an API key (so
+//! keys are enforced on every `/v1` request, as on a hospital's server) and runs
+//! `tests/browser/dashboard.js` (playwright-core driving Debian's Chromium), which sees the page
+//! ask for the key, enters it, uploads three synthetic aortas, trains, moves a mode slider,
+//! preprocesses, fits and writes the README's screenshots to `docs/`; every request the page
+//! makes after that must carry the key (a 401 is a console error, which fails the run). Skips with a reason when node, playwright-core or Chromium is missing,
 //! unless `AORTA_SSM_REQUIRE_TOOLS=1`.
 
 use std::path::{Path, PathBuf};
@@ -94,8 +96,15 @@ async fn dashboard_trains_moves_a_mode_and_shows_a_fit_in_chromium() {
         std::fs::write(&path, io::write(&aorta.mesh, Format::Obj, Encoding::Ascii)).unwrap();
         files.push(path.to_string_lossy().into_owned());
     }
-    // The real worker pool: jobs run as the page watches, as in production.
+    // The real worker pool: jobs run as the page watches, as in production. A key exists, so
+    // the server enforces keys from the first request.
     let app = TestApp::spawn_with(|c| c.workers = 2).await;
+    let (_, key) = crate::security_helpers::make_key(&app, "radiology", "read,write").await;
+    assert_eq!(
+        app.get("/v1/meshes").await.status(),
+        401,
+        "keys are enforced"
+    );
     let shots = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs");
     std::fs::create_dir_all(&shots).unwrap();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/browser/dashboard.js");
@@ -106,6 +115,7 @@ async fn dashboard_trains_moves_a_mode_and_shows_a_fit_in_chromium() {
         .env("DASHBOARD_FILES", serde_json::to_string(&files).unwrap())
         .env("DASHBOARD_SHOTS", &shots)
         .env("CHROMIUM", &tools.chromium)
+        .env("DASHBOARD_KEY", &key)
         .kill_on_drop(true)
         .output();
     let out = tokio::time::timeout(Duration::from_secs(900), child)

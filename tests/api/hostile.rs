@@ -315,6 +315,34 @@ async fn r12_jobs_estimated_beyond_the_memory_budget_are_refused_before_queueing
     )
     .await;
     assert_eq!(p["code"], "over_memory_budget");
+    // A scan sent as the body is refused before it is stored: no mesh row, no blob.
+    let scan = io::write(&crate::helpers::tube(13, 4), Format::Stl, Encoding::Binary);
+    let sha = {
+        use sha2::Digest;
+        let d = sha2::Sha256::digest(&scan);
+        d.iter().map(|b| format!("{b:02x}")).collect::<String>()
+    };
+    let resp = app
+        .client
+        .post(app.url(&format!("/v1/models/{id}/fit")))
+        .header("content-type", "model/stl")
+        .body(scan)
+        .send()
+        .await
+        .unwrap();
+    let p = problem(resp, 422).await;
+    assert_eq!(p["code"], "over_memory_budget");
+    assert_eq!(
+        count(&app, "/v1/meshes").await,
+        3,
+        "the scan was not stored"
+    );
+    let blob = app.state().config.blob_dir().join("meshes").join(&sha);
+    assert!(
+        !blob.exists(),
+        "no blob for the refused scan: {}",
+        blob.display()
+    );
     assert_eq!(count(&app, "/v1/jobs").await, 0);
     assert_eq!(count(&app, "/v1/models").await, 1, "only the import");
 

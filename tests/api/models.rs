@@ -113,7 +113,10 @@ async fn identity_model_trains_end_to_end() {
     assert_eq!(resp.status(), 200);
     let mode: Value = resp.json().await.unwrap();
     assert_ne!(mode["vertices"], mean["vertices"]);
-    problem(app.get(&format!("/v1/models/{id}/modes/7")).await, 400).await;
+    // A mode past the model's modes does not exist: 404, not a bad request.
+    let p = problem(app.get(&format!("/v1/models/{id}/modes/7")).await, 404).await;
+    assert_eq!(p["code"], "not_found");
+    problem(app.get(&format!("/v1/models/{id}/modes/x")).await, 400).await;
     problem(
         app.get(&format!("/v1/models/{id}/modes/0?sd=99")).await,
         400,

@@ -199,7 +199,11 @@ async fn bad_picture_requests_are_problems() {
             400,
             "bad_sd",
         ),
-        (format!("/v1/models/{id}/modes/99/picture"), 400, "bad_mode"),
+        (
+            format!("/v1/models/{id}/modes/99/picture"),
+            404,
+            "not_found",
+        ),
         (format!("/v1/models/{id}/modes/x/picture"), 400, "bad_mode"),
         (
             format!("/v1/models/{id}/modes/0/picture?width=100000"),

@@ -711,3 +711,83 @@ async fn r12_the_720_byte_import_is_a_problem_and_the_server_keeps_serving() {
     app.assert_alive().await;
     assert_eq!(app.get("/ready").await.status(), 200);
 }
+
+/// A process that dies between a model's row and its training job's insert (the row names
+/// the job before the job exists) leaves a model `training` with no job; the next start
+/// settles it as `failed` with the reason, and leaves a model with a live job alone.
+#[tokio::test]
+async fn a_model_whose_job_was_never_queued_is_settled_at_the_restart() {
+    use aorta_ssm::service::store::models::{self, ModelRecord, ModelStatus};
+
+    let dir = tempfile::tempdir().unwrap();
+    let app = TestApp::spawn_in(dir.path(), |_| {}).await;
+    let mut ids = Vec::new();
+    for n in [10, 11, 12] {
+        let bytes =
+            aorta_ssm::mesh::io::write(&crate::helpers::tube(n, 4), Format::Obj, Encoding::Ascii);
+        let (_, m) = app.upload_ok(bytes, Some("model/obj"), "").await;
+        ids.push(m["id"].as_str().unwrap().to_string());
+    }
+    let resp = app
+        .client
+        .post(app.url("/v1/models"))
+        .json(&json!({"name": "live", "mesh_ids": ids, "correspondence": {"method": "none"}}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), 202);
+    let accepted: Value = resp.json().await.unwrap();
+    let live = accepted["model"]["id"].as_str().unwrap().to_string();
+    assert_eq!(accepted["model"]["job_id"], accepted["job"]["id"]);
+
+    // The state a crash between the two inserts leaves: the model row, naming a job id that
+    // was never inserted.
+    let orphan = uuid::Uuid::new_v4().to_string();
+    let now = aorta_ssm::service::store::now_ms();
+    models::insert(
+        &app.state().db,
+        &ModelRecord {
+            id: orphan.clone(),
+            tenant_id: "default".into(),
+            name: "orphan".into(),
+            status: ModelStatus::Training,
+            job_id: uuid::Uuid::new_v4().to_string(),
+            request: json!({"mesh_ids": ids}),
+            summary: None,
+            error: None,
+            created_at: now,
+            updated_at: now,
+        },
+    )
+    .await
+    .unwrap();
+    let m: Value = app
+        .get(&format!("/v1/models/{orphan}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(m["status"], "training");
+    app.stop().await;
+
+    let app = TestApp::spawn_in(dir.path(), |_| {}).await;
+    let m: Value = app
+        .get(&format!("/v1/models/{orphan}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(m["status"], "failed", "{m}");
+    assert!(m["error"].as_str().unwrap().contains("never queued"), "{m}");
+    let m: Value = app
+        .get(&format!("/v1/models/{live}"))
+        .await
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(
+        m["status"], "training",
+        "a model with a queued job is left to it: {m}"
+    );
+    assert_settled(&app).await;
+}

@@ -9,6 +9,8 @@ use hmac::{KeyInit, Mac};
 use reqwest::Method;
 use serde_json::{Value, json};
 
+use aorta_ssm::service::Config;
+
 use crate::helpers::{TestApp, problem, tube_bytes};
 use crate::security_helpers::{Receiver, get, make_key, request};
 
@@ -250,4 +252,274 @@ async fn a_training_request_takes_callback_url_in_its_body() {
         listed["items"][0]["webhook"]["state"], "pending",
         "{listed}"
     );
+}
+
+/// The test TLS material (tests/fixtures/tls/README.md).
+fn tls_fixture(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/tls")
+        .join(name)
+}
+
+/// An HTTPS webhook receiver on 127.0.0.1 with the fixture certificate (signed by the fixture
+/// CA): a minimal HTTP/1.1 server over tokio-rustls that records each request and answers 200.
+struct TlsReceiver {
+    url: String,
+    got: std::sync::Arc<std::sync::Mutex<Vec<crate::security_helpers::Received>>>,
+    /// TLS handshakes that failed (the sender did not trust the certificate).
+    refused: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+}
+
+impl TlsReceiver {
+    async fn start() -> TlsReceiver {
+        use std::sync::atomic::Ordering;
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        use tokio_rustls::rustls;
+        use tokio_rustls::rustls::pki_types::pem::PemObject;
+        use tokio_rustls::rustls::pki_types::{CertificateDer, PrivateKeyDer};
+
+        let certs: Vec<CertificateDer<'static>> =
+            CertificateDer::pem_file_iter(tls_fixture("receiver.pem"))
+                .unwrap()
+                .collect::<Result<_, _>>()
+                .unwrap();
+        let key = PrivateKeyDer::from_pem_file(tls_fixture("receiver.key")).unwrap();
+        let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
+        let config = rustls::ServerConfig::builder_with_provider(provider)
+            .with_safe_default_protocol_versions()
+            .unwrap()
+            .with_no_client_auth()
+            .with_single_cert(certs, key)
+            .unwrap();
+        let acceptor = tokio_rustls::TlsAcceptor::from(std::sync::Arc::new(config));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let got: std::sync::Arc<std::sync::Mutex<Vec<crate::security_helpers::Received>>> =
+            Default::default();
+        let refused = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let (g, r) = (got.clone(), refused.clone());
+        tokio::spawn(async move {
+            loop {
+                let Ok((tcp, _)) = listener.accept().await else {
+                    return;
+                };
+                let (acceptor, g, r) = (acceptor.clone(), g.clone(), r.clone());
+                tokio::spawn(async move {
+                    let Ok(mut tls) = acceptor.accept(tcp).await else {
+                        r.fetch_add(1, Ordering::SeqCst);
+                        return;
+                    };
+                    let mut buf = Vec::new();
+                    let mut chunk = [0u8; 4096];
+                    let head_end = loop {
+                        if let Some(at) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
+                            break at + 4;
+                        }
+                        match tls.read(&mut chunk).await {
+                            Ok(0) | Err(_) => return,
+                            Ok(n) => buf.extend_from_slice(&chunk[..n]),
+                        }
+                    };
+                    let head = String::from_utf8_lossy(&buf[..head_end]).to_string();
+                    let mut headers = axum::http::HeaderMap::new();
+                    for line in head.lines().skip(1) {
+                        if let Some((k, v)) = line.split_once(':') {
+                            headers.insert(
+                                axum::http::HeaderName::from_bytes(k.trim().as_bytes()).unwrap(),
+                                axum::http::HeaderValue::from_str(v.trim()).unwrap(),
+                            );
+                        }
+                    }
+                    let len: usize = headers
+                        .get("content-length")
+                        .and_then(|v| v.to_str().ok()?.parse().ok())
+                        .unwrap_or(0);
+                    while buf.len() < head_end + len {
+                        match tls.read(&mut chunk).await {
+                            Ok(0) | Err(_) => return,
+                            Ok(n) => buf.extend_from_slice(&chunk[..n]),
+                        }
+                    }
+                    let body = axum::body::Bytes::copy_from_slice(&buf[head_end..head_end + len]);
+                    g.lock()
+                        .unwrap()
+                        .push(crate::security_helpers::Received { headers, body });
+                    let _ = tls
+                        .write_all(
+                            b"HTTP/1.1 200 OK\r\ncontent-length: 0\r\nconnection: close\r\n\r\n",
+                        )
+                        .await;
+                    let _ = tls.shutdown().await;
+                });
+            }
+        });
+        TlsReceiver {
+            url: format!("https://127.0.0.1:{}/hook", addr.port()),
+            got,
+            refused,
+        }
+    }
+
+    async fn wait_for(&self, n: usize, secs: u64) -> Vec<crate::security_helpers::Received> {
+        let deadline = std::time::Instant::now() + Duration::from_secs(secs);
+        loop {
+            let got = self.got.lock().unwrap().clone();
+            if got.len() >= n || std::time::Instant::now() > deadline {
+                return got;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+}
+
+async fn report_with_callback(app: &TestApp, url: &str) -> String {
+    let mesh = upload(app, None).await;
+    let resp = app
+        .client
+        .post(app.url(&format!(
+            "/v1/meshes/{mesh}/report?callback_url={}",
+            url::form_urlencoded::byte_serialize(url.as_bytes()).collect::<String>()
+        )))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), 202, "{}", resp.text().await.unwrap());
+    let job: Value = resp.json().await.unwrap();
+    job["id"].as_str().unwrap().to_string()
+}
+
+#[tokio::test]
+async fn https_receivers_get_signed_deliveries_when_their_ca_is_trusted() {
+    let rx = TlsReceiver::start().await;
+    let app = TestApp::spawn_with(|c| {
+        c.webhook_allow = vec!["127.0.0.1".into()];
+        c.webhook_backoff = Duration::from_millis(100);
+        c.webhook_ca_file = Some(tls_fixture("ca.pem"));
+    })
+    .await;
+    let job_id = report_with_callback(&app, &rx.url).await;
+    app.run_pending_jobs().await;
+    let got = rx.wait_for(1, 30).await;
+    assert_eq!(got.len(), 1, "one delivery over https");
+    let secret: Value = app.get("/v1/webhooks/secret").await.json().await.unwrap();
+    let sig = got[0].headers["x-aorta-ssm-signature"].to_str().unwrap();
+    assert!(verify(
+        secret["secret"].as_str().unwrap(),
+        &got[0].body,
+        sig
+    ));
+    let job: Value = serde_json::from_slice(&got[0].body).unwrap();
+    assert_eq!(job["id"], job_id.as_str());
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let j = app.job(&job_id).await;
+        if j["webhook"]["state"] == "delivered" {
+            assert_eq!(j["webhook"]["last_status"], 200);
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "not recorded: {j}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+
+    // Without the CA file the same receiver is not trusted: the attempt fails (the TLS
+    // handshake is refused), is recorded on the job, and nothing is delivered.
+    let rx = TlsReceiver::start().await;
+    let app = allowed_app().await;
+    let job_id = report_with_callback(&app, &rx.url).await;
+    app.run_pending_jobs().await;
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let j = loop {
+        let j = app.job(&job_id).await;
+        if j["webhook"]["attempts"].as_i64().unwrap_or(0) >= 1 {
+            break j;
+        }
+        assert!(std::time::Instant::now() < deadline, "no attempt: {j}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    assert_eq!(j["webhook"]["state"], "pending", "retried later: {j}");
+    assert!(j["webhook"]["last_status"].is_null(), "{j}");
+    assert!(rx.got.lock().unwrap().is_empty(), "nothing delivered");
+    assert!(
+        rx.refused.load(std::sync::atomic::Ordering::SeqCst) >= 1,
+        "the handshake was refused"
+    );
+}
+
+#[tokio::test]
+async fn a_ca_file_that_is_no_certificate_stops_the_server_from_starting() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("ca.pem");
+    std::fs::write(&bad, "not a certificate").unwrap();
+    let mut config = aorta_ssm::service::Config::new(dir.path().join("data"));
+    config.bind = "127.0.0.1:0".parse().unwrap();
+    config.webhook_ca_file = Some(bad);
+    let err = aorta_ssm::service::Server::start(config)
+        .await
+        .err()
+        .expect("refused");
+    assert!(err.to_string().contains("webhook CA file"), "{err}");
+}
+
+/// Starts `aorta-ssm worker` on the store of `config`, delivering webhooks to loopback.
+fn worker_process(config: &Config) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_aorta-ssm"))
+        .arg("worker")
+        .arg("--data-dir")
+        .arg(&config.data_dir)
+        .arg("--database-url")
+        .arg(config.database_url())
+        .args(["--workers", "1", "--webhook-allow", "127.0.0.1"])
+        .args(["--webhook-backoff-secs", "1"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("worker starts")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn worker_processes_deliver_each_webhook_once() {
+    let rx = Receiver::start(vec![]).await;
+    let dir = tempfile::tempdir().unwrap();
+    // The API process queues the jobs and stops: only the two worker processes are left to
+    // run them and send their webhooks.
+    let app = TestApp::spawn_in(dir.path(), |c| c.webhook_allow = vec!["127.0.0.1".into()]).await;
+    let mut jobs = Vec::new();
+    for _ in 0..4 {
+        jobs.push(report_with_callback(&app, &rx.url).await);
+    }
+    let config = app.state().config.clone();
+    app.stop().await;
+    let mut workers = [worker_process(&config), worker_process(&config)];
+    let got = rx.wait_for(jobs.len(), 90).await;
+    // Time for a second sender to deliver a duplicate, if leases let it.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let got_after = rx.received();
+    for w in &mut workers {
+        let _ = w.kill();
+        let _ = w.wait();
+    }
+    assert_eq!(got.len(), jobs.len(), "every job's webhook was sent");
+    let mut ids: Vec<String> = got_after
+        .iter()
+        .map(|r| r.headers["x-aorta-ssm-job"].to_str().unwrap().to_string())
+        .collect();
+    ids.sort();
+    jobs.sort();
+    assert_eq!(
+        ids, jobs,
+        "each delivery exactly once across the two processes"
+    );
+    // The deliveries are recorded as delivered in the shared store.
+    let app = TestApp::spawn_in(dir.path(), |c| {
+        *c = Config {
+            workers: 0,
+            ..config
+        }
+    })
+    .await;
+    for id in &jobs {
+        let j = app.job(id).await;
+        assert_eq!(j["webhook"]["state"], "delivered", "{j}");
+        assert_eq!(j["webhook"]["attempts"], 1, "{j}");
+    }
 }

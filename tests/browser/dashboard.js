@@ -80,8 +80,16 @@ async function main() {
   try {
     await page.goto(base + "/#/meshes");
     if (process.env.DASHBOARD_KEY) {
+      // A keyed server: the page's first requests go without a key, get 401, and the page asks
+      // for one. The browser logs each refused request as a console error: those, and only
+      // those, are expected before the key is entered.
+      await page.waitForFunction(() => document.getElementById("key-state").textContent === "this server needs an API key");
+      check(true, "the page asks for an API key on a keyed server");
+      const refused = consoleErrors.splice(0);
+      check(refused.every((m) => m.includes("401")), "before the key only 401s were logged (" + refused.length + ")");
       await page.fill("#api-key", process.env.DASHBOARD_KEY);
       await page.click("#key-form button");
+      check((await page.textContent("#key-state")) === "key set for this session", "the key is set for the session");
     }
     await waitReady(page);
 

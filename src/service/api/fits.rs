@@ -14,7 +14,9 @@ use utoipa_axum::routes;
 
 use super::error::{ApiError, Problem};
 use super::jobs::JobDto;
-use super::meshes::{UploadParams, file_response, ingest, out_format, page_params, parse_id};
+use super::meshes::{
+    UploadParams, file_response, ingest_checked, out_format, page_params, parse_id,
+};
 use super::models::load_model;
 use super::tenant::Tenant;
 use crate::export::shell;
@@ -264,6 +266,15 @@ async fn create_fit(
                 .to_ascii_lowercase()
                 .starts_with("application/json")
         });
+    let (n_landmarks, n_modes) = (model.n_landmarks(), model.n_modes());
+    let budget_of = |size: budget::MeshSize, options: &FitOptions| {
+        budget::check(
+            "this fit",
+            budget::fit_bytes(size, n_landmarks, n_modes, options),
+            st.config.job_memory_bytes,
+        )
+        .map_err(ApiError::from)
+    };
     let (mesh, options) = if is_json {
         let body = axum::body::to_bytes(request.into_body(), 1024 * 1024)
             .await
@@ -282,21 +293,24 @@ async fn create_fit(
                 .map_err(|e| ApiError::bad_request("bad_options", format!("options: {e}")))?,
         };
         super::validate::fit(&options)?;
+        budget_of(budget::MeshSize::of(&mesh), &options)?;
         (mesh, options)
     } else {
-        let (mesh, _) = ingest(&st, &tenant, q, &headers, request).await?;
-        (mesh, FitOptions::default())
+        // The budget is checked on the parsed scan before it is stored: a fit that cannot run
+        // leaves no mesh behind.
+        let options = FitOptions::default();
+        let check = |report: &crate::mesh::report::MeshReport| {
+            budget_of(
+                budget::MeshSize {
+                    vertices: report.vertices,
+                    faces: report.faces,
+                },
+                &options,
+            )
+        };
+        let (mesh, _) = ingest_checked(&st, &tenant, q, &headers, request, &check).await?;
+        (mesh, options)
     };
-    budget::check(
-        "this fit",
-        budget::fit_bytes(
-            budget::MeshSize::of(&mesh),
-            model.n_landmarks(),
-            model.n_modes(),
-            &options,
-        ),
-        st.config.job_memory_bytes,
-    )?;
     let mesh_id = mesh.id;
     let payload = FitPayload {
         fit_id: uuid::Uuid::new_v4().to_string(),

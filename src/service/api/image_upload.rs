@@ -130,6 +130,7 @@ pub(crate) async fn ingest_image(
     bytes: Bytes,
     image_sha256: String,
     image_bytes: u64,
+    check: super::meshes::PreStoreCheck<'_>,
 ) -> Result<(MeshRecord, bool), ApiError> {
     let limits = st.config.image_limits();
     let max_faces = st.config.max_faces;
@@ -155,6 +156,7 @@ pub(crate) async fn ingest_image(
     })
     .await
     .map_err(|e| ApiError::Internal(format!("surface extraction task failed: {e}")))??;
+    check(&report)?;
 
     let sha256 = hex(&Sha256::digest(&ply));
     if let Some(existing) = store::meshes::find_by_hash(&st.db, tenant.id(), &sha256, "mm").await? {

@@ -318,6 +318,24 @@ pub(crate) async fn ingest(
     headers: &HeaderMap,
     request: Request,
 ) -> Result<(MeshRecord, bool), ApiError> {
+    ingest_checked(st, tenant, q, headers, request, &|_| Ok(())).await
+}
+
+/// A check of a parsed upload's report that runs before anything is stored (a raw-body fit's
+/// memory budget): refused, the upload leaves no blob and no row.
+pub(crate) type PreStoreCheck<'a> =
+    &'a (dyn Fn(&crate::mesh::report::MeshReport) -> Result<(), ApiError> + Sync);
+
+/// As [`ingest`], with `check` run on the parsed mesh's report before the blob and the row are
+/// written (and on an existing mesh's report when the bytes are already stored).
+pub(crate) async fn ingest_checked(
+    st: &AppState,
+    tenant: &Tenant,
+    q: UploadParams,
+    headers: &HeaderMap,
+    request: Request,
+    check: PreStoreCheck<'_>,
+) -> Result<(MeshRecord, bool), ApiError> {
     if let Some(name) = &q.name {
         super::validate::name(name)?;
     }
@@ -392,6 +410,7 @@ pub(crate) async fn ingest(
     if let Some(existing) =
         store::meshes::find_by_hash(&st.db, tenant.id(), &spooled.sha256, units.name()).await?
     {
+        check(&existing.report)?;
         return Ok((existing, false));
     }
     let bytes = spooled.read().await?;
@@ -403,7 +422,7 @@ pub(crate) async fn ingest(
         let options = super::image_upload::mask_options(q.label, q.smooth);
         let (sha, len) = (spooled.sha256.clone(), spooled.len);
         return super::image_upload::ingest_image(
-            st, tenant, q.name, image, options, bytes, sha, len,
+            st, tenant, q.name, image, options, bytes, sha, len, check,
         )
         .await;
     }
@@ -414,6 +433,7 @@ pub(crate) async fn ingest(
     })
     .await
     .map_err(|e| ApiError::Internal(format!("parsing task failed: {e}")))??;
+    check(&parsed.report)?;
 
     // Blob first, then the row that refers to it: a crash in between leaves an unreferenced
     // blob (harmless, content-addressed), never a row without its file.

@@ -160,8 +160,9 @@ pub struct ModelDto {
     /// Inputs (mesh id, sha256), every option with defaults, lambda_cut, seeds, software version.
     #[schema(value_type = Option<Object>)]
     pub provenance: Option<serde_json::Value>,
-    /// Per training shape: mesh id and its surface fit distances (mm).
-    #[schema(value_type = Option<Object>)]
+    /// Per training shape: mesh id and its surface fit distances (mm); empty for an imported
+    /// model.
+    #[schema(value_type = Option<Vec<Object>>)]
     pub shapes: Option<serde_json::Value>,
     /// Why training failed.
     pub error: Option<String>,
@@ -260,6 +261,19 @@ pub struct ModelListParams {
     pub cursor: Option<String>,
 }
 
+/// Query of `GET /v1/models/{id}/mean`: a mesh format, no `sd` (SPEC 2).
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct MeanParams {
+    /// `obj`, `stl`, `ply`, `vtk` or `json` (default `ply`).
+    #[param(value_type = Option<crate::service::api::validate::MeshOutFormat>)]
+    pub format: Option<String>,
+    /// `binary` (default) or `ascii`, for STL and PLY.
+    #[param(value_type = Option<crate::service::api::validate::EncodingParam>)]
+    pub encoding: Option<String>,
+}
+
+/// Query of `GET /v1/models/{id}/modes/{k}`.
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct ModelMeshParams {
@@ -269,7 +283,7 @@ pub struct ModelMeshParams {
     /// `binary` (default) or `ascii`, for STL and PLY.
     #[param(value_type = Option<crate::service::api::validate::EncodingParam>)]
     pub encoding: Option<String>,
-    /// Standard deviations along the mode (modes only; default 3, within -10..=10).
+    /// Standard deviations along the mode (default 3, within -10..=10).
     #[param(minimum = -10.0, maximum = 10.0)]
     pub sd: Option<f64>,
 }
@@ -383,13 +397,17 @@ async fn create_model(
         st.config.job_memory_bytes,
     )?;
     let model_id = uuid::Uuid::new_v4().to_string();
+    // The job's id is chosen first so the model row names it from the start: a process that
+    // dies before the job is inserted leaves a model whose job does not exist, which the next
+    // start settles as failed (`models::settle_orphans`).
+    let job_id = uuid::Uuid::new_v4().to_string();
     let now = store::now_ms();
     let record = ModelRecord {
         id: model_id.clone(),
         tenant_id: tenant.id().to_string(),
         name: req.name,
         status: ModelStatus::Training,
-        job_id: String::new(),
+        job_id: job_id.clone(),
         request: serde_json::json!({
             "mesh_ids": ids,
             "reference_mesh_id": ids[reference],
@@ -407,12 +425,23 @@ async fn create_model(
         mesh_ids: ids,
         options,
     };
-    let job = crate::service::jobs::enqueue::<TrainJob>(&st, tenant.id(), &payload).await?;
-    models::set_job(&st.db, tenant.id(), &model_id, &job.id).await?;
-    let record = ModelRecord {
-        job_id: job.id.clone(),
-        ..record
-    };
+    let job =
+        match crate::service::jobs::enqueue_as::<TrainJob>(&st, tenant.id(), &job_id, &payload)
+            .await
+        {
+            Ok(job) => job,
+            Err(e) => {
+                // Not queued: the model must not wait for a job that will never run.
+                let _ = models::set_failed(
+                    &st.db,
+                    tenant.id(),
+                    &model_id,
+                    "training could not be queued",
+                )
+                .await;
+                return Err(e.into());
+            }
+        };
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id))
         .unwrap_or_else(|_| HeaderValue::from_static("/v1/jobs"));
     Ok((
@@ -518,7 +547,7 @@ pub(crate) async fn load_model(
 
 /// The mean shape as a mesh of the landmark grid.
 #[utoipa::path(get, path = "/v1/models/{id}/mean", tag = "models",
-    params(("id" = String, Path, description = "Model id"), ModelMeshParams),
+    params(("id" = String, Path, description = "Model id"), MeanParams),
     responses(
         (status = 200, description = "The mesh file, or `{vertices, faces}` for json",
             content((Vec<u8> = "model/obj"), (Vec<u8> = "model/stl"), (Vec<u8> = "application/x-ply"),
@@ -530,7 +559,7 @@ async fn model_mean(
     State(st): State<AppState>,
     tenant: Tenant,
     id: Result<Path<String>, PathRejection>,
-    query: Result<Query<ModelMeshParams>, QueryRejection>,
+    query: Result<Query<MeanParams>, QueryRejection>,
 ) -> Result<Response, ApiError> {
     let id = parse_id("model", id)?;
     let Query(q) = query?;
@@ -560,8 +589,8 @@ async fn model_mean(
         (status = 200, description = "The mesh file, or `{vertices, faces}` for json",
             content((Vec<u8> = "model/obj"), (Vec<u8> = "model/stl"), (Vec<u8> = "application/x-ply"),
                 (Vec<u8> = "application/vnd.vtk"), ("application/json"))),
-        (status = 400, description = "Unknown format, bad sd, or no such mode", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
+        (status = 400, description = "Unknown format or encoding, bad sd, or a mode index that is no number", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such model, or no mode `k` in it (`k` at or past its number of modes)", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json")))]
 async fn model_mode(
     State(st): State<AppState>,
@@ -584,11 +613,14 @@ async fn model_mode(
     let sd = q.sd.unwrap_or(3.0);
     validate::sd(sd)?;
     let (_, model) = load_model(&st, &tenant, &id).await?;
+    // Mode k of a model with fewer modes is a resource that does not exist: 404, as an
+    // unknown model (the document cannot bound k, which depends on the model).
+    no_such_mode(&id, k, model.n_modes())?;
     let mesh_id = id.clone();
     let (body, content_type) = blocking("meshing a mode", move || {
         let points = model
             .mode(k, sd)
-            .map_err(|e| ApiError::bad_request("bad_mode", e.to_string()))?;
+            .map_err(|e| ApiError::Internal(format!("mode {k} of {mesh_id}: {e}")))?;
         let mesh = model
             .mesh(points)
             .map_err(|e| ApiError::Internal(format!("meshing mode {k} of {mesh_id}: {e}")))?;
@@ -600,6 +632,17 @@ async fn model_mode(
         body,
         content_type,
         out,
+    ))
+}
+
+/// 404 for mode `k` of a model with `modes` modes when `k >= modes`.
+pub(crate) fn no_such_mode(model_id: &str, k: usize, modes: usize) -> Result<(), ApiError> {
+    if k < modes {
+        return Ok(());
+    }
+    Err(ApiError::not_found(
+        "mode",
+        format!("{k} of model {model_id} (it has {modes} modes, numbered from 0)"),
     ))
 }
 

@@ -104,8 +104,8 @@ fn picture_response(name: &str, bytes: Vec<u8>, format: PictureFormat) -> Respon
     responses(
         (status = 200, description = "The picture",
             content((Vec<u8> = "image/png"), (String = "image/svg+xml"))),
-        (status = 400, description = "Unknown format, bad sd or size, or no such mode", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
+        (status = 400, description = "Unknown format, bad sd or size, or a mode index that is no number", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such model, or no mode `k` in it (`k` at or past its number of modes)", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json")))]
 async fn mode_picture(
     State(st): State<AppState>,
@@ -134,15 +134,7 @@ async fn mode_picture(
         ));
     }
     let (_, model) = load_model(&st, &tenant, &id).await?;
-    if k >= model.n_modes() {
-        return Err(ApiError::bad_request(
-            "bad_mode",
-            format!(
-                "mode {k} does not exist: the model has {} modes, numbered from 0",
-                model.n_modes()
-            ),
-        ));
-    }
+    super::models::no_such_mode(&id, k, model.n_modes())?;
     let bytes = tokio::task::spawn_blocking(move || {
         let scene = render::surface::mode_picture(&model, k, sd, w, h)?;
         render::encode(&scene, format)

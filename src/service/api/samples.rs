@@ -29,22 +29,66 @@ pub fn router() -> OpenApiRouter<AppState> {
 }
 
 /// Body of `POST /v1/models/{id}/samples`: either `coefficients` (one sample) or `count`
-/// (random samples, with `seed`).
-#[derive(Debug, Deserialize, ToSchema)]
+/// (random samples, with `seed`). A field given as `null` is refused like a wrong type: the
+/// document's two shapes have no nullable `coefficients` or `count`.
+#[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SampleRequest {
+    #[serde(default, deserialize_with = "present")]
+    pub coefficients: Option<Vec<f64>>,
+    #[serde(default, deserialize_with = "present")]
+    pub count: Option<usize>,
+    pub seed: Option<u64>,
+}
+
+/// A field that, when present, holds a value (`null` is an error, absence is `None`).
+fn present<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    T::deserialize(d).map(Some)
+}
+
+/// `{coefficients}`: one sample at the given coefficients.
+#[derive(Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)] // the document's shape of `SampleRequest`, never built
+struct SampleGiven {
     /// beta in standard deviations, one per mode from the first; missing ones are 0, more
     /// than the model's modes is a 422.
     #[schema(schema_with = super::validate::coefficients_schema)]
-    pub coefficients: Option<Vec<f64>>,
+    coefficients: Vec<f64>,
+}
+
+/// `{count, seed}`: random samples.
+#[derive(Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)] // the document's shape of `SampleRequest`, never built
+struct SampleRandom {
     /// How many samples with beta drawn from a standard normal (1 to the configured maximum,
     /// default 100; more is a 422).
-    #[schema(value_type = Option<u32>, minimum = 1, maximum = 100)]
-    pub count: Option<usize>,
+    #[schema(minimum = 1, maximum = 100)]
+    count: u32,
     /// Seed of the draws (ChaCha8); the same seed and count give the same samples. Default: a
     /// fresh seed, reported in the answer.
-    pub seed: Option<u64>,
+    seed: Option<u64>,
 }
+
+impl utoipa::PartialSchema for SampleRequest {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        utoipa::openapi::schema::OneOfBuilder::new()
+            .item(<SampleGiven as utoipa::PartialSchema>::schema())
+            .item(<SampleRandom as utoipa::PartialSchema>::schema())
+            .description(Some(
+                "Either `{coefficients}` (one sample) or `{count, seed}` (random samples); \
+                 not both, not neither.",
+            ))
+            .into()
+    }
+}
+
+impl ToSchema for SampleRequest {}
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]

@@ -15,11 +15,6 @@ pub enum DestinationError {
     BadUrl(String),
     #[error("callback_url must be http or https, not `{0}`")]
     Scheme(String),
-    #[error(
-        "this build sends webhooks over plain http only (no TLS client compiled in): use an http \
-         receiver, or a TLS-terminating relay inside your network"
-    )]
-    NoTls,
     #[error("callback_url must not carry a user name or password")]
     Credentials,
     #[error("callback_url is longer than 2048 characters")]
@@ -120,11 +115,6 @@ pub fn is_public(ip: IpAddr) -> bool {
     }
 }
 
-/// Whether the webhook sender can speak TLS. It cannot yet: the tree has no TLS stack, and
-/// adding one (rustls and its crypto) is a large build; `https` callbacks are refused clearly
-/// rather than failing at delivery.
-pub const TLS_AVAILABLE: bool = false;
-
 /// Parses a callback URL and checks its form (scheme, no credentials, length).
 pub fn parse_url(s: &str) -> Result<Url, DestinationError> {
     if s.len() > 2048 {
@@ -133,9 +123,6 @@ pub fn parse_url(s: &str) -> Result<Url, DestinationError> {
     let url = Url::parse(s).map_err(|e| DestinationError::BadUrl(e.to_string()))?;
     if !matches!(url.scheme(), "http" | "https") {
         return Err(DestinationError::Scheme(url.scheme().to_string()));
-    }
-    if url.scheme() == "https" && !TLS_AVAILABLE {
-        return Err(DestinationError::NoTls);
     }
     if !url.username().is_empty() || url.password().is_some() {
         return Err(DestinationError::Credentials);
@@ -220,11 +207,8 @@ mod tests {
     #[test]
     fn urls_must_be_http_without_credentials() {
         assert!(parse_url("http://example.org/hook").is_ok());
-        assert_eq!(
-            parse_url("https://example.org/hook").is_ok(),
-            TLS_AVAILABLE,
-            "https is accepted exactly when the sender can speak TLS"
-        );
+        // The sender speaks TLS (rustls): https is a destination like http.
+        assert!(parse_url("https://example.org/hook").is_ok());
         assert_eq!(
             parse_url("ftp://example.org/").unwrap_err(),
             DestinationError::Scheme("ftp".into())

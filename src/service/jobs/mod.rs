@@ -189,10 +189,22 @@ pub async fn enqueue<J: Job>(
     tenant: &str,
     payload: &J::Payload,
 ) -> Result<store::jobs::JobRecord, StoreError> {
+    enqueue_as::<J>(state, tenant, &uuid::Uuid::new_v4().to_string(), payload).await
+}
+
+/// As [`enqueue`], under the job id `id` chosen beforehand (a training's model row names its
+/// job before the job is queued).
+pub async fn enqueue_as<J: Job>(
+    state: &AppState,
+    tenant: &str,
+    id: &str,
+    payload: &J::Payload,
+) -> Result<store::jobs::JobRecord, StoreError> {
     let payload = serde_json::to_value(payload)
         .map_err(|e| StoreError::Corrupt(format!("payload of {}: {e}", J::KIND)))?;
-    let mut job = store::jobs::insert(
+    let mut job = store::jobs::insert_with_id(
         &state.db,
+        id,
         tenant,
         J::KIND,
         &payload,

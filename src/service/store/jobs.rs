@@ -147,14 +147,27 @@ pub async fn insert(
     payload: &serde_json::Value,
     max_attempts: u32,
 ) -> Result<JobRecord, StoreError> {
-    let now = now_ms();
     let id = uuid::Uuid::new_v4().to_string();
+    insert_with_id(db, &id, tenant, kind, payload, max_attempts).await
+}
+
+/// As [`insert`], with the job id chosen by the caller (a model row names its training job
+/// before the job exists; see `models::settle_orphans`).
+pub async fn insert_with_id(
+    db: &Db,
+    id: &str,
+    tenant: &str,
+    kind: &str,
+    payload: &serde_json::Value,
+    max_attempts: u32,
+) -> Result<JobRecord, StoreError> {
+    let now = now_ms();
     let row: JobRow = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "INSERT INTO jobs (id, tenant_id, kind, state, payload, max_attempts, run_after, \
          created_at, updated_at) VALUES ($1, $2, $3, 'queued', $4, $5, $6, $6, $6) \
          RETURNING {COLUMNS}"
     )))
-    .bind(&id)
+    .bind(id)
     .bind(tenant)
     .bind(kind)
     .bind(payload.to_string())

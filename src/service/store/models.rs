@@ -203,6 +203,24 @@ pub async fn settle(db: &Db, job: Option<&str>) -> Result<u64, StoreError> {
     Ok(done.rows_affected())
 }
 
+/// Ends the models left `training` with no job at all: a model row is written naming its
+/// training job before the job is inserted (so a worker that claims the job always finds the
+/// model), and a process that dies between the two leaves a model whose job never existed.
+/// Run at start-up. Another process creating a model at that very moment could have its model
+/// marked failed before its job lands; the job then still runs and makes the model ready.
+pub async fn settle_orphans(db: &Db) -> Result<u64, StoreError> {
+    let done = sqlx::query(
+        "UPDATE models SET status = 'failed', updated_at = $1, error = \
+             'training was never queued: the server stopped while the model was being created' \
+         WHERE status = 'training' AND NOT EXISTS ( \
+             SELECT 1 FROM jobs j WHERE j.id = models.job_id)",
+    )
+    .bind(now_ms())
+    .execute(&db.pool)
+    .await?;
+    Ok(done.rows_affected())
+}
+
 pub async fn get(db: &Db, tenant: &str, id: &str) -> Result<Option<ModelRecord>, StoreError> {
     let row: Option<Row> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "SELECT {COLUMNS} FROM models WHERE tenant_id = $1 AND id = $2"
