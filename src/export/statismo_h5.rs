@@ -515,7 +515,8 @@ mod tests {
         // Each configured limit, one below what the file holds, refuses it.
         let bytes = base.bytes();
         let d = ModelLimits::default();
-        let k = m.n_modes();
+        // The modes the file holds: statismo keeps those of non-zero variance.
+        let k = statismo_arrays(&m).unwrap().pca_variance.len();
         for (limits, field) in [
             (
                 ModelLimits {

@@ -72,7 +72,10 @@ impl reqwest::dns::Resolve for GuardedResolver {
 /// plus the certificates of `config.webhook_ca_file`), no redirects, no proxy, names resolved
 /// under the destination rules.
 pub fn client(config: &super::Config, allow: &AllowList) -> anyhow::Result<reqwest::Client> {
-    // The process-wide rustls provider; another part of the process may have installed it.
+    // The process-wide rustls provider (another part of the process may have installed it).
+    // ring's lacks the post-quantum key exchange of aws-lc-rs, which needs a large C build;
+    // classical ECDHE is what webhook receivers offer today.
+    #[allow(deprecated)]
     let _ = rustls::crypto::ring::default_provider().install_default();
     let base = || {
         reqwest::Client::builder()

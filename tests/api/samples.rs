@@ -198,7 +198,7 @@ async fn bad_sample_requests_are_problems() {
     .await;
     let p = problem(
         sample(&app, &id, "?format=stl", json!({"count": 2})).await,
-        400,
+        422,
     )
     .await;
     assert_eq!(p["code"], "one_sample_per_file");

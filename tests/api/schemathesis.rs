@@ -1,7 +1,8 @@
 //! The API as schemathesis sees it: every operation of the served OpenAPI document, generated
 //! valid and invalid inputs, `--checks all` (server errors, undocumented statuses and content
-//! types, response schemas, invalid data accepted, valid data refused, ...) against a live
-//! server. The document declares the bounds the handlers enforce, so the run finds nothing.
+//! types, response schemas, invalid data accepted, valid data refused, requests without the
+//! key accepted, ...) against a live server holding one tenant's model and key. The document
+//! declares the bounds the handlers enforce, so the run finds nothing.
 //!
 //! The tool: `AORTA_SSM_SCHEMATHESIS` (an executable), else `$AORTA_SSM_PYTHON -m
 //! schemathesis`, else `schemathesis` on PATH. Absent, the test says why and passes, unless
@@ -40,16 +41,32 @@ fn schemathesis() -> Option<Command> {
 /// (unreadable), 415 (format not recognised) and 422 (not a usable mesh or model) are the
 /// right answers to valid-looking bytes; every other check, and every other operation, keeps
 /// schemathesis' defaults.
+///
+/// `POST /v1/models/{id}/samples` also takes 422: how many coefficients a model takes, and
+/// that a mesh format holds one sample, depend on the model and on the query, which no schema
+/// of the body can say. The lists keep schemathesis' defaults otherwise (401, 403, 429).
 const CONFIG: &str = r#"
 [[operations]]
 include-path = "/v1/meshes"
 include-method = "POST"
-checks.positive_data_acceptance.expected-statuses = ["2xx", "400", "404", "409", "413", "415", "422"]
+checks.positive_data_acceptance.expected-statuses = ["2xx", "400", "401", "403", "404", "409", "413", "415", "422", "429"]
 
 [[operations]]
 include-path = "/v1/models/import"
 include-method = "POST"
-checks.positive_data_acceptance.expected-statuses = ["2xx", "400", "404", "409", "413", "422"]
+checks.positive_data_acceptance.expected-statuses = ["2xx", "400", "401", "403", "404", "409", "413", "422", "429"]
+
+# Revoking the run's own key would turn every later request into a 401 (revocation is tested
+# in tests/api/auth.rs and serve_bind.rs).
+[[operations]]
+include-path = "/v1/keys/{id}"
+include-method = "DELETE"
+enabled = false
+
+[[operations]]
+include-path = "/v1/models/{id}/samples"
+include-method = "POST"
+checks.positive_data_acceptance.expected-statuses = ["2xx", "401", "403", "404", "409", "422", "429"]
 "#;
 
 /// `failures="N"` and `errors="N"` of the JUnit report's test suites, summed.
@@ -65,9 +82,9 @@ fn junit_count(xml: &str, attr: &str) -> usize {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "5 failures remain (ModelDto response schema on GET /v1/models and /v1/models/{id}; \
-            /mean accepts an out-of-range sd it ignores; /modes/{k} refuses k past the model's \
-            modes with 400; /samples accepts a body the schema forbids): run with --ignored"]
+#[ignore = "4 failures remain once the run is authenticated: picture/chart `format` has no enum in \
+            the document; 400/422 for a bad callback_url are not documented on the job routes; \
+            /samples accepts an unknown `encoding` with format json: run with --ignored"]
 async fn schemathesis_finds_no_failures_with_all_checks() {
     let Some(mut cmd) = schemathesis() else {
         let why = "schemathesis not found (AORTA_SSM_SCHEMATHESIS, AORTA_SSM_PYTHON or PATH)";
@@ -81,6 +98,15 @@ async fn schemathesis_finds_no_failures_with_all_checks() {
     let app = TestApp::spawn().await;
     // A ready model, so the model routes have something to find besides 404s.
     import(&app, &synth_model(4, [9, 7])).await;
+    // Then the tenant's key: from here on the server enforces keys, and schemathesis sends
+    // this one (its `ignored_auth` check tries every operation without it and expects 401).
+    let (_, key) = crate::security_helpers::make_key(
+        &app,
+        aorta_ssm::service::api::tenant::Tenant::DEFAULT,
+        "read,write,admin",
+    )
+    .await;
+    assert_eq!(app.get("/v1/models").await.status(), 401);
     let dir = tempfile::tempdir().unwrap();
     let junit: PathBuf = dir.path().join("junit.xml");
     let config = dir.path().join("schemathesis.toml");
@@ -90,6 +116,8 @@ async fn schemathesis_finds_no_failures_with_all_checks() {
         .arg("run")
         .arg(app.url("/openapi.json"))
         .args(["--checks", "all", "--max-examples", "25", "--seed", "12"])
+        .arg("--header")
+        .arg(format!("Authorization: Bearer {key}"))
         .args(["--workers", "1", "--no-color", "--request-timeout", "30"])
         .args(["--generation-database", "none", "--report", "junit"])
         .arg("--report-junit-path")

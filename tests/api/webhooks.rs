@@ -284,6 +284,7 @@ impl TlsReceiver {
                 .collect::<Result<_, _>>()
                 .unwrap();
         let key = PrivateKeyDer::from_pem_file(tls_fixture("receiver.key")).unwrap();
+        #[allow(deprecated)] // ring has no post-quantum key exchange; fine for a test receiver
         let provider = std::sync::Arc::new(rustls::crypto::ring::default_provider());
         let config = rustls::ServerConfig::builder_with_provider(provider)
             .with_safe_default_protocol_versions()
@@ -487,7 +488,7 @@ async fn worker_processes_deliver_each_webhook_once() {
     for _ in 0..4 {
         jobs.push(report_with_callback(&app, &rx.url).await);
     }
-    let config = app.state().config.clone();
+    let config: Config = (*app.state().config).clone();
     app.stop().await;
     let mut workers = [worker_process(&config), worker_process(&config)];
     let got = rx.wait_for(jobs.len(), 90).await;

@@ -166,10 +166,10 @@ pub fn random_coefficients(n_modes: usize, count: usize, seed: u64) -> Vec<Vec<f
         (status = 200, description = "The samples as JSON, or one sample as a mesh file",
             content((SamplesDto = "application/json"), (Vec<u8> = "model/obj"), (Vec<u8> = "model/stl"),
                 (Vec<u8> = "application/x-ply"), (Vec<u8> = "application/vnd.vtk"))),
-        (status = 400, description = "Bad body, format or encoding; several samples in a mesh format", body = Problem, content_type = "application/problem+json"),
+        (status = 400, description = "Bad body, format or encoding", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "More coefficients than modes, or more samples than allowed", body = Problem, content_type = "application/problem+json")))]
+        (status = 422, description = "More coefficients than modes, more samples than allowed, or several samples in a mesh format", body = Problem, content_type = "application/problem+json")))]
 async fn sample_model(
     State(st): State<AppState>,
     tenant: Tenant,
@@ -226,7 +226,8 @@ async fn sample_model(
     };
     if matches!(out, OutFormat::File(..)) && matches!(plan, Plan::Random { count, .. } if count > 1)
     {
-        return Err(ApiError::bad_request(
+        // Well-formed, but a mesh file holds one shape: 422, as too many coefficients.
+        return Err(ApiError::unprocessable(
             "one_sample_per_file",
             "a mesh file holds one sample; use format=json for several",
         ));
