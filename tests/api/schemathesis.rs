@@ -56,6 +56,13 @@ include-path = "/v1/models/import"
 include-method = "POST"
 checks.positive_data_acceptance.expected-statuses = ["2xx", "400", "401", "403", "404", "409", "413", "422", "429"]
 
+# A job route refuses a schema-valid callback_url whose host does not resolve (422): whether a
+# name resolves is no schema's to say.
+[[operations]]
+include-path-regex = "^/v1/(meshes/\\{id\\}/(report|preprocess)|models/\\{id\\}/fit|models)$"
+include-method = "POST"
+checks.positive_data_acceptance.expected-statuses = ["2xx", "400", "401", "403", "404", "409", "413", "415", "422", "429"]
+
 # Revoking the run's own key would turn every later request into a 401 (revocation is tested
 # in tests/api/auth.rs and serve_bind.rs).
 [[operations]]
@@ -82,9 +89,8 @@ fn junit_count(xml: &str, attr: &str) -> usize {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "4 failures remain once the run is authenticated: picture/chart `format` has no enum in \
-            the document; 400/422 for a bad callback_url are not documented on the job routes; \
-            /samples accepts an unknown `encoding` with format json: run with --ignored"]
+#[ignore = "1 failure remains: GET /v1/models/{id}/charts/{chart} answers 400 for a chart name \
+            the document's plain-string `chart` allows: run with --ignored"]
 async fn schemathesis_finds_no_failures_with_all_checks() {
     let Some(mut cmd) = schemathesis() else {
         let why = "schemathesis not found (AORTA_SSM_SCHEMATHESIS, AORTA_SSM_PYTHON or PATH)";

@@ -56,6 +56,7 @@ use error::ApiError;
         validate::MeshInFormat,
         validate::FitOutFormat,
         validate::EncodingParam,
+        validate::PictureFormatParam,
         validate::UnitsParam,
         validate::ScoresFormat,
         validate::ExportFormat,

@@ -28,12 +28,16 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[into_params(parameter_in = Query)]
 pub struct ModePictureParams {
     /// Standard deviations either side of the mean (default 3, within 0..=10).
+    #[param(minimum = 0.0, maximum = 10.0)]
     pub sd: Option<f64>,
     /// `png` (default) or `svg`.
+    #[param(value_type = Option<crate::service::api::validate::PictureFormatParam>)]
     pub format: Option<String>,
     /// Pixels, 160..=4096 (default 960).
+    #[param(minimum = 160, maximum = 4096)]
     pub width: Option<u32>,
     /// Pixels, 160..=4096 (default 720).
+    #[param(minimum = 160, maximum = 4096)]
     pub height: Option<u32>,
 }
 
@@ -41,10 +45,13 @@ pub struct ModePictureParams {
 #[into_params(parameter_in = Query)]
 pub struct ChartParams {
     /// `svg` (default) or `png`.
+    #[param(value_type = Option<crate::service::api::validate::PictureFormatParam>)]
     pub format: Option<String>,
     /// Pixels, 160..=4096 (default 640).
+    #[param(minimum = 160, maximum = 4096)]
     pub width: Option<u32>,
     /// Pixels, 160..=4096 (default 400).
+    #[param(minimum = 160, maximum = 4096)]
     pub height: Option<u32>,
 }
 

@@ -70,8 +70,8 @@ struct SampleRandom {
     /// default 100; more is a 422).
     #[schema(minimum = 1, maximum = 100)]
     count: u32,
-    /// Seed of the draws (ChaCha8); the same seed and count give the same samples. Default: a
-    /// fresh seed, reported in the answer.
+    /// Seed of the draws (ChaCha8), 0 to 2^63 - 1; the same seed and count give the same
+    /// samples. Default: a fresh seed, reported in the answer.
     seed: Option<u64>,
 }
 
@@ -180,7 +180,11 @@ async fn sample_model(
     let id = parse_id("model", id)?;
     let Query(q) = query?;
     let out = match q.format.as_deref() {
-        None => OutFormat::Json,
+        None => {
+            // JSON ignores the encoding, but an unknown one is still a bad request.
+            out_format(None, q.encoding.as_deref(), Format::Ply)?;
+            OutFormat::Json
+        }
         f => out_format(f, q.encoding.as_deref(), Format::Ply)?,
     };
     let req: SampleRequest = serde_json::from_slice(&body)
@@ -212,9 +216,16 @@ async fn sample_model(
                     format!("count {count} is more than the {max} samples one request may ask for"),
                 ));
             }
+            // The document's seed is an int64 (clients in most languages hold no larger).
+            if req.seed.is_some_and(|s| s > i64::MAX as u64) {
+                return Err(ApiError::bad_request(
+                    "bad_seed",
+                    format!("seed must be 0 to {}", i64::MAX),
+                ));
+            }
             Plan::Random {
                 count,
-                seed: req.seed.unwrap_or_else(rand::random),
+                seed: req.seed.unwrap_or_else(|| rand::random::<u64>() >> 1),
             }
         }
         _ => {

@@ -62,6 +62,15 @@ pub fn document(doc: &mut OpenApi, table: &RouteTable) {
                     responses["429"] = r;
                 }
                 if queuing {
+                    if responses.get("400").is_none() {
+                        responses["400"] = problem("Bad request, or a malformed `callback_url`");
+                    }
+                    if responses.get("422").is_none() {
+                        responses["422"] = problem(
+                            "`callback_url` refused: it does not resolve, or resolves to a \
+                             loopback, link-local or private address the operator did not allow",
+                        );
+                    }
                     let params = op["parameters"].as_array().cloned().unwrap_or_default();
                     if !params.iter().any(|p| p["name"] == "callback_url") {
                         let mut params = params;

@@ -382,6 +382,14 @@ pub enum FitOutFormat {
     VtkShell,
 }
 
+/// `?format=` of a picture or chart.
+#[derive(ToSchema)]
+#[schema(rename_all = "lowercase")]
+pub enum PictureFormatParam {
+    Png,
+    Svg,
+}
+
 /// `?encoding=` for STL and PLY.
 #[derive(ToSchema)]
 #[schema(rename_all = "lowercase")]

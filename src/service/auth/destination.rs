@@ -117,7 +117,8 @@ pub fn is_public(ip: IpAddr) -> bool {
 
 /// Parses a callback URL and checks its form (scheme, no credentials, length).
 pub fn parse_url(s: &str) -> Result<Url, DestinationError> {
-    if s.len() > 2048 {
+    // Characters, as the document's `maxLength` counts them.
+    if s.chars().count() > 2048 {
         return Err(DestinationError::TooLong);
     }
     let url = Url::parse(s).map_err(|e| DestinationError::BadUrl(e.to_string()))?;
