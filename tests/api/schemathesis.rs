@@ -89,8 +89,6 @@ fn junit_count(xml: &str, attr: &str) -> usize {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "1 failure remains: GET /v1/models/{id}/charts/{chart} answers 400 for a chart name \
-            the document's plain-string `chart` allows: run with --ignored"]
 async fn schemathesis_finds_no_failures_with_all_checks() {
     let Some(mut cmd) = schemathesis() else {
         let why = "schemathesis not found (AORTA_SSM_SCHEMATHESIS, AORTA_SSM_PYTHON or PATH)";

@@ -57,6 +57,7 @@ use error::ApiError;
         validate::FitOutFormat,
         validate::EncodingParam,
         validate::PictureFormatParam,
+        validate::ChartParam,
         validate::UnitsParam,
         validate::ScoresFormat,
         validate::ExportFormat,

@@ -158,7 +158,7 @@ async fn mode_picture(
 /// errors.
 #[utoipa::path(get, path = "/v1/models/{id}/charts/{chart}", tag = "models",
     params(("id" = String, Path, description = "Model id"),
-        ("chart" = String, Path, description = "`variance`, `dl`, `generalization`, `specificity` or `compactness`"),
+        ("chart" = crate::service::api::validate::ChartParam, Path, description = "`variance`, `dl`, `generalization`, `specificity` or `compactness`"),
         ChartParams),
     responses(
         (status = 200, description = "The chart",

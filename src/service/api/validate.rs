@@ -390,6 +390,17 @@ pub enum PictureFormatParam {
     Svg,
 }
 
+/// `{chart}` of `/v1/models/{id}/charts/{chart}`.
+#[derive(ToSchema)]
+#[schema(rename_all = "lowercase")]
+pub enum ChartParam {
+    Variance,
+    Dl,
+    Generalization,
+    Specificity,
+    Compactness,
+}
+
 /// `?encoding=` for STL and PLY.
 #[derive(ToSchema)]
 #[schema(rename_all = "lowercase")]
