@@ -56,6 +56,8 @@ use error::ApiError;
         validate::MeshInFormat,
         validate::FitOutFormat,
         validate::EncodingParam,
+        validate::PictureFormatParam,
+        validate::ChartParam,
         validate::UnitsParam,
         validate::ScoresFormat,
         validate::ExportFormat,

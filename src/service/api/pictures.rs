@@ -28,12 +28,16 @@ pub fn router() -> OpenApiRouter<AppState> {
 #[into_params(parameter_in = Query)]
 pub struct ModePictureParams {
     /// Standard deviations either side of the mean (default 3, within 0..=10).
+    #[param(minimum = 0.0, maximum = 10.0)]
     pub sd: Option<f64>,
     /// `png` (default) or `svg`.
+    #[param(value_type = Option<crate::service::api::validate::PictureFormatParam>)]
     pub format: Option<String>,
     /// Pixels, 160..=4096 (default 960).
+    #[param(minimum = 160, maximum = 4096)]
     pub width: Option<u32>,
     /// Pixels, 160..=4096 (default 720).
+    #[param(minimum = 160, maximum = 4096)]
     pub height: Option<u32>,
 }
 
@@ -41,10 +45,13 @@ pub struct ModePictureParams {
 #[into_params(parameter_in = Query)]
 pub struct ChartParams {
     /// `svg` (default) or `png`.
+    #[param(value_type = Option<crate::service::api::validate::PictureFormatParam>)]
     pub format: Option<String>,
     /// Pixels, 160..=4096 (default 640).
+    #[param(minimum = 160, maximum = 4096)]
     pub width: Option<u32>,
     /// Pixels, 160..=4096 (default 400).
+    #[param(minimum = 160, maximum = 4096)]
     pub height: Option<u32>,
 }
 
@@ -104,8 +111,8 @@ fn picture_response(name: &str, bytes: Vec<u8>, format: PictureFormat) -> Respon
     responses(
         (status = 200, description = "The picture",
             content((Vec<u8> = "image/png"), (String = "image/svg+xml"))),
-        (status = 400, description = "Unknown format, bad sd or size, or no such mode", body = Problem, content_type = "application/problem+json"),
-        (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
+        (status = 400, description = "Unknown format, bad sd or size, or a mode index that is no number", body = Problem, content_type = "application/problem+json"),
+        (status = 404, description = "No such model, or no mode `k` in it (`k` at or past its number of modes)", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json")))]
 async fn mode_picture(
     State(st): State<AppState>,
@@ -134,15 +141,7 @@ async fn mode_picture(
         ));
     }
     let (_, model) = load_model(&st, &tenant, &id).await?;
-    if k >= model.n_modes() {
-        return Err(ApiError::bad_request(
-            "bad_mode",
-            format!(
-                "mode {k} does not exist: the model has {} modes, numbered from 0",
-                model.n_modes()
-            ),
-        ));
-    }
+    super::models::no_such_mode(&id, k, model.n_modes())?;
     let bytes = tokio::task::spawn_blocking(move || {
         let scene = render::surface::mode_picture(&model, k, sd, w, h)?;
         render::encode(&scene, format)
@@ -159,7 +158,7 @@ async fn mode_picture(
 /// errors.
 #[utoipa::path(get, path = "/v1/models/{id}/charts/{chart}", tag = "models",
     params(("id" = String, Path, description = "Model id"),
-        ("chart" = String, Path, description = "`variance`, `dl`, `generalization`, `specificity` or `compactness`"),
+        ("chart" = crate::service::api::validate::ChartParam, Path, description = "`variance`, `dl`, `generalization`, `specificity` or `compactness`"),
         ChartParams),
     responses(
         (status = 200, description = "The chart",

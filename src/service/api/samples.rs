@@ -29,22 +29,66 @@ pub fn router() -> OpenApiRouter<AppState> {
 }
 
 /// Body of `POST /v1/models/{id}/samples`: either `coefficients` (one sample) or `count`
-/// (random samples, with `seed`).
-#[derive(Debug, Deserialize, ToSchema)]
+/// (random samples, with `seed`). A field given as `null` is refused like a wrong type: the
+/// document's two shapes have no nullable `coefficients` or `count`.
+#[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SampleRequest {
+    #[serde(default, deserialize_with = "present")]
+    pub coefficients: Option<Vec<f64>>,
+    #[serde(default, deserialize_with = "present")]
+    pub count: Option<usize>,
+    pub seed: Option<u64>,
+}
+
+/// A field that, when present, holds a value (`null` is an error, absence is `None`).
+fn present<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Deserialize<'de>,
+{
+    T::deserialize(d).map(Some)
+}
+
+/// `{coefficients}`: one sample at the given coefficients.
+#[derive(Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)] // the document's shape of `SampleRequest`, never built
+struct SampleGiven {
     /// beta in standard deviations, one per mode from the first; missing ones are 0, more
     /// than the model's modes is a 422.
     #[schema(schema_with = super::validate::coefficients_schema)]
-    pub coefficients: Option<Vec<f64>>,
+    coefficients: Vec<f64>,
+}
+
+/// `{count, seed}`: random samples.
+#[derive(Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+#[allow(dead_code)] // the document's shape of `SampleRequest`, never built
+struct SampleRandom {
     /// How many samples with beta drawn from a standard normal (1 to the configured maximum,
     /// default 100; more is a 422).
-    #[schema(value_type = Option<u32>, minimum = 1, maximum = 100)]
-    pub count: Option<usize>,
-    /// Seed of the draws (ChaCha8); the same seed and count give the same samples. Default: a
-    /// fresh seed, reported in the answer.
-    pub seed: Option<u64>,
+    #[schema(minimum = 1, maximum = 100)]
+    count: u32,
+    /// Seed of the draws (ChaCha8), 0 to 2^63 - 1; the same seed and count give the same
+    /// samples. Default: a fresh seed, reported in the answer.
+    seed: Option<u64>,
 }
+
+impl utoipa::PartialSchema for SampleRequest {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        utoipa::openapi::schema::OneOfBuilder::new()
+            .item(<SampleGiven as utoipa::PartialSchema>::schema())
+            .item(<SampleRandom as utoipa::PartialSchema>::schema())
+            .description(Some(
+                "Either `{coefficients}` (one sample) or `{count, seed}` (random samples); \
+                 not both, not neither.",
+            ))
+            .into()
+    }
+}
+
+impl ToSchema for SampleRequest {}
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
@@ -122,10 +166,10 @@ pub fn random_coefficients(n_modes: usize, count: usize, seed: u64) -> Vec<Vec<f
         (status = 200, description = "The samples as JSON, or one sample as a mesh file",
             content((SamplesDto = "application/json"), (Vec<u8> = "model/obj"), (Vec<u8> = "model/stl"),
                 (Vec<u8> = "application/x-ply"), (Vec<u8> = "application/vnd.vtk"))),
-        (status = 400, description = "Bad body, format or encoding; several samples in a mesh format", body = Problem, content_type = "application/problem+json"),
+        (status = 400, description = "Bad body, format or encoding", body = Problem, content_type = "application/problem+json"),
         (status = 404, description = "No such model", body = Problem, content_type = "application/problem+json"),
         (status = 409, description = "The model is not ready", body = Problem, content_type = "application/problem+json"),
-        (status = 422, description = "More coefficients than modes, or more samples than allowed", body = Problem, content_type = "application/problem+json")))]
+        (status = 422, description = "More coefficients than modes, more samples than allowed, or several samples in a mesh format", body = Problem, content_type = "application/problem+json")))]
 async fn sample_model(
     State(st): State<AppState>,
     tenant: Tenant,
@@ -136,7 +180,11 @@ async fn sample_model(
     let id = parse_id("model", id)?;
     let Query(q) = query?;
     let out = match q.format.as_deref() {
-        None => OutFormat::Json,
+        None => {
+            // JSON ignores the encoding, but an unknown one is still a bad request.
+            out_format(None, q.encoding.as_deref(), Format::Ply)?;
+            OutFormat::Json
+        }
         f => out_format(f, q.encoding.as_deref(), Format::Ply)?,
     };
     let req: SampleRequest = serde_json::from_slice(&body)
@@ -168,9 +216,16 @@ async fn sample_model(
                     format!("count {count} is more than the {max} samples one request may ask for"),
                 ));
             }
+            // The document's seed is an int64 (clients in most languages hold no larger).
+            if req.seed.is_some_and(|s| s > i64::MAX as u64) {
+                return Err(ApiError::bad_request(
+                    "bad_seed",
+                    format!("seed must be 0 to {}", i64::MAX),
+                ));
+            }
             Plan::Random {
                 count,
-                seed: req.seed.unwrap_or_else(rand::random),
+                seed: req.seed.unwrap_or_else(|| rand::random::<u64>() >> 1),
             }
         }
         _ => {
@@ -182,7 +237,8 @@ async fn sample_model(
     };
     if matches!(out, OutFormat::File(..)) && matches!(plan, Plan::Random { count, .. } if count > 1)
     {
-        return Err(ApiError::bad_request(
+        // Well-formed, but a mesh file holds one shape: 422, as too many coefficients.
+        return Err(ApiError::unprocessable(
             "one_sample_per_file",
             "a mesh file holds one sample; use format=json for several",
         ));

@@ -402,6 +402,25 @@ pub enum FitOutFormat {
     VtkShell,
 }
 
+/// `?format=` of a picture or chart.
+#[derive(ToSchema)]
+#[schema(rename_all = "lowercase")]
+pub enum PictureFormatParam {
+    Png,
+    Svg,
+}
+
+/// `{chart}` of `/v1/models/{id}/charts/{chart}`.
+#[derive(ToSchema)]
+#[schema(rename_all = "lowercase")]
+pub enum ChartParam {
+    Variance,
+    Dl,
+    Generalization,
+    Specificity,
+    Compactness,
+}
+
 /// `?encoding=` for STL and PLY.
 #[derive(ToSchema)]
 #[schema(rename_all = "lowercase")]
