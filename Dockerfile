@@ -11,6 +11,8 @@ RUN mkdir -p src && echo 'fn main() {}' > src/main.rs && touch src/lib.rs \
 COPY src ./src
 COPY migrations ./migrations
 COPY openapi ./openapi
+# The dashboard's page and modules, embedded with include_str!.
+COPY web ./web
 # Touch so cargo sees the real sources as newer than the placeholder build.
 RUN touch src/main.rs src/lib.rs && cargo build --release --locked \
     && cp target/release/aorta-ssm /aorta-ssm
