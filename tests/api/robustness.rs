@@ -649,7 +649,11 @@ fn mutation_corpus_in_memory_limited_child() {
         ..ProptestConfig::default()
     };
     proptest!(config, |(picks in proptest::collection::vec(0..n, 1..4))| {
-        let ms: Vec<NativeMutation> = picks.iter().map(|&i| all[i].clone()).collect();
+        let mut ms: Vec<NativeMutation> = picks.iter().map(|&i| all[i].clone()).collect();
+        // A shadow is inserted at index 0 and shifts the others: applied last, so every other
+        // mutation's index still names the array it was made for (a rename applied after a
+        // shadow would rename the shadow away and leave a valid file).
+        ms.sort_by_key(|m| matches!(m, NativeMutation::ShadowedBy(..)));
         let file = native_file(&parts, &ms);
         let status = rt.block_on(async {
             let resp = import(&app, file).await;
