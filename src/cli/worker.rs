@@ -55,19 +55,7 @@ pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
         // reaches none within the grace period is aborted and handed back all the same.
         tracing::info!("stopping workers: releasing running jobs");
         let _ = tx.send(true);
-        let grace = state.config.shutdown_grace;
-        if tokio::time::timeout(grace, futures::future::join_all(workers.iter_mut()))
-            .await
-            .is_err()
-        {
-            tracing::warn!("jobs still running after the grace period; aborting them");
-            workers.iter().for_each(|w| w.abort());
-            // Those that ended within the grace period were polled to completion already.
-            futures::future::join_all(workers.iter_mut().filter(|w| !w.is_finished())).await;
-            if let Err(e) = runner.abandon().await {
-                tracing::warn!(error = %e, "aborted jobs left to their leases");
-            }
-        }
+        runner.stop(workers, state.config.shutdown_grace).await;
         state.db.close().await;
         Ok(())
     })

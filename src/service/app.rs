@@ -140,21 +140,9 @@ impl Server {
     pub async fn shutdown(self) {
         let _ = self.shutdown.send(true);
         let _ = self.http.await;
-        let grace = self.state.config.shutdown_grace;
-        let mut workers = self.workers;
-        if tokio::time::timeout(grace, futures::future::join_all(workers.iter_mut()))
-            .await
-            .is_err()
-        {
-            tracing::warn!("jobs still running after the grace period; aborting them");
-            workers.iter().for_each(|w| w.abort());
-            // Those that ended within the grace period were polled to completion already.
-            futures::future::join_all(workers.iter_mut().filter(|w| !w.is_finished())).await;
-            match self.runner.abandon().await {
-                Ok(n) => tracing::info!(jobs = n, "aborted jobs handed back to the queue"),
-                Err(e) => tracing::warn!(error = %e, "aborted jobs left to their leases"),
-            }
-        }
+        self.runner
+            .stop(self.workers, self.state.config.shutdown_grace)
+            .await;
         self.state.db.close().await;
     }
 }

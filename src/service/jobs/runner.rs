@@ -108,6 +108,26 @@ impl Runner {
         Ok(n)
     }
 
+    /// Waits up to `grace` for `workers` (already told to stop), whose running jobs go back to
+    /// the queue at their next checkpoint; past it, aborts those still running and expires
+    /// their leases (`abandon`), so the next worker runs them again at once. Shared by
+    /// `Server::shutdown` and the `worker` command.
+    pub async fn stop(&self, mut workers: Vec<JoinHandle<()>>, grace: Duration) {
+        if tokio::time::timeout(grace, futures::future::join_all(workers.iter_mut()))
+            .await
+            .is_err()
+        {
+            tracing::warn!("jobs still running after the grace period; aborting them");
+            workers.iter().for_each(|w| w.abort());
+            // Those that ended within the grace period were polled to completion already.
+            futures::future::join_all(workers.iter_mut().filter(|w| !w.is_finished())).await;
+            match self.abandon().await {
+                Ok(n) => tracing::info!(jobs = n, "aborted jobs handed back to the queue"),
+                Err(e) => tracing::warn!(error = %e, "aborted jobs left to their leases"),
+            }
+        }
+    }
+
     async fn worker_loop(&self, owner: String, mut shutdown: watch::Receiver<bool>) {
         loop {
             if *shutdown.borrow() {
