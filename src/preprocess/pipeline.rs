@@ -28,6 +28,56 @@ pub struct Reference {
     pub seed_point: Point3,
 }
 
+/// [`Reference`] as stored between the jobs of a training fanned out over workers (JSON with
+/// round-trip exact numbers, so every aligned mesh is the same as in one process).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct ReferenceFile {
+    vertices: Vec<Point3>,
+    faces: Vec<crate::mesh::Face>,
+    anchors: EndAnchors,
+    seed_point: Point3,
+}
+
+impl Reference {
+    /// What a preprocessed reference mesh gives the others: its aligned mesh, end anchors and
+    /// seed point. `None` when the aligned mesh was not kept (`keep_meshes` off).
+    pub fn of(pre: &Preprocessed) -> Option<Reference> {
+        let mesh = pre
+            .meshes
+            .iter()
+            .find(|(s, _)| *s == Stage::Aligned)
+            .map(|(_, m)| m.clone())?;
+        Some(Reference {
+            mesh,
+            anchors: pre.report.anchors,
+            seed_point: pre.report.seed_point,
+        })
+    }
+
+    pub fn to_json(&self) -> Vec<u8> {
+        let file = ReferenceFile {
+            vertices: self.mesh.vertices().to_vec(),
+            faces: self.mesh.faces().to_vec(),
+            anchors: self.anchors,
+            seed_point: self.seed_point,
+        };
+        serde_json::to_vec(&file).expect("numbers and arrays always serialise")
+    }
+
+    /// Reads [`Reference::to_json`] back, bit for bit; a damaged file is an error.
+    pub fn from_json(bytes: &[u8]) -> Result<Reference, String> {
+        let file: ReferenceFile =
+            serde_json::from_slice(bytes).map_err(|e| format!("reference file: {e}"))?;
+        let mesh = Mesh::new(file.vertices, file.faces)
+            .map_err(|e| format!("reference file's mesh: {e}"))?;
+        Ok(Reference {
+            mesh,
+            anchors: file.anchors,
+            seed_point: file.seed_point,
+        })
+    }
+}
+
 /// Everything the chain measured, stage by stage.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct PreprocessReport {

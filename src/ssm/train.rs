@@ -405,19 +405,10 @@ pub fn train(
     ref_options.keep_meshes = true;
     let reference_pre = run_one(&meshes[r], None, &ref_options, r, &step)?;
     done.fetch_add(1, Ordering::Relaxed);
-    let reference = Reference {
-        mesh: reference_pre
-            .meshes
-            .iter()
-            .find(|(s, _)| *s == Stage::Aligned)
-            .map(|(_, m)| m.clone())
-            .ok_or_else(|| TrainError::Preprocess {
-                index: r,
-                source: PreprocessError::Internal("the aligned mesh was not kept".into()),
-            })?,
-        anchors: reference_pre.report.anchors,
-        seed_point: reference_pre.report.seed_point,
-    };
+    let reference = Reference::of(&reference_pre).ok_or_else(|| TrainError::Preprocess {
+        index: r,
+        source: PreprocessError::Internal("the aligned mesh was not kept".into()),
+    })?;
     let mut others_options = options.preprocess.clone();
     // Stage meshes are not needed for training; dropping them saves memory per shape.
     others_options.keep_meshes = false;
@@ -446,8 +437,32 @@ pub fn train(
     }
 
     let shapes: Vec<BSplineSurface> = surfaces.iter().map(|s| s.surface.clone()).collect();
+    let fits = surfaces
+        .iter()
+        .map(|s| ShapeFit {
+            fit_rms_mm: s.report.surface_to_mesh.rms,
+            fit_max_mm: s.report.surface_to_mesh.max,
+        })
+        .collect();
+    train_surfaces(shapes, fits, timings, options, progress)
+}
+
+/// The part of [`train`] after preprocessing: correspondence, PCA and evaluation of the
+/// preprocessed, aligned `surfaces` (shape `options.reference` the reference), with each one's
+/// fit to its mesh and the timings so far. A training fanned out over a worker pool
+/// preprocesses the meshes in separate jobs and calls this, so the model is the one `train`
+/// makes in one process.
+pub fn train_surfaces(
+    surfaces: Vec<BSplineSurface>,
+    fits: Vec<ShapeFit>,
+    mut timings: Vec<Timing>,
+    options: &TrainOptions,
+    progress: &TrainProgress<'_>,
+) -> Result<Trained, TrainError> {
+    let n = surfaces.len();
+    let r = options.reference;
     let run = build_model_with(
-        shapes,
+        surfaces,
         r,
         &options.correspondence,
         &options.evaluation,
@@ -461,13 +476,7 @@ pub fn train(
         lambda_cut: run.correspondence.lambda_cut,
         description_length: run.description_length.clone(),
         min_jacobian: run.min_jacobian.clone(),
-        shapes: surfaces
-            .iter()
-            .map(|s| ShapeFit {
-                fit_rms_mm: s.report.surface_to_mesh.rms,
-                fit_max_mm: s.report.surface_to_mesh.max,
-            })
-            .collect(),
+        shapes: fits,
         timings,
         evaluation: run.evaluation.clone(),
         correspondence: run.correspondence.clone(),

@@ -529,7 +529,8 @@ async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
         .unwrap();
     assert_eq!(resp.status(), 202);
     let accepted: Value = resp.json().await.unwrap();
-    assert_eq!(app.run_pending_jobs().await, 1);
+    // One preprocess job per mesh, then the training.
+    assert_eq!(app.run_pending_jobs().await, ids.len() + 1);
     let job = app.job(accepted["job"]["id"].as_str().unwrap()).await;
     assert_eq!(job["state"], "succeeded", "{job}");
     let id = accepted["model"]["id"].as_str().unwrap();

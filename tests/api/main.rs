@@ -5,6 +5,7 @@ mod auth;
 mod browser;
 mod errors;
 mod export;
+mod fan_out;
 mod fits;
 mod fuzz;
 mod health;

@@ -51,7 +51,8 @@ async fn identity_model_trains_end_to_end() {
     let resp = app.get(&format!("/v1/models/{id}/mean")).await;
     assert_eq!(resp.status(), 409, "not ready yet");
 
-    assert_eq!(app.run_pending_jobs().await, 1);
+    // One preprocess job per mesh, then the training.
+    assert_eq!(app.run_pending_jobs().await, 4);
     let job = app.job(accepted["job"]["id"].as_str().unwrap()).await;
     assert_eq!(job["state"], "succeeded", "{job}");
     assert_eq!(job["result"]["model_id"], id.as_str());
@@ -228,7 +229,8 @@ async fn mdl_model_lowers_dl_with_positive_jacobians_and_is_evaluated() {
     assert_eq!(resp.status(), 202);
     let accepted: Value = resp.json().await.unwrap();
     let id = accepted["model"]["id"].as_str().unwrap().to_string();
-    assert_eq!(app.run_pending_jobs().await, 1);
+    // One preprocess job per mesh, then the training.
+    assert_eq!(app.run_pending_jobs().await, 4);
     let job = app.job(accepted["job"]["id"].as_str().unwrap()).await;
     assert_eq!(job["state"], "succeeded", "{job}");
 

@@ -144,7 +144,8 @@ async fn every_chart_of_a_trained_model_decodes_as_png_and_svg() {
     let id = accepted["model"]["id"].as_str().unwrap().to_string();
     let body = problem(app.get(&format!("/v1/models/{id}/charts/dl")).await, 409).await;
     assert_eq!(body["code"], "model_not_ready");
-    assert_eq!(app.run_pending_jobs().await, 1);
+    // One preprocess job per mesh, then the training.
+    assert_eq!(app.run_pending_jobs().await, 4);
     for chart in [
         "variance",
         "dl",

@@ -17,6 +17,7 @@ use crate::mesh::image::{self, ImageFormat, ImageInfo, MaskOptions};
 use crate::mesh::io::{self as mesh_io, Encoding, Format};
 use crate::mesh::report::measure;
 use crate::service::app::AppState;
+use crate::service::auth::hex;
 use crate::service::store::meshes::MeshRecord;
 use crate::service::store::{self, now_ms};
 
@@ -113,10 +114,6 @@ pub(crate) fn mask_options(label: Option<f64>, smooth: Option<f64>) -> MaskOptio
         label,
         smooth_mm: smooth.unwrap_or(0.0),
     }
-}
-
-fn hex(digest: &[u8]) -> String {
-    digest.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// Extracts the surface of an uploaded label image and stores it as a mesh of `tenant`: the

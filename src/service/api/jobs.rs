@@ -84,6 +84,10 @@ pub struct JobDto {
     /// The delivery of `callback_url`; absent when the job was queued without one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub webhook: Option<WebhookDto>,
+    /// The jobs this one waits for: a training's `preprocess` jobs, one per mesh. It stays
+    /// `queued` (stage `waiting`, progress rising as they end) until all of them have ended.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub depends_on: Vec<String>,
 }
 
 impl From<JobRecord> for JobDto {
@@ -117,6 +121,7 @@ impl From<JobRecord> for JobDto {
                 last_status: w.last_status,
                 last_error: w.last_error,
             }),
+            depends_on: j.depends_on,
         }
     }
 }

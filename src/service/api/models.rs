@@ -24,7 +24,7 @@ use crate::mesh::io::Format;
 use crate::preprocess::PreprocessOptions;
 use crate::service::app::AppState;
 use crate::service::jobs::budget;
-use crate::service::jobs::train::{TrainJob, TrainPayload};
+use crate::service::jobs::train::{self, TrainPayload};
 use crate::service::mesh_files;
 use crate::service::model_cache::{self, ModelLoad};
 use crate::service::store::models::{self, ModelRecord, ModelStatus, ModelSummary};
@@ -48,10 +48,23 @@ pub struct CreateModel {
     #[schema(min_length = 1, max_length = 200, pattern = "\\S")]
     pub name: String,
     /// At least 3 stored meshes of this tenant (at most the configured maximum, default 200).
+    /// Each is preprocessed in its own job, spread over every worker, unless it has a current
+    /// surface (same options, same reference) from an earlier training. Give `mesh_ids` or
+    /// `surface_ids`, not both.
     #[schema(min_items = 3, max_items = 200)]
-    pub mesh_ids: Vec<String>,
+    #[serde(default)]
+    pub mesh_ids: Option<Vec<String>>,
     /// The mesh every other is aligned to; default the first of `mesh_ids`.
     pub reference_mesh_id: Option<String>,
+    /// Instead of `mesh_ids`: at least 3 preprocessed surfaces of this tenant, used as they are
+    /// (no preprocessing; `preprocess` options are then not allowed). Surfaces made by one
+    /// training are aligned to its reference; surfaces preprocessed on their own are each in
+    /// their own canonical frame.
+    #[schema(min_items = 3, max_items = 200)]
+    #[serde(default)]
+    pub surface_ids: Option<Vec<String>>,
+    /// The surface the correspondence is fixed to; default the first of `surface_ids`.
+    pub reference_surface_id: Option<String>,
     /// Preprocessing options of SPEC 1.2 (all defaulted).
     #[schema(value_type = Option<validate::PreprocessOptionsDoc>)]
     pub preprocess: Option<serde_json::Value>,
@@ -320,42 +333,41 @@ async fn create_model(
     let req: CreateModel = serde_json::from_slice(&body)
         .map_err(|e| ApiError::bad_request("bad_request", format!("model request: {e}")))?;
     validate::name(&req.name)?;
-    let max = st.config.max_shapes;
-    if req.mesh_ids.len() < 3 || req.mesh_ids.len() > max {
-        return Err(ApiError::bad_request(
-            "bad_mesh_count",
-            format!(
-                "a model needs 3 to {max} meshes, not {}",
-                req.mesh_ids.len()
-            ),
-        ));
-    }
-    let mut ids = Vec::with_capacity(req.mesh_ids.len());
-    let mut sizes = Vec::with_capacity(req.mesh_ids.len());
-    for id in &req.mesh_ids {
-        let u = uuid::Uuid::parse_str(id).map_err(|_| ApiError::not_found("mesh", id.clone()))?;
-        let id = u.to_string();
-        if ids.contains(&id) {
+    let inputs = match (&req.mesh_ids, &req.surface_ids) {
+        (Some(mesh_ids), None) => {
+            if req.reference_surface_id.is_some() {
+                return Err(ApiError::bad_request(
+                    "bad_reference",
+                    "reference_surface_id goes with surface_ids; with mesh_ids, give \
+                     reference_mesh_id",
+                ));
+            }
+            training_meshes(&st, &tenant, mesh_ids, req.reference_mesh_id.as_deref()).await?
+        }
+        (None, Some(surface_ids)) => {
+            if req.reference_mesh_id.is_some() || req.preprocess.is_some() {
+                return Err(ApiError::bad_request(
+                    "bad_request",
+                    "surface_ids are trained as they are: reference_mesh_id and preprocess \
+                     options go with mesh_ids",
+                ));
+            }
+            let reference = req.reference_surface_id.as_deref();
+            training_surfaces(&st, &tenant, surface_ids, reference).await?
+        }
+        _ => {
             return Err(ApiError::bad_request(
-                "duplicate_mesh",
-                format!("mesh {id} is listed twice; each shape must be a distinct mesh"),
+                "bad_request",
+                "give the training shapes as mesh_ids or as surface_ids (one of the two)",
             ));
         }
-        let mesh = store::meshes::get(&st.db, tenant.id(), &id)
-            .await?
-            .ok_or_else(|| ApiError::not_found("mesh", &id))?;
-        sizes.push(budget::MeshSize::of(&mesh));
-        ids.push(id);
-    }
-    let reference = match &req.reference_mesh_id {
-        None => 0,
-        Some(r) => ids.iter().position(|i| i == r).ok_or_else(|| {
-            ApiError::bad_request(
-                "bad_reference",
-                format!("reference_mesh_id {r} is not one of mesh_ids"),
-            )
-        })?,
     };
+    let TrainingInputs {
+        mesh_ids: ids,
+        sizes,
+        reference,
+        surfaces: given,
+    } = inputs;
     let preprocess: PreprocessOptions = match req.preprocess {
         None => PreprocessOptions::default(),
         Some(v) => serde_json::from_value(v)
@@ -390,17 +402,22 @@ async fn create_model(
         evaluation,
         reference,
     };
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    // Each mesh is preprocessed in a job of its own, so one job holds at most one mesh.
     budget::check(
         "this training",
-        budget::train_bytes(&sizes, &options, threads),
+        budget::train_bytes(&sizes, &options, 1),
         st.config.job_memory_bytes,
     )?;
     let model_id = uuid::Uuid::new_v4().to_string();
-    // The job's id is chosen first so the model row names it from the start: a process that
-    // dies before the job is inserted leaves a model whose job does not exist, which the next
-    // start settles as failed (`models::settle_orphans`).
-    let job_id = uuid::Uuid::new_v4().to_string();
+    let (sources, preprocess_jobs) = match given {
+        Some(sources) => (sources, Vec::new()),
+        None => train::plan_preprocessing(&st, tenant.id(), &ids, reference, &options.preprocess)
+            .await
+            .map_err(ApiError::from)?,
+    };
+    // Time-ordered after the preprocess jobs' ids (they share a millisecond): the training is
+    // the newest job of the group in every listing.
+    let job_id = uuid::Uuid::now_v7().to_string();
     let now = store::now_ms();
     let record = ModelRecord {
         id: model_id.clone(),
@@ -411,6 +428,7 @@ async fn create_model(
         request: serde_json::json!({
             "mesh_ids": ids,
             "reference_mesh_id": ids[reference],
+            "surface_ids": sources.iter().map(|s| &s.surface_id).collect::<Vec<_>>(),
             "options": options,
         }),
         summary: None,
@@ -418,30 +436,16 @@ async fn create_model(
         created_at: now,
         updated_at: now,
     };
-    // The row first, so a worker that claims the job at once always finds its model.
-    models::insert(&st.db, &record).await?;
     let payload = TrainPayload {
         model_id: model_id.clone(),
         mesh_ids: ids,
         options,
+        surfaces: Some(sources),
     };
-    let job =
-        match crate::service::jobs::enqueue_as::<TrainJob>(&st, tenant.id(), &job_id, &payload)
-            .await
-        {
-            Ok(job) => job,
-            Err(e) => {
-                // Not queued: the model must not wait for a job that will never run.
-                let _ = models::set_failed(
-                    &st.db,
-                    tenant.id(),
-                    &model_id,
-                    "training could not be queued",
-                )
-                .await;
-                return Err(e.into());
-            }
-        };
+    // The model row, the preprocess jobs and the train job waiting on them, all at once: a
+    // worker that claims the job always finds its model, and no model waits for a job that was
+    // never queued.
+    let job = train::queue_training(&st, &record, &payload, preprocess_jobs).await?;
     let location = HeaderValue::from_str(&format!("/v1/jobs/{}", job.id))
         .unwrap_or_else(|_| HeaderValue::from_static("/v1/jobs"));
     Ok((
@@ -453,6 +457,113 @@ async fn create_model(
         }),
     )
         .into_response())
+}
+
+/// The shapes of a training request, checked: their mesh ids, sizes, reference index, and the
+/// surfaces when they were given.
+struct TrainingInputs {
+    mesh_ids: Vec<String>,
+    sizes: Vec<budget::MeshSize>,
+    reference: usize,
+    surfaces: Option<Vec<train::ShapeSource>>,
+}
+
+/// The shape count within 3..=max_shapes.
+fn check_count(st: &AppState, n: usize, what: &str) -> Result<(), ApiError> {
+    let max = st.config.max_shapes;
+    if n < 3 || n > max {
+        return Err(ApiError::bad_request(
+            "bad_mesh_count",
+            format!("a model needs 3 to {max} {what}, not {n}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Canonical ids, each listed once (`what`: `mesh`, `surface`); not a UUID is not found.
+fn distinct_ids(raw: &[String], what: &'static str) -> Result<Vec<String>, ApiError> {
+    let mut ids: Vec<String> = Vec::with_capacity(raw.len());
+    for id in raw {
+        let u = uuid::Uuid::parse_str(id).map_err(|_| ApiError::not_found(what, id.clone()))?;
+        let id = u.to_string();
+        if ids.contains(&id) {
+            return Err(ApiError::bad_request(
+                if what == "mesh" {
+                    "duplicate_mesh"
+                } else {
+                    "duplicate_surface"
+                },
+                format!("{what} {id} is listed twice; each shape must be a distinct {what}"),
+            ));
+        }
+        ids.push(id);
+    }
+    Ok(ids)
+}
+
+/// The index of `reference` in `ids` (default 0).
+fn reference_index(ids: &[String], reference: Option<&str>, what: &str) -> Result<usize, ApiError> {
+    match reference {
+        None => Ok(0),
+        Some(r) => ids.iter().position(|i| i == r).ok_or_else(|| {
+            ApiError::bad_request(
+                "bad_reference",
+                format!("reference_{what}_id {r} is not one of {what}_ids"),
+            )
+        }),
+    }
+}
+
+async fn training_meshes(
+    st: &AppState,
+    tenant: &Tenant,
+    mesh_ids: &[String],
+    reference: Option<&str>,
+) -> Result<TrainingInputs, ApiError> {
+    check_count(st, mesh_ids.len(), "meshes")?;
+    let ids = distinct_ids(mesh_ids, "mesh")?;
+    let mut sizes = Vec::with_capacity(ids.len());
+    for id in &ids {
+        let mesh = store::meshes::get(&st.db, tenant.id(), id)
+            .await?
+            .ok_or_else(|| ApiError::not_found("mesh", id))?;
+        sizes.push(budget::MeshSize::of(&mesh));
+    }
+    let reference = reference_index(&ids, reference, "mesh")?;
+    Ok(TrainingInputs {
+        mesh_ids: ids,
+        sizes,
+        reference,
+        surfaces: None,
+    })
+}
+
+async fn training_surfaces(
+    st: &AppState,
+    tenant: &Tenant,
+    surface_ids: &[String],
+    reference: Option<&str>,
+) -> Result<TrainingInputs, ApiError> {
+    check_count(st, surface_ids.len(), "surfaces")?;
+    let ids = distinct_ids(surface_ids, "surface")?;
+    let mut sources = Vec::with_capacity(ids.len());
+    for id in &ids {
+        let surface = store::surfaces::get(&st.db, tenant.id(), id)
+            .await?
+            .ok_or_else(|| ApiError::not_found("surface", id))?;
+        sources.push(train::ShapeSource {
+            mesh_id: surface.mesh_id,
+            surface_id: surface.id,
+            job_id: None,
+        });
+    }
+    let reference = reference_index(&ids, reference, "surface")?;
+    Ok(TrainingInputs {
+        mesh_ids: sources.iter().map(|s| s.mesh_id.clone()).collect(),
+        sizes: Vec::new(),
+        reference,
+        surfaces: Some(sources),
+    })
 }
 
 /// List models, newest first.

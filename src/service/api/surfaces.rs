@@ -205,6 +205,7 @@ async fn preprocess_mesh(
         mesh_id: id,
         surface_id: uuid::Uuid::new_v4().to_string(),
         options,
+        training: None,
     };
     let job = crate::service::jobs::enqueue::<PreprocessJob>(&st, tenant.id(), &payload).await?;
     Ok(super::jobs::accepted(job))

@@ -3,7 +3,9 @@
 //! so a worker that lost its lease (paused, partitioned) cannot overwrite the new owner's work.
 //!
 //! One statement claims: `UPDATE jobs SET ... WHERE id = (SELECT id FROM jobs WHERE
-//! <claimable> ORDER BY created_at, id LIMIT 1 [FOR UPDATE SKIP LOCKED]) RETURNING ...`. SQLite
+//! <claimable> ORDER BY created_at, id LIMIT 1 [FOR UPDATE SKIP LOCKED]) RETURNING ...`. A job
+//! with dependencies (`job_deps`: a training waits for its meshes' preprocessing) is claimable
+//! only once all of them have ended. SQLite
 //! serialises writers, so the statement is atomic as it is; on PostgreSQL the subquery takes
 //! the row lock with `SKIP LOCKED`, so concurrent claimers in any number of processes skip each
 //! other's rows instead of queueing behind them or claiming the same one.
@@ -63,9 +65,12 @@ pub async fn claim(db: &Db, owner: &str, lease: Duration) -> Result<Option<JobRe
     row.map(decode_row).transpose()
 }
 
-/// A job a worker may take at time `$3`: queued with its back-off passed, or running on an
-/// expired lease with attempts left.
-const CLAIMABLE: &str = "((state = 'queued' AND run_after <= $3) \
+/// A job a worker may take at time `$3`: queued with its back-off passed and every job it
+/// depends on ended (`job_deps`; `jobs.id` is the candidate row, the inner table is aliased),
+/// or running on an expired lease with attempts left.
+const CLAIMABLE: &str = "((state = 'queued' AND run_after <= $3 AND NOT EXISTS (\
+      SELECT 1 FROM job_deps d JOIN jobs p ON p.id = d.depends_on \
+      WHERE d.job_id = jobs.id AND p.state IN ('queued', 'running'))) \
     OR (state = 'running' AND lease_expires_at < $3 AND attempts < max_attempts))";
 
 /// What a lease renewal learned.

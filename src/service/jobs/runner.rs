@@ -242,6 +242,12 @@ impl Runner {
             // Whatever ended the job (its own code, a panic, a cancel), a model it trained does
             // not stay `training`.
             crate::service::store::models::settle(&self.state.db, Some(&job.id)).await?;
+            // A training waiting for this preprocessing shows how far its inputs are, and may
+            // be claimable now: wake this process's workers rather than wait for their poll.
+            let share = crate::service::jobs::train::PREPROCESS_SHARE;
+            if crate::service::store::jobs::note_dependents(&self.state.db, &job.id, share).await? {
+                self.state.wake.notify_one();
+            }
         }
         let label = match &outcome {
             Outcome::Succeeded(_) => "succeeded",

@@ -71,6 +71,8 @@ pub struct JobRecord {
     pub updated_at: i64,
     /// The delivery of its `callback_url`, when it has one (filled by `get` and `list`).
     pub webhook: Option<super::webhooks::WebhookStatus>,
+    /// The jobs it waits for (filled by `get` and `list`): a training's preprocessing.
+    pub depends_on: Vec<String>,
 }
 
 #[derive(sqlx::FromRow)]
@@ -136,6 +138,7 @@ impl TryFrom<JobRow> for JobRecord {
             finished_at: r.finished_at,
             updated_at: r.updated_at,
             webhook: None,
+            depends_on: Vec::new(),
         })
     }
 }
@@ -166,6 +169,21 @@ pub async fn insert_with_id(
     payload: &serde_json::Value,
     max_attempts: u32,
 ) -> Result<JobRecord, StoreError> {
+    insert_in(&db.pool, id, tenant, kind, payload, max_attempts).await
+}
+
+/// As [`insert_with_id`], on any executor (a transaction's connection).
+async fn insert_in<'c, E>(
+    ex: E,
+    id: &str,
+    tenant: &str,
+    kind: &str,
+    payload: &serde_json::Value,
+    max_attempts: u32,
+) -> Result<JobRecord, StoreError>
+where
+    E: sqlx::Executor<'c, Database = sqlx::Any>,
+{
     let now = now_ms();
     let row: JobRow = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "INSERT INTO jobs (id, tenant_id, kind, state, payload, max_attempts, run_after, \
@@ -178,9 +196,122 @@ pub async fn insert_with_id(
     .bind(payload.to_string())
     .bind(i64::from(max_attempts))
     .bind(now)
-    .fetch_one(&db.pool)
+    .fetch_one(ex)
     .await?;
     decode_row(row)
+}
+
+/// One job of a group that [`insert_group`] stores together.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewJob {
+    pub id: String,
+    pub kind: String,
+    pub payload: serde_json::Value,
+    /// Jobs that must end (in any state) before this one can be claimed: earlier jobs of the
+    /// group, or jobs already stored.
+    pub depends_on: Vec<String>,
+}
+
+/// Stores `jobs` in order on `conn` (the caller's transaction), each one's dependency rows
+/// before its own row, so no worker ever sees a job without its dependencies.
+pub async fn insert_group(
+    conn: &mut sqlx::AnyConnection,
+    tenant: &str,
+    jobs: &[NewJob],
+    max_attempts: u32,
+) -> Result<Vec<JobRecord>, StoreError> {
+    let mut out = Vec::with_capacity(jobs.len());
+    for j in jobs {
+        for dep in &j.depends_on {
+            sqlx::query("INSERT INTO job_deps (job_id, depends_on) VALUES ($1, $2)")
+                .bind(&j.id)
+                .bind(dep)
+                .execute(&mut *conn)
+                .await?;
+        }
+        out.push(insert_in(&mut *conn, &j.id, tenant, &j.kind, &j.payload, max_attempts).await?);
+    }
+    Ok(out)
+}
+
+/// The jobs that job `id` of `tenant` waits for, with their states, oldest first.
+pub async fn dependencies(
+    db: &Db,
+    tenant: &str,
+    id: &str,
+) -> Result<Vec<(String, JobState)>, StoreError> {
+    let rows: Vec<(String, String)> = sqlx::query_as(
+        "SELECT p.id, p.state FROM job_deps d JOIN jobs p ON p.id = d.depends_on \
+         WHERE d.job_id = $1 AND p.tenant_id = $2 ORDER BY p.created_at, p.id",
+    )
+    .bind(id)
+    .bind(tenant)
+    .fetch_all(&db.pool)
+    .await?;
+    rows.into_iter()
+        .map(|(id, st)| {
+            let state = JobState::parse(&st)
+                .ok_or_else(|| StoreError::Corrupt(format!("job {id} state {st}")))?;
+            Ok((id, state))
+        })
+        .collect()
+}
+
+/// The dependencies of the jobs `ids` (of one tenant: the caller's page), by job id.
+async fn dependencies_of(
+    db: &Db,
+    tenant: &str,
+    ids: &[&str],
+) -> Result<std::collections::HashMap<String, Vec<String>>, StoreError> {
+    let mut out: std::collections::HashMap<String, Vec<String>> = Default::default();
+    if ids.is_empty() {
+        return Ok(out);
+    }
+    // A page holds at most 200 jobs: one bound parameter each stays far below SQLite's limit.
+    let marks: Vec<String> = (0..ids.len()).map(|i| format!("${}", i + 2)).collect();
+    let sql = format!(
+        "SELECT d.job_id, d.depends_on FROM job_deps d JOIN jobs j ON j.id = d.job_id \
+         WHERE j.tenant_id = $1 AND d.job_id IN ({}) ORDER BY d.job_id, d.depends_on",
+        marks.join(", ")
+    );
+    let mut q = sqlx::query_as::<_, (String, String)>(sqlx::AssertSqlSafe(sql)).bind(tenant);
+    for id in ids {
+        q = q.bind(*id);
+    }
+    for (job, dep) in q.fetch_all(&db.pool).await? {
+        out.entry(job).or_default().push(dep);
+    }
+    Ok(out)
+}
+
+/// After job `id` ended: the jobs waiting on it that are still queued show how many of their
+/// dependencies have ended (`stage` `waiting`, `progress` up to `share` when all have).
+/// Returns whether any job waits on it.
+pub async fn note_dependents(db: &Db, id: &str, share: f64) -> Result<bool, StoreError> {
+    let waiting: Vec<(String, i64, i64)> = sqlx::query_as(
+        "SELECT w.job_id, COUNT(*), \
+         SUM(CASE WHEN p.state IN ('succeeded', 'failed', 'cancelled') THEN 1 ELSE 0 END) \
+         FROM job_deps w JOIN job_deps d ON d.job_id = w.job_id \
+         JOIN jobs p ON p.id = d.depends_on \
+         WHERE w.depends_on = $1 GROUP BY w.job_id",
+    )
+    .bind(id)
+    .fetch_all(&db.pool)
+    .await?;
+    let now = now_ms();
+    for (job, total, ended) in &waiting {
+        let fraction = share * *ended as f64 / (*total).max(1) as f64;
+        sqlx::query(
+            "UPDATE jobs SET progress = $1, stage = 'waiting', updated_at = $2 \
+             WHERE id = $3 AND state = 'queued'",
+        )
+        .bind(fraction)
+        .bind(now)
+        .bind(job)
+        .execute(&db.pool)
+        .await?;
+    }
+    Ok(!waiting.is_empty())
 }
 
 /// The tenant's job `id`.
@@ -198,6 +329,11 @@ pub async fn get(db: &Db, tenant: &str, id: &str) -> Result<Option<JobRecord>, S
     job.webhook = super::webhooks::for_jobs(db, tenant, &[id])
         .await?
         .remove(id);
+    job.depends_on = dependencies(db, tenant, id)
+        .await?
+        .into_iter()
+        .map(|(dep, _)| dep)
+        .collect();
     Ok(Some(job))
 }
 
@@ -241,8 +377,10 @@ pub async fn list(
         .collect::<Result<Vec<_>, _>>()?;
     let ids: Vec<&str> = items.iter().map(|j| j.id.as_str()).collect();
     let mut hooks = super::webhooks::for_jobs(db, tenant, &ids).await?;
+    let mut deps = dependencies_of(db, tenant, &ids).await?;
     for j in &mut items {
         j.webhook = hooks.remove(&j.id);
+        j.depends_on = deps.remove(&j.id).unwrap_or_default();
     }
     Ok(Page::from_rows(items, limit, |x| (x.created_at, &x.id)))
 }
@@ -278,6 +416,13 @@ pub async fn request_cancel(
     .bind(id)
     .execute(&db.pool)
     .await?;
+    // What the job was waiting for (a training's fanned-out preprocessing) has no other
+    // reader: it stops too.
+    for (dep, state) in dependencies(db, tenant, id).await? {
+        if !state.is_terminal() {
+            Box::pin(request_cancel(db, tenant, &dep)).await?;
+        }
+    }
     get(db, tenant, id).await
 }
 

@@ -97,6 +97,14 @@ const COLUMNS: &str =
 
 /// Inserts a new model in status `training`.
 pub async fn insert(db: &Db, r: &ModelRecord) -> Result<(), StoreError> {
+    insert_in(&db.pool, r).await
+}
+
+/// As [`insert`], on any executor (a transaction's connection).
+pub async fn insert_in<'c, E>(ex: E, r: &ModelRecord) -> Result<(), StoreError>
+where
+    E: sqlx::Executor<'c, Database = sqlx::Any>,
+{
     sqlx::query(
         "INSERT INTO models (id, tenant_id, name, status, job_id, request, summary, error, \
          created_at, updated_at) VALUES ($1, $2, $3, $4, $5, $6, NULL, NULL, $7, $7)",
@@ -108,7 +116,7 @@ pub async fn insert(db: &Db, r: &ModelRecord) -> Result<(), StoreError> {
     .bind(&r.job_id)
     .bind(r.request.to_string())
     .bind(r.created_at)
-    .execute(&db.pool)
+    .execute(ex)
     .await?;
     Ok(())
 }
@@ -203,11 +211,10 @@ pub async fn settle(db: &Db, job: Option<&str>) -> Result<u64, StoreError> {
     Ok(done.rows_affected())
 }
 
-/// Ends the models left `training` with no job at all: a model row is written naming its
-/// training job before the job is inserted (so a worker that claims the job always finds the
-/// model), and a process that dies between the two leaves a model whose job never existed.
-/// Run at start-up. Another process creating a model at that very moment could have its model
-/// marked failed before its job lands; the job then still runs and makes the model ready.
+/// Ends the models left `training` with no job at all. Since trainings are queued in one
+/// transaction (`jobs::train::queue_training`) this cannot arise any more; earlier builds wrote
+/// the model row before its job, and a process that died between the two left a model whose
+/// job never existed. Run at start-up.
 pub async fn settle_orphans(db: &Db) -> Result<u64, StoreError> {
     let done = sqlx::query(
         "UPDATE models SET status = 'failed', updated_at = $1, error = \

@@ -12,6 +12,9 @@ pub struct SurfaceRecord {
     pub job_id: String,
     pub summary: serde_json::Value,
     pub created_at: i64,
+    /// What it was made from and for (a training's role and options, hashed), so a later
+    /// training can reuse it; `None` for a surface made on its own.
+    pub reuse_key: Option<String>,
 }
 
 #[derive(sqlx::FromRow)]
@@ -22,6 +25,7 @@ struct Row {
     job_id: String,
     summary: String,
     created_at: i64,
+    reuse_key: Option<String>,
 }
 
 impl TryFrom<Row> for SurfaceRecord {
@@ -36,17 +40,18 @@ impl TryFrom<Row> for SurfaceRecord {
             job_id: r.job_id,
             summary,
             created_at: r.created_at,
+            reuse_key: r.reuse_key,
         })
     }
 }
 
-const COLUMNS: &str = "id, tenant_id, mesh_id, job_id, summary, created_at";
+const COLUMNS: &str = "id, tenant_id, mesh_id, job_id, summary, created_at, reuse_key";
 
 /// Inserts the row, or replaces it when the same job ran again (its id is fixed in the payload).
 pub async fn upsert(db: &Db, r: &SurfaceRecord) -> Result<(), StoreError> {
     sqlx::query(
-        "INSERT INTO surfaces (id, tenant_id, mesh_id, job_id, summary, created_at) \
-         VALUES ($1, $2, $3, $4, $5, $6) \
+        "INSERT INTO surfaces (id, tenant_id, mesh_id, job_id, summary, created_at, reuse_key) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7) \
          ON CONFLICT (id) DO UPDATE SET summary = excluded.summary, job_id = excluded.job_id",
     )
     .bind(&r.id)
@@ -55,9 +60,29 @@ pub async fn upsert(db: &Db, r: &SurfaceRecord) -> Result<(), StoreError> {
     .bind(&r.job_id)
     .bind(r.summary.to_string())
     .bind(r.created_at)
+    .bind(r.reuse_key.as_deref())
     .execute(&db.pool)
     .await?;
     Ok(())
+}
+
+/// The newest surface of the tenant's mesh `mesh_id` made under `reuse_key`, if any.
+pub async fn find_reusable(
+    db: &Db,
+    tenant: &str,
+    mesh_id: &str,
+    reuse_key: &str,
+) -> Result<Option<SurfaceRecord>, StoreError> {
+    let row: Option<Row> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {COLUMNS} FROM surfaces WHERE tenant_id = $1 AND mesh_id = $2 \
+         AND reuse_key = $3 ORDER BY created_at DESC, id DESC LIMIT 1"
+    )))
+    .bind(tenant)
+    .bind(mesh_id)
+    .bind(reuse_key)
+    .fetch_optional(&db.pool)
+    .await?;
+    row.map(SurfaceRecord::try_from).transpose()
 }
 
 pub async fn get(db: &Db, tenant: &str, id: &str) -> Result<Option<SurfaceRecord>, StoreError> {
@@ -123,6 +148,12 @@ pub struct GeneratrixSummary {
 /// Blob key of a surface's control net (JSON).
 pub fn surface_key(id: &str) -> String {
     format!("surfaces/{id}/surface.json")
+}
+
+/// Blob key of the reference a training's reference surface gives the other meshes (the
+/// aligned mesh, end anchors and seed point; `preprocess::Reference::to_json`).
+pub fn reference_key(id: &str) -> String {
+    format!("surfaces/{id}/reference.json")
 }
 
 /// Blob key of a surface's stage mesh (binary PLY, lossless doubles).

@@ -40,6 +40,19 @@ pub async fn insert(
     job_id: &str,
     url: &str,
 ) -> Result<WebhookStatus, StoreError> {
+    insert_in(&db.pool, tenant, job_id, url).await
+}
+
+/// As [`insert`], on any executor (a transaction's connection).
+pub async fn insert_in<'c, E>(
+    ex: E,
+    tenant: &str,
+    job_id: &str,
+    url: &str,
+) -> Result<WebhookStatus, StoreError>
+where
+    E: sqlx::Executor<'c, Database = sqlx::Any>,
+{
     let now = now_ms();
     sqlx::query(
         "INSERT INTO webhook_deliveries (id, tenant_id, job_id, url, state, next_attempt_at, \
@@ -50,7 +63,7 @@ pub async fn insert(
     .bind(job_id)
     .bind(url)
     .bind(now)
-    .execute(&db.pool)
+    .execute(ex)
     .await?;
     Ok(WebhookStatus {
         state: "pending".into(),
