@@ -549,7 +549,7 @@ async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
 /// as meshes, train another. Generalization, specificity and compactness of the two agree
 /// within 10 % at every mode count.
 #[tokio::test]
-#[ignore = "not met: generalization at 1 mode 0.866 mm from the images against 0.576 mm from the meshes (33.5 %); the other figures not yet looked at"]
+#[ignore = "not met: G at 1 mode 0.866 vs 0.576 mm (33.5 %), C at 2 modes 41 %: the stair-stepped caps are not opened, so the image tubes are trimmed as capped, 10-17 mm in from the ends against 4-5 mm (BENCHMARKS.md, examples/gsc_probe.rs)"]
 async fn models_from_label_images_and_from_meshes_agree() {
     let app = TestApp::spawn().await;
     let (mut from_images, mut from_meshes) = (Vec::new(), Vec::new());
