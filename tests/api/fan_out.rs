@@ -19,7 +19,7 @@ use crate::scale_out::WorkerProc;
 
 fn synth_mesh(seed: u64) -> Mesh {
     let opts = SynthOptions {
-        target_faces: 8_000,
+        target_faces: 10_000,
         ..SynthOptions::with_seed(seed)
     };
     generate(&opts).expect("synth").mesh
@@ -130,7 +130,11 @@ async fn a_training_fans_out_reuses_surfaces_and_equals_the_one_process_model() 
     assert_eq!(waiting.iter().filter(|&&n| n == 0).count(), 1, "{pre:?}");
     assert_eq!(waiting.iter().filter(|&&n| n == 1).count(), 3, "{pre:?}");
 
-    assert_eq!(app.run_pending_jobs().await, 5, "4 preprocess jobs, then training");
+    assert_eq!(
+        app.run_pending_jobs().await,
+        5,
+        "4 preprocess jobs, then training"
+    );
     let id = accepted["model"]["id"].as_str().unwrap();
     let m = model(&app, id).await;
     assert_eq!(m["status"], "ready", "{m}");

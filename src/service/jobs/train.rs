@@ -190,7 +190,13 @@ pub async fn queue_training(
     models::insert_in(&mut *tx, record).await?;
     let mut jobs =
         store::jobs::insert_group(&mut tx, tenant, &group, state.config.job_max_attempts).await?;
-    let mut job = jobs.pop().ok_or_else(|| StoreError::Corrupt("no train job".into()))?;
+    let mut job = jobs
+        .pop()
+        .ok_or_else(|| StoreError::Corrupt("no train job".into()))?;
+    job.depends_on = group
+        .last()
+        .map(|j| j.depends_on.clone())
+        .unwrap_or_default();
     if let Some(url) = crate::service::webhooks::current_callback() {
         job.webhook = Some(store::webhooks::insert_in(&mut *tx, tenant, &job.id, &url).await?);
     }
@@ -353,9 +359,12 @@ async fn train_from_surfaces(
         let surface: BSplineSurface = serde_json::from_slice(&bytes).map_err(|e| {
             JobError::invalid("corrupt", format!("surface {}: {e}", src.surface_id))
         })?;
-        let summary: surfaces::SurfaceSummary = serde_json::from_value(record.summary)
-            .map_err(|e| {
-                JobError::invalid("corrupt", format!("surface {} summary: {e}", src.surface_id))
+        let summary: surfaces::SurfaceSummary =
+            serde_json::from_value(record.summary).map_err(|e| {
+                JobError::invalid(
+                    "corrupt",
+                    format!("surface {} summary: {e}", src.surface_id),
+                )
             })?;
         let sha256 = store::meshes::get(&st.db, &ctx.tenant_id, &src.mesh_id)
             .await?
