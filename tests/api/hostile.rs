@@ -248,7 +248,10 @@ async fn r12_5_a_panic_in_a_job_is_one_final_internal_failure_and_ends_its_model
     let mut state = app.state().clone();
     state.jobs = Arc::new(JobRegistry::standard().with(PanickingTrain));
     let ran = Runner::new(state).run_until_idle().await.unwrap();
-    assert_eq!(ran, 4, "three preprocess jobs, then the training once: not retried");
+    assert_eq!(
+        ran, 4,
+        "three preprocess jobs, then the training once: not retried"
+    );
     let job = app.job(accepted["job"]["id"].as_str().unwrap()).await;
     assert_eq!(job["state"], "failed", "{job}");
     assert_eq!(job["attempts"], 1);
