@@ -7,6 +7,7 @@ mod io;
 pub(crate) mod optimize;
 mod preprocess;
 mod sample;
+mod scale_out;
 mod train;
 
 use serde_json::{Value, json};
@@ -22,12 +23,14 @@ pub const WORKLOADS: &[&str] = &[
     "sample",
     "image",
     "train",
+    "scale-out",
 ];
 
 /// Settings of the workloads that take any (`train`: cohort sizes and a time budget).
 #[derive(Debug, Clone, Default)]
 pub struct BenchOptions {
-    /// Cohort sizes of `train` (default 6, 25 and 100).
+    /// Cohort sizes of `train` (default 6, 25 and 100); the first is the mesh count of
+    /// `scale-out` (default 24).
     pub shapes: Vec<usize>,
     /// Wall-clock budget of each `train` optimization (seconds).
     pub time_budget_seconds: Option<f64>,
@@ -43,13 +46,14 @@ pub enum BenchError {
 }
 
 /// Runs one workload (or `all`: every one but `scale` and `train`, which build 100 shapes and
-/// take minutes) and returns its JSON lines.
+/// take minutes, and `scale-out`, which starts processes of this binary) and returns its JSON
+/// lines.
 pub fn run(workload: &str, options: &BenchOptions) -> Result<Vec<Value>, BenchError> {
     let names: Vec<&str> = if workload == "all" {
         WORKLOADS
             .iter()
             .copied()
-            .filter(|w| *w != "scale" && *w != "train")
+            .filter(|w| !matches!(*w, "scale" | "train" | "scale-out"))
             .collect()
     } else {
         vec![workload]
@@ -66,6 +70,7 @@ pub fn run(workload: &str, options: &BenchOptions) -> Result<Vec<Value>, BenchEr
             "sample" => sample::run()?,
             "image" => image::run()?,
             "train" => train::run(&options.shapes, options.time_budget_seconds)?,
+            "scale-out" => scale_out::run(options.shapes.first().copied())?,
             other => return Err(BenchError::UnknownWorkload(other.to_string())),
         };
         let seconds = started.elapsed().as_secs_f64();

@@ -7,7 +7,8 @@ pub struct BenchArgs {
     /// Workload name, or `all`.
     #[arg(long, default_value = "all")]
     pub workload: String,
-    /// Cohort sizes of the `train` workload, comma separated (default 6,25,100).
+    /// Cohort sizes of the `train` workload, comma separated (default 6,25,100); for
+    /// `scale-out`, the number of meshes (default 24).
     #[arg(long, value_delimiter = ',')]
     pub shapes: Vec<usize>,
     /// Wall-clock budget (seconds) of each `train` optimization.

@@ -9,12 +9,11 @@ use std::time::{Duration, Instant};
 
 use aorta_ssm::mesh::Mesh;
 use aorta_ssm::mesh::io::{self, Encoding, Format, ReadLimits};
-use aorta_ssm::service::store::models::model_key;
 use aorta_ssm::ssm::train::{CorrespondenceOptions, Method, TrainOptions, train};
 use aorta_ssm::synth::{SynthOptions, generate};
 use serde_json::{Value, json};
 
-use crate::helpers::TestApp;
+use crate::helpers::{TestApp, model_blob};
 use crate::scale_out::WorkerProc;
 
 fn synth_mesh(seed: u64) -> Mesh {
@@ -68,17 +67,6 @@ async fn model(app: &TestApp, id: &str) -> Value {
         .json()
         .await
         .unwrap()
-}
-
-/// The stored model, as its bytes (JSON whose numbers read back exactly).
-async fn model_blob(app: &TestApp, id: &str) -> Vec<u8> {
-    app.state()
-        .blobs
-        .get(&model_key(id))
-        .await
-        .expect("store answers")
-        .expect("the model blob")
-        .to_vec()
 }
 
 /// The model `ssm::train::train` makes in this process, with the service's default options

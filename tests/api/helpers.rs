@@ -265,6 +265,46 @@ pub fn database_args(data_dir: &Path) -> Vec<String> {
     args
 }
 
+/// A free loopback port (for a child process to bind).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Waits until the `serve` process `child` at `base` answers 200 on `path` (`/health` or
+/// `/ready`), failing if it exits first or takes over a minute.
+pub async fn wait_answering(base: &str, path: &str, child: &mut std::process::Child) {
+    let client = reqwest::Client::new();
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        if let Ok(r) = client.get(format!("{base}{path}")).send().await
+            && r.status() == 200
+        {
+            return;
+        }
+        assert!(child.try_wait().unwrap().is_none(), "serve exited early");
+        assert!(
+            std::time::Instant::now() < deadline,
+            "serve did not answer {path}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// A stored model's blob, as its bytes (JSON whose numbers read back exactly).
+pub async fn model_blob(app: &TestApp, id: &str) -> Vec<u8> {
+    app.state()
+        .blobs
+        .get(&aorta_ssm::service::store::models::model_key(id))
+        .await
+        .expect("store answers")
+        .expect("the model blob")
+        .to_vec()
+}
+
 /// Reads a problem+json response, checking its content type and status.
 pub async fn problem(resp: reqwest::Response, status: u16) -> Value {
     assert_eq!(resp.status().as_u16(), status, "unexpected status");

@@ -14,6 +14,7 @@ mod hostile;
 mod images;
 mod isolation;
 mod jobs;
+mod many_processes;
 mod meshes;
 mod model_fixture;
 mod models;

@@ -18,17 +18,9 @@ use aorta_ssm::service::store::BlobStore;
 use bytes::Bytes;
 use serde_json::Value;
 
-use crate::helpers::{TestApp, problem, tube};
+use crate::helpers::{TestApp, free_port, problem, tube, wait_answering};
 
 const BUCKET: &str = "aorta-ssm-s3-tests";
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// The S3 server binary, or `None` (with the reason printed) when this machine has none.
 fn server_bin() -> Option<String> {
@@ -315,18 +307,7 @@ impl Serve {
             child,
             base: format!("http://127.0.0.1:{port}"),
         };
-        let client = reqwest::Client::new();
-        let deadline = Instant::now() + Duration::from_secs(60);
-        loop {
-            if let Ok(r) = client.get(format!("{}/ready", serve.base)).send().await
-                && r.status() == 200
-            {
-                break;
-            }
-            assert!(serve.child.try_wait().unwrap().is_none(), "serve exited");
-            assert!(Instant::now() < deadline, "serve did not become ready");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+        wait_answering(&serve.base.clone(), "/ready", &mut serve.child).await;
         serve
     }
 }

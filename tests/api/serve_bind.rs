@@ -10,18 +10,11 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+use crate::helpers::{free_port, wait_answering};
 use crate::security_helpers::{Receiver, contains, files_under};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_aorta-ssm"))
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 fn keys(data: &Path, args: &[&str]) -> std::process::Output {
@@ -55,21 +48,6 @@ fn serve(data: &Path, bind: &str, log: &Path, extra: &[&str]) -> Child {
         .stderr(out)
         .spawn()
         .expect("serve starts")
-}
-
-async fn wait_healthy(base: &str, child: &mut Child) {
-    let client = reqwest::Client::new();
-    let deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        if let Ok(r) = client.get(format!("{base}/health")).send().await
-            && r.status() == 200
-        {
-            return;
-        }
-        assert!(child.try_wait().unwrap().is_none(), "serve exited early");
-        assert!(Instant::now() < deadline, "serve did not become healthy");
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
 }
 
 #[tokio::test]
@@ -123,7 +101,7 @@ async fn serve_beyond_loopback_needs_a_key_and_enforces_it() {
 
     let mut child = serve(&data, &bind, &log, &[]);
     let base = format!("http://127.0.0.1:{port}");
-    wait_healthy(&base, &mut child).await;
+    wait_answering(&base, "/health", &mut child).await;
     let client = reqwest::Client::new();
     let r = client
         .get(format!("{base}/v1/meshes"))
@@ -226,7 +204,7 @@ async fn a_delivery_pending_at_sigkill_is_sent_after_the_restart() {
         "1",
     ];
     let mut child = serve(&data, &bind, &log, &extra);
-    wait_healthy(&base, &mut child).await;
+    wait_answering(&base, "/health", &mut child).await;
     let client = reqwest::Client::new();
     let mesh = aorta_ssm::mesh::io::write(
         &crate::helpers::tube(12, 4),
@@ -264,7 +242,7 @@ async fn a_delivery_pending_at_sigkill_is_sent_after_the_restart() {
     rx.script.lock().unwrap().clear(); // the receiver recovers
 
     let mut child = serve(&data, &bind, &log, &extra);
-    wait_healthy(&base, &mut child).await;
+    wait_answering(&base, "/health", &mut child).await;
     let got = rx.wait_for(before + 1, 30).await;
     assert!(got.len() > before, "not delivered after the restart");
     let j: Value = client
