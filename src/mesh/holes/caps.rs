@@ -17,6 +17,12 @@
 //!    front from its rim widens at once, so it stays.
 //!
 //! Every cap is removed (its faces only; vertices keep their indices), leaving one loop each.
+//!
+//! A second pass (`stepped.rs`, on what the first left) finds the stair-stepped caps of
+//! surfaces extracted from label images: the regions are grown on face normals averaged over
+//! `step_rings` rings and widened to the faces within `step_tol` of their fitted plane (one voxel
+//! step), the crease is measured on the wall's normals averaged the same way, and the area is
+//! the region's shadow on its plane; conditions 1-4 are the same.
 
 use super::classify::{self, HoleKind, Protrusion, ProtrusionRule};
 use crate::mesh::topology::Topology;
@@ -41,6 +47,13 @@ pub struct CapRule {
     pub crease_deg: f64,
     /// Smallest isoperimetric quotient `4 pi A / L^2` (default 0.5).
     pub min_roundness: f64,
+    /// Look for stair-stepped caps too (default true; see the module comment).
+    pub stepped: bool,
+    /// Rings of faces the stepped pass averages normals over (default 3).
+    pub step_rings: usize,
+    /// Largest distance of a stepped region's corner from its fitted plane, in mean edge
+    /// lengths (default 1: one voxel step).
+    pub step_tol: f64,
 }
 
 impl Default for CapRule {
@@ -52,6 +65,9 @@ impl Default for CapRule {
             min_faces: 4,
             crease_deg: 60.0,
             min_roundness: 0.5,
+            stepped: true,
+            step_rings: 3,
+            step_tol: 1.0,
         }
     }
 }
@@ -76,6 +92,9 @@ pub struct Cap {
     pub protrusion: Protrusion,
     /// Whether it was opened (condition 4 held).
     pub opened: bool,
+    /// Found by the stair-stepped pass.
+    #[serde(default)]
+    pub stepped: bool,
 }
 
 /// What cap opening did.
@@ -87,10 +106,27 @@ pub struct CapReport {
     pub faces_removed: usize,
 }
 
-/// Opens the flat caps of `mesh` (see the module comment for the rule). The result has the same
-/// vertices (cap interiors become unused) and the faces without the caps'; when nothing is
-/// opened it is the input.
+/// Opens the flat caps of `mesh` (see the module comment for the rule), then the stair-stepped
+/// ones. The result has the same vertices (cap interiors become unused) and the faces without
+/// the caps'; when nothing is opened it is the input.
 pub fn open_caps(mesh: &Mesh, rule: &CapRule, protrusion: &ProtrusionRule) -> (Mesh, CapReport) {
+    let (flat, mut report) = open_flat(mesh, rule, protrusion);
+    if !rule.open || !rule.stepped {
+        return (flat, report);
+    }
+    let (out, stepped) = super::stepped::open_stepped(&flat, rule, protrusion);
+    report.caps.extend(stepped.caps);
+    report.opened += stepped.opened;
+    report.faces_removed += stepped.faces_removed;
+    (out, report)
+}
+
+/// The first pass: caps whose faces lie in one plane.
+pub(super) fn open_flat(
+    mesh: &Mesh,
+    rule: &CapRule,
+    protrusion: &ProtrusionRule,
+) -> (Mesh, CapReport) {
     let mut report = CapReport::default();
     if !rule.open {
         return (mesh.clone(), report);
@@ -101,7 +137,14 @@ pub fn open_caps(mesh: &Mesh, rule: &CapRule, protrusion: &ProtrusionRule) -> (M
     let mut remove = vec![false; mesh.n_faces()];
     for (id, region) in regions {
         let Some(cap) = measure(
-            mesh, &topo, &normals, id, &region, &region_of, rule, protrusion,
+            mesh,
+            &topo,
+            Wall::Faces(&normals),
+            id,
+            &region,
+            &region_of,
+            rule,
+            protrusion,
         ) else {
             continue;
         };
@@ -114,18 +157,80 @@ pub fn open_caps(mesh: &Mesh, rule: &CapRule, protrusion: &ProtrusionRule) -> (M
         }
         report.caps.push(cap);
     }
+    (without(mesh, &remove, &report), report)
+}
+
+/// `mesh` without the faces marked in `remove`; the input itself when nothing (or everything)
+/// was opened.
+pub(super) fn without(mesh: &Mesh, remove: &[bool], report: &CapReport) -> Mesh {
     if report.opened == 0 || report.faces_removed == mesh.n_faces() {
-        return (mesh.clone(), report);
+        return mesh.clone();
     }
     let faces: Vec<Face> = mesh
         .faces()
         .iter()
-        .zip(&remove)
+        .zip(remove)
         .filter(|(_, r)| !**r)
         .map(|(f, _)| *f)
         .collect();
-    let out = Mesh::new(mesh.vertices().to_vec(), faces).expect("a subset of valid faces");
-    (out, report)
+    Mesh::new(mesh.vertices().to_vec(), faces).expect("a subset of valid faces")
+}
+
+/// Mean edge length, mm.
+pub(super) fn mean_edge(mesh: &Mesh, topo: &Topology) -> f64 {
+    let p = mesh.vertices();
+    let sum: f64 = topo
+        .edges()
+        .iter()
+        .map(|e| dist(p[e.v[0]], p[e.v[1]]))
+        .sum();
+    sum / topo.edges().len().max(1) as f64
+}
+
+/// How the rule sees the wall just outside a region's rim.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Wall<'a> {
+    /// Each outside face's unit normal (the region's faces lie in one plane).
+    Faces(&'a [Point3]),
+    /// The summed area vectors of the outside faces within `rings` vertex rings of each one (a
+    /// stair-stepped surface, whose single faces take the grid's normals); the region's area is
+    /// then its shadow on its plane, not the terraces' and risers' sum.
+    Averaged {
+        area_vectors: &'a [Point3],
+        rings: usize,
+    },
+}
+
+impl Wall<'_> {
+    /// The wall's unit normal at face `f` outside the region stamped `id`.
+    fn normal(&self, topo: &Topology, f: usize, id: usize, region_of: &[usize]) -> Point3 {
+        match *self {
+            Wall::Faces(normals) => normals[f],
+            Wall::Averaged {
+                area_vectors,
+                rings,
+            } => {
+                let mut seen = std::collections::HashSet::from([f]);
+                let mut frontier = vec![f];
+                let mut sum = area_vectors[f];
+                for _ in 0..rings {
+                    let mut next = Vec::new();
+                    for &g in &frontier {
+                        for &v in &topo.faces()[g] {
+                            for &h in topo.vertex_faces(v) {
+                                if region_of[h] != id && seen.insert(h) {
+                                    sum = add(sum, area_vectors[h]);
+                                    next.push(h);
+                                }
+                            }
+                        }
+                    }
+                    frontier = next;
+                }
+                normalize(sum)
+            }
+        }
+    }
 }
 
 /// Unit normal of every face (zero for a degenerate face).
@@ -146,15 +251,7 @@ fn planar_regions(
     rule: &CapRule,
 ) -> (Vec<(usize, Vec<usize>)>, Vec<usize>) {
     let p = mesh.vertices();
-    let mean_edge = {
-        let sum: f64 = topo
-            .edges()
-            .iter()
-            .map(|e| dist(p[e.v[0]], p[e.v[1]]))
-            .sum();
-        sum / topo.edges().len().max(1) as f64
-    };
-    let tol = rule.plane_tol * mean_edge;
+    let tol = rule.plane_tol * mean_edge(mesh, topo);
     let cos_max = rule.normal_deg.to_radians().cos();
     let mut region_of = vec![usize::MAX; mesh.n_faces()];
     let mut out = Vec::new();
@@ -197,10 +294,10 @@ fn planar_regions(
 /// Measures region `id` against the rule; `None` when it fails conditions 1-3. Cheap tests
 /// first (size, crease, roundness, one rim loop), the geodesic fronts last.
 #[allow(clippy::too_many_arguments)]
-fn measure(
+pub(super) fn measure(
     mesh: &Mesh,
     topo: &Topology,
-    normals: &[Point3],
+    wall: Wall<'_>,
     id: usize,
     region: &[usize],
     region_of: &[usize],
@@ -222,9 +319,10 @@ fn measure(
     }
     let normal = normalize(normal_sum);
     let centroid = scale(centroid_sum, 1.0 / area.max(1e-300));
-    // Rim edges (directed as in the region's faces) and the crease across each.
+    // Rim edges (directed as in the region's faces), each with the face outside it.
     let mut rim_next: std::collections::HashMap<usize, usize> = std::collections::HashMap::new();
-    let (mut rim_length, mut crease) = (0.0, 0.0);
+    let mut outside: Vec<(usize, f64)> = Vec::new();
+    let mut rim_length = 0.0;
     let mut inner_edges = 0usize;
     for &f in region {
         let fv = faces[f];
@@ -246,16 +344,29 @@ fn measure(
             }
             let len = dist(p[a], p[b]);
             rim_length += len;
-            crease += len
-                * dot(normals[other], normal)
-                    .clamp(-1.0, 1.0)
-                    .acos()
-                    .to_degrees();
+            outside.push((other, len));
         }
     }
-    let crease_deg = crease / rim_length.max(1e-300);
+    if let Wall::Averaged { .. } = wall {
+        area = 0.5 * norm(normal_sum);
+    }
     let roundness = 4.0 * std::f64::consts::PI * area / (rim_length * rim_length).max(1e-300);
-    if crease_deg < rule.crease_deg || roundness < rule.min_roundness || rim_next.len() < 6 {
+    if roundness < rule.min_roundness || rim_next.len() < 6 {
+        return None;
+    }
+    // The crease across the rim, after the cheap tests (an averaged wall costs a few rings per
+    // rim edge).
+    let crease: f64 = outside
+        .iter()
+        .map(|&(other, len)| {
+            len * dot(wall.normal(topo, other, id, region_of), normal)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees()
+        })
+        .sum();
+    let crease_deg = crease / rim_length.max(1e-300);
+    if crease_deg < rule.crease_deg {
         return None;
     }
     // Condition 1: the rim edges form one loop and the region is a disk (V - E + F = 1).
@@ -308,6 +419,7 @@ fn measure(
         roundness,
         opened: pr.kind == HoleKind::Stump,
         protrusion: pr,
+        stepped: false,
     })
 }
 
@@ -469,7 +581,7 @@ mod probe {
                 if let Some(c) = measure(
                     &m,
                     &topo,
-                    &normals,
+                    Wall::Faces(&normals),
                     *id,
                     r,
                     &region_of,

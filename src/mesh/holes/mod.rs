@@ -14,6 +14,7 @@ pub mod ends;
 pub mod fair;
 mod fill;
 pub mod refine;
+mod stepped;
 pub mod stump;
 pub mod triangulate;
 

@@ -1,0 +1,356 @@
+//! Stair-stepped caps: a solid's flat end, cut oblique to the voxel grid of a label image, comes
+//! out of surface extraction as terraces whose faces take the grid's few normals, so no region of
+//! one face normal finds it. Here the planes are grown on normals averaged over a few rings, then
+//! widened to every face within one voxel step of the plane fitted to them; `caps.rs` then asks
+//! the same four conditions, the crease seen on the wall's averaged normals.
+
+use super::caps::{self, CapReport, CapRule, Wall};
+use super::classify::ProtrusionRule;
+use crate::mesh::topology::Topology;
+use crate::mesh::vec3::{add, dot, norm, normalize, scale, sub, triangle_normal};
+use crate::mesh::{Mesh, Point3};
+
+/// Twice the area times the unit normal, per face.
+pub(super) fn area_vectors(mesh: &Mesh) -> Vec<Point3> {
+    let p = mesh.vertices();
+    mesh.faces()
+        .iter()
+        .map(|f| triangle_normal(p[f[0]], p[f[1]], p[f[2]]))
+        .collect()
+}
+
+/// Unit face normals averaged over `rings` vertex rings, area weighted: each round sums the
+/// faces' vectors at their corners, then each face the sums at its corners.
+pub(super) fn smoothed_normals(mesh: &Mesh, rings: usize) -> Vec<Point3> {
+    let mut n = area_vectors(mesh);
+    let mut at_vertex = vec![[0.0; 3]; mesh.n_vertices()];
+    for _ in 0..rings {
+        at_vertex.fill([0.0; 3]);
+        for (f, face) in mesh.faces().iter().enumerate() {
+            for &v in face {
+                at_vertex[v] = add(at_vertex[v], n[f]);
+            }
+        }
+        for (f, face) in mesh.faces().iter().enumerate() {
+            // Rescaled each round so the magnitudes stay near one face's.
+            let s = face.iter().fold([0.0; 3], |s, &v| add(s, at_vertex[v]));
+            n[f] = scale(s, 1.0 / 18.0);
+        }
+    }
+    n.into_iter().map(normalize).collect()
+}
+
+/// The plane of `region`: its area-weighted centroid and the unit sum of its area vectors (the
+/// normal of the rim's shadow, which a staircase's terraces and risers average out to).
+fn fit_plane(mesh: &Mesh, area: &[Point3], region: &[usize]) -> Option<(Point3, Point3)> {
+    let p = mesh.vertices();
+    let (mut n, mut c, mut w) = ([0.0; 3], [0.0; 3], 0.0);
+    for &f in region {
+        let [a, b, d] = mesh.faces()[f].map(|v| p[v]);
+        let da = norm(area[f]);
+        n = add(n, area[f]);
+        c = add(c, scale(add(add(a, b), d), da / 3.0));
+        w += da;
+    }
+    (norm(n) > 0.0 && w > 0.0).then(|| (scale(c, 1.0 / w), normalize(n)))
+}
+
+/// Opens the stair-stepped caps of `mesh` (see the module comment), after the flat ones.
+pub(super) fn open_stepped(
+    mesh: &Mesh,
+    rule: &CapRule,
+    protrusion: &ProtrusionRule,
+) -> (Mesh, CapReport) {
+    let mut report = CapReport::default();
+    let topo = Topology::build(mesh);
+    let p = mesh.vertices();
+    let faces = mesh.faces();
+    let n_faces = mesh.n_faces();
+    let area = area_vectors(mesh);
+    let smooth = smoothed_normals(mesh, rule.step_rings);
+    let tol = rule.step_tol * caps::mean_edge(mesh, &topo);
+    let cos_max = rule.normal_deg.to_radians().cos();
+    let wall = Wall::Averaged {
+        area_vectors: &area,
+        rings: rule.step_rings.max(1),
+    };
+    // Cores partition the faces (one smoothed normal each); a widened region is stamped in
+    // `member` with a number of its own.
+    let mut core_of = vec![usize::MAX; n_faces];
+    let mut member = vec![0usize; n_faces];
+    let mut last_stamp = 0usize;
+    // Faces of a region that passed conditions 1-3 seed no other (their cores would widen to
+    // it again); a region that failed may be the wrong widening of a cap seeded elsewhere.
+    let mut measured = vec![false; n_faces];
+    let mut remove = vec![false; n_faces];
+    let mut stack = Vec::new();
+    let mut next_id = 0;
+    for seed in 0..n_faces {
+        if core_of[seed] != usize::MAX || measured[seed] || norm(area[seed]) == 0.0 {
+            continue;
+        }
+        let id = next_id;
+        next_id += 1;
+        let n0 = smooth[seed];
+        let mut core = vec![seed];
+        core_of[seed] = id;
+        stack.push(seed);
+        while let Some(f) = stack.pop() {
+            for e in topo.face_edges(f).into_iter().flatten() {
+                for &g in &topo.edges()[e].faces {
+                    if core_of[g] == usize::MAX && dot(smooth[g], n0) >= cos_max {
+                        core_of[g] = id;
+                        core.push(g);
+                        stack.push(g);
+                    }
+                }
+            }
+        }
+        if core.len() < rule.min_faces {
+            continue;
+        }
+        // Widen twice: from the core on the core's plane, then from that region on its own
+        // plane (a core seeded off-centre tilts the first plane a little). Every widening
+        // stamps its faces with a fresh number, so no stamp needs clearing.
+        let mut region = core;
+        for _ in 0..2 {
+            let Some((c, n)) = fit_plane(mesh, &area, &region) else {
+                region.clear();
+                break;
+            };
+            let within = |f: usize| {
+                !remove[f] && faces[f].iter().all(|&v| dot(sub(p[v], c), n).abs() <= tol)
+            };
+            last_stamp += 1;
+            let stamp = last_stamp;
+            let mut next: Vec<usize> = region.iter().copied().filter(|&f| within(f)).collect();
+            for &f in &next {
+                member[f] = stamp;
+            }
+            stack.extend_from_slice(&next);
+            while let Some(f) = stack.pop() {
+                for e in topo.face_edges(f).into_iter().flatten() {
+                    for &g in &topo.edges()[e].faces {
+                        if member[g] != stamp && within(g) {
+                            member[g] = stamp;
+                            next.push(g);
+                            stack.push(g);
+                        }
+                    }
+                }
+            }
+            region = next;
+        }
+        if region.len() < rule.min_faces {
+            continue;
+        }
+        let stamp = last_stamp;
+        let cap = caps::measure(mesh, &topo, wall, stamp, &region, &member, rule, protrusion);
+        let Some(mut cap) = cap else {
+            continue;
+        };
+        for &f in &region {
+            measured[f] = true;
+        }
+        cap.stepped = true;
+        if cap.opened {
+            for &f in &region {
+                remove[f] = true;
+            }
+            report.opened += 1;
+            report.faces_removed += region.len();
+        }
+        report.caps.push(cap);
+    }
+    (caps::without(mesh, &remove, &report), report)
+}
+
+/// What [`open_stepped`] found, for probes and tests: every cap measured.
+#[cfg(test)]
+pub(super) fn stepped_caps(mesh: &Mesh, rule: &CapRule) -> Vec<caps::Cap> {
+    open_stepped(mesh, rule, &ProtrusionRule::default()).1.caps
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::image::{Affine, Mask, extract};
+
+    /// The surface of a voxelized solid cylinder (radius `r`, length `len`, flat ends) whose
+    /// axis `axis` is oblique to a grid of `spacing` mm, as a label image's extraction gives it.
+    fn voxel_tube(r: f64, len: f64, axis: Point3, spacing: [f64; 3]) -> Mesh {
+        let a = normalize(axis);
+        let half = 0.5 * len + r + 2.0;
+        let dims = spacing.map(|s| (2.0 * half / s).ceil() as usize + 2);
+        let mut mask = Mask::new(dims);
+        let centre = [0.0; 3];
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let q = [
+                        (i as f64 - 0.5 * dims[0] as f64) * spacing[0],
+                        (j as f64 - 0.5 * dims[1] as f64) * spacing[1],
+                        (k as f64 - 0.5 * dims[2] as f64) * spacing[2],
+                    ];
+                    let d = sub(q, centre);
+                    let t = dot(d, a);
+                    let radial = norm(sub(d, scale(a, t)));
+                    if t.abs() <= 0.5 * len && radial <= r {
+                        mask.set(i, j, k);
+                    }
+                }
+            }
+        }
+        extract(&mask, &Affine::diagonal(spacing, [0.0; 3]))
+            .unwrap()
+            .mesh
+    }
+
+    #[test]
+    fn both_stair_stepped_caps_of_a_voxelized_tube_are_opened() {
+        let m = voxel_tube(10.0, 60.0, [0.35, -0.25, 1.0], [0.7, 0.7, 1.25]);
+        assert!(Topology::build(&m).boundary_loops().is_empty());
+        let (flat, _) = caps::open_flat(&m, &CapRule::default(), &ProtrusionRule::default());
+        assert_eq!(flat.n_faces(), m.n_faces(), "no flat cap on a staircase");
+        let (opened, report) =
+            super::super::caps::open_caps(&m, &CapRule::default(), &ProtrusionRule::default());
+        assert_eq!(report.opened, 2, "{report:#?}");
+        let loops = Topology::build(&opened).boundary_loops();
+        assert_eq!(loops.len(), 2);
+        let axis = normalize([0.35, -0.25, 1.0]);
+        let ends: Vec<&caps::Cap> = report.caps.iter().filter(|c| c.opened).collect();
+        for cap in &ends {
+            assert!(cap.stepped);
+            assert!((cap.radius - 10.0).abs() < 1.0, "{cap:?}");
+            assert!(dot(cap.normal, axis).abs() > 0.99, "{cap:?}");
+        }
+        // The two ends lie a tube's length apart, within a voxel step.
+        let apart = dot(sub(ends[0].centroid, ends[1].centroid), axis).abs();
+        assert!((apart - 60.0).abs() < 1.25, "{apart}");
+    }
+
+    #[test]
+    fn a_terrace_on_a_voxel_wall_is_not_opened() {
+        // A wide voxelized tube, capped far away: its wall has long terraces where it runs
+        // nearly along a grid plane. Only the two real caps open.
+        let m = voxel_tube(16.0, 40.0, [0.0, 0.2, 1.0], [0.7, 0.7, 1.25]);
+        let (_, report) = caps::open_caps(&m, &CapRule::default(), &ProtrusionRule::default());
+        assert!(report.opened <= 2, "{report:#?}");
+        let axis = normalize([0.0, 0.2, 1.0]);
+        for cap in report.caps.iter().filter(|c| c.opened) {
+            assert!(
+                dot(cap.normal, axis).abs() > 0.99,
+                "a wall patch opened: {cap:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_flat_voxel_terrace_is_not_a_stepped_cap() {
+        // A slab's top face with a raised square of three voxels: planar, creased, round, but
+        // the front from its rim widens at once. (The slab's own broad faces may pass as caps
+        // of a stubby prism; trimming refuses such a blob.)
+        let spacing = [1.0, 1.0, 1.0];
+        let mut mask = Mask::new([44, 44, 12]);
+        for k in 1..6 {
+            for j in 1..43 {
+                for i in 1..43 {
+                    mask.set(i, j, k);
+                }
+            }
+        }
+        for k in 6..9 {
+            for j in 17..28 {
+                for i in 17..28 {
+                    mask.set(i, j, k);
+                }
+            }
+        }
+        let m = extract(&mask, &Affine::diagonal(spacing, [0.0; 3]))
+            .unwrap()
+            .mesh;
+        let caps = stepped_caps(&m, &CapRule::default());
+        assert!(
+            caps.iter().all(|c| !c.opened || c.radius > 15.0),
+            "{caps:#?}"
+        );
+    }
+
+    #[test]
+    fn smoothed_normals_of_a_plane_are_its_normal() {
+        let m = voxel_tube(10.0, 60.0, [0.35, -0.25, 1.0], [0.7, 0.7, 1.25]);
+        let n = smoothed_normals(&m, 0);
+        let raw = area_vectors(&m);
+        for (a, b) in n.iter().zip(&raw) {
+            assert!((dot(*a, normalize(*b)) - 1.0).abs() < 1e-12);
+        }
+    }
+}
+
+#[cfg(test)]
+mod probe {
+    use super::*;
+
+    /// `cargo test --lib stepped::probe -- --ignored --nocapture`: the candidates on one of the
+    /// image solids of issue 16.
+    #[test]
+    #[ignore]
+    fn probe_voxel_caps() {
+        let m = tests_voxel();
+        let rule = CapRule::default();
+        let t = std::time::Instant::now();
+        let _ = caps::open_flat(&m, &rule, &ProtrusionRule::default());
+        eprintln!("flat pass {:.3}s", t.elapsed().as_secs_f64());
+        let t = std::time::Instant::now();
+        let _ = smoothed_normals(&m, 3);
+        eprintln!("smoothing {:.3}s", t.elapsed().as_secs_f64());
+        let t = std::time::Instant::now();
+        let (_, report) = caps::open_caps(&m, &rule, &ProtrusionRule::default());
+        eprintln!(
+            "{} faces, {:.3}s, opened {}",
+            m.n_faces(),
+            t.elapsed().as_secs_f64(),
+            report.opened
+        );
+        for c in &report.caps {
+            eprintln!(
+                "  stepped {} faces {} r {:.2} crease {:.1} round {:.2} ratio {:.2} opened {} n {:?} c {:?}",
+                c.stepped,
+                c.faces,
+                c.radius,
+                c.crease_deg,
+                c.roundness,
+                c.protrusion.ratio,
+                c.opened,
+                c.normal,
+                c.centroid
+            );
+        }
+    }
+
+    fn tests_voxel() -> Mesh {
+        use crate::mesh::image::{Affine, Mask, extract};
+        let (r, len, a, spacing) = (11.0, 70.0, normalize([0.3, -0.2, 1.0]), [0.7, 0.7, 1.25]);
+        let half = 0.5 * len + r + 2.0;
+        let dims = spacing.map(|s: f64| (2.0 * half / s).ceil() as usize + 2);
+        let mut mask = Mask::new(dims);
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let q = [
+                        (i as f64 - 0.5 * dims[0] as f64) * spacing[0],
+                        (j as f64 - 0.5 * dims[1] as f64) * spacing[1],
+                        (k as f64 - 0.5 * dims[2] as f64) * spacing[2],
+                    ];
+                    let t = dot(q, a);
+                    if t.abs() <= 0.5 * len && norm(sub(q, scale(a, t))) <= r {
+                        mask.set(i, j, k);
+                    }
+                }
+            }
+        }
+        extract(&mask, &Affine::diagonal(spacing, [0.0; 3]))
+            .unwrap()
+            .mesh
+    }
+}
