@@ -550,7 +550,7 @@ async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
 /// as meshes, train another. Generalization, specificity and compactness of the two agree
 /// within 10 % at every mode count.
 #[tokio::test]
-#[ignore = "not met: G at 1 mode 0.866 vs 0.576 mm (33.5 %), C at 2 modes 41 %: the stair-stepped caps are not opened, so the image tubes are trimmed as capped, 10-17 mm in from the ends against 4-5 mm (BENCHMARKS.md, examples/gsc_probe.rs)"]
+#[ignore = "not met: G at 1 mode 0.837 vs 0.576 mm (31.2 %), C at 1 mode 62 %: the stair-stepped caps are opened now (trim 4.4-5.4 mm in vs 4.0-4.8), but the image shapes land 13-47 degrees round their axis from their meshes (alignment/seed roll; BENCHMARKS.md, examples/gsc_probe.rs)"]
 async fn models_from_label_images_and_from_meshes_agree() {
     let app = TestApp::spawn().await;
     let (mut from_images, mut from_meshes) = (Vec::new(), Vec::new());

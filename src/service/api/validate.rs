@@ -119,6 +119,7 @@ fn preprocess_rules(o: &PreprocessOptions, max_faces: usize) -> Result<(), Strin
         MAX_PATCH_VERTICES,
     )?;
     count_in("holes.fair_rings", h.fair_rings, 1, 3)?;
+    count_in("holes.caps.step_rings", h.caps.step_rings, 0, 8)?;
     for (what, x) in [
         ("holes.rule.beta", h.rule.beta),
         ("holes.rule.tau", h.rule.tau),
@@ -126,6 +127,7 @@ fn preprocess_rules(o: &PreprocessOptions, max_faces: usize) -> Result<(), Strin
         ("holes.rule.max_radii", h.rule.max_radii),
         ("holes.caps.plane_tol", h.caps.plane_tol),
         ("holes.caps.min_roundness", h.caps.min_roundness),
+        ("holes.caps.step_tol", h.caps.step_tol),
     ] {
         finite_at_least(what, x, 0.0)?;
     }
