@@ -1,7 +1,8 @@
 //! Diagnostic of issue 16's last Must show (`cargo run --example gsc_probe`): the six synthetic
 //! aortas as label images and as meshes, preprocessed as training does, compared shape by shape
 //! against the analytic solid (trim planes, radius, seed, pose), then G/S/C of both models.
-//! Env: SX/SY/SZ voxel mm, OBLIQUE, MASK_SMOOTH, CAPS_OFF, FRACTIONS=a,b, METHODS=none|mdl|both.
+//! Env: SX/SY/SZ voxel mm, OBLIQUE, MASK_SMOOTH, CAPS_OFF, STEPPED_OFF, FRACTIONS=a,b,
+//! METHODS=none|mdl|both|skip.
 
 use aorta_ssm::bench::image::{Grid, SynthSolid, nifti1_header, rotation, voxelize};
 use aorta_ssm::mesh::closest::{MeshLocator, distance_stats};
@@ -90,6 +91,7 @@ fn main() {
     let methods: Vec<Method> = match std::env::var("METHODS").as_deref() {
         Ok("both") => vec![Method::None, Method::Mdl],
         Ok("mdl") => vec![Method::Mdl],
+        Ok("skip") => vec![],
         _ => vec![Method::None],
     };
     let mut o = PreprocessOptions::default();
@@ -97,6 +99,9 @@ fn main() {
     o.keep_meshes = false;
     if std::env::var("CAPS_OFF").is_ok() {
         o.holes.caps.open = false;
+    }
+    if std::env::var("STEPPED_OFF").is_ok() {
+        o.holes.caps.stepped = false;
     }
     if let Ok(f) = std::env::var("FRACTIONS") {
         let v: Vec<f64> = f.split(',').map(|x| x.parse().unwrap()).collect();
@@ -140,6 +145,19 @@ fn main() {
     }
     let pi = preprocess_all(&imgs, &o);
     let pm = preprocess_all(&meshes, &o);
+    // Cap opening counts towards the `filled` stage.
+    for (name, p) in [("img", &pi), ("msh", &pm)] {
+        let total: f64 = p.iter().flat_map(|x| &x.stages).map(|r| r.seconds).sum();
+        let filled: f64 = p
+            .iter()
+            .flat_map(|x| &x.stages)
+            .filter(|r| r.name == "filled")
+            .map(|r| r.seconds)
+            .sum();
+        println!(
+            "{name}: preprocessing {total:.2} s for 6 shapes, of which filled (with caps) {filled:.2} s"
+        );
+    }
     println!(
         "seed src caps end_src cl_len kept  u_bot  u_top  tilt_b tilt_t | fit: dr_mean dr_rms  abs_rms | seed_theta | stage radii"
     );

@@ -2,7 +2,9 @@
 //! out of surface extraction as terraces whose faces take the grid's few normals, so no region of
 //! one face normal finds it. Here the planes are grown on normals averaged over a few rings, then
 //! widened to every face within one voxel step of the plane fitted to them; `caps.rs` then asks
-//! the same four conditions, the crease seen on the wall's averaged normals.
+//! the same four conditions, the crease seen on the wall's averaged normals. Only cores with
+//! rough faces (at least one in twenty strays from its averaged normal by the rule's angle) are
+//! widened: on a smooth surface the pass costs the averaging alone.
 
 use super::caps::{self, CapReport, CapRule, Wall};
 use super::classify::ProtrusionRule;
@@ -70,6 +72,14 @@ pub(super) fn open_stepped(
     let smooth = smoothed_normals(mesh, rule.step_rings);
     let tol = rule.step_tol * caps::mean_edge(mesh, &topo);
     let cos_max = rule.normal_deg.to_radians().cos();
+    // A face is rough when its own normal strays from the averaged one by more than the rule's
+    // angle: a terrace or riser of a staircase. A smooth surface's planes were the first pass's
+    // to find, so a core without rough faces is not widened (that keeps the pass cheap there).
+    let rough: Vec<bool> = area
+        .iter()
+        .zip(&smooth)
+        .map(|(a, s)| dot(normalize(*a), *s) < cos_max)
+        .collect();
     let wall = Wall::Averaged {
         area_vectors: &area,
         rings: rule.step_rings.max(1),
@@ -106,7 +116,9 @@ pub(super) fn open_stepped(
                 }
             }
         }
-        if core.len() < rule.min_faces {
+        if core.len() < rule.min_faces
+            || 20 * core.iter().filter(|&&f| rough[f]).count() < core.len()
+        {
             continue;
         }
         // Widen twice: from the core on the core's plane, then from that region on its own
