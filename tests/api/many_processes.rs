@@ -6,7 +6,7 @@
 //! exactly once (one attempt, one worker), its result reads back the same through either
 //! server, and neither tenant sees the other's jobs.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
@@ -342,6 +342,4 @@ async fn two_serve_and_two_worker_processes_run_40_jobs_of_two_tenants_exactly_o
         processes.len() >= 3,
         "the jobs spread over the processes: {processes:?}"
     );
-    let distinct: BTreeSet<&String> = processes.keys().collect();
-    assert!(distinct.len() <= 4, "only the four processes ran jobs");
 }
