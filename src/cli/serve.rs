@@ -79,6 +79,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
         )
         .init();
+    background_compute_pool();
     let runtime = tokio::runtime::Runtime::new()?;
     runtime.block_on(async move {
         let server = Server::start(args.config()).await?;
@@ -88,6 +89,15 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
         server.shutdown().await;
         Ok(())
     })
+}
+
+/// The process's rayon pool (the jobs' parallel numerics) at the background priority of
+/// `jobs::background_priority`, below the HTTP runtime's threads.
+pub fn background_compute_pool() {
+    // Fails only when the pool exists already, which then keeps its priority.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .start_handler(|_| crate::service::jobs::background_priority())
+        .build_global();
 }
 
 /// Logs to stderr, filtered by `RUST_LOG` (default `info`).

@@ -33,6 +33,7 @@ pub struct WorkerArgs {
 /// Runs workers until a shutdown signal; running jobs finish first.
 pub fn run(args: WorkerArgs) -> anyhow::Result<()> {
     super::serve::init_tracing();
+    super::serve::background_compute_pool();
     let runtime = tokio::runtime::Runtime::new()?;
     runtime.block_on(async move {
         let mut config = args.store.config();

@@ -429,6 +429,7 @@ pub(crate) async fn ingest_checked(
     let limits = st.config.read_limits();
     let parse_bytes = bytes.clone();
     let parsed = tokio::task::spawn_blocking(move || {
+        crate::service::jobs::background_priority();
         mesh_files::parse_upload(&parse_bytes, format, hint.as_deref(), units, &limits)
     })
     .await

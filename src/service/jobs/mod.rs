@@ -90,9 +90,34 @@ pub async fn blocking<T: Send + 'static>(
     what: &str,
     work: impl FnOnce() -> Result<T, JobError> + Send + 'static,
 ) -> Result<T, JobError> {
-    tokio::task::spawn_blocking(work)
-        .await
-        .map_err(|e| panicked(&ctx.job_id, what, e))?
+    tokio::task::spawn_blocking(move || {
+        background_priority();
+        work()
+    })
+    .await
+    .map_err(|e| panicked(&ctx.job_id, what, e))?
+}
+
+/// The scheduling priority of CPU-heavy work: nice 10 for the calling thread, so that on a
+/// busy machine the HTTP runtime's threads (nice 0) are scheduled first and `/health` and the
+/// reads keep answering while jobs and upload parses take the cores. Linux keeps a nice value
+/// per thread; an unprivileged thread cannot lower it again, so a blocking-pool thread stays
+/// at 10 for whatever CPU work it takes next, which is all it is used for. Elsewhere, or when
+/// the call fails, nothing changes. One system call, so no crate beyond `libc`.
+pub fn background_priority() {
+    #[cfg(target_os = "linux")]
+    {
+        const BACKGROUND_NICE: libc::c_int = 10;
+        // SAFETY: gettid and setpriority take and return plain integers; no memory is shared.
+        unsafe {
+            let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+            // Only ever raised: a thread already at 10 or above (or a failed read, -1, which
+            // then just tries the set) is left as it is.
+            if libc::getpriority(libc::PRIO_PROCESS, tid) < BACKGROUND_NICE {
+                libc::setpriority(libc::PRIO_PROCESS, tid, BACKGROUND_NICE);
+            }
+        }
+    }
 }
 
 impl From<StoreError> for JobError {
