@@ -265,6 +265,18 @@ pub fn database_args(data_dir: &Path) -> Vec<String> {
     args
 }
 
+/// `aorta-ssm keys ARGS` on `data_dir` and the suite's database (see `database_args`).
+pub fn keys(data_dir: &Path, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_aorta-ssm"))
+        .arg("keys")
+        .args(args)
+        .arg("--data-dir")
+        .arg(data_dir)
+        .args(database_args(data_dir))
+        .output()
+        .expect("keys runs")
+}
+
 /// A free loopback port (for a child process to bind).
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 
-use crate::helpers::{database_args, free_port, wait_answering};
+use crate::helpers::{database_args, free_port, keys, wait_answering};
 use crate::scale_out::{WorkerProc, synth_stl};
 
 /// A `serve` process with one worker, its output in `log`; killed when dropped.
@@ -62,20 +62,10 @@ impl Drop for ServeProc {
 
 /// A tenant's key, made with the CLI before any server runs.
 fn make_key(data: &Path, tenant: &str) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_aorta-ssm"))
-        .args([
-            "keys",
-            "create",
-            "--tenant",
-            tenant,
-            "--scopes",
-            "read,write",
-        ])
-        .arg("--data-dir")
-        .arg(data)
-        .args(database_args(data))
-        .output()
-        .expect("keys runs");
+    let out = keys(
+        data,
+        &["create", "--tenant", tenant, "--scopes", "read,write"],
+    );
     assert!(
         out.status.success(),
         "{}",

@@ -10,22 +10,11 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::helpers::{free_port, wait_answering};
+use crate::helpers::{free_port, keys, wait_answering};
 use crate::security_helpers::{Receiver, contains, files_under};
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_aorta-ssm"))
-}
-
-fn keys(data: &Path, args: &[&str]) -> std::process::Output {
-    bin()
-        .arg("keys")
-        .args(args)
-        .arg("--data-dir")
-        .arg(data)
-        .args(crate::helpers::database_args(data))
-        .output()
-        .expect("keys runs")
 }
 
 /// Starts `serve` with its stdout and stderr in `log`.
