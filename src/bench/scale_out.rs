@@ -15,6 +15,8 @@
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
@@ -28,6 +30,7 @@ const MESHES: usize = 24;
 const PROCESS_COUNTS: [usize; 3] = [1, 2, 4];
 const UPLOADS: usize = 50;
 const JOBS_BESIDE_UPLOADS: usize = 2;
+const LATENCY_ROUNDS: usize = 3;
 
 fn failed(what: &str) -> impl Fn(String) -> BenchError + '_ {
     move |e| BenchError::Failed(format!("{what}: {e}"))
@@ -51,7 +54,24 @@ pub fn run(meshes: Option<usize>) -> Result<Vec<Value>, BenchError> {
         .map_err(|e| failed("runtime")(e.to_string()))?;
     runtime.block_on(async {
         let mut lines = throughput(&exe, &meshes).await?;
-        lines.push(health_latency(&exe, &meshes).await?);
+        // The latency is measured in a few rounds and also pooled: one round times a few
+        // hundred requests, so its p99 is one of its slowest few answers.
+        let mut pooled = Vec::new();
+        for round in 1..=LATENCY_ROUNDS {
+            let (line, latencies) = health_latency(&exe, &meshes, round).await?;
+            lines.push(line);
+            pooled.extend(latencies);
+        }
+        pooled.sort_by(f64::total_cmp);
+        lines.push(json!({
+            "part": "health_latency_pooled",
+            "rounds": LATENCY_ROUNDS,
+            "health_requests": pooled.len(),
+            "health_p50_ms": quantile(&pooled, 0.5),
+            "health_p99_ms": quantile(&pooled, 0.99),
+            "health_max_ms": quantile(&pooled, 1.0),
+            "target_p99_ms": 100,
+        }));
         Ok(lines)
     })
 }
@@ -278,7 +298,12 @@ async fn throughput(exe: &Path, meshes: &[Vec<u8>]) -> Result<Vec<Value>, BenchE
     Ok(lines)
 }
 
-async fn health_latency(exe: &Path, meshes: &[Vec<u8>]) -> Result<Value, BenchError> {
+/// One latency round: its line and its sorted latencies (ms).
+async fn health_latency(
+    exe: &Path,
+    meshes: &[Vec<u8>],
+    round: usize,
+) -> Result<(Value, Vec<f64>), BenchError> {
     let dir = tempfile_dir()?;
     let data = dir.join("data");
     let http = reqwest::Client::new();
@@ -288,17 +313,54 @@ async fn health_latency(exe: &Path, meshes: &[Vec<u8>]) -> Result<Value, BenchEr
         let mesh = upload(&http, &base, stl).await?;
         jobs.push(queue_preprocess(&http, &base, &mesh).await?);
     }
-    // One request first, so the probe's connection is open before the load starts.
-    let probe = reqwest::Client::new();
-    let health = async || {
-        probe
-            .get(format!("{base}/health"))
-            .send()
-            .await
-            .is_ok_and(|r| r.status() == 200)
+    // The probe has a thread and a runtime of its own, so what it times is the server's answer,
+    // not this process's scheduling of the 50 upload tasks beside it. One request first, so
+    // its connection is open before the load starts.
+    let uploading = Arc::new(AtomicBool::new(true));
+    let stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let probe = {
+        let (url, uploading, stop) = (format!("{base}/health"), uploading.clone(), stop.clone());
+        std::thread::spawn(move || -> Result<(Vec<f64>, usize), String> {
+            let runtime = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .map_err(|e| e.to_string())?;
+            runtime.block_on(async {
+                let client = reqwest::Client::new();
+                let health = async || {
+                    client
+                        .get(&url)
+                        .send()
+                        .await
+                        .is_ok_and(|r| r.status() == 200)
+                };
+                let first = health().await;
+                let _ = ready_tx.send(first);
+                if !first {
+                    return Err("/health did not answer 200".to_string());
+                }
+                let (mut latencies, mut during_uploads) = (Vec::new(), 0);
+                // Back to back, every 5 ms, until told to stop.
+                while !stop.load(Ordering::Acquire) {
+                    let was_uploading = uploading.load(Ordering::Acquire);
+                    let t = Instant::now();
+                    if !health().await {
+                        return Err("/health did not answer 200".to_string());
+                    }
+                    latencies.push(t.elapsed().as_secs_f64() * 1e3);
+                    during_uploads += usize::from(was_uploading);
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+                Ok((latencies, during_uploads))
+            })
+        })
     };
-    if !health().await {
-        return Err(BenchError::Failed("/health did not answer 200".into()));
+    if ready_rx.recv() != Ok(true) {
+        let why = probe.join().ok().and_then(Result::err);
+        return Err(BenchError::Failed(
+            why.unwrap_or_else(|| "the /health probe did not start".into()),
+        ));
     }
     let uploads: Vec<_> = (0..UPLOADS)
         .map(|i| {
@@ -307,27 +369,25 @@ async fn health_latency(exe: &Path, meshes: &[Vec<u8>]) -> Result<Value, BenchEr
         })
         .collect();
     let started = Instant::now();
-    let (mut latencies, mut during_uploads) = (Vec::new(), 0);
     let mut upload_seconds = None;
-    // Back to back, every 5 ms, until the uploads are in and both jobs have ended.
+    // Until the uploads are in and both jobs have ended.
     loop {
-        let uploading = uploads.iter().any(|u| !u.is_finished());
-        if !uploading && upload_seconds.is_none() {
+        let still_uploading = uploads.iter().any(|u| !u.is_finished());
+        if !still_uploading && upload_seconds.is_none() {
             upload_seconds = Some(started.elapsed().as_secs_f64());
+            uploading.store(false, Ordering::Release);
         }
-        if !uploading && jobs_ended(&http, &base, &jobs).await? {
+        if !still_uploading && jobs_ended(&http, &base, &jobs).await? {
             break;
         }
-        let t = Instant::now();
-        let ok = health().await;
-        latencies.push(t.elapsed().as_secs_f64() * 1e3);
-        during_uploads += usize::from(uploading);
-        if !ok {
-            return Err(BenchError::Failed("/health did not answer 200".into()));
-        }
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
+    stop.store(true, Ordering::Release);
     let load_seconds = started.elapsed().as_secs_f64();
+    let (mut latencies, during_uploads) = probe
+        .join()
+        .map_err(|_| BenchError::Failed("the /health probe panicked".into()))?
+        .map_err(BenchError::Failed)?;
     let mut uploaded = 0;
     for u in uploads {
         if u.await
@@ -338,10 +398,11 @@ async fn health_latency(exe: &Path, meshes: &[Vec<u8>]) -> Result<Value, BenchEr
         }
     }
     latencies.sort_by(f64::total_cmp);
-    let at = |q: f64| latencies[((latencies.len() - 1) as f64 * q).round() as usize];
+    let at = |q: f64| quantile(&latencies, q);
     let _ = std::fs::remove_dir_all(&dir);
-    Ok(json!({
+    let line = json!({
         "part": "health_latency",
+        "round": round,
         "concurrent_uploads": UPLOADS,
         "uploads_succeeded": uploaded,
         "jobs": JOBS_BESIDE_UPLOADS,
@@ -353,7 +414,16 @@ async fn health_latency(exe: &Path, meshes: &[Vec<u8>]) -> Result<Value, BenchEr
         "health_p99_ms": at(0.99),
         "health_max_ms": at(1.0),
         "target_p99_ms": 100,
-    }))
+    });
+    Ok((line, latencies))
+}
+
+/// The `q` quantile of sorted values (nearest rank); NaN when there are none.
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    match sorted.len() {
+        0 => f64::NAN,
+        n => sorted[((n - 1) as f64 * q).round() as usize],
+    }
 }
 
 /// A fresh directory under the system's temp directory (removed by the caller).

@@ -4,7 +4,7 @@
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-use tokio::sync::{Notify, watch};
+use tokio::sync::{Notify, Semaphore, watch};
 use tokio::task::JoinHandle;
 
 use super::auth::destination::AllowList;
@@ -26,6 +26,11 @@ pub struct AppState {
     pub wake: Arc<Notify>,
     /// Parsed ready models, bounded by `config.model_cache_bytes`.
     pub models: Arc<ModelCache>,
+    /// One permit per core for the handlers' CPU work (upload parses, image extraction, mesh
+    /// conversions, exports, pictures; see `api::error::blocking`): 50 uploads at once parse
+    /// two at a time here instead of 50 threads taking the cores from the HTTP runtime, and
+    /// the rest wait as futures, holding no thread.
+    pub cpu_slots: Arc<Semaphore>,
 }
 
 impl AppState {
@@ -49,6 +54,9 @@ impl AppState {
             metrics: Arc::new(Metrics::new()),
             jobs: Arc::new(JobRegistry::standard()),
             wake: Arc::new(Notify::new()),
+            cpu_slots: Arc::new(Semaphore::new(
+                std::thread::available_parallelism().map_or(1, |n| n.get()),
+            )),
         })
     }
 }

@@ -240,15 +240,26 @@ pub(crate) fn join_message(e: tokio::task::JoinError) -> String {
     }
 }
 
-/// Runs a handler's CPU work (building, rendering, converting meshes) on a blocking thread,
-/// never on the async runtime; a panic there is a logged 500, not a dropped connection.
+/// Runs a handler's CPU work (parsing uploads, building, rendering, converting meshes) on a
+/// blocking thread at background priority, never on the async runtime, and at most one such
+/// task per permit of `slots` (`AppState::cpu_slots`, one per core; the others wait for a
+/// permit as futures). A panic there is a logged 500, not a dropped connection.
 pub(crate) async fn blocking<T: Send + 'static>(
+    slots: &tokio::sync::Semaphore,
     what: &'static str,
     work: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
-    tokio::task::spawn_blocking(work)
+    // The semaphore is never closed, so acquiring fails only if it were.
+    let _slot = slots
+        .acquire()
         .await
-        .map_err(|e| ApiError::Internal(format!("{what} failed: {}", join_message(e))))?
+        .map_err(|e| ApiError::Internal(format!("{what}: {e}")))?;
+    tokio::task::spawn_blocking(move || {
+        crate::service::jobs::background_priority();
+        work()
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("{what} failed: {}", join_message(e))))?
 }
 
 impl From<crate::service::jobs::budget::OverBudget> for ApiError {
@@ -317,5 +328,46 @@ mod tests {
         let p = ApiError::Internal("secret path /x".into()).problem();
         assert_eq!(p.status, 500);
         assert!(!p.detail.contains("secret"));
+    }
+
+    /// 12 tasks through 2 slots: never more than 2 run at once, all finish, and a panicking
+    /// task is a 500 that frees its slot.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn blocking_runs_at_most_one_task_per_slot() {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let slots = Arc::new(tokio::sync::Semaphore::new(2));
+        let (running, most) = (Arc::new(AtomicUsize::new(0)), Arc::new(AtomicUsize::new(0)));
+        let tasks: Vec<_> = (0..12)
+            .map(|i| {
+                let (slots, running, most) = (slots.clone(), running.clone(), most.clone());
+                tokio::spawn(async move {
+                    blocking(&slots, "a test task", move || {
+                        let now = running.fetch_add(1, Ordering::SeqCst) + 1;
+                        most.fetch_max(now, Ordering::SeqCst);
+                        std::thread::sleep(std::time::Duration::from_millis(20));
+                        running.fetch_sub(1, Ordering::SeqCst);
+                        if i == 5 {
+                            panic!("task 5 fails");
+                        }
+                        Ok(i)
+                    })
+                    .await
+                })
+            })
+            .collect();
+        let mut done = Vec::new();
+        for t in tasks {
+            match t.await.unwrap() {
+                Ok(i) => done.push(i),
+                Err(e) => {
+                    assert_eq!(e.problem().status, 500);
+                    assert!(matches!(&e, ApiError::Internal(m) if m.contains("task 5 fails")));
+                }
+            }
+        }
+        assert_eq!(done.len(), 11);
+        assert_eq!(most.load(Ordering::SeqCst), 2);
+        assert_eq!(slots.available_permits(), 2);
     }
 }

@@ -12,7 +12,7 @@ use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, Problem, blocking};
 use super::jobs::JobDto;
 use super::meshes::{
     UploadParams, file_response, ingest_checked, out_format, page_params, parse_id,
@@ -462,7 +462,7 @@ async fn fit_file(
         .map_err(|e| ApiError::bad_request("bad_thickness", e.to_string()))?;
     let limits = st.config.read_limits();
     let title = format!("aorta-ssm fit {id} of model {}", r.model_id);
-    let (body, content_type, thinned) = tokio::task::spawn_blocking(move || {
+    let (body, content_type, thinned) = blocking(&st.cpu_slots, "converting the fit", move || {
         let mesh = io::read(&bytes, Format::Ply, &limits)
             .map_err(|e| ApiError::Internal(format!("stored fit {id} no longer parses: {e}")))?;
         let shell_of = || {
@@ -474,7 +474,7 @@ async fn fit_file(
             shell::quad_shell(v, summary.grid, closed)
                 .map_err(|e| ApiError::Internal(format!("shell of fit {id}: {e}")))
         };
-        Ok::<_, ApiError>(match out {
+        Ok(match out {
             FitOut::Mesh(o) => {
                 let (b, ct) = mesh_files::render(&mesh, o);
                 (b, ct, Vec::new())
@@ -491,8 +491,7 @@ async fn fit_file(
             ),
         })
     })
-    .await
-    .map_err(|e| ApiError::Internal(format!("conversion task failed: {e}")))??;
+    .await?;
     Ok(match out {
         FitOut::Mesh(o) => file_response(&format!("fit-{}", r.id), body, content_type, o),
         FitOut::Inp | FitOut::VtkShell => {

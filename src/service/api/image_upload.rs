@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use utoipa::ToSchema;
 
-use super::error::ApiError;
+use super::error::{ApiError, blocking};
 use super::tenant::Tenant;
 use crate::mesh::image::{self, ImageFormat, ImageInfo, MaskOptions};
 use crate::mesh::io::{self as mesh_io, Encoding, Format};
@@ -131,7 +131,7 @@ pub(crate) async fn ingest_image(
 ) -> Result<(MeshRecord, bool), ApiError> {
     let limits = st.config.image_limits();
     let max_faces = st.config.max_faces;
-    let (ply, report) = tokio::task::spawn_blocking(move || -> Result<_, ApiError> {
+    let (ply, report) = blocking(&st.cpu_slots, "extracting the surface", move || {
         let surface = image::surface_from_image(&bytes, Some(format), &options, &limits)?;
         if surface.mesh.n_faces() > max_faces {
             return Err(ApiError::unprocessable(
@@ -151,8 +151,7 @@ pub(crate) async fn ingest_image(
         report.image = Some(info);
         Ok((Bytes::from(ply), report))
     })
-    .await
-    .map_err(|e| ApiError::Internal(format!("surface extraction task failed: {e}")))??;
+    .await?;
     check(&report)?;
 
     let sha256 = hex(&Sha256::digest(&ply));

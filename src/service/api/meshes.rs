@@ -13,7 +13,7 @@ use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, Problem, blocking};
 use super::image_upload::ImageDto;
 use super::jobs::JobDto;
 use super::tenant::Tenant;
@@ -428,12 +428,11 @@ pub(crate) async fn ingest_checked(
     }
     let limits = st.config.read_limits();
     let parse_bytes = bytes.clone();
-    let parsed = tokio::task::spawn_blocking(move || {
-        crate::service::jobs::background_priority();
+    let parsed = blocking(&st.cpu_slots, "parsing the upload", move || {
         mesh_files::parse_upload(&parse_bytes, format, hint.as_deref(), units, &limits)
+            .map_err(ApiError::from)
     })
-    .await
-    .map_err(|e| ApiError::Internal(format!("parsing task failed: {e}")))??;
+    .await?;
     check(&parsed.report)?;
 
     // Blob first, then the row that refers to it: a crash in between leaves an unreferenced
@@ -567,14 +566,16 @@ async fn mesh_file(
         .ok_or_else(|| ApiError::Internal(format!("the file of mesh {id} is missing")))?;
     let units = Units::parse(&mesh.units).unwrap_or_default();
     let limits = st.config.read_limits();
-    let (body, content_type) = tokio::task::spawn_blocking(move || {
+    let stored_id = id.clone();
+    let (body, content_type) = blocking(&st.cpu_slots, "converting the mesh", move || {
         mesh_files::load_stored(&bytes, stored_format, units, &limits)
             .map(|m| mesh_files::render(&m, out))
+            // The bytes parsed on upload; failing now means the stored data changed under us.
+            .map_err(|e| {
+                ApiError::Internal(format!("stored mesh {stored_id} no longer parses: {e}"))
+            })
     })
-    .await
-    .map_err(|e| ApiError::Internal(format!("conversion task failed: {e}")))?
-    // The bytes parsed on upload; failing now means the stored data changed under us.
-    .map_err(|e| ApiError::Internal(format!("stored mesh {id} no longer parses: {e}")))?;
+    .await?;
     Ok(file_response(&id, body, content_type, out))
 }
 

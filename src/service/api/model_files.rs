@@ -14,7 +14,7 @@ use utoipa::IntoParams;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, Problem, blocking};
 use super::meshes::parse_id;
 use super::models::{ModelDto, load_model};
 use super::tenant::Tenant;
@@ -106,7 +106,8 @@ async fn export_model(
             ),
         };
         let h5 = format == Out::Statismo;
-        let doc = tokio::task::spawn_blocking(move || {
+        let export_id = id.clone();
+        let doc = blocking(&st.cpu_slots, "exporting the model", move || {
             if h5 {
                 export_statismo_h5(&model, &info).map_err(|e| e.to_string())
             } else {
@@ -114,10 +115,9 @@ async fn export_model(
                     .map_err(|e| e.to_string())
                     .and_then(|d| serde_json::to_vec(&d).map_err(|e| e.to_string()))
             }
+            .map_err(|e| ApiError::Internal(format!("statismo export of {export_id}: {e}")))
         })
-        .await
-        .map_err(|e| ApiError::Internal(format!("export task failed: {e}")))?
-        .map_err(|e| ApiError::Internal(format!("statismo export of {id}: {e}")))?;
+        .await?;
         if h5 {
             (doc, "application/x-hdf5", "h5")
         } else {
@@ -135,9 +135,10 @@ async fn export_model(
             "request": record.request,
             "summary": record.summary,
         });
-        let bytes = tokio::task::spawn_blocking(move || export_native(&model, &metadata))
-            .await
-            .map_err(|e| ApiError::Internal(format!("export task failed: {e}")))?;
+        let bytes = blocking(&st.cpu_slots, "exporting the model", move || {
+            Ok(export_native(&model, &metadata))
+        })
+        .await?;
         (bytes, "application/octet-stream", "aortassm")
     };
     let disposition = HeaderValue::from_str(&format!("attachment; filename=\"{id}.{ext}\""))
@@ -182,7 +183,7 @@ async fn import_model(
     if let Some(name) = &q.name {
         super::validate::name(name)?;
     }
-    let (model, metadata, blob) = tokio::task::spawn_blocking(move || {
+    let (model, metadata, blob) = blocking(&st.cpu_slots, "importing the model", move || {
         let (model, metadata) = if is_hdf5(&body) {
             let model = import_statismo_h5(&body).map_err(|e| match e {
                 StatismoImportError::NotAGrid { .. } | StatismoImportError::Unusable(_) => {
@@ -198,10 +199,9 @@ async fn import_model(
         check_usable(&model)?;
         let blob = serde_json::to_vec(&model)
             .map_err(|e| ApiError::Internal(format!("serialising the model: {e}")))?;
-        Ok::<_, ApiError>((model, metadata, blob))
+        Ok((model, metadata, blob))
     })
-    .await
-    .map_err(|e| ApiError::Internal(format!("import task failed: {e}")))??;
+    .await?;
 
     let ours = metadata.get("kind").and_then(|k| k.as_str()) == Some(METADATA_KIND);
     let summary = ours

@@ -677,7 +677,7 @@ async fn model_mean(
     let out = out_format(q.format.as_deref(), q.encoding.as_deref(), Format::Ply)?;
     let (_, model) = load_model(&st, &tenant, &id).await?;
     let mesh_id = id.clone();
-    let (body, content_type) = blocking("meshing the mean", move || {
+    let (body, content_type) = blocking(&st.cpu_slots, "meshing the mean", move || {
         let mesh = model
             .mesh(model.mean.clone())
             .map_err(|e| ApiError::Internal(format!("meshing the mean of {mesh_id}: {e}")))?;
@@ -728,7 +728,7 @@ async fn model_mode(
     // unknown model (the document cannot bound k, which depends on the model).
     no_such_mode(&id, k, model.n_modes())?;
     let mesh_id = id.clone();
-    let (body, content_type) = blocking("meshing a mode", move || {
+    let (body, content_type) = blocking(&st.cpu_slots, "meshing a mode", move || {
         let points = model
             .mode(k, sd)
             .map_err(|e| ApiError::Internal(format!("mode {k} of {mesh_id}: {e}")))?;

@@ -11,7 +11,7 @@ use utoipa::IntoParams;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, Problem, blocking};
 use super::models::{MeasurePointDto, ModelDto, load_model};
 use super::tenant::Tenant;
 use crate::render::{self, PictureFormat, chart};
@@ -142,13 +142,13 @@ async fn mode_picture(
     }
     let (_, model) = load_model(&st, &tenant, &id).await?;
     super::models::no_such_mode(&id, k, model.n_modes())?;
-    let bytes = tokio::task::spawn_blocking(move || {
-        let scene = render::surface::mode_picture(&model, k, sd, w, h)?;
-        render::encode(&scene, format)
+    let picture_id = id.clone();
+    let bytes = blocking(&st.cpu_slots, "drawing the mode picture", move || {
+        render::surface::mode_picture(&model, k, sd, w, h)
+            .and_then(|scene| render::encode(&scene, format))
+            .map_err(|e| ApiError::Internal(format!("mode picture of {picture_id}: {e}")))
     })
-    .await
-    .map_err(|e| ApiError::Internal(format!("picture task failed: {e}")))?
-    .map_err(|e| ApiError::Internal(format!("mode picture of {id}: {e}")))?;
+    .await?;
     Ok(picture_response(&format!("{id}-mode{k}"), bytes, format))
 }
 
@@ -231,18 +231,18 @@ async fn model_chart(
             chart::measure(title, unit, &points(init), &points(opt))
         }
     };
-    let bytes = tokio::task::spawn_blocking(move || {
-        let scene = chart::draw(&spec, w, h)?;
-        render::encode(&scene, format)
+    let chart_id = id.clone();
+    let bytes = blocking(&st.cpu_slots, "drawing the chart", move || {
+        chart::draw(&spec, w, h)
+            .and_then(|scene| render::encode(&scene, format))
+            .map_err(|e| match e {
+                render::RenderError::Empty(detail) => ApiError::Conflict {
+                    code: "no_chart_data",
+                    detail,
+                },
+                e => ApiError::Internal(format!("chart of {chart_id}: {e}")),
+            })
     })
-    .await
-    .map_err(|e| ApiError::Internal(format!("chart task failed: {e}")))?
-    .map_err(|e| match e {
-        render::RenderError::Empty(detail) => ApiError::Conflict {
-            code: "no_chart_data",
-            detail,
-        },
-        e => ApiError::Internal(format!("chart of {id}: {e}")),
-    })?;
+    .await?;
     Ok(picture_response(&format!("{id}-{which}"), bytes, format))
 }

@@ -15,7 +15,7 @@ use utoipa::{IntoParams, ToSchema};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::error::{ApiError, Problem};
+use super::error::{ApiError, Problem, blocking};
 use super::meshes::{file_response, out_format, parse_id};
 use super::models::load_model;
 use super::tenant::Tenant;
@@ -244,9 +244,10 @@ async fn sample_model(
         ));
     }
     let model_id = id.clone();
-    let rendered = tokio::task::spawn_blocking(move || render(&model, &model_id, plan, out))
-        .await
-        .map_err(|e| ApiError::Internal(format!("sampling task failed: {e}")))??;
+    let rendered = blocking(&st.cpu_slots, "sampling", move || {
+        render(&model, &model_id, plan, out)
+    })
+    .await?;
     Ok(match rendered {
         Rendered::Json(body, seed) => {
             let mut resp = (

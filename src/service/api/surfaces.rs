@@ -328,7 +328,7 @@ async fn surface_file(
         }
     };
     let surface_id = id.clone();
-    let (body, content_type) = blocking("meshing the surface", move || {
+    let (body, content_type) = blocking(&st.cpu_slots, "meshing the surface", move || {
         let id = surface_id;
         let mesh: Mesh = match source {
             Source::Stage(bytes) => {
