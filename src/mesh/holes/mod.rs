@@ -283,31 +283,9 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
                 }
                 let work = Mesh::new(verts.clone(), faces.clone())
                     .expect("the working faces index the working vertices");
-                // Only faces whose mean distance is below the cut are removed, so no corner of one
-                // is farther than three cuts: the fronts stop there.
-                let limit = 3.0 * p.cut_distance + 1e-9;
-                let roles = vec![crate::mesh::geodesic::Role::Free; work.n_vertices()];
-                let mut phi = crate::mesh::geodesic::dijkstra_within(
-                    &work,
-                    &topo,
-                    &current[li],
-                    &roles,
-                    limit,
-                )
-                .dist;
-                for d in &mut phi {
-                    if *d > limit {
-                        *d = f64::INFINITY;
-                    }
-                }
-                let remove = stump::stump_faces(
-                    &topo,
-                    &phi,
-                    p.cut_distance,
-                    &current[li],
-                    &pad(&protected, verts.len()),
-                )
-                .map_err(|source| HoleError::Cut { hole: h, source })?;
+                let remove =
+                    stump_cut_faces(&work, &topo, &current[li], p, &pad(&protected, verts.len()))
+                        .map_err(|source| HoleError::Cut { hole: h, source })?;
                 let mut affected: HashSet<usize> = HashSet::new();
                 for (fi, f) in faces.iter().enumerate() {
                     if remove[fi] {
@@ -394,6 +372,37 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
         caps: CapReport::default(),
     };
     Ok((out, report))
+}
+
+/// The faces (a flag per face of `mesh`) that removing a type-2 stump takes off: those whose
+/// geodesic distance from its loop `loop_vertices` is below the protrusion's `cut_distance`,
+/// never touching a `protected` vertex (the tube's ends). `fill_holes` cuts stumps with it; the
+/// fit's coverage uses it to tell a scan's branch stubs from its wall.
+pub fn stump_cut_faces(
+    mesh: &Mesh,
+    topo: &Topology,
+    loop_vertices: &[usize],
+    protrusion: &Protrusion,
+    protected: &[bool],
+) -> Result<Vec<bool>, stump::CutError> {
+    // Only faces whose mean distance is below the cut are removed, so no corner of one is
+    // farther than three cuts: the fronts stop there.
+    let limit = 3.0 * protrusion.cut_distance + 1e-9;
+    let roles = vec![crate::mesh::geodesic::Role::Free; mesh.n_vertices()];
+    let mut phi =
+        crate::mesh::geodesic::dijkstra_within(mesh, topo, loop_vertices, &roles, limit).dist;
+    for d in &mut phi {
+        if *d > limit {
+            *d = f64::INFINITY;
+        }
+    }
+    stump::stump_faces(
+        topo,
+        &phi,
+        protrusion.cut_distance,
+        loop_vertices,
+        protected,
+    )
 }
 
 fn pad(flags: &[bool], n: usize) -> Vec<bool> {
