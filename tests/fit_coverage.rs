@@ -6,20 +6,22 @@
 //!
 //! The second test does the same over the 20 SynthAorta cases (capped tubes with branch stubs):
 //! each preprocessed whole length (trim fractions 0 and 1), a model of the other 19, the raw case
-//! fitted in a far pose.
+//! fitted in a far pose. There the bound holds on the aorta wall the model describes (the fit's
+//! coverage by part); the lids and branch stubs no branchless model covers are reported with the
+//! whole scan.
 //!
-//! The cohort runs in about 10 s in a debug build; the SynthAorta one (about a minute) is
-//! ignored: `cargo test --test fit_coverage -- --include-ignored --nocapture --test-threads 1`
-//! (figures in BENCHMARKS.md, "Fit coverage"). Both fit with `end_to_end` on, the first with
-//! `end_trim: None` (the model's shapes are untrimmed grids: its ends are the scan's end loops),
-//! the second with the whole-length trim its training used; `AORTA_SSM_END_TO_END=0` switches
-//! the term off, for the comparison.
+//! Both run in about 30 s together in a debug build (the SynthAorta one is skipped where its
+//! meshes are not in `../shared/data`):
+//! `cargo test --test fit_coverage -- --nocapture --test-threads 1` (figures in BENCHMARKS.md,
+//! "Fit coverage"). Both fit with `end_to_end` `auto` (the default),
+//! which must turn the term on for these scans, the first with `end_trim: None` (the model's
+//! shapes are untrimmed grids: its ends are the scan's end loops), the second with the
+//! whole-length trim its training used; `AORTA_SSM_END_TO_END=0` switches the term off, for the
+//! comparison.
 
 use std::path::PathBuf;
 
-use aorta_ssm::mesh::Topology;
 use aorta_ssm::mesh::align::Similarity;
-use aorta_ssm::mesh::holes::{HoleOptions, open_caps};
 use aorta_ssm::mesh::io::{self, Format, ReadLimits};
 use aorta_ssm::mesh::trim::TrimOptions;
 use aorta_ssm::mesh::vec3::dist;
@@ -28,7 +30,7 @@ use aorta_ssm::preprocess::{PreprocessOptions, Reference, Stage, preprocess};
 use aorta_ssm::spline::GridOrder;
 use aorta_ssm::spline::fit::{FitOptions as SplineFit, fit_uniform_grid};
 use aorta_ssm::ssm::evaluate::{EvaluateOptions, evaluate};
-use aorta_ssm::ssm::fit::{FitOptions, fit};
+use aorta_ssm::ssm::fit::{EndToEnd, FitOptions, fit};
 use aorta_ssm::ssm::model::{ShapeModel, weld_seam, welded_grid_faces};
 use aorta_ssm::ssm::pca::{Weighting, pca};
 use aorta_ssm::synth::{SynthOptions, TubeShape, generate};
@@ -47,8 +49,12 @@ fn whole_length_trim() -> TrimOptions {
     }
 }
 
-fn end_to_end() -> bool {
-    std::env::var("AORTA_SSM_END_TO_END").as_deref() != Ok("0")
+fn end_to_end() -> EndToEnd {
+    if std::env::var("AORTA_SSM_END_TO_END").as_deref() == Ok("0") {
+        EndToEnd::Off
+    } else {
+        EndToEnd::Auto
+    }
 }
 
 fn far_pose() -> Similarity {
@@ -160,6 +166,8 @@ fn leave_one_out_fits_cover_full_length_tubes_of_varying_length() {
         )
         .unwrap();
         let r = &fitted.report;
+        // Both ends are open loops: `auto` turns the term on.
+        assert_eq!(r.end_to_end, end_to_end() == EndToEnd::Auto, "case {k}");
         let ends: Vec<f64> = [(0, 0), (GRID[1] - 1, dense[1] - 1)]
             .iter()
             .map(|&(j, js)| {
@@ -217,37 +225,16 @@ fn data_dir() -> Option<PathBuf> {
     }
 }
 
-/// The mesh of the vertices `mesh`'s faces use (opened caps leave their interiors unused).
-fn used_part(mesh: &Mesh) -> Mesh {
-    let mut index = vec![usize::MAX; mesh.n_vertices()];
-    let mut vertices = Vec::new();
-    let faces = mesh
-        .faces()
-        .iter()
-        .map(|f| {
-            f.map(|v| {
-                if index[v] == usize::MAX {
-                    index[v] = vertices.len();
-                    vertices.push(mesh.vertices()[v]);
-                }
-                index[v]
-            })
-        })
-        .collect();
-    Mesh::new(vertices, faces).unwrap()
-}
-
 /// Issue 15: leave-one-out over the 20 SynthAorta cases, whole length. Every case is
 /// preprocessed with the whole-length trim (flat caps opened, branch stubs filled, planes at the
 /// ends), a model is the PCA of the other 19 landmark grids, and the raw left-out case (capped,
 /// with its branch stubs) is fitted in a far pose. Each fitted end ring must land within 3 mm of
 /// the left-out case's own whole-length end ring (its preprocessed grid, put back in the scan's
-/// frame). The scan-to-fit RMS over the whole scan wall (every vertex but the flat caps of the
-/// ends and of the branch stubs, which are lids, not wall; the stubs' walls count) against 1.5
-/// times the model's generalization error at its mode count is printed, not asserted: the
-/// branch stubs keep it far over (see the end of the test).
+/// frame). The scan-to-fit RMS over the aorta wall the model describes (the fit's coverage by
+/// part: the scan without its lids, branch stubs and what lies beyond the trim, as preprocessing
+/// splits it) must stay within 1.5 times the model's generalization error at its mode count;
+/// the whole-scan and the other parts' figures are printed.
 #[test]
-#[ignore = "a 20-case leave-one-out: run with -- --ignored"]
 fn leave_one_out_fits_cover_the_synthaorta_cases() {
     let Some(dir) = data_dir() else { return };
     let raw: Vec<Mesh> = (1..=20)
@@ -299,10 +286,11 @@ fn leave_one_out_fits_cover_the_synthaorta_cases() {
     )
     .unwrap();
     let pose = far_pose();
-    let holes = HoleOptions::default();
     eprintln!(
-        "| case | fitted ends from the case's ends (mm) | scan->fit RMS wall / covered (mm) \
-         | generalization (mm) | ratio | area within 2 mm | scan beyond the ends (mm) | iterations |"
+        "| case | fitted ends from the case's ends (mm) | scan->fit RMS whole / covered (mm) \
+         | aorta wall: share, RMS / p95 / max (mm) | ratio wall / generalization \
+         | branch stubs: share, RMS / max | lids: share, RMS | beyond the trim: share, RMS \
+         | area within 2 mm | scan beyond the ends (mm) | iterations |"
     );
     let (mut failures, mut over_bound) = (Vec::new(), Vec::new());
     for k in 0..raw.len() {
@@ -340,33 +328,50 @@ fn leave_one_out_fits_cover_the_synthaorta_cases() {
                 )
             })
             .collect();
-        // The wall: the scan without its two flat end caps.
-        let (opened, caps) = open_caps(&scan, &holes);
-        let wall = used_part(&opened);
-        let loops = Topology::build(&wall).boundary_loops().len();
-        let fitted_mesh = model.mesh(fitted.points.clone()).unwrap();
-        let on_wall = aorta_ssm::ssm::fit::coverage::coverage(&wall, &fitted_mesh, GRID[1]);
         let r = &fitted.report;
-        let ratio = on_wall.scan_to_fit_whole.rms / generalization;
+        let parts = r.coverage.parts.as_ref().expect("a fit reports its parts");
+        let ratio = parts.wall.scan_to_fit.rms / generalization;
+        let (w, st, l, b) = (
+            &parts.wall,
+            &parts.branch_stubs,
+            &parts.lids,
+            &parts.beyond_trim,
+        );
         eprintln!(
-            "| {} | {:.2} / {:.2} | {:.3} / {:.3} | {generalization:.3} | {ratio:.2} | {:.3} | {:.1} / {:.1} | {} |",
+            "| {} | {:.2} / {:.2} | {:.3} / {:.3} | {:.3}, {:.3} / {:.3} / {:.3} | {ratio:.2} \
+             | {:.3}, {:.2} / {:.2} | {:.3}, {:.2} | {:.3}, {:.2} | {:.3} | {:.1} / {:.1} | {} |",
             k + 1,
             ends[0],
             ends[1],
-            on_wall.scan_to_fit_whole.rms,
-            on_wall.scan_to_fit_covered.rms,
-            on_wall.area_within_2mm,
+            r.scan_to_fit.rms,
+            r.coverage.scan_to_fit_covered.rms,
+            w.area_share,
+            w.scan_to_fit.rms,
+            w.scan_to_fit.p95,
+            w.scan_to_fit.max,
+            st.area_share,
+            st.scan_to_fit.rms,
+            st.scan_to_fit.max,
+            l.area_share,
+            l.scan_to_fit.rms,
+            b.area_share,
+            b.scan_to_fit.rms,
+            r.coverage.area_within_2mm,
             r.coverage.beyond_proximal_mm,
             r.coverage.beyond_distal_mm,
             r.iterations,
         );
         eprintln!(
-            "  case {}: {} modes; caps opened {}, wall loops {loops}; report scan->fit rms \
-             (caps included) {:.3}, fit->scan {:.3}; scale {:.4}; start {} of {:?}; {:.1} s",
+            "  case {}: {} modes, generalization {generalization:.3} mm; end-to-end {}; vertices \
+             wall {} stubs {} lids {} beyond {}; fit->scan {:.3}; scale {:.4}; start {} of {:?}; \
+             {:.1} s",
             k + 1,
             model.n_modes(),
-            caps.opened,
-            r.scan_to_fit.rms,
+            r.end_to_end,
+            w.scan_to_fit.n_points,
+            st.scan_to_fit.n_points,
+            l.scan_to_fit.n_points,
+            b.scan_to_fit.n_points,
             r.fit_to_scan.rms,
             r.pose.scale,
             r.chosen_start,
@@ -376,6 +381,12 @@ fn leave_one_out_fits_cover_the_synthaorta_cases() {
                 .collect::<Vec<_>>(),
             r.seconds
         );
+        assert_eq!(
+            r.end_to_end,
+            end_to_end() == EndToEnd::Auto,
+            "case {}",
+            k + 1
+        );
         if ends.iter().any(|&e| e > 3.0) {
             failures.push(k + 1);
         }
@@ -383,13 +394,13 @@ fn leave_one_out_fits_cover_the_synthaorta_cases() {
             over_bound.push(k + 1);
         }
     }
-    // The wall RMS bound is not met: the three supra-aortic branch stubs are scan wall the
-    // branchless model cannot cover (preprocessing removes them from the training shapes), and
-    // they dominate the whole-wall RMS (3.4-4.7 mm against a generalization of 0.33 mm). Printed,
-    // not asserted; BENCHMARKS.md says so.
-    eprintln!("cases over 1.5 x generalization on the whole wall: {over_bound:?}");
+    eprintln!("cases over 1.5 x generalization on the aorta wall: {over_bound:?}");
     assert!(
         failures.is_empty(),
         "cases with an end over 3 mm: {failures:?}"
+    );
+    assert!(
+        over_bound.is_empty(),
+        "cases whose aorta-wall scan->fit RMS exceeds 1.5 x generalization: {over_bound:?}"
     );
 }

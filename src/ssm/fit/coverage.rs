@@ -1,6 +1,8 @@
 //! How much of the scan a fit covers (SPEC 1.4): the share of scan area within 2 mm of the
 //! fitted surface, the scan length beyond each fitted end, and the scan-to-fit distances on the
-//! covered part and on the whole scan, so a fit that stops short of the scan says so.
+//! covered part and on the whole scan, so a fit that stops short of the scan says so; and the
+//! same distances by part of the scan (`split.rs`): the aorta wall the model describes, the
+//! branch stubs and lids no branchless model covers, and what lies beyond the model's trim.
 
 use rayon::prelude::*;
 
@@ -28,6 +30,47 @@ pub struct Coverage {
     pub scan_to_fit_covered: DistanceStats,
     /// Scan-to-fit distances over every scan vertex (the whole scan, beyond the ends too).
     pub scan_to_fit_whole: DistanceStats,
+    /// The same by part of the scan; absent from fits stored before it existed.
+    #[serde(default)]
+    pub parts: Option<CoverageParts>,
+}
+
+/// Which part of the scan a face belongs to: the first preprocessing stage that would remove
+/// it (`split.rs`), or the wall.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ScanPart {
+    /// The aorta wall the model describes.
+    Wall,
+    /// Beyond the model's training trim (`FitOptions::end_trim`): between a trim plane and the
+    /// scan's end.
+    BeyondTrim,
+    /// A branch stub: a protruding tube that hole filling cuts off (its walls; its lid is a lid).
+    BranchStub,
+    /// A flat cap (of an end or of a branch) that preprocessing opens.
+    Lid,
+}
+
+/// Coverage of one part of the scan.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PartCoverage {
+    /// Share (0..1) of the scan's area in this part.
+    pub area_share: f64,
+    /// Scan-to-fit distances over the part's vertices (a vertex where the part meets another
+    /// counts for the one a preprocessing stage removes, never for the wall).
+    pub scan_to_fit: DistanceStats,
+}
+
+/// The coverage by part of the scan; the shares add up to 1.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CoverageParts {
+    /// The aorta wall the model describes: what a fit should cover.
+    pub wall: PartCoverage,
+    /// Branch stubs (a branchless model does not reach into them).
+    pub branch_stubs: PartCoverage,
+    /// Flat caps of the ends and branches.
+    pub lids: PartCoverage,
+    /// Scan beyond the model's training trim at either end.
+    pub beyond_trim: PartCoverage,
 }
 
 impl Default for Coverage {
@@ -38,13 +81,20 @@ impl Default for Coverage {
             beyond_distal_mm: 0.0,
             scan_to_fit_covered: stats_of(Vec::new()),
             scan_to_fit_whole: stats_of(Vec::new()),
+            parts: None,
         }
     }
 }
 
 /// The coverage of `scan` by `fitted`, the welded or whole-grid mesh of a fit on a grid with
-/// `nv` landmarks along the tube (vertex k on ring `k % nv`, as both numberings have it).
-pub fn coverage(scan: &Mesh, fitted: &Mesh, nv: usize) -> Coverage {
+/// `nv` landmarks along the tube (vertex k on ring `k % nv`, as both numberings have it);
+/// `face_parts` (one per scan face) gives the coverage by part, `None` none.
+pub fn coverage(
+    scan: &Mesh,
+    fitted: &Mesh,
+    nv: usize,
+    face_parts: Option<&[ScanPart]>,
+) -> Coverage {
     let loc = MeshLocator::new(fitted);
     let fv = fitted.vertices();
     let ring = |k: usize| k % nv;
@@ -106,6 +156,42 @@ pub fn coverage(scan: &Mesh, fitted: &Mesh, nv: usize) -> Coverage {
         beyond_distal_mm: beyond(1),
         scan_to_fit_covered: stats_of(covered),
         scan_to_fit_whole: stats_of(hits.iter().map(|h| h.0).collect()),
+        parts: face_parts.map(|fp| by_part(scan, fp, &hits)),
+    }
+}
+
+/// Area shares and distances by part; a vertex takes the highest part of its faces (`ScanPart`'s
+/// order), so the wall's vertices are those whose every face is wall.
+fn by_part(scan: &Mesh, face_parts: &[ScanPart], hits: &[(f64, Option<usize>)]) -> CoverageParts {
+    let p = scan.vertices();
+    let mut vertex_part = vec![ScanPart::Wall; p.len()];
+    let mut area = [0.0; 4];
+    for (f, &part) in scan.faces().iter().zip(face_parts) {
+        area[part as usize] += triangle_area(p[f[0]], p[f[1]], p[f[2]]);
+        for &v in f {
+            vertex_part[v] = vertex_part[v].max(part);
+        }
+    }
+    let total: f64 = area.iter().sum();
+    let of = |part: ScanPart| PartCoverage {
+        area_share: if total > 0.0 {
+            area[part as usize] / total
+        } else {
+            0.0
+        },
+        scan_to_fit: stats_of(
+            hits.iter()
+                .zip(&vertex_part)
+                .filter(|(_, vp)| **vp == part)
+                .map(|(h, _)| h.0)
+                .collect(),
+        ),
+    };
+    CoverageParts {
+        wall: of(ScanPart::Wall),
+        branch_stubs: of(ScanPart::BranchStub),
+        lids: of(ScanPart::Lid),
+        beyond_trim: of(ScanPart::BeyondTrim),
     }
 }
 
@@ -132,7 +218,7 @@ mod tests {
         let scan = tube(41, 61, 0.0, 120.0);
         // The fit covers z 20..100 of the scan's 0..120.
         let fit = tube(33, 41, 20.0, 100.0);
-        let c = coverage(&scan, &fit, 41);
+        let c = coverage(&scan, &fit, 41, None);
         assert!((c.beyond_proximal_mm - 20.0).abs() < 1e-6, "{c:?}");
         assert!((c.beyond_distal_mm - 20.0).abs() < 1e-6, "{c:?}");
         // 80 of 120 mm covered, give or take the 2 mm band and the polygon's chord.
@@ -141,7 +227,7 @@ mod tests {
         assert!(c.scan_to_fit_whole.max > 19.0);
         assert!(c.scan_to_fit_whole.n_points == scan.n_vertices());
         // A fit over the whole scan covers it.
-        let c = coverage(&scan, &tube(33, 41, 0.0, 120.0), 41);
+        let c = coverage(&scan, &tube(33, 41, 0.0, 120.0), 41, None);
         assert!(c.beyond_proximal_mm < 1e-6 && c.beyond_distal_mm < 1e-6);
         assert!(c.area_within_2mm > 0.999);
     }

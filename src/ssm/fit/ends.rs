@@ -15,12 +15,71 @@
 //! fitted by its surface alone and its uncovered part reported by `coverage.rs`.
 
 use super::pairs::{Pair, Surface};
+use super::split::ScanStages;
 use crate::mesh::align::{Similarity, principal_axes};
 use crate::mesh::centerline::{EndSource, find_ends};
-use crate::mesh::holes::{self, HoleOptions};
 use crate::mesh::trim::{self, TrimOptions};
 use crate::mesh::vec3::{add, dist, dot, normalize, scale, sub};
 use crate::mesh::{Mesh, Point3, Topology};
+
+/// Whether a fit pulls its end rings onto the scan's ends (`FitOptions::end_to_end`). In JSON
+/// `"auto"`, `"on"` or `"off"`; `true` and `false` are read as on and off (the option's form
+/// before `auto`), and on and off are written that way, so older clients read them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EndToEnd {
+    /// On when the scan holds both of the model's ends: two end loops once its flat caps are
+    /// opened (an open tube, or a capped one whose caps are found) with its holes filled between
+    /// them; off otherwise. Each iteration still checks that the ends match the model's.
+    #[default]
+    Auto,
+    /// Always try (a scan whose ends do not match the model's still gets no end pairs).
+    On,
+    Off,
+}
+
+impl EndToEnd {
+    /// Its name in JSON and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            EndToEnd::Auto => "auto",
+            EndToEnd::On => "on",
+            EndToEnd::Off => "off",
+        }
+    }
+}
+
+impl serde::Serialize for EndToEnd {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            EndToEnd::Auto => s.serialize_str("auto"),
+            EndToEnd::On => s.serialize_bool(true),
+            EndToEnd::Off => s.serialize_bool(false),
+        }
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for EndToEnd {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(serde::Deserialize)]
+        #[serde(untagged)]
+        enum Form {
+            Switch(bool),
+            Name(String),
+        }
+        match Form::deserialize(d)? {
+            Form::Switch(true) => Ok(EndToEnd::On),
+            Form::Switch(false) => Ok(EndToEnd::Off),
+            Form::Name(n) => match n.as_str() {
+                "auto" => Ok(EndToEnd::Auto),
+                "on" => Ok(EndToEnd::On),
+                "off" => Ok(EndToEnd::Off),
+                _ => Err(serde::de::Error::custom(format!(
+                    "end_to_end must be \"auto\", \"on\", \"off\", true or false, not {n:?}"
+                ))),
+            },
+        }
+    }
+}
 
 /// Share of the data term the end pairs carry together.
 pub(super) const END_WEIGHT: f64 = 0.3;
@@ -35,39 +94,24 @@ pub(super) struct ScanEnd {
     pub radius: f64,
 }
 
-/// The scan's two ends, bottom first: where `trim_options` cuts the scan, or with `None` the
-/// scan's two end loops themselves (after its flat caps are opened); `None` when the scan is
-/// not a tube with two such ends.
-pub(super) fn scan_ends(scan: &Mesh, trim_options: Option<&TrimOptions>) -> Option<[ScanEnd; 2]> {
-    let hole_options = HoleOptions::default();
-    let (opened, _) = holes::open_caps(scan, &hole_options);
-    // As preprocessing does: a tube open at both ends has its holes filled before the cut (so
-    // a hole is not taken for an end); a capped one is cut as it is.
-    let open_ends = Topology::build(&opened).boundary_loops().len() >= 2;
-    let base = if open_ends {
-        match holes::fill_holes(&opened, &hole_options) {
-            Ok((filled, _)) => filled,
-            Err(_) => opened,
-        }
-    } else {
-        opened
-    };
-    let Some(trim_options) = trim_options else {
-        let topo = Topology::build(&base);
-        let ends = find_ends(&base, &topo, None).ok()?;
+/// The scan's two ends, bottom first: where the model's training trim cut the scan
+/// (`stages.trimmed`), or with `trim_options` `None` the scan's two end loops themselves (after
+/// its flat caps are opened); `None` when the scan is not a tube with two such ends.
+pub(super) fn scan_ends(
+    stages: &ScanStages,
+    trim_options: Option<&TrimOptions>,
+) -> Option<[ScanEnd; 2]> {
+    let base = &stages.base;
+    if trim_options.is_none() {
+        let topo = Topology::build(base);
+        let ends = find_ends(base, &topo, None).ok()?;
         if ends.source != EndSource::Loops {
             return None;
         }
-        return Some([loop_end(&base, &ends.bottom)?, loop_end(&base, &ends.top)?]);
-    };
-    // The aspect rule refuses blobs as training inputs; here the model says the scan is a tube.
-    let trim_options = TrimOptions {
-        min_aspect: 0.0,
-        ..trim_options.clone()
-    };
-    let trimmed = trim::trim(&base, &trim_options);
-    let (cut, report, _) = trimmed.ok()?;
-    let loops = Topology::build(&cut).boundary_loops();
+        return Some([loop_end(base, &ends.bottom)?, loop_end(base, &ends.top)?]);
+    }
+    let (cut, report) = stages.trimmed.as_ref()?;
+    let loops = Topology::build(cut).boundary_loops();
     let p = cut.vertices();
     let end = |plane: &trim::Plane| -> Option<ScanEnd> {
         let n = normalize(plane.normal);

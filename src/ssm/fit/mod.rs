@@ -8,7 +8,10 @@ mod ends;
 mod pairs;
 mod refine;
 mod solve;
+mod split;
 mod start;
+
+pub use ends::EndToEnd;
 
 use std::time::Instant;
 
@@ -96,11 +99,13 @@ pub struct FitOptions {
     pub scale_sd: f64,
     /// The non-rigid refinement; `None` returns the pure model fit.
     pub refine: Option<RefineOptions>,
-    /// When the scan holds both of the model's ends, pull the fitted end rings onto them
-    /// (`ends.rs`): the model's ends lie where `end_trim` (the trimming its training meshes
-    /// went through) cuts the scan, and the end-ring landmarks are paired with those planes.
-    /// Scans whose ends do not match the model's in size, span and direction get no end pairs.
-    pub end_to_end: bool,
+    /// Pull the fitted end rings onto the scan's ends (`ends.rs`): the model's ends lie where
+    /// `end_trim` (the trimming its training meshes went through) cuts the scan, and the
+    /// end-ring landmarks are paired with those planes. `auto` (the default) turns it on when
+    /// the scan holds both ends (two end loops once its flat caps are opened), `on` and `off`
+    /// decide; `true` / `false` are read as on / off. Scans whose ends do not match the
+    /// model's in size, span and direction get no end pairs either way.
+    pub end_to_end: EndToEnd,
     /// The trimming that made the model's ends (SPEC 1.2 stage 3): the preprocessing default
     /// (`fractions` 0.05 / 0.95) for a model trained with it, `fractions` [0, 1] and
     /// `margin_mm` 0 for one trained whole length; `null` for a model of untrimmed shapes,
@@ -122,7 +127,7 @@ impl Default for FitOptions {
             allow_scale: true,
             scale_sd: 0.1,
             refine: Some(RefineOptions::default()),
-            end_to_end: false,
+            end_to_end: EndToEnd::Auto,
             end_trim: Some(TrimOptions::default()),
         }
     }
@@ -150,6 +155,10 @@ pub struct FitReport {
     pub converged: bool,
     /// Pairs (both directions) kept in the last model iteration.
     pub pairs: usize,
+    /// Whether the end-to-end term was on (`end_to_end` on, or `auto` and the scan holds both
+    /// ends); absent from fits stored before `auto` existed.
+    #[serde(default)]
+    pub end_to_end: bool,
     /// With `end_to_end`: whether the scan's ends were taken for the model's (end pairs in
     /// the last model iteration), and the RMS distance (mm) of the fitted end rings (before
     /// the refinement) from the planes there; `null` without end pairs.
@@ -225,8 +234,15 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
         lap = Instant::now();
     };
     let scan_data = Scan::new(scan);
-    let scan_ends = if opts.end_to_end {
-        ends::scan_ends(scan, opts.end_trim.as_ref())
+    // Preprocessing's stages on the scan: its parts for the coverage, and its ends.
+    let scan_split = split::split(scan, opts.end_trim.as_ref());
+    let end_to_end = match opts.end_to_end {
+        EndToEnd::On => true,
+        EndToEnd::Off => false,
+        EndToEnd::Auto => scan_split.both_ends,
+    };
+    let scan_ends = if end_to_end {
+        ends::scan_ends(&scan_split, opts.end_trim.as_ref())
     } else {
         None
     };
@@ -366,7 +382,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let fitted = model.mesh(points.clone())?;
     let (fit_to_scan, coverage) = rayon::join(
         || distance_stats(&points, &scan_data.loc),
-        || coverage::coverage(scan, &fitted, model.grid[1]),
+        || coverage::coverage(scan, &fitted, model.grid[1], Some(&scan_split.face_parts)),
     );
     let scan_to_fit = coverage.scan_to_fit_whole;
     mark("statistics");
@@ -379,6 +395,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
         iterations: run.iterations,
         converged: run.converged,
         pairs: run.pairs,
+        end_to_end,
         end_rms_mm: run.end_rms,
         pair_rms_mm: run.rms,
         start_scores,
@@ -729,8 +746,12 @@ mod tests {
         // end leaves length unobserved and the fit trades scale against the modes.)
         let shapes = landmarks(&cases[..5], false);
         let model = ShapeModel::from_pca(&pca(&shapes, None).unwrap(), GRID).unwrap();
+        // The model's ends are hand-placed 5 mm inside the cuts, not where a trim of the scan
+        // puts them, and the scan is cut short at one end: not a scan that holds the model's
+        // ends, though `auto` cannot tell (both ends are open loops).
         let rigid = FitOptions {
             allow_scale: false,
+            end_to_end: EndToEnd::Off,
             ..FitOptions::default()
         };
         let left_out = &cases[5];
@@ -800,7 +821,15 @@ mod tests {
         // For the record: a scale-normalized model and a similarity pose.
         let normalized = landmarks(&cases[..5], true);
         let model_s = ShapeModel::from_pca(&pca(&normalized, None).unwrap(), GRID).unwrap();
-        let fitted_s = fit(&model_s, &scan, &FitOptions::default()).unwrap();
+        let fitted_s = fit(
+            &model_s,
+            &scan,
+            &FitOptions {
+                end_to_end: EndToEnd::Off,
+                ..FitOptions::default()
+            },
+        )
+        .unwrap();
         let raw: Vec<Vec<Point3>> = cases
             .iter()
             .map(|c| raw_landmarks(&c.truth.shape))
@@ -851,9 +880,12 @@ mod tests {
             scale: 1.0,
         };
         let scan = pose.apply_mesh(&target);
+        // The model's ends are the scan's end loops (`end_trim: None`): `auto` pulls the end
+        // rings onto them.
         let opts = FitOptions {
             regularization: 1e-6,
             refine: None,
+            end_trim: None,
             ..Default::default()
         };
         let f = fit(&model, &scan, &opts).unwrap();
