@@ -24,7 +24,8 @@ use crate::mesh::{Mesh, Point3, Topology};
 
 /// Whether a fit pulls its end rings onto the scan's ends (`FitOptions::end_to_end`). In JSON
 /// `"auto"`, `"on"` or `"off"`; `true` and `false` are read as on and off (the option's form
-/// before `auto`), and on and off are written that way, so older clients read them.
+/// before `auto`), and on and off are written that way, so older clients read them; `null` is
+/// auto.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum EndToEnd {
     /// On when the scan holds both of the model's ends: two end loops once its flat caps are
@@ -66,10 +67,12 @@ impl<'de> serde::Deserialize<'de> for EndToEnd {
             Switch(bool),
             Name(String),
         }
-        match Form::deserialize(d)? {
-            Form::Switch(true) => Ok(EndToEnd::On),
-            Form::Switch(false) => Ok(EndToEnd::Off),
-            Form::Name(n) => match n.as_str() {
+        // `null` is the default, as for the options the API documents as nullable.
+        match Option::<Form>::deserialize(d)? {
+            None => Ok(EndToEnd::Auto),
+            Some(Form::Switch(true)) => Ok(EndToEnd::On),
+            Some(Form::Switch(false)) => Ok(EndToEnd::Off),
+            Some(Form::Name(n)) => match n.as_str() {
                 "auto" => Ok(EndToEnd::Auto),
                 "on" => Ok(EndToEnd::On),
                 "off" => Ok(EndToEnd::Off),
