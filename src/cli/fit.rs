@@ -12,7 +12,7 @@ use crate::export::native::import_native;
 use crate::export::shell::{ShellOptions, quad_shell, to_inp};
 use crate::mesh::Point3;
 use crate::mesh::io::{self, Encoding, Format, ReadLimits};
-use crate::ssm::fit::{FitOptions, fit};
+use crate::ssm::fit::{EndToEnd, FitOptions, fit};
 use crate::ssm::model::ShapeModel;
 
 #[derive(Debug, Clone, Args)]
@@ -41,8 +41,30 @@ pub struct FitArgs {
     /// Fit a rigid pose (no scale).
     #[arg(long)]
     pub no_scale: bool,
+    /// Pull the fitted end rings onto the scan's ends: `auto` when the scan holds both of the
+    /// model's ends (two end loops once its flat caps are opened), `on` or `off`.
+    #[arg(long, value_enum, default_value_t = EndToEndArg::Auto)]
+    pub end_to_end: EndToEndArg,
     #[command(flatten)]
     pub shell: ShellArgs,
+}
+
+/// `--end-to-end`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EndToEndArg {
+    Auto,
+    On,
+    Off,
+}
+
+impl From<EndToEndArg> for EndToEnd {
+    fn from(a: EndToEndArg) -> Self {
+        match a {
+            EndToEndArg::Auto => EndToEnd::Auto,
+            EndToEndArg::On => EndToEnd::On,
+            EndToEndArg::Off => EndToEnd::Off,
+        }
+    }
 }
 
 /// Options of the FE shell (`--format inp`).
@@ -163,6 +185,7 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
     let opts = FitOptions {
         regularization: args.regularization,
         allow_scale: !args.no_scale,
+        end_to_end: args.end_to_end.into(),
         refine: if args.no_refine {
             None
         } else {
@@ -207,6 +230,33 @@ pub fn run(args: FitArgs) -> anyhow::Result<()> {
         c.scan_to_fit_covered.n_points,
         c.scan_to_fit_whole.rms,
         c.scan_to_fit_whole.n_points
+    );
+    if let Some(p) = &c.parts {
+        let part = |name: &str, q: &crate::ssm::fit::coverage::PartCoverage| {
+            format!(
+                "{name} {:.1} % of the area, rms {:.3} mm (p95 {:.3}, max {:.3})",
+                100.0 * q.area_share,
+                q.scan_to_fit.rms,
+                q.scan_to_fit.p95,
+                q.scan_to_fit.max
+            )
+        };
+        eprintln!(
+            "scan->fit by part: {}; {}; {}; {}",
+            part("aorta wall", &p.wall),
+            part("branch stubs", &p.branch_stubs),
+            part("lids", &p.lids),
+            part("beyond the trim", &p.beyond_trim)
+        );
+    }
+    eprintln!(
+        "end-to-end term: {} ({}{})",
+        if r.end_to_end { "on" } else { "off" },
+        opts.end_to_end.name(),
+        match r.end_rms_mm {
+            Some(e) => format!(", end rings {e:.2} mm rms from the scan's ends"),
+            None => String::new(),
+        }
     );
     eprintln!(
         "wrote {}: fit->scan rms {:.3} mm (p95 {:.3}, max {:.3}, within 1 mm {:.1} %); \

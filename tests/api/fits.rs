@@ -127,6 +127,25 @@ async fn a_fit_by_mesh_id_runs_and_its_shell_parses() {
     assert!(fit["iterations"].as_u64().unwrap() >= 1);
     assert_eq!(fit["options"]["max_iterations"], 15);
     assert_eq!(fit["grid"], json!(GRID));
+    // Coverage by part: the shares add up, the parts' vertices are the whole scan's.
+    let parts = &fit["coverage"]["parts"];
+    let names = ["wall", "branch_stubs", "lids", "beyond_trim"];
+    let share: f64 = names
+        .iter()
+        .map(|n| parts[n]["area_share"].as_f64().unwrap())
+        .sum();
+    assert!((share - 1.0).abs() < 1e-9, "{parts}");
+    let n: u64 = names
+        .iter()
+        .map(|n| parts[n]["scan_to_fit"]["n_points"].as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        n,
+        fit["scan_to_fit"]["n_points"].as_u64().unwrap(),
+        "{parts}"
+    );
+    assert!(fit["end_to_end"].is_boolean());
+    assert_eq!(fit["options"]["end_to_end"], "auto");
 
     // The fitted triangle mesh in every format.
     let np = model.n_landmarks();
@@ -326,6 +345,17 @@ async fn bad_fit_requests_are_problems() {
     )
     .await;
     assert_eq!(p["code"], "bad_options");
+    let p = problem(
+        post_fit_json(
+            &app,
+            &model_id,
+            json!({"mesh_id": mesh_id, "options": {"end_to_end": "sometimes"}}),
+        )
+        .await,
+        400,
+    )
+    .await;
+    assert!(p["detail"].as_str().unwrap().contains("end_to_end"), "{p}");
     // Well-formed but out of range: refused before a job is queued.
     let p = problem(
         post_fit_json(
@@ -365,6 +395,23 @@ async fn bad_fit_requests_are_problems() {
     assert!(resp.status().is_client_error(), "{}", resp.status());
     // No job was queued by any of these.
     assert_eq!(app.run_pending_jobs().await, 0);
+    // Both forms of `end_to_end` are taken: the boolean and the mode names.
+    for e in [
+        json!(true),
+        json!(false),
+        json!("auto"),
+        json!("on"),
+        json!("off"),
+    ] {
+        let resp = post_fit_json(
+            &app,
+            &model_id,
+            json!({"mesh_id": mesh_id, "options": {"end_to_end": e}}),
+        )
+        .await;
+        assert_eq!(resp.status(), 202, "end_to_end {e}");
+    }
+    assert_eq!(app.run_pending_jobs().await, 5);
 
     // A model still training answers 409.
     let mut ids = Vec::new();

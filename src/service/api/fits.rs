@@ -45,8 +45,9 @@ pub struct CreateFit {
     /// A stored mesh of this tenant: the raw scan (holes, noise, stumps allowed), in mm.
     pub mesh_id: String,
     /// `{regularization, noise_mm, max_iterations, tolerance_mm, outlier_factor,
-    /// min_outlier_mm, max_normal_angle_deg, samples, allow_scale, refine: {smoothness, stay,
-    /// rounds} | null}`, all defaulted.
+    /// min_outlier_mm, max_normal_angle_deg, samples, allow_scale, scale_sd, refine:
+    /// {smoothness, stay, rounds} | null, end_to_end: auto | on | off | true | false,
+    /// end_trim}`, all defaulted.
     #[schema(value_type = Option<super::validate::FitOptionsDoc>)]
     pub options: Option<serde_json::Value>,
 }
@@ -101,6 +102,43 @@ pub struct CoverageDto {
     pub covered: DistancesDto,
     /// Scan-to-fit distances on the whole scan (every vertex; equal to `scan_to_fit`).
     pub whole: DistancesDto,
+    /// The scan split as preprocessing splits it (caps opened, branch stubs cut, the model's
+    /// trim), with each part's share of the scan's area and its scan-to-fit distances; `null`
+    /// for fits stored before it was reported.
+    pub parts: Option<CoveragePartsDto>,
+}
+
+/// The coverage by part of the scan; the area shares add up to 1.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct CoveragePartsDto {
+    /// The aorta wall the model describes: what the fit should cover.
+    pub wall: PartCoverageDto,
+    /// Branch stubs, as hole filling would cut them off (a branchless model does not reach
+    /// into them).
+    pub branch_stubs: PartCoverageDto,
+    /// Flat caps of the ends and branches.
+    pub lids: PartCoverageDto,
+    /// Scan beyond the model's training trim (`end_trim`) at either end.
+    pub beyond_trim: PartCoverageDto,
+}
+
+/// One part of the scan.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
+pub struct PartCoverageDto {
+    /// Share (0..1) of the scan's area in this part.
+    pub area_share: f64,
+    /// Scan-to-fit distances over the part's vertices (a vertex on a part's border with the
+    /// wall counts for the part).
+    pub scan_to_fit: DistancesDto,
+}
+
+impl From<&crate::ssm::fit::coverage::PartCoverage> for PartCoverageDto {
+    fn from(p: &crate::ssm::fit::coverage::PartCoverage) -> Self {
+        PartCoverageDto {
+            area_share: p.area_share,
+            scan_to_fit: (&p.scan_to_fit).into(),
+        }
+    }
 }
 
 /// A fit (SPEC 2). `rms_mm`, `p95_mm`, `max_mm` and `within_1mm` are the fitted surface's
@@ -124,6 +162,9 @@ pub struct FitDto {
     pub scan_to_fit: DistancesDto,
     /// How much of the scan the fit covers (zeros for fits stored before it was reported).
     pub coverage: CoverageDto,
+    /// Whether the end-to-end term was on (`end_to_end` on, or `auto` and the scan holds both
+    /// of the model's ends; false for fits stored before `auto`).
+    pub end_to_end: bool,
     pub iterations: usize,
     pub converged: bool,
     /// Closest-point pairs kept in the last model iteration.
@@ -169,7 +210,14 @@ impl TryFrom<FitRecord> for FitDto {
                 beyond_distal_mm: rep.coverage.beyond_distal_mm,
                 covered: (&rep.coverage.scan_to_fit_covered).into(),
                 whole: (&rep.coverage.scan_to_fit_whole).into(),
+                parts: rep.coverage.parts.as_ref().map(|p| CoveragePartsDto {
+                    wall: (&p.wall).into(),
+                    branch_stubs: (&p.branch_stubs).into(),
+                    lids: (&p.lids).into(),
+                    beyond_trim: (&p.beyond_trim).into(),
+                }),
             },
+            end_to_end: rep.end_to_end,
             iterations: rep.iterations,
             converged: rep.converged,
             pairs: rep.pairs,

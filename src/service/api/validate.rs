@@ -332,12 +332,48 @@ pub struct FitOptionsDoc {
     pub allow_scale: Option<bool>,
     #[schema(minimum = 0.0)]
     pub scale_sd: Option<f64>,
+    /// The non-rigid refinement after the model fit (default on, with these defaults);
+    /// `null` returns the pure model fit.
+    pub refine: Option<RefineDoc>,
     /// Pull the fitted end rings onto the scan's ends, where `end_trim` cuts the scan (the
-    /// model's ends), when the scan holds both (default false).
-    pub end_to_end: Option<bool>,
+    /// model's ends): `auto` (default) when the scan holds both (two end loops once its flat
+    /// caps are opened), `on` or `off`; `true` / `false` mean on / off.
+    pub end_to_end: Option<EndToEndDoc>,
     /// The model's training trim (default: the preprocessing's); `null` for a model of
     /// untrimmed shapes, whose ends are the scan's own end loops.
     pub end_trim: Option<EndTrimDoc>,
+}
+
+/// `end_to_end`: a mode name, or a boolean (on / off, the form before `auto`).
+#[derive(Serialize, ToSchema)]
+#[serde(untagged)]
+pub enum EndToEndDoc {
+    Mode(EndToEndMode),
+    Switch(bool),
+}
+
+/// When the end-to-end term is on.
+#[derive(Serialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum EndToEndMode {
+    Auto,
+    On,
+    Off,
+}
+
+/// The smooth non-rigid refinement after the model fit, all defaulted.
+#[derive(Serialize, ToSchema)]
+pub struct RefineDoc {
+    /// Weight of the membrane term over grid edges, relative to a data pair (default 1).
+    #[schema(minimum = 0.0)]
+    pub smoothness: Option<f64>,
+    /// Weight pulling the displacement back to the model where the scan has no data
+    /// (default 0.02).
+    #[schema(exclusive_minimum = 0.0)]
+    pub stay: Option<f64>,
+    /// Pair-and-solve rounds (default 3).
+    #[schema(minimum = 0, maximum = 20)]
+    pub rounds: Option<u32>,
 }
 
 /// The trimming that made the model's ends (SPEC 1.2 stage 3); the preprocessing default
@@ -598,8 +634,43 @@ mod tests {
             "samples",
             "allow_scale",
             "scale_sd",
+            "refine",
+            "end_to_end",
+            "end_trim",
         ] {
             assert!(f.get(k).is_some(), "{k}");
+        }
+        for k in ["smoothness", "stay", "rounds"] {
+            assert!(f["refine"].get(k).is_some(), "refine.{k}");
+        }
+    }
+
+    #[test]
+    fn end_to_end_takes_the_boolean_and_the_mode_names() {
+        use crate::ssm::fit::EndToEnd;
+        let read = |v: serde_json::Value| {
+            serde_json::from_value::<FitOptions>(serde_json::json!({ "end_to_end": v }))
+                .map(|o| o.end_to_end)
+        };
+        assert_eq!(read(serde_json::json!(true)).unwrap(), EndToEnd::On);
+        assert_eq!(read(serde_json::json!(false)).unwrap(), EndToEnd::Off);
+        assert_eq!(read(serde_json::json!("auto")).unwrap(), EndToEnd::Auto);
+        assert_eq!(read(serde_json::json!("on")).unwrap(), EndToEnd::On);
+        assert_eq!(read(serde_json::json!("off")).unwrap(), EndToEnd::Off);
+        assert_eq!(read(serde_json::Value::Null).unwrap(), EndToEnd::Auto);
+        assert!(read(serde_json::json!("sometimes")).is_err());
+        assert!(read(serde_json::json!(1)).is_err());
+        // Absent: auto. Written back as a stored fit's options are: on / off as booleans, as
+        // clients of the boolean form read them.
+        let o: FitOptions = serde_json::from_value(serde_json::json!({})).unwrap();
+        assert_eq!(o.end_to_end, EndToEnd::Auto);
+        assert_eq!(serde_json::to_value(&o).unwrap()["end_to_end"], "auto");
+        for (mode, json) in [(EndToEnd::On, true), (EndToEnd::Off, false)] {
+            let o = FitOptions {
+                end_to_end: mode,
+                ..FitOptions::default()
+            };
+            assert_eq!(serde_json::to_value(&o).unwrap()["end_to_end"], json);
         }
     }
 }
