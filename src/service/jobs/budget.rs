@@ -98,8 +98,14 @@ pub fn train_bytes(meshes: &[MeshSize], o: &TrainOptions, threads: usize) -> u64
         .saturating_add(correspondence)
 }
 
+/// Per scan face, what the fit's split of the scan holds at once beside the scan's own
+/// structures (`ssm::fit::split`: the opened, filled and trimmed copies, about 48 B a face each,
+/// and the topologies and hole-filling buffers of preprocessing's stages, about 300 B).
+const FIT_SPLIT_PER_FACE: u64 = 450;
+
 /// Peak working set of fitting a model of `n_landmarks` and `n_modes` to a scan (bytes): the
-/// scan with its BVH and topology, the model's basis, and the pair Jacobian of pose and modes.
+/// scan with its BVH and topology while preprocessing's stages split it, the model's basis, and
+/// the pair Jacobian of pose and modes.
 pub fn fit_bytes(scan: MeshSize, n_landmarks: usize, n_modes: usize, o: &FitOptions) -> u64 {
     let unknowns = n_modes.saturating_add(7) as u64;
     let pairs = n_landmarks.saturating_add(o.samples.min(scan.vertices));
@@ -109,7 +115,7 @@ pub fn fit_bytes(scan: MeshSize, n_landmarks: usize, n_modes: usize, o: &FitOpti
     } else {
         0
     };
-    BASE.saturating_add(mul(scan.faces, 400))
+    BASE.saturating_add(mul(scan.faces, 400 + FIT_SPLIT_PER_FACE))
         .saturating_add(mul(scan.vertices, 100))
         .saturating_add(mul(n_landmarks, 24).saturating_mul(n_modes as u64 + 2))
         .saturating_add(mul(pairs, 3 * 8).saturating_mul(unknowns))

@@ -246,6 +246,11 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     } else {
         None
     };
+    // Only the labels live on: the stages' meshes are dropped here, before the iterations.
+    let face_parts = {
+        let stages = scan_split;
+        stages.face_parts
+    };
     mark("setup");
     let basis = scaled_basis(model);
     let np = model.n_landmarks();
@@ -382,7 +387,7 @@ pub fn fit(model: &ShapeModel, scan: &Mesh, opts: &FitOptions) -> Result<Fit, Fi
     let fitted = model.mesh(points.clone())?;
     let (fit_to_scan, coverage) = rayon::join(
         || distance_stats(&points, &scan_data.loc),
-        || coverage::coverage(scan, &fitted, model.grid[1], Some(&scan_split.face_parts)),
+        || coverage::coverage(scan, &fitted, model.grid[1], Some(&face_parts)),
     );
     let scan_to_fit = coverage.scan_to_fit_whole;
     mark("statistics");
