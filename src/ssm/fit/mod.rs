@@ -176,8 +176,8 @@ pub struct FitReport {
     /// RMS (mm) of the refinement displacement from the model fit.
     pub refinement_rms_mm: f64,
     pub seconds: f64,
-    /// Seconds by stage: `setup` (scan BVH, topology, normals), `starts`, `iterations`,
-    /// `refine`, `statistics`.
+    /// Seconds by stage: `setup` (scan BVH, topology, normals, the split into parts), `starts`,
+    /// `iterations`, `refine`, `statistics`.
     pub stage_seconds: Vec<(String, f64)>,
 }
 
