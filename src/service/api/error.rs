@@ -243,18 +243,22 @@ pub(crate) fn join_message(e: tokio::task::JoinError) -> String {
 /// Runs a handler's CPU work (parsing uploads, building, rendering, converting meshes) on a
 /// blocking thread at background priority, never on the async runtime, and at most one such
 /// task per permit of `slots` (`AppState::cpu_slots`, one per core; the others wait for a
-/// permit as futures). A panic there is a logged 500, not a dropped connection.
+/// permit as futures). The permit goes with the work onto its thread, so a request whose
+/// client hangs up still holds it until the work ends: abandoned work cannot push the count
+/// past the bound. A panic there is a logged 500, not a dropped connection.
 pub(crate) async fn blocking<T: Send + 'static>(
-    slots: &tokio::sync::Semaphore,
+    slots: &std::sync::Arc<tokio::sync::Semaphore>,
     what: &'static str,
     work: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
     // The semaphore is never closed, so acquiring fails only if it were.
-    let _slot = slots
-        .acquire()
+    let slot = slots
+        .clone()
+        .acquire_owned()
         .await
         .map_err(|e| ApiError::Internal(format!("{what}: {e}")))?;
     tokio::task::spawn_blocking(move || {
+        let _slot = slot;
         crate::service::jobs::background_priority();
         work()
     })
@@ -368,6 +372,36 @@ mod tests {
         }
         assert_eq!(done.len(), 11);
         assert_eq!(most.load(Ordering::SeqCst), 2);
+        assert_eq!(slots.available_permits(), 2);
+
+        // A caller that gives up (a client that hangs up) leaves its work running with the
+        // slot: the slot comes back only when the work ends.
+        let (started_tx, started_rx) = std::sync::mpsc::channel();
+        let (finish_tx, finish_rx) = std::sync::mpsc::channel::<()>();
+        let caller = {
+            let slots = slots.clone();
+            tokio::spawn(async move {
+                blocking(&slots, "an abandoned task", move || {
+                    started_tx.send(()).unwrap();
+                    finish_rx.recv().unwrap();
+                    Ok(())
+                })
+                .await
+            })
+        };
+        tokio::task::spawn_blocking(move || started_rx.recv().unwrap())
+            .await
+            .unwrap();
+        caller.abort();
+        assert!(caller.await.unwrap_err().is_cancelled());
+        assert_eq!(slots.available_permits(), 1);
+        finish_tx.send(()).unwrap();
+        for _ in 0..200 {
+            if slots.available_permits() == 2 {
+                break;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+        }
         assert_eq!(slots.available_permits(), 2);
     }
 }
