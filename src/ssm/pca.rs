@@ -522,6 +522,28 @@ mod tests {
     }
 
     #[test]
+    #[ignore = "timing of pca at 1,000 shapes x 2,601 landmarks: cargo test --lib pca::tests::pca_at_1000 -- --ignored --nocapture"]
+    fn pca_at_1000_shapes_timing() {
+        let shapes = random_shapes(1000, 2601, 3);
+        let w = normalized_weights(None, 2601).unwrap();
+        let t = std::time::Instant::now();
+        let mean = mean_shape(&shapes);
+        let tm = t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
+        let gram = gram_matrix(&shapes, &mean, &w);
+        let tg = t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
+        let p = pca(&shapes, None).unwrap();
+        let total = t.elapsed().as_secs_f64();
+        println!(
+            "pca of 1000 x 2601: total {total:.2} s (mean {tm:.2} s, Gram {tg:.2} s; the rest \
+             eigendecomposition and modes), {} modes, gram[0] {}",
+            p.eigenvalues.len(),
+            gram[(0, 0)]
+        );
+    }
+
+    #[test]
     fn gram_eigenvalues_match_the_landmark_covariance() {
         let shapes = random_shapes(5, 40, 7);
         let p = pca(&shapes, None).unwrap();
