@@ -485,19 +485,7 @@ mod tests {
 
     #[test]
     fn a_capped_side_branch_is_opened_into_a_stump_loop() {
-        let (m, info) = crate::mesh::holes::testmesh::cylinder_with_side_tube(10.0, 60.0, 3.0, 8.0);
-        let (mut v, mut f) = m.into_parts();
-        let l = &info.stump_loop;
-        let c = scale(
-            l.iter().fold([0.0; 3], |s, &k| add(s, v[k])),
-            1.0 / l.len() as f64,
-        );
-        v.push(c);
-        let ci = v.len() - 1;
-        for k in 0..l.len() {
-            f.push([l[(k + 1) % l.len()], l[k], ci]);
-        }
-        let capped = Mesh::new(v, f).unwrap();
+        let (capped, _) = crate::mesh::holes::testmesh::cylinder_with_capped_side_tube();
         assert_eq!(Topology::build(&capped).boundary_loops().len(), 2);
         let (opened, report) = open_caps(&capped, &CapRule::default(), &ProtrusionRule::default());
         assert_eq!(report.opened, 1, "{report:#?}");

@@ -228,3 +228,22 @@ pub fn sphere(r: f64, levels: usize) -> (Vec<Point3>, Vec<Face>) {
     }
     (v.into_iter().map(|p| scale(p, r)).collect(), f)
 }
+
+/// [`cylinder_with_side_tube`] (radius 10 mm, z 0..60, a 3 mm branch 8 mm long at z = 30) with
+/// the branch's end closed by a flat fan cap about its loop's centroid: the mesh and the cap's
+/// face count.
+pub fn cylinder_with_capped_side_tube() -> (Mesh, usize) {
+    let (m, info) = cylinder_with_side_tube(10.0, 60.0, 3.0, 8.0);
+    let (mut v, mut f) = m.into_parts();
+    let l = &info.stump_loop;
+    let c = scale(
+        l.iter().fold([0.0; 3], |s, &k| add(s, v[k])),
+        1.0 / l.len() as f64,
+    );
+    v.push(c);
+    let ci = v.len() - 1;
+    for k in 0..l.len() {
+        f.push([l[(k + 1) % l.len()], l[k], ci]);
+    }
+    (Mesh::new(v, f).unwrap(), l.len())
+}

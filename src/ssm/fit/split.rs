@@ -134,32 +134,14 @@ fn beyond_trim(points: &[Point3], cut: &Mesh, report: &TrimReport) -> Vec<bool> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::holes::testmesh::cylinder_with_side_tube;
+    use crate::mesh::holes::testmesh::cylinder_with_capped_side_tube;
     use crate::mesh::vec3::{add, dist, scale};
     use crate::ssm::fit::coverage::coverage;
     use crate::ssm::model::{weld_seam, welded_grid_faces};
 
-    /// A tube (radius 10 mm, z 0..60) with a side branch (radius 3 mm, 8 mm long) at z = 30
-    /// whose end is closed by a flat cap.
-    fn tube_with_capped_stub() -> (Mesh, usize) {
-        let (m, info) = cylinder_with_side_tube(10.0, 60.0, 3.0, 8.0);
-        let (mut v, mut f) = m.into_parts();
-        let l = &info.stump_loop;
-        let c = scale(
-            l.iter().fold([0.0; 3], |s, &k| add(s, v[k])),
-            1.0 / l.len() as f64,
-        );
-        v.push(c);
-        let ci = v.len() - 1;
-        for k in 0..l.len() {
-            f.push([l[(k + 1) % l.len()], l[k], ci]);
-        }
-        (Mesh::new(v, f).unwrap(), l.len())
-    }
-
     #[test]
     fn a_tube_splits_into_wall_stub_lid_and_what_lies_beyond_the_trim() {
-        let (scan, fan) = tube_with_capped_stub();
+        let (scan, fan) = cylinder_with_capped_side_tube();
         let trim = TrimOptions {
             fractions: [0.1, 0.9],
             margin_mm: 0.0,
