@@ -2,7 +2,7 @@
 //! aortas as label images and as meshes, preprocessed as training does, compared shape by shape
 //! against the analytic solid (trim planes, radius, seed, pose), then G/S/C of both models.
 //! Env: SX/SY/SZ voxel mm, OBLIQUE, MASK_SMOOTH, CAPS_OFF, STEPPED_OFF, FRACTIONS=a,b,
-//! METHODS=none|mdl|both|skip.
+//! METHODS=none|mdl|both|skip, ROLL_W (the alignment's roll anchor weight).
 
 use aorta_ssm::bench::image::{Grid, SynthSolid, nifti1_header, rotation, voxelize};
 use aorta_ssm::mesh::closest::{MeshLocator, distance_stats};
@@ -97,6 +97,7 @@ fn main() {
     let mut o = PreprocessOptions::default();
     o.trim.min_aspect = 1.0;
     o.keep_meshes = false;
+    o.align.roll_weight = env_f("ROLL_W", o.align.roll_weight);
     if std::env::var("CAPS_OFF").is_ok() {
         o.holes.caps.open = false;
     }

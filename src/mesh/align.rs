@@ -86,13 +86,25 @@ pub struct EndAnchors {
 }
 
 impl EndAnchors {
-    /// Centroids of two boundary loops given as vertex cycles.
+    /// Centroids of two boundary loops given as vertex cycles: of the loop as a curve (each
+    /// edge's midpoint weighted by its length), so a loop whose vertices crowd on one side
+    /// has the centroid of its shape, not of its vertices.
     pub fn from_loops(mesh: &Mesh, bottom: &[usize], top: &[usize]) -> Self {
+        let p = mesh.vertices();
         let c = |l: &[usize]| -> Point3 {
             let mut s = [0.0; 3];
-            for &v in l {
-                s = add(s, mesh.vertices()[v]);
+            let mut length = 0.0;
+            for (k, &a) in l.iter().enumerate() {
+                let b = l[(k + 1) % l.len()];
+                let w = dist(p[a], p[b]);
+                s = add(s, scale(add(p[a], p[b]), 0.5 * w));
+                length += w;
             }
+            if length > 0.0 {
+                return scale(s, 1.0 / length);
+            }
+            // A loop of coincident points (or none): their mean.
+            let s = l.iter().fold([0.0; 3], |acc, &v| add(acc, p[v]));
             scale(s, 1.0 / l.len().max(1) as f64)
         };
         Self {
@@ -123,6 +135,12 @@ pub struct AlignOptions {
     pub samples: usize,
     /// Share of the total pair weight carried by the two end anchors (0 switches them off).
     pub anchor_weight: f64,
+    /// Share of the total pair weight carried by the roll anchor: a point half the tube's length
+    /// out from the middle of its axis, towards the side it bends to ([`bend_direction`]),
+    /// matched between the two meshes (0 switches it off). It fixes the rotation about the axis,
+    /// which a nearly round tube leaves to the surface's small features and its meshing. Used
+    /// with the end anchors, only where both tubes bend measurably.
+    pub roll_weight: f64,
 }
 
 impl Default for AlignOptions {
@@ -134,6 +152,7 @@ impl Default for AlignOptions {
             outlier_factor: 3.0,
             samples: 3000,
             anchor_weight: 0.2,
+            roll_weight: 0.05,
         }
     }
 }
@@ -227,6 +246,52 @@ pub fn umeyama(src: &[Point3], dst: &[Point3], weights: &[f64], allow_scale: boo
     Similarity::from_parts(r, t, s)
 }
 
+/// The area-weighted centroid of the surface (face centroids weighted by face area): unlike the
+/// vertex mean, it does not depend on how densely each part of the surface is meshed (a voxel
+/// surface and a mesh of the same solid give the same point).
+pub fn surface_centroid(mesh: &Mesh) -> Option<Point3> {
+    let v = mesh.vertices();
+    let mut sum = [0.0; 3];
+    let mut area = 0.0;
+    for f in mesh.faces() {
+        let (a, b, c) = (v[f[0]], v[f[1]], v[f[2]]);
+        let w = 0.5 * norm(crate::mesh::vec3::cross(sub(b, a), sub(c, a)));
+        let centre = scale(add(add(a, b), c), 1.0 / 3.0);
+        sum = add(sum, scale(centre, w));
+        area += w;
+    }
+    (area > 0.0).then(|| scale(sum, 1.0 / area))
+}
+
+/// The unit direction, perpendicular to the tube's axis (bottom anchor to top anchor), from the
+/// axis to the surface's area centroid: the side the tube bends to (an arc's centroid lies off
+/// its chord, towards the outside of the bend, by about two thirds of the sagitta). `None` when
+/// that offset is under 1 % of the axis length (a straight tube: the direction would be noise).
+pub fn bend_direction(mesh: &Mesh, anchors: &EndAnchors) -> Option<Point3> {
+    let axis = sub(anchors.top, anchors.bottom);
+    let len = norm(axis);
+    if !(len > 0.0) {
+        return None;
+    }
+    let z = scale(axis, 1.0 / len);
+    let mid = scale(add(anchors.bottom, anchors.top), 0.5);
+    let d = sub(surface_centroid(mesh)?, mid);
+    let perp = sub(d, scale(z, crate::mesh::vec3::dot(d, z)));
+    let off = norm(perp);
+    (off >= 0.01 * len).then(|| scale(perp, 1.0 / off))
+}
+
+/// The roll anchor of [`AlignOptions::roll_weight`]: half the axis length out from the middle of
+/// the axis, along [`bend_direction`].
+fn roll_point(mesh: &Mesh, anchors: &EndAnchors) -> Option<Point3> {
+    let dir = bend_direction(mesh, anchors)?;
+    let mid = scale(add(anchors.bottom, anchors.top), 0.5);
+    Some(add(
+        mid,
+        scale(dir, 0.5 * dist(anchors.top, anchors.bottom)),
+    ))
+}
+
 /// Every `step`-th vertex, so an iteration costs `samples` queries whatever the mesh size.
 fn subsample(points: &[Point3], samples: usize) -> Vec<Point3> {
     let step = points.len().div_ceil(samples.max(1)).max(1);
@@ -239,6 +304,8 @@ struct Problem<'a> {
     source: &'a MeshLocator,
     target: &'a MeshLocator,
     anchors: Option<(EndAnchors, EndAnchors)>,
+    /// (source, target) roll anchors, when both tubes bend measurably.
+    roll: Option<(Point3, Point3)>,
     options: &'a AlignOptions,
 }
 
@@ -284,14 +351,32 @@ impl Problem<'_> {
         let inliers: f64 = weights.iter().sum();
         let rms =
             (d.iter().zip(&weights).map(|(x, w)| x * x * w).sum::<f64>() / inliers.max(1.0)).sqrt();
+        // The surface pairs carry what the anchors leave of the total weight.
+        let wa = if self.anchors.is_some() {
+            self.options.anchor_weight
+        } else {
+            0.0
+        };
+        let wr = if self.roll.is_some() {
+            self.options.roll_weight
+        } else {
+            0.0
+        };
+        let per_share = inliers.max(1.0) / (1.0 - wa - wr).max(1e-6);
         if let Some((sa, ta)) = &self.anchors {
-            let w = self.options.anchor_weight;
-            if w > 0.0 {
-                // Each anchor carries w/2 of the total weight, whatever the sample count.
-                let each = 0.5 * w / (1.0 - w).max(1e-6) * inliers.max(1.0);
+            if wa > 0.0 {
+                // Each end anchor carries wa/2 of the total weight, whatever the sample count.
+                let each = 0.5 * wa * per_share;
                 src.extend([sa.bottom, sa.top]);
                 dst.extend([ta.bottom, ta.top]);
                 weights.extend([each, each]);
+            }
+        }
+        if let Some((sr, tr)) = self.roll {
+            if wr > 0.0 {
+                src.push(sr);
+                dst.push(tr);
+                weights.push(wr * per_share);
             }
         }
         (src, dst, weights, rms)
@@ -337,12 +422,19 @@ pub fn align(
     }
     let source_loc = MeshLocator::new(source);
     let target_loc = MeshLocator::new(target);
+    let roll = match anchors {
+        Some((a, b)) if options.roll_weight > 0.0 => {
+            roll_point(source, &a).zip(roll_point(target, &b))
+        }
+        _ => None,
+    };
     let problem = Problem {
         source_pts: subsample(source.vertices(), options.samples),
         target_pts: subsample(target.vertices(), options.samples),
         source: &source_loc,
         target: &target_loc,
         anchors,
+        roll,
         options,
     };
     let (cs, axes_s, var_s) = principal_axes(source.vertices());
@@ -359,11 +451,29 @@ pub fn align(
         [-1.0, 1.0, -1.0],
         [-1.0, -1.0, 1.0],
     ];
+    let mut starts: Vec<Similarity> = flips
+        .iter()
+        .map(|&f| {
+            let r = axes_t * Matrix3::from_diagonal(&Vector3::from(f)) * axes_s.transpose();
+            let t = Vector3::from(ct) - r * Vector3::from(cs) * s0;
+            Similarity::from_parts(r, t, s0)
+        })
+        .collect();
+    // With roll anchors, also the start that puts the two canonical frames (axes and bend
+    // directions) on each other, scaled about the target's centroid.
+    if let (Some((a, b)), Some(_)) = (anchors, problem.roll) {
+        let (fs, ft) = (
+            canonical_frame(source, Some(a)),
+            canonical_frame(target, Some(b)),
+        );
+        let rigid = ft.inverse().after(&fs);
+        let centred = rigid.apply(cs);
+        let r = rigid.r();
+        let t = Vector3::from(centred) * (1.0 - s0) + Vector3::from(rigid.translation) * s0;
+        starts.push(Similarity::from_parts(r, t, s0));
+    }
     let mut candidates = Vec::new();
-    for f in flips {
-        let r = axes_t * Matrix3::from_diagonal(&Vector3::from(f)) * axes_s.transpose();
-        let t = Vector3::from(ct) - r * Vector3::from(cs) * s0;
-        let start = Similarity::from_parts(r, t, s0);
+    for start in starts {
         // A diverging start is just a bad candidate.
         if let Ok((t, rms, _, _)) = problem.icp(start, 8) {
             let anchor = anchors
@@ -376,7 +486,7 @@ pub fn align(
     }
     let chosen = (0..candidates.len())
         .min_by(|&a, &b| candidates[a].2.total_cmp(&candidates[b].2))
-        .expect("four candidates");
+        .expect("at least four candidates");
     let (t, rms, iterations, converged) =
         problem.icp(candidates[chosen].0, options.max_iterations)?;
     let report = AlignReport {
@@ -395,8 +505,11 @@ fn anchor_error(a: &EndAnchors, b: &EndAnchors) -> f64 {
 }
 
 /// The canonical frame for a mesh without a reference: centroid at the origin, the tube's axis
-/// (bottom anchor to top anchor, or the first principal axis) along +z, and the second principal
-/// axis along x.
+/// (bottom anchor to top anchor, or the first principal axis) along +z, and along x the side the
+/// tube bends to ([`bend_direction`], with anchors) or else the second principal axis. The bend
+/// is a property of the shape; the second principal axis of a nearly round tube is not (its
+/// meshing and small features turn it), so a voxel surface and a mesh of one solid would get
+/// frames tens of degrees apart about the axis.
 pub fn canonical_frame(mesh: &Mesh, anchors: Option<EndAnchors>) -> Similarity {
     let (c, axes, _) = principal_axes(mesh.vertices());
     let mut z = match anchors {
@@ -408,7 +521,11 @@ pub fn canonical_frame(mesh: &Mesh, anchors: Option<EndAnchors>) -> Similarity {
     if z.norm() == 0.0 {
         z = Vector3::z();
     }
-    let mut x: Vector3<f64> = axes.column(1).into_owned();
+    let bend = anchors.and_then(|a| bend_direction(mesh, &a));
+    let mut x: Vector3<f64> = match bend {
+        Some(b) => Vector3::from(b),
+        None => axes.column(1).into_owned(),
+    };
     x -= z * x.dot(&z);
     if x.norm() < 1e-9 {
         x = axes.column(2).into_owned();
@@ -554,6 +671,115 @@ mod tests {
             dist(moved, [0.0, 0.0, 0.0]) < 0.5,
             "bottom centroid ends at {moved:?}; {report:?}"
         );
+    }
+
+    /// An open round tube (radius 13 mm) bent in the xz-plane on an arc of radius 150 mm
+    /// through 0.5 rad (a 75 mm centerline, its bend towards -x), rings of `n_theta` vertices;
+    /// `crowd` moves each ring's vertices towards the angle `crowd_at`, so the two meshings of
+    /// one solid differ in where their vertices are dense. Returns the mesh and its end loops.
+    fn bent_tube(
+        n_theta: usize,
+        n_z: usize,
+        crowd: f64,
+        crowd_at: f64,
+    ) -> (Mesh, Vec<usize>, Vec<usize>) {
+        let (bend, span, radius) = (150.0, 0.5, 13.0);
+        let mut v = Vec::new();
+        for j in 0..n_z {
+            let phi = span * j as f64 / (n_z - 1) as f64;
+            // Centerline (bend (1 - cos phi) towards -x, bend sin phi up z), normal towards -x.
+            let c = [-bend * (1.0 - phi.cos()), 0.0, bend * phi.sin()];
+            let n = [-phi.cos(), 0.0, phi.sin()];
+            let b = [0.0, 1.0, 0.0];
+            for i in 0..n_theta {
+                let s = std::f64::consts::TAU * i as f64 / n_theta as f64;
+                let a = s - crowd * (s - crowd_at).sin();
+                let dir = add(scale(n, a.cos()), scale(b, a.sin()));
+                v.push(add(c, scale(dir, radius)));
+            }
+        }
+        let mut f = Vec::new();
+        for j in 0..n_z - 1 {
+            for i in 0..n_theta {
+                let (a, b) = (j * n_theta + i, j * n_theta + (i + 1) % n_theta);
+                let (c, d) = (a + n_theta, b + n_theta);
+                f.push([a, b, d]);
+                f.push([a, d, c]);
+            }
+        }
+        let bottom = (0..n_theta).collect();
+        let top = ((n_z - 1) * n_theta..n_z * n_theta).collect();
+        (Mesh::new(v, f).unwrap(), bottom, top)
+    }
+
+    #[test]
+    fn the_canonical_roll_follows_the_bend_not_the_meshing() {
+        // The same bent solid meshed evenly and with its vertices crowded towards +y: the
+        // vertex cloud's second principal axis differs between the two, the bend does not.
+        let t = known();
+        let mut xs = Vec::new();
+        for (n_theta, n_z, crowd) in [(48, 40, 0.0), (31, 57, 0.6)] {
+            let (m, bottom, top) = bent_tube(n_theta, n_z, crowd, std::f64::consts::FRAC_PI_2);
+            let moved = t.apply_mesh(&m);
+            let anchors = EndAnchors::from_loops(&moved, &bottom, &top);
+            let frame = canonical_frame(&moved, Some(anchors));
+            // The frame's x axis, back in the solid's own coordinates, against the direction
+            // from the chord out to the arc (in the xz-plane, away from the bend's centre).
+            let x_world = frame.inverse().r() * Vector3::x();
+            let x_solid = t.r().transpose() * x_world;
+            let (c0, c1) = (
+                Vector3::zeros(),
+                Vector3::new(-150.0 * (1.0 - 0.5f64.cos()), 0.0, 150.0 * 0.5f64.sin()),
+            );
+            let chord = (c1 - c0).normalize();
+            let out = Vector3::new(chord[2], 0.0, -chord[0]);
+            assert!(
+                x_solid.dot(&out) > 0.9999,
+                "x axis {x_solid:?} (crowd {crowd}) is not the bend direction {out:?}"
+            );
+            xs.push(x_solid);
+        }
+        let angle = xs[0].angle(&xs[1]).to_degrees();
+        assert!(
+            angle < 0.5,
+            "the two meshings' frames differ by {angle} degrees"
+        );
+    }
+
+    #[test]
+    fn a_straight_tube_has_no_bend_direction() {
+        let (m, bottom, top) = bulged_tube(32, 20);
+        let anchors = EndAnchors::from_loops(&m, &bottom, &top);
+        assert_eq!(bend_direction(&m, &anchors), None);
+    }
+
+    #[test]
+    fn icp_with_the_roll_anchor_puts_the_bends_on_each_other() {
+        // A coarser meshing aligned onto a finer one of the same bent tube moved by a known
+        // similarity: the result is that similarity, roll included. (Point-to-point ICP weighs
+        // the surface by its vertices, so a meshing crowded on one side would pull it off.)
+        let (target_solid, tb, tt) = bent_tube(48, 40, 0.0, 0.0);
+        let (source, sb, st) = bent_tube(31, 57, 0.0, 0.0);
+        let t = known();
+        let target = t.apply_mesh(&target_solid);
+        let anchors = (
+            EndAnchors::from_loops(&source, &sb, &st),
+            EndAnchors::from_loops(&target, &tb, &tt),
+        );
+        let (est, report) =
+            align(&source, &target, Some(anchors), &AlignOptions::default()).unwrap();
+        let worst = source
+            .vertices()
+            .iter()
+            .map(|&p| dist(est.apply(p), t.apply(p)))
+            .fold(0.0, f64::max);
+        assert!(
+            worst < 0.3,
+            "worst vertex error {worst} mm, report {report:?}"
+        );
+        let roll = (est.r() * t.r().transpose()).trace();
+        let angle = ((roll - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+        assert!(angle < 0.5, "rotation off by {angle} degrees; {report:?}");
     }
 
     #[test]

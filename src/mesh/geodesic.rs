@@ -4,7 +4,7 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use super::{Mesh, Topology, vec3};
+use super::{Mesh, Point3, Topology, vec3};
 
 /// How Dijkstra may use a vertex.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -189,6 +189,31 @@ pub fn generatrix(
     top_loop: &[usize],
     seed: usize,
 ) -> Result<Generatrix, GeodesicError> {
+    generatrix_with(mesh, topo, bottom_loop, top_loop, seed, Ends::Geodesic)
+}
+
+/// Which vertex of each loop the generatrix ends at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Ends {
+    /// The loop vertex nearest to the seed along the mesh edges (the paper's B and C).
+    Geodesic,
+    /// The loop vertex nearest to this point in a straight line (among those the search
+    /// reaches). Along-edge distances err by a few per cent with the edges' directions, and the
+    /// distance from the seed to a loop is nearly flat around its minimum, so the paper's ends
+    /// move by several degrees round the tube with the meshing of one surface; straight-line
+    /// distances depend on the surface alone.
+    NearestTo(Point3),
+}
+
+/// [`generatrix`] with the choice of its two ends.
+pub fn generatrix_with(
+    mesh: &Mesh,
+    topo: &Topology,
+    bottom_loop: &[usize],
+    top_loop: &[usize],
+    seed: usize,
+    ends: Ends,
+) -> Result<Generatrix, GeodesicError> {
     let n = mesh.n_vertices();
     if seed >= n {
         return Err(GeodesicError::SeedOutOfRange {
@@ -225,6 +250,7 @@ pub fn generatrix(
     let first_bottom = trace_pair(
         mesh,
         topo,
+        ends,
         &free,
         &terminal_roles,
         &on_bottom,
@@ -237,6 +263,7 @@ pub fn generatrix(
     let first_top = trace_pair(
         mesh,
         topo,
+        ends,
         &free,
         &terminal_roles,
         &on_top,
@@ -283,6 +310,7 @@ pub fn path_length(mesh: &Mesh, path: &[usize]) -> f64 {
 fn trace_pair(
     mesh: &Mesh,
     topo: &Topology,
+    ends: Ends,
     free: &ShortestPaths,
     terminal_roles: &[Role],
     on_first: &[bool],
@@ -295,7 +323,7 @@ fn trace_pair(
     let first = if on_first[seed] {
         vec![seed]
     } else {
-        let end = nearest(free, first_loop).ok_or(GeodesicError::Unreachable {
+        let end = loop_end(mesh, ends, free, first_loop).ok_or(GeodesicError::Unreachable {
             seed,
             end: names[0],
         })?;
@@ -320,7 +348,7 @@ fn trace_pair(
     }
     for roles in [&strict, &loose] {
         let sp = dijkstra(mesh, topo, &[seed], roles);
-        if let Some(end) = nearest(&sp, second_loop) {
+        if let Some(end) = loop_end(mesh, ends, &sp, second_loop) {
             return Ok((first, sp.path_to(end).expect("nearest end is reachable")));
         }
     }
@@ -331,11 +359,16 @@ fn trace_pair(
 }
 
 /// The loop vertex with the smallest finite distance (first in loop order on ties).
-fn nearest(sp: &ShortestPaths, lp: &[usize]) -> Option<usize> {
-    lp.iter()
-        .copied()
-        .filter(|&v| sp.dist[v].is_finite())
-        .min_by(|&a, &b| sp.dist[a].total_cmp(&sp.dist[b]))
+/// The vertex of loop `lp` that the search `sp` reached where the generatrix should end.
+fn loop_end(mesh: &Mesh, ends: Ends, sp: &ShortestPaths, lp: &[usize]) -> Option<usize> {
+    let reached = lp.iter().copied().filter(|&v| sp.dist[v].is_finite());
+    match ends {
+        Ends::Geodesic => reached.min_by(|&a, &b| sp.dist[a].total_cmp(&sp.dist[b])),
+        Ends::NearestTo(x) => {
+            let p = mesh.vertices();
+            reached.min_by(|&a, &b| vec3::dist(p[a], x).total_cmp(&vec3::dist(p[b], x)))
+        }
+    }
 }
 
 #[cfg(test)]

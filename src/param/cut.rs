@@ -62,6 +62,20 @@ pub fn cut_open(
     top_loop: &[usize],
     cut: &Generatrix,
 ) -> Result<CutDisk, CutError> {
+    cut_open_with(mesh, topo, bottom_loop, top_loop, cut, false)
+}
+
+/// [`cut_open`]; with `smooth_cut`, v along the cut is the arc length of the cut smoothed
+/// ([`smoothed_path`]) rather than of its zigzag along the edges, whose share of the length
+/// varies along the cut with the meshing (by a few per cent, a millimetre at mid-height).
+pub fn cut_open_with(
+    mesh: &Mesh,
+    topo: &Topology,
+    bottom_loop: &[usize],
+    top_loop: &[usize],
+    cut: &Generatrix,
+    smooth_cut: bool,
+) -> Result<CutDisk, CutError> {
     let n = mesh.n_vertices();
     let path = &cut.path;
     let m = path.len();
@@ -180,7 +194,13 @@ pub fn cut_open(
     for (k, s) in arc_fractions(p, &top, true).into_iter().enumerate() {
         uv[top[k]] = Some([1.0 - s, 1.0]);
     }
-    for (i, s) in arc_fractions(p, path, false).into_iter().enumerate() {
+    let along = if smooth_cut {
+        let q = smoothed_path(p, path);
+        arc_fractions(&q, &(0..q.len()).collect::<Vec<_>>(), false)
+    } else {
+        arc_fractions(p, path, false)
+    };
+    for (i, s) in along.into_iter().enumerate() {
         uv[path[i]] = Some([0.0, s]);
         uv[n + i] = Some([1.0, s]);
     }
@@ -230,6 +250,27 @@ fn wound_from(
     }
     out[1..].reverse();
     is_wound(&out).then_some(out)
+}
+
+/// The path's points after 20 passes of the (1, 2, 1) / 4 filter, ends fixed: the zigzag along
+/// the edges (a few vertices' wavelength) is gone, a bend of the tube (tens of vertices) stays.
+fn smoothed_path(p: &[Point3], path: &[usize]) -> Vec<Point3> {
+    let mut q: Vec<Point3> = path.iter().map(|&v| p[v]).collect();
+    let n = q.len();
+    if n < 3 {
+        return q;
+    }
+    let mut next = q.clone();
+    for _ in 0..20 {
+        for k in 1..n - 1 {
+            next[k] = vec3::scale(
+                vec3::add(vec3::add(q[k - 1], vec3::scale(q[k], 2.0)), q[k + 1]),
+                0.25,
+            );
+        }
+        std::mem::swap(&mut q, &mut next);
+    }
+    q
 }
 
 /// Cumulative arc length at each vertex of a polyline divided by its total (closed: including the

@@ -3,6 +3,7 @@
 
 pub mod cut;
 pub mod embed;
+pub mod exact;
 pub mod sample;
 pub mod stretch;
 
@@ -11,10 +12,11 @@ mod fixtures;
 
 pub use cut::{CutDisk, CutError};
 pub use embed::{EmbedError, WeightKind};
+pub use exact::{CutShift, CutShiftSummary};
 pub use sample::{SampleError, grid_params, sample_grid};
 pub use stretch::{StretchOptions, StretchReport, StretchStatus};
 
-use crate::mesh::geodesic::{Generatrix, GeodesicError, generatrix};
+use crate::mesh::geodesic::{Ends, Generatrix, GeodesicError, generatrix_with};
 use crate::mesh::{Mesh, Point3, Topology, vec3};
 
 /// Which boundary loop is the bottom (v = 0); the other is the top (v = 1).
@@ -63,7 +65,7 @@ impl Default for SeedRule {
 }
 
 /// Options of stages 7-8 (all defaulted).
-#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct ParamOptions {
     pub bottom: BottomLoop,
@@ -74,6 +76,32 @@ pub struct ParamOptions {
     /// Return a parametrization that has flipped triangles instead of failing with
     /// `ParamError::Flipped` (the report still counts them).
     pub allow_flipped: bool,
+    /// Put the sampling grid's cut through the seed point itself, not through the vertex it
+    /// snaps to, and along a line the surface defines (default on). The seed is then a point of
+    /// the surface (a `point` rule's nearest point, the `mid_side` rule's ray hit), the
+    /// generatrix ends at the loop vertices nearest to it in a straight line
+    /// ([`Ends::NearestTo`]), and the grid's u = 0 line is shifted, row by row, onto the meridian
+    /// through the seed (where the plane through the tube's axis and the seed crosses the wall;
+    /// or, where it does not cross near the cut, the line through the loops' points nearest to
+    /// the seed and the seed), see [`exact`]. Without it a shape's landmarks turn round the tube
+    /// with its meshing: by up to half an edge with the seed's vertex (2-3 degrees on a
+    /// 10,000-face aorta), and by more with the generatrix's zigzag and the paper's along-edge
+    /// nearest ends. v along the cut is then the arc length of the cut smoothed, not of its
+    /// zigzag along the edges ([`cut::cut_open_with`]).
+    pub exact_cut: bool,
+}
+
+impl Default for ParamOptions {
+    fn default() -> Self {
+        Self {
+            bottom: BottomLoop::default(),
+            seed: SeedRule::default(),
+            weights: WeightKind::default(),
+            stretch: StretchOptions::default(),
+            allow_flipped: false,
+            exact_cut: true,
+        }
+    }
 }
 
 /// Why a mesh could not be parametrized.
@@ -129,6 +157,10 @@ pub struct Parametrization {
     pub source: Vec<Option<usize>>,
     /// The cut, in input vertex indices: bottom loop (B) to top loop (C) through the seed (A).
     pub generatrix: Generatrix,
+    /// The seed point, mm: the seed vertex's position, or with `exact_cut` the point itself.
+    pub seed: Point3,
+    /// With `exact_cut`: where the grid's cut lies (`None`: on the generatrix).
+    pub cut_shift: Option<CutShift>,
     /// The input's bottom loop, starting at B, in the faces' winding (u increasing).
     pub bottom_loop: Vec<usize>,
     /// The input's top loop, starting at C, in the faces' winding (u decreasing).
@@ -139,7 +171,7 @@ impl Parametrization {
     /// The seed vertex A's position, mm: pass it as `SeedRule::Point` to put the cut of another,
     /// aligned shape at the corresponding place.
     pub fn seed_point(&self) -> Point3 {
-        self.mesh.vertices()[self.generatrix.seed()]
+        self.seed
     }
 
     /// The parameter mesh itself, flat: vertex k at (u_k, v_k, 0), the cut mesh's faces
@@ -169,6 +201,10 @@ pub struct ParamReport {
     pub stretch: StretchReport,
     /// Flipped or degenerate parameter triangles of the result (0 unless `allow_flipped`).
     pub flipped_triangles: usize,
+    /// With `exact_cut`: the grid's shift off the generatrix, and how far the seed point is
+    /// from the seed vertex (mm).
+    pub cut_shift: Option<CutShiftSummary>,
+    pub seed_offset_mm: f64,
 }
 
 /// Stages 7-8: checks that `mesh` is an oriented two-loop tube, traces the generatrix, cuts the
@@ -186,9 +222,20 @@ pub fn parametrize(
 ) -> Result<(Parametrization, ParamReport), ParamError> {
     let topo = Topology::build(mesh);
     let [bottom, top] = tube_loops(mesh, &topo, &opts.bottom)?;
-    let seed = seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?;
-    let cut_line = generatrix(mesh, &topo, &bottom, &top, seed)?;
-    let disk = cut::cut_open(mesh, &topo, &bottom, &top, &cut_line)?;
+    let (seed, exact) = if opts.exact_cut {
+        match exact::exact_seed(mesh, &topo, &bottom, &top, &opts.seed)? {
+            Some((v, a)) => (v, Some(a)),
+            None => (seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?, None),
+        }
+    } else {
+        (seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?, None)
+    };
+    let ends = match exact {
+        Some(a) => Ends::NearestTo(a),
+        None => Ends::Geodesic,
+    };
+    let cut_line = generatrix_with(mesh, &topo, &bottom, &top, seed, ends)?;
+    let disk = cut::cut_open_with(mesh, &topo, &bottom, &top, &cut_line, opts.exact_cut)?;
     let disk_topo = Topology::build(&disk.mesh);
     let mut rows = embed::WeightRows::build(&disk.mesh, &disk_topo, opts.weights)?;
     let uv0 = embed::embed(&rows, &disk.boundary_uv)?;
@@ -208,6 +255,11 @@ pub fn parametrize(
         let k = lp.iter().position(|&v| v == start).unwrap_or(0);
         lp[k..].iter().chain(&lp[..k]).copied().collect::<Vec<_>>()
     };
+    let bottom_loop = rotate(&bottom, cut_line.bottom());
+    let top_loop = rotate(&top, cut_line.top());
+    let seed_point = exact.unwrap_or(mesh.vertices()[seed]);
+    let cut_shift =
+        exact.and_then(|a| exact::cut_shift(mesh, &bottom_loop, &top_loop, &disk.mesh, &uv, a));
     let report = ParamReport {
         seed_vertex: seed,
         generatrix_vertices: cut_line.path.len(),
@@ -220,14 +272,18 @@ pub fn parametrize(
         weights: opts.weights,
         stretch: stretch_report,
         flipped_triangles: flipped,
+        cut_shift: cut_shift.as_ref().map(CutShift::summary),
+        seed_offset_mm: vec3::dist(seed_point, mesh.vertices()[seed]),
     };
     let param = Parametrization {
-        bottom_loop: rotate(&bottom, cut_line.bottom()),
-        top_loop: rotate(&top, cut_line.top()),
+        bottom_loop,
+        top_loop,
         mesh: disk.mesh,
         uv,
         source: disk.source,
         generatrix: cut_line,
+        seed: seed_point,
+        cut_shift,
     };
     Ok((param, report))
 }

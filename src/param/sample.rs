@@ -184,13 +184,19 @@ pub fn grid_params(nu: usize, nv: usize) -> Result<Vec<[f64; 2]>, SampleError> {
 /// Samples the parametrized surface on the regular `nu x nv` grid (paper default 51 x 51),
 /// borders included; `nu * nv` points in mm, row-major with v slowest (index `j * nu + i`, see
 /// `grid_params`). Row j = 0 lies on the bottom loop, j = nv - 1 on the top loop; columns i = 0
-/// and i = nu - 1 both lie on the generatrix.
+/// and i = nu - 1 both lie on the generatrix, or with a [`super::CutShift`] on the exact cut
+/// through the seed point (each row shifted round the tube).
 pub fn sample_grid(
     param: &Parametrization,
     nu: usize,
     nv: usize,
 ) -> Result<Vec<Point3>, SampleError> {
-    let params = grid_params(nu, nv)?;
+    let mut params = grid_params(nu, nv)?;
+    if let Some(shift) = &param.cut_shift {
+        for q in &mut params {
+            *q = shift.apply(*q);
+        }
+    }
     sample_points(
         param.mesh.vertices(),
         param.mesh.faces(),

@@ -2,7 +2,7 @@
 
 use super::fixtures::{bent_tube, bulged_tube, cylinder, tube};
 use super::*;
-use crate::mesh::Topology;
+use crate::mesh::{Topology, vec3};
 use std::f64::consts::TAU;
 
 /// The generatrix promises: simple, ends on the loops, loops touched only at the ends.
@@ -80,7 +80,15 @@ fn cylinder_parametrization_is_the_analytic_one() {
     let ratio = rep.stretch.stretch / best;
     assert!((0.99..1.01).contains(&ratio), "stretch {ratio} x analytic");
     assert!(rep.stretch.stretch <= rep.stretch.history[0]);
-    assert_eq!(p.seed_point(), mesh.vertices()[seed]);
+    // The seed point is where the mid-plane ray towards -y leaves the tube (the exact cut),
+    // its vertex the nearest one.
+    let a = p.seed_point();
+    assert!(
+        vec3::dist(a, [0.0, -r, 0.5 * len]) < 0.01,
+        "seed point {a:?}"
+    );
+    let half_cell = 0.5 * (len / (n_z - 1) as f64).hypot(TAU * r / n_theta as f64);
+    assert!(rep.seed_offset_mm < half_cell, "{}", rep.seed_offset_mm);
     let flat = p.flat_mesh();
     let area: f64 = flat
         .faces()
@@ -422,4 +430,66 @@ fn options_default_from_empty_json_and_round_trip() {
         partial.stretch.tolerance,
         StretchOptions::default().tolerance
     );
+}
+
+#[test]
+fn two_meshings_of_one_tube_give_the_same_landmarks_with_the_exact_cut() {
+    // One bulged tube meshed twice: 41 x 27 vertices, and 64 x 35 turned by a third of a step,
+    // so no vertex of one lies where a vertex of the other does. With the exact cut the seed, the
+    // cut's ends and the grid's u = 0 line are the surface's, not the vertices': the two
+    // landmark grids agree far better than when the cut follows each mesh's own vertices.
+    let shape = |th: f64, t: f64| {
+        let swell = (-((t - 0.4) / 0.15).powi(2)).exp() * 0.4 * (0.5 + 0.5 * (3.0 * th).cos());
+        let rr = 12.0 * (1.0 + swell);
+        [rr * th.cos(), rr * th.sin(), 50.0 * t]
+    };
+    let a = tube(41, 27, shape);
+    let step = TAU / 64.0;
+    let b = tube(64, 35, |th, t| shape(th + step / 3.0, t));
+    let rms = |exact_cut: bool| {
+        let opts = ParamOptions {
+            exact_cut,
+            ..ParamOptions::default()
+        };
+        let (pa, ra) = parametrize(&a, &opts).unwrap();
+        let (pb, rb) = parametrize(&b, &opts).unwrap();
+        for (p, r) in [(&pa, &ra), (&pb, &rb)] {
+            check_generatrix(p);
+            check_embedding(p);
+            assert_eq!(r.cut_shift.is_some(), exact_cut, "{r:?}");
+        }
+        let (ga, gb) = (
+            sample_grid(&pa, 21, 21).unwrap(),
+            sample_grid(&pb, 21, 21).unwrap(),
+        );
+        let s: f64 = ga
+            .iter()
+            .zip(&gb)
+            .map(|(x, y)| vec3::dist(*x, *y).powi(2))
+            .sum();
+        ((s / ga.len() as f64).sqrt(), ra, rb)
+    };
+    let (snapped, _, _) = rms(false);
+    let (exact, ra, rb) = rms(true);
+    eprintln!(
+        "landmark RMS between the meshings: {snapped:.3} mm snapped, {exact:.3} mm exact; \
+         shifts {:?} / {:?}",
+        ra.cut_shift, rb.cut_shift
+    );
+    assert!(
+        exact < 0.8 * snapped && exact < 0.1,
+        "exact cut {exact:.3} mm vs snapped {snapped:.3} mm"
+    );
+    // Both seeds are the one surface point: the mid-plane ray towards -y.
+    let seed_dist = vec3::dist(
+        parametrize(&a, &ParamOptions::default())
+            .unwrap()
+            .0
+            .seed_point(),
+        parametrize(&b, &ParamOptions::default())
+            .unwrap()
+            .0
+            .seed_point(),
+    );
+    assert!(seed_dist < 0.1, "seeds {seed_dist} mm apart");
 }

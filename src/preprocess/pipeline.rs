@@ -263,7 +263,9 @@ pub fn preprocess(
             param::parametrize(&aligned, &param_options).map_err(PreprocessError::Param)?;
         Ok((p.mesh.clone(), (p, rep)))
     })?;
-    let seed_point = aligned.vertices()[param_report.seed_vertex];
+    // The seed as a point of the surface (`exact_cut`) or its vertex: what the next shape's
+    // seed is transferred from.
+    let seed_point = parametrization.seed_point();
 
     let [nu, nv] = options.grid;
     let (_, grid) = chain.run(Stage::Sampled, || {

@@ -180,6 +180,13 @@ fn preprocess_rules(o: &PreprocessOptions, max_faces: usize) -> Result<(), Strin
     finite_at_least("align.tolerance", a.tolerance, 0.0)?;
     finite_at_least("align.outlier_factor", a.outlier_factor, 0.0)?;
     finite_in("align.anchor_weight", a.anchor_weight, 0.0, 1.0)?;
+    finite_in("align.roll_weight", a.roll_weight, 0.0, 1.0)?;
+    if a.anchor_weight + a.roll_weight >= 1.0 {
+        return Err(format!(
+            "align.anchor_weight + align.roll_weight must be under 1 (the surface keeps the rest), not {}",
+            a.anchor_weight + a.roll_weight
+        ));
+    }
     let p = &o.param;
     count_in(
         "param.stretch.max_iterations",

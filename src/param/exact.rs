@@ -1,0 +1,347 @@
+//! The exact cut (`ParamOptions::exact_cut`): the seed as a point of the surface, not the vertex
+//! it snaps to, and the sampling grid's u = 0 line moved, row by row, off the generatrix (a
+//! vertex path, which zigzags along the edges) onto a line the surface alone defines: the
+//! meridian through the seed, where the plane through the tube's axis and the seed crosses the
+//! wall. A shape's landmarks then stay at the same place round the tube however it was meshed (a
+//! voxel surface and a mesh of one solid), instead of turning by up to half an edge with the
+//! seed's vertex and by more with the path's zigzag.
+
+use super::sample::Locator;
+use super::{ParamError, SeedRule, seed_vertex};
+use crate::mesh::align::EndAnchors;
+use crate::mesh::closest::MeshLocator;
+use crate::mesh::{Mesh, Point3, Topology, vec3};
+
+/// Rows of the shift table: the shift is found at v = k / (ROWS - 1) and interpolated between.
+const ROWS: usize = 101;
+/// Shifts beyond this (in u) mean the seed point is far from its vertex or the meridian is not
+/// near the cut: no shift then.
+const MAX_SHIFT: f64 = 0.1;
+
+/// Where the grid's cut lies in the parametrization, in u (fractions of the way round): row `v`
+/// samples at u + [`CutShift::at`]`(v)`, wrapped round the tube.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CutShift {
+    /// The shift at v = k / (rows.len() - 1).
+    pub rows: Vec<f64>,
+    /// The seed's v.
+    pub seed_v: f64,
+    /// Whether the rows follow the meridian (else the line through the loops' points nearest to
+    /// the seed and the seed, linear in v).
+    pub meridian: bool,
+}
+
+/// What the report says of a [`CutShift`]: its value on the bottom loop, at the seed, on the top
+/// loop and its largest magnitude (u), and which line the cut follows.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CutShiftSummary {
+    pub bottom: f64,
+    pub seed: f64,
+    pub top: f64,
+    pub largest: f64,
+    pub meridian: bool,
+}
+
+impl CutShift {
+    /// The shift of row `v` (linear between the table's rows).
+    pub fn at(&self, v: f64) -> f64 {
+        let n = self.rows.len();
+        if n == 1 {
+            return self.rows[0];
+        }
+        let x = v.clamp(0.0, 1.0) * (n - 1) as f64;
+        let k = (x.floor() as usize).min(n - 2);
+        let t = x - k as f64;
+        self.rows[k] * (1.0 - t) + self.rows[k + 1] * t
+    }
+
+    /// `(u, v)` moved by its row's shift, wrapped round the tube into [0, 1].
+    pub fn apply(&self, [u, v]: [f64; 2]) -> [f64; 2] {
+        [wrap(u + self.at(v)), v]
+    }
+
+    pub fn summary(&self) -> CutShiftSummary {
+        CutShiftSummary {
+            bottom: self.rows[0],
+            seed: self.at(self.seed_v),
+            top: self.rows[self.rows.len() - 1],
+            largest: self.rows.iter().fold(0.0, |m, x| m.max(x.abs())),
+            meridian: self.meridian,
+        }
+    }
+}
+
+fn wrap(u: f64) -> f64 {
+    let w = if u < 0.0 {
+        u + 1.0
+    } else if u > 1.0 {
+        u - 1.0
+    } else {
+        u
+    };
+    w.clamp(0.0, 1.0)
+}
+
+/// The seed as a point of the surface and the tube vertex nearest to it: a vertex rule's vertex;
+/// a point rule's nearest surface point; for `mid_side`, where the ray from the middle of the
+/// axis towards the side leaves the tube, in the plane halfway between the loops (their
+/// centroids as curves, so the meshing of the ends does not move it). `None` when that ray
+/// misses (then the vertex rule applies).
+pub(super) fn exact_seed(
+    mesh: &Mesh,
+    topo: &Topology,
+    bottom: &[usize],
+    top: &[usize],
+    rule: &SeedRule,
+) -> Result<Option<(usize, Point3)>, ParamError> {
+    let p = mesh.vertices();
+    let nearest_vertex = |x: Point3| {
+        (0..mesh.n_vertices())
+            .filter(|&v| !topo.vertex_faces(v).is_empty())
+            .min_by(|&a, &b| vec3::dist(p[a], x).total_cmp(&vec3::dist(p[b], x)))
+            .expect("a mesh has faces")
+    };
+    match *rule {
+        SeedRule::Vertex { .. } => {
+            let v = seed_vertex(mesh, topo, bottom, top, rule)?;
+            Ok(Some((v, p[v])))
+        }
+        SeedRule::Point { point } => {
+            let a = MeshLocator::new(mesh).closest(point).point;
+            Ok(Some((nearest_vertex(a), a)))
+        }
+        SeedRule::MidSide { side } => {
+            let ends = EndAnchors::from_loops(mesh, bottom, top);
+            let axis = vec3::sub(ends.top, ends.bottom);
+            let len = vec3::norm(axis);
+            if !(len > 0.0) {
+                return Ok(None);
+            }
+            let d = vec3::scale(axis, 1.0 / len);
+            let side_perp = vec3::sub(side, vec3::scale(d, vec3::dot(side, d)));
+            if vec3::norm(side_perp) == 0.0 {
+                return Err(ParamError::ZeroDirection);
+            }
+            let dir = vec3::normalize(side_perp);
+            let mid = vec3::scale(vec3::add(ends.bottom, ends.top), 0.5);
+            Ok(ray_exit(mesh, mid, dir).map(|a| (nearest_vertex(a), a)))
+        }
+    }
+}
+
+/// The farthest point where the ray `origin + t dir` (t > 0) crosses a face of `mesh`: where it
+/// leaves the tube (Moller-Trumbore per face; a 10,000-face tube takes well under a millisecond).
+fn ray_exit(mesh: &Mesh, origin: Point3, dir: Point3) -> Option<Point3> {
+    let p = mesh.vertices();
+    let mut best: Option<f64> = None;
+    for f in mesh.faces() {
+        let (a, b, c) = (p[f[0]], p[f[1]], p[f[2]]);
+        let (e1, e2) = (vec3::sub(b, a), vec3::sub(c, a));
+        let h = vec3::cross(dir, e2);
+        let det = vec3::dot(e1, h);
+        if det.abs() < 1e-12 {
+            continue;
+        }
+        let s = vec3::sub(origin, a);
+        let bu = vec3::dot(s, h) / det;
+        if !(0.0..=1.0).contains(&bu) {
+            continue;
+        }
+        let q = vec3::cross(s, e1);
+        let bv = vec3::dot(dir, q) / det;
+        if bv < 0.0 || bu + bv > 1.0 {
+            continue;
+        }
+        let t = vec3::dot(e2, q) / det;
+        if t > 0.0 && best.is_none_or(|x| t > x) {
+            best = Some(t);
+        }
+    }
+    best.map(|t| vec3::add(origin, vec3::scale(dir, t)))
+}
+
+/// Where the point of loop `lp` (a vertex cycle, `lp[0]` first) nearest to `x` lies along it:
+/// the arc length from `lp[0]` in the loop's order as a fraction of its length, in (-1/2, 1/2].
+fn loop_offset(p: &[Point3], lp: &[usize], x: Point3) -> f64 {
+    let n = lp.len();
+    let mut total = 0.0;
+    let mut best = (f64::INFINITY, 0.0);
+    for k in 0..n {
+        let (a, b) = (p[lp[k]], p[lp[(k + 1) % n]]);
+        let e = vec3::sub(b, a);
+        let l = vec3::norm(e);
+        let t = if l > 0.0 {
+            (vec3::dot(vec3::sub(x, a), e) / (l * l)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let d = vec3::dist(vec3::add(a, vec3::scale(e, t)), x);
+        if d < best.0 {
+            best = (d, total + t * l);
+        }
+        total += l;
+    }
+    if !(total > 0.0) {
+        return 0.0;
+    }
+    let f = best.1 / total;
+    if f > 0.5 { f - 1.0 } else { f }
+}
+
+/// The shift putting the grid's cut through the seed point `a`: along the meridian where it
+/// crosses every row near the cut, else linearly through the loops' points nearest to `a` and
+/// `a` itself. `bottom` starts at B and runs with u increasing, `top` starts at C and runs with u
+/// decreasing (as `Parametrization` keeps them); `disk` and `uv` are the cut mesh and its
+/// parameters. `None` when the seed cannot be placed in the parametrization or a shift would be
+/// larger than `MAX_SHIFT`.
+pub(super) fn cut_shift(
+    tube: &Mesh,
+    bottom: &[usize],
+    top: &[usize],
+    disk: &Mesh,
+    uv: &[[f64; 2]],
+    a: Point3,
+) -> Option<CutShift> {
+    let p = tube.vertices();
+    if disk.n_faces() == 0 || bottom.is_empty() || top.is_empty() {
+        return None;
+    }
+    // The seed's parameters: barycentric in the cut-mesh face nearest to it.
+    let c = MeshLocator::new(disk).closest(a);
+    let f = disk.faces()[c.face];
+    let seed_uv = [0, 1].map(|k| (0..3).map(|i| c.bary[i] * uv[f[i]][k]).sum::<f64>());
+    let seed_u = if seed_uv[0] > 0.5 {
+        seed_uv[0] - 1.0
+    } else {
+        seed_uv[0]
+    };
+    let seed_v = seed_uv[1];
+    let b = loop_offset(p, bottom, a);
+    let t = -loop_offset(p, top, a);
+    let linear: Vec<f64> = (0..ROWS)
+        .map(|k| {
+            let v = k as f64 / (ROWS - 1) as f64;
+            if seed_v > 0.0 && v <= seed_v {
+                b + (seed_u - b) * v / seed_v
+            } else if seed_v < 1.0 {
+                seed_u + (t - seed_u) * ((v - seed_v) / (1.0 - seed_v)).clamp(0.0, 1.0)
+            } else {
+                t
+            }
+        })
+        .collect();
+    if linear.iter().any(|x| x.abs() > MAX_SHIFT) {
+        return None;
+    }
+    let ends = EndAnchors::from_loops(tube, bottom, top);
+    Some(match meridian(disk, uv, &ends, a, &linear) {
+        Some(rows) => CutShift {
+            rows,
+            seed_v,
+            meridian: true,
+        },
+        None => CutShift {
+            rows: linear,
+            seed_v,
+            meridian: false,
+        },
+    })
+}
+
+/// Per row, the u (near `guess`) where the plane through the axis (`ends`) and the seed `a`
+/// crosses the row, on the seed's side: bisection on the plane's signed distance of the sampled
+/// surface point, bracketed within 0.05 of the guess (0.15 at most). `None` when some row has no
+/// crossing there, or one farther than `MAX_SHIFT` from the generatrix.
+fn meridian(
+    disk: &Mesh,
+    uv: &[[f64; 2]],
+    ends: &EndAnchors,
+    a: Point3,
+    guess: &[f64],
+) -> Option<Vec<f64>> {
+    let axis = vec3::sub(ends.top, ends.bottom);
+    let mid = vec3::scale(vec3::add(ends.bottom, ends.top), 0.5);
+    let normal = vec3::cross(axis, vec3::sub(a, mid));
+    let nn = vec3::norm(normal);
+    if !(nn > 0.0) {
+        return None;
+    }
+    let normal = vec3::scale(normal, 1.0 / nn);
+    let out = vec3::cross(normal, vec3::normalize(axis));
+    let loc = Locator::new(uv, disk.faces());
+    let point = |u: f64, v: f64| -> Option<Point3> {
+        let (fi, b) = loc.locate([wrap(u), v])?;
+        let f = disk.faces()[fi];
+        let q = disk.vertices();
+        Some([0, 1, 2].map(|c| (0..3).map(|k| b[k] * q[f[k]][c]).sum()))
+    };
+    let side = |x: Point3| vec3::dot(vec3::sub(x, mid), normal);
+    let mut rows = Vec::with_capacity(guess.len());
+    for (k, &g) in guess.iter().enumerate() {
+        let v = k as f64 / (guess.len() - 1) as f64;
+        let mut bracket = None;
+        for half in [0.05, 0.1, 0.15] {
+            let (lo, hi) = (g - half, g + half);
+            let (flo, fhi) = (side(point(lo, v)?), side(point(hi, v)?));
+            if flo * fhi <= 0.0 {
+                bracket = Some((lo, hi, flo));
+                break;
+            }
+        }
+        let (mut lo, mut hi, flo) = bracket?;
+        for _ in 0..50 {
+            let m = 0.5 * (lo + hi);
+            let fm = side(point(m, v)?);
+            if (fm <= 0.0) == (flo <= 0.0) {
+                lo = m;
+            } else {
+                hi = m;
+            }
+        }
+        let u = 0.5 * (lo + hi);
+        // The crossing on the seed's side of the axis, near the cut.
+        let x = point(u, v)?;
+        if vec3::dot(vec3::sub(x, mid), out) <= 0.0 || u.abs() > MAX_SHIFT {
+            return None;
+        }
+        rows.push(u);
+    }
+    Some(rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shift_interpolates_its_rows_and_wraps_round_the_tube() {
+        let s = CutShift {
+            rows: vec![0.02, -0.01, 0.04],
+            seed_v: 0.5,
+            meridian: true,
+        };
+        assert!((s.at(0.0) - 0.02).abs() < 1e-15);
+        assert!((s.at(0.25) - 0.005).abs() < 1e-15);
+        assert!((s.at(1.0) - 0.04).abs() < 1e-15);
+        assert_eq!(s.apply([0.99, 1.0]), [0.99 + 0.04 - 1.0, 1.0]);
+        let [u, _] = s.apply([0.0, 0.5]);
+        assert!((u - 0.99).abs() < 1e-12);
+        let sum = s.summary();
+        assert_eq!((sum.bottom, sum.top, sum.largest), (0.02, 0.04, 0.04));
+    }
+
+    #[test]
+    fn loop_offsets_are_signed_arc_length_fractions() {
+        // A square loop of side 1 (length 4): the point nearest to x lies 0.5 along the first
+        // edge (+1/8), or 0.5 back along the last (-1/8).
+        let p = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [0.0, 1.0, 0.0],
+        ];
+        let lp = [0, 1, 2, 3];
+        assert!((loop_offset(&p, &lp, [0.5, -1.0, 0.0]) - 0.125).abs() < 1e-15);
+        assert!((loop_offset(&p, &lp, [-1.0, 0.5, 0.0]) + 0.125).abs() < 1e-15);
+    }
+}
