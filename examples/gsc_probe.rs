@@ -2,7 +2,7 @@
 //! aortas as label images and as meshes, preprocessed as training does, compared shape by shape
 //! against the analytic solid (trim planes, radius, seed, pose), then G/S/C of both models.
 //! Env: SX/SY/SZ voxel mm, OBLIQUE, MASK_SMOOTH, CAPS_OFF, STEPPED_OFF, FRACTIONS=a,b,
-//! METHODS=none|mdl|both|skip, ROLL_W (the alignment's roll anchor weight).
+//! METHODS=none|mdl|both|skip, ROLL_W (the alignment's roll anchor weight, 0.05), EXACT_OFF.
 
 use aorta_ssm::bench::image::{Grid, SynthSolid, nifti1_header, rotation, voxelize};
 use aorta_ssm::mesh::closest::{MeshLocator, distance_stats};
@@ -97,7 +97,9 @@ fn main() {
     let mut o = PreprocessOptions::default();
     o.trim.min_aspect = 1.0;
     o.keep_meshes = false;
-    o.align.roll_weight = env_f("ROLL_W", o.align.roll_weight);
+    // The roll fixed by the shape and the exact cut (issue 16), unless EXACT_OFF is set.
+    o.align.roll_weight = env_f("ROLL_W", 0.05);
+    o.param.exact_cut = std::env::var("EXACT_OFF").is_err();
     if std::env::var("CAPS_OFF").is_ok() {
         o.holes.caps.open = false;
     }

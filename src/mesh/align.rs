@@ -86,10 +86,25 @@ pub struct EndAnchors {
 }
 
 impl EndAnchors {
-    /// Centroids of two boundary loops given as vertex cycles: of the loop as a curve (each
+    /// Centroids of two boundary loops given as vertex cycles (the mean of their vertices).
+    pub fn from_loops(mesh: &Mesh, bottom: &[usize], top: &[usize]) -> Self {
+        let c = |l: &[usize]| -> Point3 {
+            let mut s = [0.0; 3];
+            for &v in l {
+                s = add(s, mesh.vertices()[v]);
+            }
+            scale(s, 1.0 / l.len().max(1) as f64)
+        };
+        Self {
+            bottom: c(bottom),
+            top: c(top),
+        }
+    }
+
+    /// Centroids of two boundary loops given as vertex cycles, of each loop as a curve (each
     /// edge's midpoint weighted by its length), so a loop whose vertices crowd on one side
     /// has the centroid of its shape, not of its vertices.
-    pub fn from_loops(mesh: &Mesh, bottom: &[usize], top: &[usize]) -> Self {
+    pub fn from_loops_as_curves(mesh: &Mesh, bottom: &[usize], top: &[usize]) -> Self {
         let p = mesh.vertices();
         let c = |l: &[usize]| -> Point3 {
             let mut s = [0.0; 3];
@@ -139,7 +154,12 @@ pub struct AlignOptions {
     /// out from the middle of its axis, towards the side it bends to ([`bend_direction`]),
     /// matched between the two meshes (0 switches it off). It fixes the rotation about the axis,
     /// which a nearly round tube leaves to the surface's small features and its meshing. Used
-    /// with the end anchors, only where both tubes bend measurably.
+    /// with the end anchors, only where both tubes bend measurably. A weight above 0 also puts
+    /// the reference's canonical frame on the bend ([`canonical_frame_by_bend`]) and takes the
+    /// end anchors as the loops' centroids as curves ([`EndAnchors::from_loops_as_curves`]): the
+    /// roll fixed by the shape, for surfaces meshed in different ways (label images and meshes;
+    /// 0.05 there). Off by default: on, the synthetic leave-one-out fit of `tests/fit.rs` got
+    /// worse (fitted to clean 0.094 -> 0.313 mm RMS), for a reason not found yet.
     pub roll_weight: f64,
 }
 
@@ -152,7 +172,7 @@ impl Default for AlignOptions {
             outlier_factor: 3.0,
             samples: 3000,
             anchor_weight: 0.2,
-            roll_weight: 0.05,
+            roll_weight: 0.0,
         }
     }
 }
@@ -463,8 +483,8 @@ pub fn align(
     // directions) on each other, scaled about the target's centroid.
     if let (Some((a, b)), Some(_)) = (anchors, problem.roll) {
         let (fs, ft) = (
-            canonical_frame(source, Some(a)),
-            canonical_frame(target, Some(b)),
+            canonical_frame_by_bend(source, Some(a)),
+            canonical_frame_by_bend(target, Some(b)),
         );
         let rigid = ft.inverse().after(&fs);
         let centred = rigid.apply(cs);
@@ -504,13 +524,25 @@ fn anchor_error(a: &EndAnchors, b: &EndAnchors) -> f64 {
     dist(a.bottom, b.bottom).max(dist(a.top, b.top))
 }
 
-/// The canonical frame for a mesh without a reference: centroid at the origin, the tube's axis
-/// (bottom anchor to top anchor, or the first principal axis) along +z, and along x the side the
-/// tube bends to ([`bend_direction`], with anchors) or else the second principal axis. The bend
+/// The canonical frame for a mesh without a reference with the roll fixed by the shape:
+/// centroid at the origin, the tube's axis (bottom anchor to top anchor, or the first principal
+/// axis) along +z, and along x the side the tube bends to ([`bend_direction`], with anchors) or
+/// else the second principal axis. The bend
 /// is a property of the shape; the second principal axis of a nearly round tube is not (its
 /// meshing and small features turn it), so a voxel surface and a mesh of one solid would get
 /// frames tens of degrees apart about the axis.
+pub fn canonical_frame_by_bend(mesh: &Mesh, anchors: Option<EndAnchors>) -> Similarity {
+    frame(mesh, anchors, true)
+}
+
+/// The canonical frame for a mesh without a reference: centroid at the origin, the tube's axis
+/// (bottom anchor to top anchor, or the first principal axis) along +z, and the second principal
+/// axis along x.
 pub fn canonical_frame(mesh: &Mesh, anchors: Option<EndAnchors>) -> Similarity {
+    frame(mesh, anchors, false)
+}
+
+fn frame(mesh: &Mesh, anchors: Option<EndAnchors>, by_bend: bool) -> Similarity {
     let (c, axes, _) = principal_axes(mesh.vertices());
     let mut z = match anchors {
         Some(a) if norm(sub(a.top, a.bottom)) > 0.0 => {
@@ -521,7 +553,9 @@ pub fn canonical_frame(mesh: &Mesh, anchors: Option<EndAnchors>) -> Similarity {
     if z.norm() == 0.0 {
         z = Vector3::z();
     }
-    let bend = anchors.and_then(|a| bend_direction(mesh, &a));
+    let bend = anchors
+        .filter(|_| by_bend)
+        .and_then(|a| bend_direction(mesh, &a));
     let mut x: Vector3<f64> = match bend {
         Some(b) => Vector3::from(b),
         None => axes.column(1).into_owned(),
@@ -721,8 +755,8 @@ mod tests {
         for (n_theta, n_z, crowd) in [(48, 40, 0.0), (31, 57, 0.6)] {
             let (m, bottom, top) = bent_tube(n_theta, n_z, crowd, std::f64::consts::FRAC_PI_2);
             let moved = t.apply_mesh(&m);
-            let anchors = EndAnchors::from_loops(&moved, &bottom, &top);
-            let frame = canonical_frame(&moved, Some(anchors));
+            let anchors = EndAnchors::from_loops_as_curves(&moved, &bottom, &top);
+            let frame = canonical_frame_by_bend(&moved, Some(anchors));
             // The frame's x axis, back in the solid's own coordinates, against the direction
             // from the chord out to the arc (in the xz-plane, away from the bend's centre).
             let x_world = frame.inverse().r() * Vector3::x();
@@ -763,11 +797,14 @@ mod tests {
         let t = known();
         let target = t.apply_mesh(&target_solid);
         let anchors = (
-            EndAnchors::from_loops(&source, &sb, &st),
-            EndAnchors::from_loops(&target, &tb, &tt),
+            EndAnchors::from_loops_as_curves(&source, &sb, &st),
+            EndAnchors::from_loops_as_curves(&target, &tb, &tt),
         );
-        let (est, report) =
-            align(&source, &target, Some(anchors), &AlignOptions::default()).unwrap();
+        let o = AlignOptions {
+            roll_weight: 0.05,
+            ..AlignOptions::default()
+        };
+        let (est, report) = align(&source, &target, Some(anchors), &o).unwrap();
         let worst = source
             .vertices()
             .iter()

@@ -111,7 +111,7 @@ pub(super) fn exact_seed(
             Ok(Some((nearest_vertex(a), a)))
         }
         SeedRule::MidSide { side } => {
-            let ends = EndAnchors::from_loops(mesh, bottom, top);
+            let ends = EndAnchors::from_loops_as_curves(mesh, bottom, top);
             let axis = vec3::sub(ends.top, ends.bottom);
             let len = vec3::norm(axis);
             if !(len > 0.0) {
@@ -233,7 +233,7 @@ pub(super) fn cut_shift(
     if linear.iter().any(|x| x.abs() > MAX_SHIFT) {
         return None;
     }
-    let ends = EndAnchors::from_loops(tube, bottom, top);
+    let ends = EndAnchors::from_loops_as_curves(tube, bottom, top);
     Some(match meridian(disk, uv, &ends, a, &linear) {
         Some(rows) => CutShift {
             rows,

@@ -77,7 +77,8 @@ pub struct ParamOptions {
     /// `ParamError::Flipped` (the report still counts them).
     pub allow_flipped: bool,
     /// Put the sampling grid's cut through the seed point itself, not through the vertex it
-    /// snaps to, and along a line the surface defines (default on). The seed is then a point of
+    /// snaps to, and along a line the surface defines (off by default: see
+    /// `AlignOptions::roll_weight`, with which it is meant to be used). The seed is then a point of
     /// the surface (a `point` rule's nearest point, the `mid_side` rule's ray hit), the
     /// generatrix ends at the loop vertices nearest to it in a straight line
     /// ([`Ends::NearestTo`]), and the grid's u = 0 line is shifted, row by row, onto the meridian
@@ -99,7 +100,7 @@ impl Default for ParamOptions {
             weights: WeightKind::default(),
             stretch: StretchOptions::default(),
             allow_flipped: false,
-            exact_cut: true,
+            exact_cut: false,
         }
     }
 }

@@ -80,15 +80,21 @@ fn cylinder_parametrization_is_the_analytic_one() {
     let ratio = rep.stretch.stretch / best;
     assert!((0.99..1.01).contains(&ratio), "stretch {ratio} x analytic");
     assert!(rep.stretch.stretch <= rep.stretch.history[0]);
-    // The seed point is where the mid-plane ray towards -y leaves the tube (the exact cut),
+    assert_eq!(p.seed_point(), mesh.vertices()[seed]);
+    // With the exact cut the seed point is where the mid-plane ray towards -y leaves the tube,
     // its vertex the nearest one.
-    let a = p.seed_point();
+    let exact_opts = ParamOptions {
+        exact_cut: true,
+        ..ParamOptions::default()
+    };
+    let (pe, re) = parametrize(&mesh, &exact_opts).unwrap();
+    let a = pe.seed_point();
     assert!(
         vec3::dist(a, [0.0, -r, 0.5 * len]) < 0.01,
         "seed point {a:?}"
     );
     let half_cell = 0.5 * (len / (n_z - 1) as f64).hypot(TAU * r / n_theta as f64);
-    assert!(rep.seed_offset_mm < half_cell, "{}", rep.seed_offset_mm);
+    assert!(re.seed_offset_mm < half_cell, "{}", re.seed_offset_mm);
     let flat = p.flat_mesh();
     let area: f64 = flat
         .faces()
@@ -481,15 +487,13 @@ fn two_meshings_of_one_tube_give_the_same_landmarks_with_the_exact_cut() {
         "exact cut {exact:.3} mm vs snapped {snapped:.3} mm"
     );
     // Both seeds are the one surface point: the mid-plane ray towards -y.
+    let exact_opts = ParamOptions {
+        exact_cut: true,
+        ..ParamOptions::default()
+    };
     let seed_dist = vec3::dist(
-        parametrize(&a, &ParamOptions::default())
-            .unwrap()
-            .0
-            .seed_point(),
-        parametrize(&b, &ParamOptions::default())
-            .unwrap()
-            .0
-            .seed_point(),
+        parametrize(&a, &exact_opts).unwrap().0.seed_point(),
+        parametrize(&b, &exact_opts).unwrap().0.seed_point(),
     );
     assert!(seed_dist < 0.1, "seeds {seed_dist} mm apart");
 }

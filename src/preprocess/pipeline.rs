@@ -225,7 +225,14 @@ pub fn preprocess(
 
     let [bottom_plane, top_plane] = trim_report.planes;
     let (bottom_loop, top_loop) = end_loops(&decimated, &bottom_plane, &top_plane)?;
-    let own_anchors = EndAnchors::from_loops(&decimated, &bottom_loop, &top_loop);
+    // With the roll fixed by the shape (`align.roll_weight` > 0), the loops' centroids as curves
+    // and the canonical frame on the bend, whatever the meshing.
+    let by_shape = options.align.roll_weight > 0.0;
+    let own_anchors = if by_shape {
+        EndAnchors::from_loops_as_curves(&decimated, &bottom_loop, &top_loop)
+    } else {
+        EndAnchors::from_loops(&decimated, &bottom_loop, &top_loop)
+    };
     let (aligned, (transform, align_report)) = chain.run(Stage::Aligned, || {
         let (t, report) = match reference {
             Some(r) => {
@@ -238,6 +245,10 @@ pub fn preprocess(
                 .map_err(PreprocessError::Align)?;
                 (t, Some(rep))
             }
+            None if by_shape => (
+                align::canonical_frame_by_bend(&decimated, Some(own_anchors)),
+                None,
+            ),
             None => (align::canonical_frame(&decimated, Some(own_anchors)), None),
         };
         Ok((t.apply_mesh(&decimated), (t, report)))

@@ -520,9 +520,12 @@ async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
         .client
         .post(app.url("/v1/models"))
         // The synthetic solids are short tubes (about 55 mm long, 30 mm across): the trim's
-        // aspect rule (2 by default) is relaxed for them.
+        // aspect rule (2 by default) is relaxed for them. The roll is fixed by the shape and the
+        // cut is exact, so a voxel surface and a mesh of one solid correspond alike.
         .json(&json!({"name": name, "mesh_ids": ids,
-                      "preprocess": {"trim": {"min_aspect": 1.0}},
+                      "preprocess": {"trim": {"min_aspect": 1.0},
+                                     "align": {"roll_weight": 0.05},
+                                     "param": {"exact_cut": true}},
                       "correspondence": {"method": "none", "landmarks": 31}}))
         .send()
         .await
