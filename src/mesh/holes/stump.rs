@@ -63,10 +63,9 @@ pub fn stump_faces(
     Ok(remove)
 }
 
+/// The faces across face `fi`'s sides, side by side (`Topology::face_edges`: no edge search).
 fn edge_neighbours(topo: &Topology, fi: usize) -> impl Iterator<Item = usize> + '_ {
-    let f = topo.faces()[fi];
-    (0..3).flat_map(move |k| {
-        let e = topo.find_edge(f[k], f[(k + 1) % 3]);
+    topo.face_edges(fi).into_iter().flat_map(move |e| {
         e.into_iter()
             .flat_map(move |e| topo.edges()[e].faces.iter().copied())
             .filter(move |&g| g != fi)
@@ -131,20 +130,18 @@ fn trim_ears(topo: &Topology, remove: &mut [bool], protected: &[bool]) -> bool {
         if remove[fi] || faces[fi].iter().any(|&v| protected[v]) {
             continue;
         }
-        let f = faces[fi];
         let mut open = 0;
         let mut touches_cut = false;
-        for k in 0..3 {
-            let others: Vec<usize> = topo
-                .find_edge(f[k], f[(k + 1) % 3])
-                .map(|e| topo.edges()[e].faces.to_vec())
-                .unwrap_or_default()
-                .into_iter()
-                .filter(|&g| g != fi)
-                .collect();
-            let cut = others.iter().any(|&g| remove[g]);
+        for e in topo.face_edges(fi) {
+            let others = e.map_or(&[][..], |e| &topo.edges()[e].faces[..]);
+            let mut any_other = false;
+            let mut cut = false;
+            for &g in others.iter().filter(|&&g| g != fi) {
+                any_other = true;
+                cut |= remove[g];
+            }
             touches_cut |= cut;
-            if others.is_empty() || cut {
+            if !any_other || cut {
                 open += 1;
             }
         }
@@ -163,10 +160,12 @@ fn fix_fans(topo: &Topology, remove: &mut [bool], protected: &[bool]) -> bool {
     let mut changed = false;
     for v in 0..topo.n_vertices() {
         let vf = topo.vertex_faces(v);
-        let kept: Vec<usize> = vf.iter().copied().filter(|&f| !remove[f]).collect();
-        if kept.len() == vf.len() || kept.len() <= 1 {
+        // Counted first: this runs on every vertex, and most keep all their faces.
+        let n_kept = vf.iter().filter(|&&f| !remove[f]).count();
+        if n_kept == vf.len() || n_kept <= 1 {
             continue;
         }
+        let kept: Vec<usize> = vf.iter().copied().filter(|&f| !remove[f]).collect();
         // Group kept faces around v into fans joined through edges at v.
         let mut fan: HashMap<usize, usize> = HashMap::new();
         let mut n_fans = 0;
