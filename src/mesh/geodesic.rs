@@ -80,49 +80,126 @@ pub fn dijkstra_within(
     roles: &[Role],
     limit: f64,
 ) -> ShortestPaths {
-    let n = mesh.n_vertices();
-    let p = mesh.vertices();
-    let mut dist = vec![f64::INFINITY; n];
-    let mut pred = vec![usize::MAX; n];
-    let mut done = vec![false; n];
-    let mut heap = BinaryHeap::new();
-    for &s in sources {
-        if s < n {
-            dist[s] = 0.0;
-            heap.push(Entry {
-                dist: 0.0,
-                vertex: s,
-            });
-        }
-    }
-    let is_source = |v: usize| sources.contains(&v);
-    while let Some(Entry { dist: d, vertex: v }) = heap.pop() {
-        if done[v] || d > dist[v] {
-            continue;
-        }
-        if d > limit {
-            break;
-        }
-        done[v] = true;
-        if roles[v] != Role::Free && !is_source(v) {
-            continue;
-        }
-        for w in topo.neighbors(v) {
-            if roles[w] == Role::Blocked || done[w] {
-                continue;
-            }
-            let nd = d + vec3::dist(p[v], p[w]);
-            if nd < dist[w] {
-                dist[w] = nd;
-                pred[w] = v;
+    let mut fronts = Fronts::new(mesh, topo, sources, roles);
+    fronts.grow_to(limit);
+    fronts.into_paths()
+}
+
+/// A Dijkstra search grown band by band: `grow_to(limit)` settles every vertex within `limit`
+/// (mm), and a later call with a larger limit continues the same search, so the distances are
+/// those of one `dijkstra_within` to the last limit. For rules that stop once they have seen
+/// enough of the fronts (`holes::classify`).
+pub struct Fronts<'a> {
+    mesh: &'a Mesh,
+    topo: &'a Topology,
+    sources: &'a [usize],
+    roles: &'a [Role],
+    dist: Vec<f64>,
+    pred: Vec<usize>,
+    done: Vec<bool>,
+    heap: BinaryHeap<Entry>,
+    settled: Vec<usize>,
+    longest_edge: f64,
+}
+
+impl<'a> Fronts<'a> {
+    /// The search with only the sources queued (nothing settled yet).
+    pub fn new(
+        mesh: &'a Mesh,
+        topo: &'a Topology,
+        sources: &'a [usize],
+        roles: &'a [Role],
+    ) -> Self {
+        let n = mesh.n_vertices();
+        let mut dist = vec![f64::INFINITY; n];
+        let mut heap = BinaryHeap::new();
+        for &s in sources {
+            if s < n {
+                dist[s] = 0.0;
                 heap.push(Entry {
-                    dist: nd,
-                    vertex: w,
+                    dist: 0.0,
+                    vertex: s,
                 });
             }
         }
+        Fronts {
+            mesh,
+            topo,
+            sources,
+            roles,
+            dist,
+            pred: vec![usize::MAX; n],
+            done: vec![false; n],
+            heap,
+            settled: Vec::new(),
+            longest_edge: 0.0,
+        }
     }
-    ShortestPaths { dist, pred }
+
+    /// Settles every vertex whose distance is at most `limit` (mm).
+    pub fn grow_to(&mut self, limit: f64) {
+        let p = self.mesh.vertices();
+        // Peeked, not popped, at the limit: the queue stays whole for the next band.
+        while let Some(top) = self.heap.peek() {
+            if top.dist > limit {
+                break;
+            }
+            let Entry { dist: d, vertex: v } = self.heap.pop().expect("peeked");
+            if self.done[v] || d > self.dist[v] {
+                continue;
+            }
+            self.done[v] = true;
+            self.settled.push(v);
+            if self.roles[v] != Role::Free && !self.sources.contains(&v) {
+                continue;
+            }
+            for w in self.topo.neighbors(v) {
+                if self.roles[w] == Role::Blocked || self.done[w] {
+                    continue;
+                }
+                let len = vec3::dist(p[v], p[w]);
+                self.longest_edge = self.longest_edge.max(len);
+                let nd = d + len;
+                if nd < self.dist[w] {
+                    self.dist[w] = nd;
+                    self.pred[w] = v;
+                    self.heap.push(Entry {
+                        dist: nd,
+                        vertex: w,
+                    });
+                }
+            }
+        }
+    }
+
+    /// Distances so far: exact for settled vertices, tentative or infinite for the others.
+    pub fn dist(&self) -> &[f64] {
+        &self.dist
+    }
+
+    /// Whether `v` is settled (its distance is final).
+    pub fn is_settled(&self, v: usize) -> bool {
+        self.done[v]
+    }
+
+    /// The settled vertices in the order they were settled (by distance).
+    pub fn settled(&self) -> &[usize] {
+        &self.settled
+    }
+
+    /// The longest edge from a settled vertex to an unsettled, unblocked neighbour when it was
+    /// expanded, mm: no face with a corner settled below `d` has a reachable corner beyond
+    /// `d + longest_edge()`.
+    pub fn longest_edge(&self) -> f64 {
+        self.longest_edge
+    }
+
+    pub fn into_paths(self) -> ShortestPaths {
+        ShortestPaths {
+            dist: self.dist,
+            pred: self.pred,
+        }
+    }
 }
 
 /// Why no generatrix could be traced.

@@ -12,7 +12,7 @@
 //! by half its radius. The measure is intrinsic (geodesic lengths only), so a cylinder's wall
 //! behaves exactly like a plane. For a stump, `h` is also where it is cut off (see `stump.rs`).
 
-use crate::mesh::geodesic::{Role, dijkstra};
+use crate::mesh::geodesic::{Fronts, Role, dijkstra};
 use crate::mesh::topology::Topology;
 use crate::mesh::vec3::{add, cross, dist, norm, scale, sub};
 use crate::mesh::{Face, Mesh, Point3};
@@ -80,8 +80,8 @@ impl Default for ProtrusionRule {
 const LEVELS_PER_RADIUS: f64 = 16.0;
 
 /// Measures the protrusion of `loop_vertices` (an ordered boundary loop) and classifies it.
-/// Also returns the geodesic distance (mm) of every vertex from the loop (infinity where the
-/// surface does not reach), which `stump.rs` uses to cut.
+/// Also returns the geodesic distance (mm) of every vertex from the loop, finite as far as the
+/// fronts were followed (past the rejoin level, and for a stump its cut level).
 pub fn classify_loop(
     mesh: &Mesh,
     topo: &Topology,
@@ -93,8 +93,8 @@ pub fn classify_loop(
 
 /// `classify_loop` with the vertices flagged in `blocked` taken out of the surface (the fronts
 /// never enter them), for a loop that is not yet a boundary: the rim of a cap still in place.
-/// The fronts are followed `rule.max_radii` loop radii; the returned distances are finite only
-/// that far.
+/// The fronts are followed until the rule is decided (at most `rule.max_radii` loop radii); the
+/// returned distances are finite only that far.
 pub fn classify_loop_within(
     mesh: &Mesh,
     topo: &Topology,
@@ -122,23 +122,24 @@ pub fn classify_loop_within(
     // Past the last level by two loop radii (more than an edge of the loop), so every face the
     // last level crosses has all its distances.
     let limit = n_levels as f64 * step + 2.0 * radius;
-    let mut phi =
-        crate::mesh::geodesic::dijkstra_within(mesh, topo, loop_vertices, &roles, limit).dist;
-    for d in &mut phi {
-        if *d > limit {
-            *d = f64::INFINITY;
-        }
-    }
-    let perimeter = front_lengths(vertices, topo.faces(), &phi, step, n_levels);
-    let (rejoin, narrowest) = widening(&perimeter, step, radius, rule.beta);
-    let reached = perimeter
-        .iter()
-        .rposition(|&p| p > 0.0)
-        .map_or(0.0, |k| k as f64 * step);
-    let (h, rejoined) = match rejoin {
-        Some(h) => (h, true),
-        None => (reached, false),
+    let mut fronts = Fronts::new(mesh, topo, loop_vertices, &roles);
+    let levels = Levels {
+        radius,
+        step,
+        n_levels,
+        limit,
     };
+    let (h, rejoined, narrowest, cut_widening) =
+        follow_fronts(vertices, topo, &mut fronts, &levels, rule);
+    let phi: Vec<f64> = (0..mesh.n_vertices())
+        .map(|v| {
+            if fronts.is_settled(v) {
+                fronts.dist()[v]
+            } else {
+                f64::INFINITY
+            }
+        })
+        .collect();
     let ratio = h / radius;
     let kind = if ratio >= rule.tau {
         HoleKind::Stump
@@ -148,9 +149,7 @@ pub fn classify_loop_within(
     // The cut goes a little past the rejoin level, so the fillet where the tube flares into the
     // wall goes with the stump and the seam lies on the wall itself.
     let cut_distance = match kind {
-        HoleKind::Stump => widening(&perimeter, step, radius, rule.cut_beta.max(rule.beta))
-            .0
-            .unwrap_or(h),
+        HoleKind::Stump => cut_widening.unwrap_or(h),
         HoleKind::Direct => 0.0,
     };
     (
@@ -174,16 +173,122 @@ pub fn classify_loop_within(
     )
 }
 
+/// The level spacing of one loop's fronts: loop radius, level step (mm), the levels followed at
+/// most, and the search limit past the last one (mm).
+struct Levels {
+    radius: f64,
+    step: f64,
+    n_levels: usize,
+    limit: f64,
+}
+
+/// Follows the fronts band by band (first two loop radii, then twice as far each time) until
+/// the rule is decided: the rejoin level and, past `tau`, the cut level. Returns the rejoin
+/// distance `h` (mm; how far the fronts reached when they never widened), whether they
+/// widened, the narrowest front before that, and the cut level (`None` when not found).
+///
+/// The result is the one of a single search to `limit`: a level is read only when no face
+/// crossing it can still have a corner outside the band (a face's corners differ in distance by
+/// at most the longest edge the search has crossed), and its length sums the same faces in the
+/// same (face) order. A hole is usually decided within the first band, a stump a few bands on,
+/// instead of a search over the whole mesh for each loop.
+fn follow_fronts(
+    vertices: &[Point3],
+    topo: &Topology,
+    fronts: &mut Fronts<'_>,
+    levels: &Levels,
+    rule: &ProtrusionRule,
+) -> (f64, bool, f64, Option<f64>) {
+    let Levels {
+        radius,
+        step,
+        n_levels,
+        limit,
+    } = *levels;
+    let faces = topo.faces();
+    // Faces whose corners are all settled, in face order when read.
+    let mut complete: Vec<usize> = Vec::new();
+    let mut listed = vec![false; faces.len()];
+    let mut read = 0;
+    let mut band = (2.0 * LEVELS_PER_RADIUS) as usize;
+    loop {
+        let last = band >= n_levels || !(step > 0.0 && step.is_finite());
+        let band_limit = if last {
+            limit
+        } else {
+            (band as f64 * step + 2.0 * radius).min(limit)
+        };
+        fronts.grow_to(band_limit);
+        for &v in &fronts.settled()[read..] {
+            for &f in topo.vertex_faces(v) {
+                if !listed[f] && faces[f].iter().all(|&w| fronts.is_settled(w)) {
+                    listed[f] = true;
+                    complete.push(f);
+                }
+            }
+        }
+        read = fronts.settled().len();
+        complete.sort_unstable();
+        let trusted = if last {
+            n_levels
+        } else {
+            let reach = band_limit - fronts.longest_edge() * (1.0 + 1e-12) - 1e-9;
+            ((reach / step).floor().max(0.0) as usize).min(n_levels)
+        };
+        let mut perimeter = vec![0.0; trusted + 1];
+        for &f in &complete {
+            add_front_lengths(&mut perimeter, vertices, &faces[f], fronts.dist(), step);
+        }
+        match widening_in(&perimeter, step, radius, rule.beta) {
+            Widening::Found(h, narrowest) => {
+                if h / radius < rule.tau {
+                    return (h, true, narrowest, None);
+                }
+                match widening_in(&perimeter, step, radius, rule.cut_beta.max(rule.beta)) {
+                    Widening::Found(cut, _) => return (h, true, narrowest, Some(cut)),
+                    Widening::Ended(_) => return (h, true, narrowest, None),
+                    Widening::Open(_) if last => return (h, true, narrowest, None),
+                    Widening::Open(_) => {}
+                }
+            }
+            Widening::Ended(narrowest) | Widening::Open(narrowest) if last => {
+                let reached = perimeter
+                    .iter()
+                    .rposition(|&p| p > 0.0)
+                    .map_or(0.0, |k| k as f64 * step);
+                return (reached, false, narrowest, None);
+            }
+            // How far the fronts reach is read off the whole search.
+            Widening::Ended(_) => {
+                band = n_levels;
+                continue;
+            }
+            Widening::Open(_) => {}
+        }
+        band = band.saturating_mul(2);
+    }
+}
+
+/// Where the widening test stands on the levels read so far.
+enum Widening {
+    /// Reached at this distance (mm), after this narrowest front (mm).
+    Found(f64, f64),
+    /// The surface ended (an empty level) before the front widened.
+    Ended(f64),
+    /// Not reached on these levels.
+    Open(f64),
+}
+
 /// The first distance (mm, interpolated between levels) at which the front length reaches
 /// `beta` times the narrowest front so far (floored by the loop girth `2 pi r`), and that
-/// narrowest length; `None` if the surface ends or the search runs out first.
-fn widening(perimeter: &[f64], step: f64, radius: f64, beta: f64) -> (Option<f64>, f64) {
+/// narrowest length; or the surface ending first, or neither within `perimeter`.
+fn widening_in(perimeter: &[f64], step: f64, radius: f64, beta: f64) -> Widening {
     let mut narrowest = f64::INFINITY;
     for k in 1..perimeter.len() {
         let p = perimeter[k];
         if p <= 0.0 {
             // The surface ended before the front widened (a tube with nothing beyond).
-            break;
+            return Widening::Ended(narrowest);
         }
         // The widening is measured against the narrowest front, floored by the loop's own
         // girth 2 pi r: a jagged loop (a hole cut through triangles) starts with a long front
@@ -196,11 +301,11 @@ fn widening(perimeter: &[f64], step: f64, radius: f64, beta: f64) -> (Option<f64
             } else {
                 1.0
             };
-            return (Some(((k - 1) as f64 + t) * step), narrowest);
+            return Widening::Found(((k - 1) as f64 + t) * step, narrowest);
         }
         narrowest = narrowest.min(p);
     }
-    (None, narrowest)
+    Widening::Open(narrowest)
 }
 
 /// Vector area of a closed polygon, mm^2 (its length is the area of a planar polygon).
@@ -225,39 +330,46 @@ pub(crate) fn front_lengths(
 ) -> Vec<f64> {
     let mut out = vec![0.0; n_levels + 1];
     for f in faces {
-        let d = f.map(|v| phi[v]);
-        if !d.iter().all(|x| x.is_finite()) {
-            continue;
-        }
-        let lo = d.iter().cloned().fold(f64::INFINITY, f64::min);
-        let hi = d.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-        let k0 = (lo / step).floor() as usize + 1;
-        let k1 = ((hi / step).floor() as usize + 1).min(n_levels + 1);
-        for (k, slot) in out.iter_mut().enumerate().take(k1).skip(k0) {
-            let level = k as f64 * step;
-            if level <= lo || level > hi {
-                continue;
-            }
-            // Vertices at or above the level count as above, so a level through vertices (or
-            // along an edge) is counted once, by the face below it. The level crosses exactly two
-            // edges of the face.
-            let mut pts = [[0.0; 3]; 2];
-            let mut n = 0;
-            for e in 0..3 {
-                let (a, b) = (e, (e + 1) % 3);
-                if (d[a] < level) != (d[b] < level) && n < 2 {
-                    let t = (level - d[a]) / (d[b] - d[a]);
-                    let pa = vertices[f[a]];
-                    pts[n] = add(pa, scale(sub(vertices[f[b]], pa), t));
-                    n += 1;
-                }
-            }
-            if n == 2 {
-                *slot += dist(pts[0], pts[1]);
-            }
-        }
+        add_front_lengths(&mut out, vertices, f, phi, step);
     }
     out
+}
+
+/// Adds face `f`'s pieces of the iso-lines `phi = k * step`, `k < out.len()`, to `out` (mm); a
+/// face with a corner the fronts did not reach adds nothing.
+fn add_front_lengths(out: &mut [f64], vertices: &[Point3], f: &Face, phi: &[f64], step: f64) {
+    let n_levels = out.len() - 1;
+    let d = f.map(|v| phi[v]);
+    if !d.iter().all(|x| x.is_finite()) {
+        return;
+    }
+    let lo = d.iter().cloned().fold(f64::INFINITY, f64::min);
+    let hi = d.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+    let k0 = (lo / step).floor() as usize + 1;
+    let k1 = ((hi / step).floor() as usize + 1).min(n_levels + 1);
+    for (k, slot) in out.iter_mut().enumerate().take(k1).skip(k0) {
+        let level = k as f64 * step;
+        if level <= lo || level > hi {
+            continue;
+        }
+        // Vertices at or above the level count as above, so a level through vertices (or
+        // along an edge) is counted once, by the face below it. The level crosses exactly two
+        // edges of the face.
+        let mut pts = [[0.0; 3]; 2];
+        let mut n = 0;
+        for e in 0..3 {
+            let (a, b) = (e, (e + 1) % 3);
+            if (d[a] < level) != (d[b] < level) && n < 2 {
+                let t = (level - d[a]) / (d[b] - d[a]);
+                let pa = vertices[f[a]];
+                pts[n] = add(pa, scale(sub(vertices[f[b]], pa), t));
+                n += 1;
+            }
+        }
+        if n == 2 {
+            *slot += dist(pts[0], pts[1]);
+        }
+    }
 }
 
 /// Shortest edge-path distance (mm) from any of `sources` to every vertex (the shared
