@@ -106,6 +106,20 @@ pub struct CapReport {
     pub faces_removed: usize,
 }
 
+impl CapReport {
+    /// Records a measured region; an opened cap's faces are marked in `remove`.
+    pub(super) fn record(&mut self, cap: Cap, region: &[usize], remove: &mut [bool]) {
+        if cap.opened {
+            for &f in region {
+                remove[f] = true;
+            }
+            self.opened += 1;
+            self.faces_removed += region.len();
+        }
+        self.caps.push(cap);
+    }
+}
+
 /// Opens the flat caps of `mesh` (see the module comment for the rule), then the stair-stepped
 /// ones. The result has the same vertices (cap interiors become unused) and the faces without
 /// the caps'; when nothing is opened it is the input.
@@ -148,14 +162,7 @@ pub(super) fn open_flat(
         ) else {
             continue;
         };
-        if cap.opened {
-            for &f in &region {
-                remove[f] = true;
-            }
-            report.opened += 1;
-            report.faces_removed += region.len();
-        }
-        report.caps.push(cap);
+        report.record(cap, &region, &mut remove);
     }
     (without(mesh, &remove, &report), report)
 }

@@ -6,7 +6,7 @@
 //! rough faces (at least one in twenty strays from its averaged normal by the rule's angle) are
 //! widened: on a smooth surface the pass costs the averaging alone.
 
-use super::caps::{self, CapReport, CapRule, Wall};
+use super::caps::{self, Cap, CapReport, CapRule, Wall};
 use super::classify::ProtrusionRule;
 use crate::mesh::topology::Topology;
 use crate::mesh::vec3::{add, dot, norm, normalize, scale, sub, triangle_normal};
@@ -57,58 +57,31 @@ fn fit_plane(mesh: &Mesh, area: &[Point3], region: &[usize]) -> Option<(Point3, 
     (norm(n) > 0.0 && w > 0.0).then(|| (scale(c, 1.0 / w), normalize(n)))
 }
 
-/// Opens the stair-stepped caps of `mesh` (see the module comment), after the flat ones.
-pub(super) fn open_stepped(
-    mesh: &Mesh,
-    rule: &CapRule,
-    protrusion: &ProtrusionRule,
-) -> (Mesh, CapReport) {
-    let mut report = CapReport::default();
-    let topo = Topology::build(mesh);
-    let p = mesh.vertices();
-    let faces = mesh.faces();
-    let n_faces = mesh.n_faces();
-    let area = area_vectors(mesh);
-    let smooth = smoothed_normals(mesh, rule.step_rings);
-    let tol = rule.step_tol * caps::mean_edge(mesh, &topo);
-    let cos_max = rule.normal_deg.to_radians().cos();
-    // A face is rough when its own normal strays from the averaged one by more than the rule's
-    // angle: a terrace or riser of a staircase. A smooth surface's planes were the first pass's
-    // to find, so a core without rough faces is not widened (that keeps the pass cheap there).
-    let rough: Vec<bool> = area
-        .iter()
-        .zip(&smooth)
-        .map(|(a, s)| dot(normalize(*a), *s) < cos_max)
-        .collect();
-    let wall = Wall::Averaged {
-        area_vectors: &area,
-        rings: rule.step_rings.max(1),
-    };
-    // Cores partition the faces (one smoothed normal each); a widened region is stamped in
-    // `member` with a number of its own.
-    let mut core_of = vec![usize::MAX; n_faces];
-    let mut member = vec![0usize; n_faces];
-    let mut last_stamp = 0usize;
-    // Faces of a region that passed conditions 1-3 seed no other (their cores would widen to
-    // it again); a region that failed may be the wrong widening of a cap seeded elsewhere.
-    let mut measured = vec![false; n_faces];
-    let mut remove = vec![false; n_faces];
-    let mut stack = Vec::new();
-    let mut next_id = 0;
-    for seed in 0..n_faces {
-        if core_of[seed] != usize::MAX || measured[seed] || norm(area[seed]) == 0.0 {
-            continue;
-        }
-        let id = next_id;
-        next_id += 1;
-        let n0 = smooth[seed];
+/// What the stepped pass reads: the mesh, its normals raw and averaged, and the rule.
+struct Pass<'a> {
+    mesh: &'a Mesh,
+    topo: Topology,
+    area: Vec<Point3>,
+    smooth: Vec<Point3>,
+    rough: Vec<bool>,
+    tol: f64,
+    cos_max: f64,
+    rule: &'a CapRule,
+    protrusion: &'a ProtrusionRule,
+}
+
+impl Pass<'_> {
+    /// Grows the core of `seed`: the faces joined to it through faces whose averaged normal is
+    /// within the rule's angle of the seed's, not yet in another core; stamps them `id`.
+    fn core(&self, seed: usize, id: usize, core_of: &mut [usize]) -> Vec<usize> {
+        let n0 = self.smooth[seed];
         let mut core = vec![seed];
         core_of[seed] = id;
-        stack.push(seed);
+        let mut stack = vec![seed];
         while let Some(f) = stack.pop() {
-            for e in topo.face_edges(f).into_iter().flatten() {
-                for &g in &topo.edges()[e].faces {
-                    if core_of[g] == usize::MAX && dot(smooth[g], n0) >= cos_max {
+            for e in self.topo.face_edges(f).into_iter().flatten() {
+                for &g in &self.topo.edges()[e].faces {
+                    if core_of[g] == usize::MAX && dot(self.smooth[g], n0) >= self.cos_max {
                         core_of[g] = id;
                         core.push(g);
                         stack.push(g);
@@ -116,25 +89,42 @@ pub(super) fn open_stepped(
                 }
             }
         }
-        if core.len() < rule.min_faces
-            || 20 * core.iter().filter(|&&f| rough[f]).count() < core.len()
-        {
-            continue;
-        }
-        // Widen twice: from the core on the core's plane, then from that region on its own
-        // plane (a core seeded off-centre tilts the first plane a little). Every widening
-        // stamps its faces with a fresh number, so no stamp needs clearing.
+        core
+    }
+
+    /// Whether a core is widened: big enough, with rough faces.
+    fn widens(&self, core: &[usize]) -> bool {
+        core.len() >= self.rule.min_faces
+            && 20 * core.iter().filter(|&&f| self.rough[f]).count() >= core.len()
+    }
+
+    /// Widens a core twice: from the core on the core's plane, then from that region on its
+    /// own plane (a core seeded off-centre tilts the first plane a little), never into a face
+    /// in `remove`. Every widening stamps its faces in `member` with a fresh number (after
+    /// `last_stamp`), so no stamp needs clearing. Returns the region and its stamp.
+    fn widen(
+        &self,
+        core: Vec<usize>,
+        remove: &[bool],
+        member: &mut [usize],
+        last_stamp: &mut usize,
+    ) -> (Vec<usize>, usize) {
+        let (p, faces, topo) = (self.mesh.vertices(), self.mesh.faces(), &self.topo);
+        let mut stack = Vec::new();
         let mut region = core;
         for _ in 0..2 {
-            let Some((c, n)) = fit_plane(mesh, &area, &region) else {
+            let Some((c, n)) = fit_plane(self.mesh, &self.area, &region) else {
                 region.clear();
                 break;
             };
             let within = |f: usize| {
-                !remove[f] && faces[f].iter().all(|&v| dot(sub(p[v], c), n).abs() <= tol)
+                !remove[f]
+                    && faces[f]
+                        .iter()
+                        .all(|&v| dot(sub(p[v], c), n).abs() <= self.tol)
             };
-            last_stamp += 1;
-            let stamp = last_stamp;
+            *last_stamp += 1;
+            let stamp = *last_stamp;
             let mut next: Vec<usize> = region.iter().copied().filter(|&f| within(f)).collect();
             for &f in &next {
                 member[f] = stamp;
@@ -153,26 +143,150 @@ pub(super) fn open_stepped(
             }
             region = next;
         }
-        if region.len() < rule.min_faces {
-            continue;
+        (region, *last_stamp)
+    }
+
+    /// Widens a core and measures the region against conditions 1-4 (`None`: it failed 1-3).
+    fn measure(
+        &self,
+        core: Vec<usize>,
+        remove: &[bool],
+        member: &mut [usize],
+        last_stamp: &mut usize,
+    ) -> (Vec<usize>, Option<Cap>) {
+        let (region, stamp) = self.widen(core, remove, member, last_stamp);
+        if region.len() < self.rule.min_faces {
+            return (region, None);
         }
-        let stamp = last_stamp;
-        let cap = caps::measure(mesh, &topo, wall, stamp, &region, &member, rule, protrusion);
-        let Some(mut cap) = cap else {
-            continue;
+        let wall = Wall::Averaged {
+            area_vectors: &self.area,
+            rings: self.rule.step_rings.max(1),
         };
-        for &f in &region {
-            measured[f] = true;
+        let cap = caps::measure(
+            self.mesh,
+            &self.topo,
+            wall,
+            stamp,
+            &region,
+            member,
+            self.rule,
+            self.protrusion,
+        )
+        .map(|cap| Cap {
+            stepped: true,
+            ..cap
+        });
+        (region, cap)
+    }
+}
+
+/// Opens the stair-stepped caps of `mesh` (see the module comment), after the flat ones.
+///
+/// Cores are seeded in face order and each widened region measured in turn; a region that
+/// passes conditions 1-3 changes what later cores see (its faces seed no core, an opened cap's
+/// faces join no region). Until the first such region nothing changes, so the cores are grown
+/// first and all of them widened and measured in parallel; from the first region that passed
+/// on, the pass goes on one core at a time. The result is the one-at-a-time pass's, whatever
+/// the thread count.
+pub(super) fn open_stepped(
+    mesh: &Mesh,
+    rule: &CapRule,
+    protrusion: &ProtrusionRule,
+) -> (Mesh, CapReport) {
+    use rayon::prelude::*;
+    let mut report = CapReport::default();
+    let topo = Topology::build(mesh);
+    let n_faces = mesh.n_faces();
+    let area = area_vectors(mesh);
+    let smooth = smoothed_normals(mesh, rule.step_rings);
+    let tol = rule.step_tol * caps::mean_edge(mesh, &topo);
+    let cos_max = rule.normal_deg.to_radians().cos();
+    // A face is rough when its own normal strays from the averaged one by more than the rule's
+    // angle: a terrace or riser of a staircase. A smooth surface's planes were the first pass's
+    // to find, so a core without rough faces is not widened (that keeps the pass cheap there).
+    let rough: Vec<bool> = area
+        .iter()
+        .zip(&smooth)
+        .map(|(a, s)| dot(normalize(*a), *s) < cos_max)
+        .collect();
+    let pass = Pass {
+        mesh,
+        topo,
+        area,
+        smooth,
+        rough,
+        tol,
+        cos_max,
+        rule,
+        protrusion,
+    };
+    // Cores partition the faces (one smoothed normal each).
+    let mut core_of = vec![usize::MAX; n_faces];
+    let mut widened: Vec<(usize, usize, Vec<usize>)> = Vec::new();
+    let mut next_id = 0;
+    for seed in 0..n_faces {
+        if core_of[seed] != usize::MAX || norm(pass.area[seed]) == 0.0 {
+            continue;
         }
-        cap.stepped = true;
-        if cap.opened {
-            for &f in &region {
-                remove[f] = true;
+        let core = pass.core(seed, next_id, &mut core_of);
+        if pass.widens(&core) {
+            widened.push((seed, next_id, core));
+        }
+        next_id += 1;
+    }
+    let no_remove = vec![false; n_faces];
+    let passed: Vec<bool> = widened
+        .par_iter()
+        .map_init(
+            || (vec![0usize; n_faces], 0usize),
+            |(member, last_stamp), (_, _, core)| {
+                pass.measure(core.clone(), &no_remove, member, last_stamp)
+                    .1
+                    .is_some()
+            },
+        )
+        .collect();
+    let Some(first) = passed.iter().position(|&p| p) else {
+        return (mesh.clone(), report);
+    };
+    // One at a time from the first region that passed: the cores after it are grown again.
+    let (first_seed, first_id, _) = widened[first];
+    for c in &mut core_of {
+        if *c != usize::MAX && *c > first_id {
+            *c = usize::MAX;
+        }
+    }
+    let mut member = vec![0usize; n_faces];
+    let mut last_stamp = 0usize;
+    // Faces of a region that passed conditions 1-3 seed no other (their cores would widen to
+    // it again); a region that failed may be the wrong widening of a cap seeded elsewhere.
+    let mut measured = vec![false; n_faces];
+    let mut remove = vec![false; n_faces];
+    let mut core = Some(widened.swap_remove(first).2);
+    let mut next_id = first_id + 1;
+    let mut seed = first_seed;
+    loop {
+        if let Some(core) = core.take() {
+            let (region, cap) = pass.measure(core, &remove, &mut member, &mut last_stamp);
+            if let Some(cap) = cap {
+                for &f in &region {
+                    measured[f] = true;
+                }
+                report.record(cap, &region, &mut remove);
             }
-            report.opened += 1;
-            report.faces_removed += region.len();
         }
-        report.caps.push(cap);
+        seed += 1;
+        if seed >= n_faces {
+            break;
+        }
+        if core_of[seed] != usize::MAX || measured[seed] || norm(pass.area[seed]) == 0.0 {
+            continue;
+        }
+        let c = pass.core(seed, next_id, &mut core_of);
+        next_id += 1;
+        if pass.widens(&c) {
+            core = Some(c);
+        }
     }
     (caps::without(mesh, &remove, &report), report)
 }
