@@ -419,6 +419,33 @@ fn nearest(sp: &ShortestPaths, lp: &[usize]) -> Option<usize> {
 mod tests {
     use super::*;
 
+    #[test]
+    fn fronts_grown_in_bands_match_one_search() {
+        let (m, _) = crate::mesh::holes::testmesh::plane_with_hole(30, 1.0, 4.0);
+        let topo = Topology::build(&m);
+        let roles = vec![Role::Free; m.n_vertices()];
+        let sources = [0usize, 7];
+        let limit = 12.0;
+        let mut once = Fronts::new(&m, &topo, &sources, &roles);
+        once.grow_to(limit);
+        let mut bands = Fronts::new(&m, &topo, &sources, &roles);
+        for band in [0.5, 3.0, 3.0, 7.5, limit] {
+            bands.grow_to(band);
+            assert!(bands.settled().iter().all(|&v| bands.dist()[v] <= band));
+        }
+        assert_eq!(bands.settled(), once.settled());
+        for v in 0..m.n_vertices() {
+            assert_eq!(bands.is_settled(v), once.dist()[v] <= limit, "vertex {v}");
+            assert_eq!(bands.dist()[v].to_bits(), once.dist()[v].to_bits());
+        }
+        assert!(bands.settled().len() > 20 && bands.settled().len() < m.n_vertices());
+        assert_eq!(
+            bands.longest_edge().to_bits(),
+            once.longest_edge().to_bits()
+        );
+        assert!(bands.longest_edge() >= 1.0 && bands.longest_edge() < 1.5);
+    }
+
     /// Open cylinder, radius `r`, `n_theta` vertices per ring, `n_z` rings over z in [0, len],
     /// faces counter-clockwise seen from outside. Vertex (i, j) is `j * n_theta + i`.
     fn cylinder(r: f64, len: f64, n_theta: usize, n_z: usize) -> Mesh {

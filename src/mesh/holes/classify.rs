@@ -426,6 +426,52 @@ mod tests {
         assert_eq!(p.kind, HoleKind::Direct, "{p:?}");
     }
 
+    /// The rule read band by band gives, bit for bit, what one search over every level gives.
+    #[test]
+    fn fronts_followed_in_bands_give_the_whole_search_result() {
+        let rule = ProtrusionRule::default();
+        let (tube, info) = testmesh::cylinder_with_side_tube(10.0, 60.0, 3.0, 8.0);
+        let (plane, _) = testmesh::plane_with_hole(40, 1.0, 5.0);
+        let plane_loops = Topology::build(&plane).boundary_loops();
+        let hole = plane_loops.iter().min_by_key(|l| l.len()).unwrap().clone();
+        for (mesh, l, kind) in [
+            (&tube, info.stump_loop.clone(), HoleKind::Stump),
+            (&plane, hole, HoleKind::Direct),
+        ] {
+            let topo = Topology::build(mesh);
+            let (p, _) = classify_loop(mesh, &topo, &l, &rule);
+            assert_eq!(p.kind, kind, "{p:?}");
+            let step = p.radius / LEVELS_PER_RADIUS;
+            let n_levels = (rule.max_radii * LEVELS_PER_RADIUS).ceil() as usize;
+            let limit = n_levels as f64 * step + 2.0 * p.radius;
+            let roles = vec![Role::Free; mesh.n_vertices()];
+            let mut phi =
+                crate::mesh::geodesic::dijkstra_within(mesh, &topo, &l, &roles, limit).dist;
+            for d in &mut phi {
+                if *d > limit {
+                    *d = f64::INFINITY;
+                }
+            }
+            let perimeter = front_lengths(mesh.vertices(), topo.faces(), &phi, step, n_levels);
+            let Widening::Found(h, narrowest) = widening_in(&perimeter, step, p.radius, rule.beta)
+            else {
+                panic!("the front widens on both meshes");
+            };
+            assert_eq!(p.rejoin_distance.to_bits(), h.to_bits(), "{p:?}");
+            assert_eq!(p.narrowest_front.to_bits(), narrowest.to_bits(), "{p:?}");
+            if kind == HoleKind::Stump {
+                // Past the first band of two radii: the bands were really followed.
+                assert!(p.cut_distance > 2.0 * p.radius, "{p:?}");
+                let Widening::Found(cut, _) =
+                    widening_in(&perimeter, step, p.radius, rule.cut_beta)
+                else {
+                    panic!("the stump's front widens onto the wall");
+                };
+                assert_eq!(p.cut_distance.to_bits(), cut.to_bits(), "{p:?}");
+            }
+        }
+    }
+
     #[test]
     fn front_length_of_a_linear_field_is_the_strip_width() {
         // phi = x + 10 on a 20 x 20 mm grid: every iso-line is a straight segment 19 mm long.
