@@ -553,7 +553,7 @@ async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
 /// as meshes, train another. Generalization, specificity and compactness of the two agree
 /// within 10 % at every mode count.
 #[tokio::test]
-#[ignore = "not met: G at 1 mode 0.837 vs 0.576 mm (31.2 %), C at 1 mode 62 %: the stair-stepped caps are opened now (trim 4.4-5.4 mm in vs 4.0-4.8), but the image shapes land 13-47 degrees round their axis from their meshes (alignment/seed roll; BENCHMARKS.md, examples/gsc_probe.rs)"]
+#[ignore = "not met: G at 1 and 2 modes differ by 14.0 and 10.4 % (S within 6.1 %, C within 4.9 %) with the roll fixed by the shape and the exact cut; the landmarks still lie 0.7-1.2 mm apart, mostly along the axis (BENCHMARKS.md, examples/gsc_probe.rs)"]
 async fn models_from_label_images_and_from_meshes_agree() {
     let app = TestApp::spawn().await;
     let (mut from_images, mut from_meshes) = (Vec::new(), Vec::new());
