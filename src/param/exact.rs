@@ -1,21 +1,23 @@
 //! The exact cut (`ParamOptions::exact_cut`): the seed as a point of the surface, not the vertex
-//! it snaps to, and the sampling grid's u = 0 line moved, row by row, off the generatrix (a
-//! vertex path, which zigzags along the edges) onto a line the surface alone defines: the
-//! meridian through the seed, where the plane through the tube's axis and the seed crosses the
-//! wall. A shape's landmarks then stay at the same place round the tube however it was meshed (a
-//! voxel surface and a mesh of one solid), instead of turning by up to half an edge with the
-//! seed's vertex and by more with the path's zigzag.
+//! it snaps to, and the sampling grid's u = 0 line moved, row by row, off the generatrix's
+//! vertices onto the seed itself and the loops' points nearest to it (linear in v between them).
+//! A shape's landmarks then stay at the same place round the tube however it was meshed (a voxel
+//! surface and a mesh of one solid), instead of turning by up to half an edge with the seed's
+//! vertex.
+//!
+//! (A shift onto the meridian through the seed, where the plane through the chord of the axis
+//! and the seed crosses the wall, was tried and dropped: on a bent tube that plane leaves the
+//! side by an angle that grows with the bend, so it twisted each shape's landmarks by its own
+//! curvature, and a synthetic leave-one-out fit got three times worse; BENCHMARKS.md, issue 16.)
 
-use super::sample::Locator;
 use super::{ParamError, SeedRule, seed_vertex};
 use crate::mesh::align::EndAnchors;
 use crate::mesh::closest::MeshLocator;
 use crate::mesh::{Mesh, Point3, Topology, vec3};
 
-/// Rows of the shift table: the shift is found at v = k / (ROWS - 1) and interpolated between.
+/// Rows of the shift table: the shift at v = k / (ROWS - 1), interpolated between.
 const ROWS: usize = 101;
-/// Shifts beyond this (in u) mean the seed point is far from its vertex or the meridian is not
-/// near the cut: no shift then.
+/// Shifts beyond this (in u) mean the seed point is far from its vertex: no shift then.
 const MAX_SHIFT: f64 = 0.1;
 
 /// Where the grid's cut lies in the parametrization, in u (fractions of the way round): row `v`
@@ -26,20 +28,16 @@ pub struct CutShift {
     pub rows: Vec<f64>,
     /// The seed's v.
     pub seed_v: f64,
-    /// Whether the rows follow the meridian (else the line through the loops' points nearest to
-    /// the seed and the seed, linear in v).
-    pub meridian: bool,
 }
 
 /// What the report says of a [`CutShift`]: its value on the bottom loop, at the seed, on the top
-/// loop and its largest magnitude (u), and which line the cut follows.
+/// loop and its largest magnitude (u).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CutShiftSummary {
     pub bottom: f64,
     pub seed: f64,
     pub top: f64,
     pub largest: f64,
-    pub meridian: bool,
 }
 
 impl CutShift {
@@ -66,7 +64,6 @@ impl CutShift {
             seed: self.at(self.seed_v),
             top: self.rows[self.rows.len() - 1],
             largest: self.rows.iter().fold(0.0, |m, x| m.max(x.abs())),
-            meridian: self.meridian,
         }
     }
 }
@@ -188,9 +185,8 @@ fn loop_offset(p: &[Point3], lp: &[usize], x: Point3) -> f64 {
     if f > 0.5 { f - 1.0 } else { f }
 }
 
-/// The shift putting the grid's cut through the seed point `a`: along the meridian where it
-/// crosses every row near the cut, else linearly through the loops' points nearest to `a` and
-/// `a` itself. `bottom` starts at B and runs with u increasing, `top` starts at C and runs with u
+/// The shift putting the grid's cut through the seed point `a` and the loops' points nearest to
+/// it, linear in v between them. `bottom` starts at B and runs with u increasing, `top` starts at C and runs with u
 /// decreasing (as `Parametrization` keeps them); `disk` and `uv` are the cut mesh and its
 /// parameters. `None` when the seed cannot be placed in the parametrization or a shift would be
 /// larger than `MAX_SHIFT`.
@@ -233,80 +229,10 @@ pub(super) fn cut_shift(
     if linear.iter().any(|x| x.abs() > MAX_SHIFT) {
         return None;
     }
-    let ends = EndAnchors::from_loops_as_curves(tube, bottom, top);
-    Some(match meridian(disk, uv, &ends, a, &linear) {
-        Some(rows) => CutShift {
-            rows,
-            seed_v,
-            meridian: true,
-        },
-        None => CutShift {
-            rows: linear,
-            seed_v,
-            meridian: false,
-        },
+    Some(CutShift {
+        rows: linear,
+        seed_v,
     })
-}
-
-/// Per row, the u (near `guess`) where the plane through the axis (`ends`) and the seed `a`
-/// crosses the row, on the seed's side: bisection on the plane's signed distance of the sampled
-/// surface point, bracketed within 0.05 of the guess (0.15 at most). `None` when some row has no
-/// crossing there, or one farther than `MAX_SHIFT` from the generatrix.
-fn meridian(
-    disk: &Mesh,
-    uv: &[[f64; 2]],
-    ends: &EndAnchors,
-    a: Point3,
-    guess: &[f64],
-) -> Option<Vec<f64>> {
-    let axis = vec3::sub(ends.top, ends.bottom);
-    let mid = vec3::scale(vec3::add(ends.bottom, ends.top), 0.5);
-    let normal = vec3::cross(axis, vec3::sub(a, mid));
-    let nn = vec3::norm(normal);
-    if !(nn > 0.0) {
-        return None;
-    }
-    let normal = vec3::scale(normal, 1.0 / nn);
-    let out = vec3::cross(normal, vec3::normalize(axis));
-    let loc = Locator::new(uv, disk.faces());
-    let point = |u: f64, v: f64| -> Option<Point3> {
-        let (fi, b) = loc.locate([wrap(u), v])?;
-        let f = disk.faces()[fi];
-        let q = disk.vertices();
-        Some([0, 1, 2].map(|c| (0..3).map(|k| b[k] * q[f[k]][c]).sum()))
-    };
-    let side = |x: Point3| vec3::dot(vec3::sub(x, mid), normal);
-    let mut rows = Vec::with_capacity(guess.len());
-    for (k, &g) in guess.iter().enumerate() {
-        let v = k as f64 / (guess.len() - 1) as f64;
-        let mut bracket = None;
-        for half in [0.05, 0.1, 0.15] {
-            let (lo, hi) = (g - half, g + half);
-            let (flo, fhi) = (side(point(lo, v)?), side(point(hi, v)?));
-            if flo * fhi <= 0.0 {
-                bracket = Some((lo, hi, flo));
-                break;
-            }
-        }
-        let (mut lo, mut hi, flo) = bracket?;
-        for _ in 0..50 {
-            let m = 0.5 * (lo + hi);
-            let fm = side(point(m, v)?);
-            if (fm <= 0.0) == (flo <= 0.0) {
-                lo = m;
-            } else {
-                hi = m;
-            }
-        }
-        let u = 0.5 * (lo + hi);
-        // The crossing on the seed's side of the axis, near the cut.
-        let x = point(u, v)?;
-        if vec3::dot(vec3::sub(x, mid), out) <= 0.0 || u.abs() > MAX_SHIFT {
-            return None;
-        }
-        rows.push(u);
-    }
-    Some(rows)
 }
 
 #[cfg(test)]
@@ -318,7 +244,6 @@ mod tests {
         let s = CutShift {
             rows: vec![0.02, -0.01, 0.04],
             seed_v: 0.5,
-            meridian: true,
         };
         assert!((s.at(0.0) - 0.02).abs() < 1e-15);
         assert!((s.at(0.25) - 0.005).abs() < 1e-15);

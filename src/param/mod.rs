@@ -81,13 +81,11 @@ pub struct ParamOptions {
     /// `AlignOptions::roll_weight`, with which it is meant to be used). The seed is then a point of
     /// the surface (a `point` rule's nearest point, the `mid_side` rule's ray hit), the
     /// generatrix ends at the loop vertices nearest to it in a straight line
-    /// ([`Ends::NearestTo`]), and the grid's u = 0 line is shifted, row by row, onto the meridian
-    /// through the seed (where the plane through the tube's axis and the seed crosses the wall;
-    /// or, where it does not cross near the cut, the line through the loops' points nearest to
-    /// the seed and the seed), see [`exact`]. Without it a shape's landmarks turn round the tube
-    /// with its meshing: by up to half an edge with the seed's vertex (2-3 degrees on a
-    /// 10,000-face aorta), and by more with the generatrix's zigzag and the paper's along-edge
-    /// nearest ends. v along the cut is then the arc length of the cut smoothed, not of its
+    /// ([`Ends::NearestTo`]), and the grid's u = 0 line is shifted, row by row, to pass through
+    /// the seed and the loops' points nearest to it (linear in v between them), see [`exact`].
+    /// Without it a shape's landmarks turn round the tube with its meshing: by up to half an edge
+    /// with the seed's vertex (2-3 degrees on a 10,000-face aorta), and by more where the paper's
+    /// along-edge nearest ends wander. v along the cut is then the arc length of the cut smoothed, not of its
     /// zigzag along the edges ([`cut::cut_open_with`]).
     pub exact_cut: bool,
 }

@@ -553,7 +553,7 @@ async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
 /// as meshes, train another. Generalization, specificity and compactness of the two agree
 /// within 10 % at every mode count.
 #[tokio::test]
-#[ignore = "not met: G at 1 and 2 modes differ by 14.0 and 10.4 % (S within 6.1 %, C within 4.9 %) with the roll fixed by the shape and the exact cut; the landmarks still lie 0.7-1.2 mm apart, mostly along the axis (BENCHMARKS.md, examples/gsc_probe.rs)"]
+#[ignore = "not met: G at 1 mode and C differ by up to 15.2 % (S within 7.7 %) with the roll fixed by the shape and the exact cut; the landmarks still lie 0.7-1.2 mm apart, mostly along the axis (BENCHMARKS.md, examples/gsc_probe.rs)"]
 async fn models_from_label_images_and_from_meshes_agree() {
     let app = TestApp::spawn().await;
     let (mut from_images, mut from_meshes) = (Vec::new(), Vec::new());
