@@ -577,6 +577,23 @@ mod tests {
     use super::*;
     use nalgebra::Rotation3;
 
+    /// The tube whose vertices `v` are `n_z` rings of `n_theta` (ring j's vertex i at
+    /// `j * n_theta + i`), faces outward, with its bottom and top loops.
+    fn ring_tube(v: Vec<Point3>, n_theta: usize, n_z: usize) -> (Mesh, Vec<usize>, Vec<usize>) {
+        let mut f = Vec::new();
+        for j in 0..n_z - 1 {
+            for i in 0..n_theta {
+                let (a, b) = (j * n_theta + i, j * n_theta + (i + 1) % n_theta);
+                let (c, d) = (a + n_theta, b + n_theta);
+                f.push([a, b, d]);
+                f.push([a, d, c]);
+            }
+        }
+        let bottom = (0..n_theta).collect();
+        let top = ((n_z - 1) * n_theta..n_z * n_theta).collect();
+        (Mesh::new(v, f).unwrap(), bottom, top)
+    }
+
     /// An open tube along z with a bulge near one end and an elliptic cross-section, so that
     /// the only symmetry left is none: ICP must find the one right pose.
     fn bulged_tube(n_theta: usize, n_z: usize) -> (Mesh, Vec<usize>, Vec<usize>) {
@@ -590,18 +607,7 @@ mod tests {
                 v.push([1.2 * r * a.cos(), r * a.sin(), z]);
             }
         }
-        let mut f = Vec::new();
-        for j in 0..n_z - 1 {
-            for i in 0..n_theta {
-                let (a, b) = (j * n_theta + i, j * n_theta + (i + 1) % n_theta);
-                let (c, d) = (a + n_theta, b + n_theta);
-                f.push([a, b, d]);
-                f.push([a, d, c]);
-            }
-        }
-        let bottom = (0..n_theta).collect();
-        let top = ((n_z - 1) * n_theta..n_z * n_theta).collect();
-        (Mesh::new(v, f).unwrap(), bottom, top)
+        ring_tube(v, n_theta, n_z)
     }
 
     fn known() -> Similarity {
@@ -732,18 +738,7 @@ mod tests {
                 v.push(add(c, scale(dir, radius)));
             }
         }
-        let mut f = Vec::new();
-        for j in 0..n_z - 1 {
-            for i in 0..n_theta {
-                let (a, b) = (j * n_theta + i, j * n_theta + (i + 1) % n_theta);
-                let (c, d) = (a + n_theta, b + n_theta);
-                f.push([a, b, d]);
-                f.push([a, d, c]);
-            }
-        }
-        let bottom = (0..n_theta).collect();
-        let top = ((n_z - 1) * n_theta..n_z * n_theta).collect();
-        (Mesh::new(v, f).unwrap(), bottom, top)
+        ring_tube(v, n_theta, n_z)
     }
 
     #[test]

@@ -93,10 +93,8 @@ pub(super) fn exact_seed(
 ) -> Result<Option<(usize, Point3)>, ParamError> {
     let p = mesh.vertices();
     let nearest_vertex = |x: Point3| {
-        (0..mesh.n_vertices())
-            .filter(|&v| !topo.vertex_faces(v).is_empty())
-            .min_by(|&a, &b| vec3::dist(p[a], x).total_cmp(&vec3::dist(p[b], x)))
-            .expect("a mesh has faces")
+        seed_vertex(mesh, topo, bottom, top, &SeedRule::Point { point: x })
+            .expect("the point rule always finds a vertex")
     };
     match *rule {
         SeedRule::Vertex { .. } => {
