@@ -2,7 +2,10 @@
 //! aortas as label images and as meshes, preprocessed as training does, compared shape by shape
 //! against the analytic solid (trim planes, radius, seed, pose), then G/S/C of both models.
 //! Env: SX/SY/SZ voxel mm, OBLIQUE, MASK_SMOOTH, CAPS_OFF, STEPPED_OFF, FRACTIONS=a,b,
-//! METHODS=none|mdl|both|skip, ROLL_W (the alignment's roll anchor weight, 0.05), EXACT_OFF.
+//! METHODS=none|mdl|both|skip, ROLL_W (the alignment's roll anchor weight, 0.05), EXACT_OFF,
+//! DEC_Q (the decimation's `min_quality`, 0.4 as the test asks), STRETCH_IT and STRETCH_TOL (the
+//! stretch minimization's cap and tolerance), VERTS (also the parametrization's vertices near the
+//! cut at mid-height, and the aligned meshes' triangle quality).
 
 use aorta_ssm::bench::image::{Grid, SynthSolid, nifti1_header, rotation, voxelize};
 use aorta_ssm::mesh::closest::{MeshLocator, distance_stats};
@@ -96,10 +99,15 @@ fn main() {
     };
     let mut o = PreprocessOptions::default();
     o.trim.min_aspect = 1.0;
-    o.keep_meshes = false;
+    o.keep_meshes = std::env::var("VERTS").is_ok();
     // The roll fixed by the shape and the exact cut (issue 16), unless EXACT_OFF is set.
     o.align.roll_weight = env_f("ROLL_W", 0.05);
     o.param.exact_cut = std::env::var("EXACT_OFF").is_err();
+    if let Ok(v) = std::env::var("STRETCH_IT") {
+        o.param.stretch.max_iterations = v.parse().unwrap();
+    }
+    o.param.stretch.tolerance = env_f("STRETCH_TOL", o.param.stretch.tolerance);
+    o.decimate.min_quality = env_f("DEC_Q", 0.4);
     if std::env::var("CAPS_OFF").is_ok() {
         o.holes.caps.open = false;
     }
@@ -214,6 +222,75 @@ fn main() {
                 r.smooth.mean_displacement,
             );
         }
+        // The parametrization's vertices near the cut at mid-height: their angle from the seed
+        // less 360 u, by u bin.
+        if std::env::var("VERTS").is_ok() {
+            for (name, pp) in [("img", &pi[k]), ("msh", &pm[k])] {
+                let aligned = &pp
+                    .meshes
+                    .iter()
+                    .find(|(s, _)| *s == Stage::Aligned)
+                    .unwrap()
+                    .1;
+                let mut po = o.param.clone();
+                po.bottom = aorta_ssm::param::BottomLoop::Nearest {
+                    point: pp.report.anchors.bottom,
+                };
+                po.seed = aorta_ssm::param::SeedRule::Point {
+                    point: pp.report.seed_point,
+                };
+                let (par, _) = aorta_ssm::param::parametrize(aligned, &po).unwrap();
+                let pv = aligned.vertices();
+                let qs: Vec<f64> = aligned
+                    .faces()
+                    .iter()
+                    .map(|f| {
+                        let (a, b, c) = (pv[f[0]], pv[f[1]], pv[f[2]]);
+                        let l2 = vec3::dot(vec3::sub(a, b), vec3::sub(a, b))
+                            + vec3::dot(vec3::sub(b, c), vec3::sub(b, c))
+                            + vec3::dot(vec3::sub(c, a), vec3::sub(c, a));
+                        4.0 * 3f64.sqrt() * vec3::triangle_area(a, b, c) / l2
+                    })
+                    .collect();
+                let mean_q = qs.iter().sum::<f64>() / qs.len() as f64;
+                let low = qs.iter().filter(|&&q| q < 0.4).count() as f64 / qs.len() as f64;
+                println!(
+                    "{} {name} aligned mesh {} faces, quality mean {mean_q:.3}, below 0.4 {:.1} %",
+                    k + 1,
+                    aligned.n_faces(),
+                    100.0 * low
+                );
+                let inv = pp.report.transform.inverse();
+                let (_, _, ts) = locate(solid, inv.apply(pp.report.seed_point));
+                let bins = [
+                    -0.06, -0.04, -0.03, -0.02, -0.01, 0.0, 0.01, 0.02, 0.03, 0.04, 0.06,
+                ];
+                let mut acc = vec![(0.0, 0usize); bins.len() - 1];
+                for (q, x) in par.uv.iter().zip(par.mesh.vertices()) {
+                    if (q[1] - 0.5).abs() > 0.05 {
+                        continue;
+                    }
+                    let u = if q[0] > 0.5 { q[0] - 1.0 } else { q[0] };
+                    let Some(b) = (0..bins.len() - 1).find(|&b| u >= bins[b] && u < bins[b + 1])
+                    else {
+                        continue;
+                    };
+                    let (_, _, t) = locate(solid, inv.apply(*x));
+                    let d = (t - ts + 3.0 * std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                        - std::f64::consts::PI;
+                    acc[b].0 += d.to_degrees() - 360.0 * u;
+                    acc[b].1 += 1;
+                }
+                let row: String = acc
+                    .iter()
+                    .map(|(s, n)| format!(" {:+.1}({n})", s / (*n).max(1) as f64))
+                    .collect();
+                println!(
+                    "{} {name} vertices at v 0.45-0.55, angle from seed less 360 u by u bin -0.06..0.06:{row}",
+                    k + 1
+                );
+            }
+        }
         // Pose: the world-to-aligned similarity of image vs mesh; landmark grids in world.
         let ti = &pi[k].report.transform;
         let tm = &pm[k].report.transform;
@@ -238,6 +315,75 @@ fn main() {
             dd += vec3::dist(*a, *b);
         }
         let nn = gi.len() as f64;
+        // The axial and angular differences along v (rows j of the u-slowest grid).
+        let [_, nv] = o.grid;
+        let nu = gi.len() / nv;
+        let mut prof = String::new();
+        for j in [0, nv / 8, nv / 4, nv / 2, 3 * nv / 4, 7 * nv / 8, nv - 1] {
+            let (mut su, mut st) = (0.0, 0.0);
+            for i in 0..nu {
+                let (ua, _, ta) = locate(solid, gi[i * nv + j]);
+                let (ub, _, tb) = locate(solid, gm[i * nv + j]);
+                su += ua - ub;
+                st += (ta - tb + 3.0 * std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+            }
+            prof += &format!(
+                " v{j}:{:+.2}mm/{:+.1}deg",
+                su / nu as f64,
+                (st / nu as f64).to_degrees()
+            );
+        }
+        println!("{} profile img-msh:{prof}", k + 1);
+        // Round the two loops and the middle row: the turn at u = i / 8.
+        for j in [0, nv / 8, nv / 4, nv / 2, 3 * nv / 4, nv - 1] {
+            let mut row = String::new();
+            for i in [0, 1, 2, 3, 6, 12, 25, 38, 44, 47, 48, 49, 50] {
+                let i = i * (nu - 1) / 50;
+                let (_, _, ta) = locate(solid, gi[i * nv + j]);
+                let (_, _, tb) = locate(solid, gm[i * nv + j]);
+                let x = (ta - tb + 3.0 * std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+                row += &format!(" {:+.1}", x.to_degrees());
+            }
+            println!("{}   row v{j} turn by u (deg):{row}", k + 1);
+            if j == nv / 2 {
+                for (name, g) in [("img", &gi), ("msh", &gm)] {
+                    let (_, _, t0) = locate(solid, g[j]);
+                    let mut row = String::new();
+                    for i in [1, 2, 3, 6, 12, 25, 38, 44, 47, 48, 49] {
+                        let i = i * (nu - 1) / 50;
+                        let (_, _, t) = locate(solid, g[i * nv + j]);
+                        let x = (t - t0).rem_euclid(std::f64::consts::TAU).to_degrees()
+                            - 360.0 * i as f64 / (nu - 1) as f64;
+                        row += &format!(" {:+.1}", x);
+                    }
+                    println!(
+                        "{}     {name} v{j} angle from the cut less 360 u:{row}",
+                        k + 1
+                    );
+                }
+            }
+        }
+        {
+            let (a, b) = (&pi[k].report.param, &pm[k].report.param);
+            println!(
+                "{} cut to geodesic (first, kept) mm: img {:?} msh {:?}",
+                k + 1,
+                a.cut_to_geodesic_mm,
+                b.cut_to_geodesic_mm
+            );
+            println!(
+                "{} stretch img {:?} it {} E {:.5}; msh {:?} it {} E {:.5}",
+                k + 1,
+                a.stretch.status,
+                a.stretch.best_iteration,
+                a.stretch.history[a.stretch.best_iteration],
+                b.stretch.status,
+                b.stretch.best_iteration,
+                b.stretch.history[b.stretch.best_iteration],
+            );
+        }
         println!(
             "{} pose img-vs-msh: rot {:.3} deg, shift {:.3} mm, scale {:.5}; landmarks world: mean dist {:.3} mm, mean du {:+.3} mm, mean dtheta {:+.3} deg; align rms img {:?} msh {:?}",
             k + 1,

@@ -100,6 +100,8 @@ pub struct Fronts<'a> {
     heap: BinaryHeap<Entry>,
     settled: Vec<usize>,
     longest_edge: f64,
+    /// Per-vertex penalties: an edge (v, w) costs its length times 1 + (pen[v] + pen[w]) / 2.
+    penalty: Option<&'a [f64]>,
 }
 
 impl<'a> Fronts<'a> {
@@ -133,6 +135,22 @@ impl<'a> Fronts<'a> {
             heap,
             settled: Vec::new(),
             longest_edge: 0.0,
+            penalty: None,
+        }
+    }
+
+    /// The search with every edge's length scaled by the mean of its ends' `1 + penalty`
+    /// (one entry per vertex, non-negative): distances are then costs, not mm.
+    pub fn with_penalty(
+        mesh: &'a Mesh,
+        topo: &'a Topology,
+        sources: &'a [usize],
+        roles: &'a [Role],
+        penalty: &'a [f64],
+    ) -> Self {
+        Fronts {
+            penalty: Some(penalty),
+            ..Fronts::new(mesh, topo, sources, roles)
         }
     }
 
@@ -159,7 +177,11 @@ impl<'a> Fronts<'a> {
                 }
                 let len = vec3::dist(p[v], p[w]);
                 self.longest_edge = self.longest_edge.max(len);
-                let nd = d + len;
+                let cost = match self.penalty {
+                    Some(pen) => len * (1.0 + 0.5 * (pen[v] + pen[w])),
+                    None => len,
+                };
+                let nd = d + cost;
                 if nd < self.dist[w] {
                     self.dist[w] = nd;
                     self.pred[w] = v;
@@ -291,6 +313,34 @@ pub fn generatrix_with(
     seed: usize,
     ends: Ends,
 ) -> Result<Generatrix, GeodesicError> {
+    generatrix_penalized(mesh, topo, bottom_loop, top_loop, seed, ends, None)
+}
+
+/// [`generatrix_with`] on edges whose lengths are scaled by per-vertex penalties (see
+/// [`Fronts::with_penalty`]): a path kept near a curve given off the edges (the exact cut's
+/// geodesic, `param::exact`). The whole path's length is still in mm.
+pub fn generatrix_guided(
+    mesh: &Mesh,
+    topo: &Topology,
+    bottom_loop: &[usize],
+    top_loop: &[usize],
+    seed: usize,
+    ends: Ends,
+    penalty: &[f64],
+) -> Result<Generatrix, GeodesicError> {
+    assert_eq!(penalty.len(), mesh.n_vertices(), "one penalty per vertex");
+    generatrix_penalized(mesh, topo, bottom_loop, top_loop, seed, ends, Some(penalty))
+}
+
+fn generatrix_penalized(
+    mesh: &Mesh,
+    topo: &Topology,
+    bottom_loop: &[usize],
+    top_loop: &[usize],
+    seed: usize,
+    ends: Ends,
+    penalty: Option<&[f64]>,
+) -> Result<Generatrix, GeodesicError> {
     let n = mesh.n_vertices();
     if seed >= n {
         return Err(GeodesicError::SeedOutOfRange {
@@ -323,10 +373,20 @@ pub fn generatrix_with(
             }
         })
         .collect();
-    let free = dijkstra(mesh, topo, &[seed], &terminal_roles);
+    let sources = [seed];
+    let search = |roles: &[Role]| {
+        let mut fronts = match penalty {
+            Some(pen) => Fronts::with_penalty(mesh, topo, &sources, roles, pen),
+            None => Fronts::new(mesh, topo, &sources, roles),
+        };
+        fronts.grow_to(f64::INFINITY);
+        fronts.into_paths()
+    };
+    let free = search(&terminal_roles);
     let first_bottom = trace_pair(
         mesh,
         topo,
+        &search,
         ends,
         &free,
         &terminal_roles,
@@ -340,6 +400,7 @@ pub fn generatrix_with(
     let first_top = trace_pair(
         mesh,
         topo,
+        &search,
         ends,
         &free,
         &terminal_roles,
@@ -387,6 +448,7 @@ pub fn path_length(mesh: &Mesh, path: &[usize]) -> f64 {
 fn trace_pair(
     mesh: &Mesh,
     topo: &Topology,
+    search: &dyn Fn(&[Role]) -> ShortestPaths,
     ends: Ends,
     free: &ShortestPaths,
     terminal_roles: &[Role],
@@ -424,7 +486,7 @@ fn trace_pair(
         }
     }
     for roles in [&strict, &loose] {
-        let sp = dijkstra(mesh, topo, &[seed], roles);
+        let sp = search(roles);
         if let Some(end) = loop_end(mesh, ends, &sp, second_loop) {
             return Ok((first, sp.path_to(end).expect("nearest end is reachable")));
         }

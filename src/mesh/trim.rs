@@ -407,7 +407,8 @@ fn cut(mesh: &Mesh, s: &[f64], plane: &Plane, near: Near) -> Result<(Mesh, Vec<f
     Ok((m, out_s))
 }
 
-fn mean_edge_length(mesh: &Mesh) -> f64 {
+/// Mean length of the faces' edges (each interior edge counted twice), mm.
+pub(crate) fn mean_edge_length(mesh: &Mesh) -> f64 {
     let p = mesh.vertices();
     let total: f64 = mesh
         .faces()

@@ -13,6 +13,7 @@
 use super::{ParamError, SeedRule, seed_vertex};
 use crate::mesh::align::EndAnchors;
 use crate::mesh::closest::MeshLocator;
+use crate::mesh::geodesic::Generatrix;
 use crate::mesh::{Mesh, Point3, Topology, vec3};
 
 /// Rows of the shift table: the shift at v = k / (ROWS - 1), interpolated between.
@@ -158,9 +159,15 @@ fn ray_exit(mesh: &Mesh, origin: Point3, dir: Point3) -> Option<Point3> {
 /// Where the point of loop `lp` (a vertex cycle, `lp[0]` first) nearest to `x` lies along it:
 /// the arc length from `lp[0]` in the loop's order as a fraction of its length, in (-1/2, 1/2].
 fn loop_offset(p: &[Point3], lp: &[usize], x: Point3) -> f64 {
+    loop_nearest(p, lp, x).1
+}
+
+/// The point of loop `lp` nearest to `x`, and [`loop_offset`]'s fraction for it.
+fn loop_nearest(p: &[Point3], lp: &[usize], x: Point3) -> (Point3, f64) {
     let n = lp.len();
     let mut total = 0.0;
     let mut best = (f64::INFINITY, 0.0);
+    let mut point = p[lp[0]];
     for k in 0..n {
         let (a, b) = (p[lp[k]], p[lp[(k + 1) % n]]);
         let e = vec3::sub(b, a);
@@ -170,17 +177,228 @@ fn loop_offset(p: &[Point3], lp: &[usize], x: Point3) -> f64 {
         } else {
             0.0
         };
-        let d = vec3::dist(vec3::add(a, vec3::scale(e, t)), x);
+        let q = vec3::add(a, vec3::scale(e, t));
+        let d = vec3::dist(q, x);
         if d < best.0 {
             best = (d, total + t * l);
+            point = q;
         }
         total += l;
     }
     if !(total > 0.0) {
-        return 0.0;
+        return (point, 0.0);
     }
     let f = best.1 / total;
-    if f > 0.5 { f - 1.0 } else { f }
+    (point, if f > 0.5 { f - 1.0 } else { f })
+}
+
+/// Points per mm that the straightened generatrix ends with (about 0.5 mm apart).
+const GUIDE_DENSITY: f64 = 2.0;
+/// Relaxation sweeps per resolution level, at most; a level stops earlier once no point moves
+/// by more than `GUIDE_TOLERANCE` (mm).
+const GUIDE_SWEEPS: usize = 400;
+const GUIDE_TOLERANCE: f64 = 1e-5;
+
+/// The generatrix straightened into a geodesic of the surface, off the edges: from the bottom
+/// loop's point nearest to the seed point `a`, through `a`, to the top loop's nearest point.
+///
+/// The edge path of `generatrix` wanders: many edge paths are nearly as short as the shortest,
+/// so on two meshings of one surface the paths lie up to a few edges apart between their ends
+/// (2-8 degrees round a 15 mm aorta in the image-vs-mesh cohort of issue 16), and the landmarks
+/// turn with them. A geodesic depends on the surface alone. Each half (loop point to `a`) is
+/// relaxed by curve shortening on the surface, every point moved to the surface point nearest to
+/// the midpoint of its neighbours (Jacobi sweeps, ends fixed), from 5 points up, the point count
+/// doubled per level until about `GUIDE_DENSITY` points per mm. On a smooth tube this converges
+/// to the locally shortest curve through the ends, with its points evenly spaced. (Written here:
+/// exact polyhedral geodesics, e.g. MMP or path flipping, are in no crate of ours, and the
+/// landmarks need the curve only to well under an edge.)
+pub(super) fn straightened(
+    tube: &Mesh,
+    locator: &MeshLocator,
+    bottom: &[usize],
+    top: &[usize],
+    generatrix: &Generatrix,
+    a: Point3,
+) -> Vec<Point3> {
+    let p = tube.vertices();
+    let path: Vec<Point3> = generatrix.path.iter().map(|&v| p[v]).collect();
+    let k = generatrix.seed_index;
+    let b = loop_nearest(p, bottom, a).0;
+    let c = loop_nearest(p, top, a).0;
+    // Bottom half from the loop point to a, then a to the top loop point.
+    let mut lower: Vec<Point3> = vec![b];
+    lower.extend_from_slice(&path[1..k.max(1).min(path.len())]);
+    lower.push(a);
+    let mut upper: Vec<Point3> = vec![a];
+    if k + 1 < path.len() {
+        upper.extend_from_slice(&path[k + 1..path.len() - 1]);
+    }
+    upper.push(c);
+    let mut out = relax(locator, &lower);
+    out.pop();
+    out.extend(relax(locator, &upper));
+    out
+}
+
+/// One half of [`straightened`]: `pts` from end to end (ends kept).
+fn relax(locator: &MeshLocator, pts: &[Point3]) -> Vec<Point3> {
+    let length: f64 = pts.windows(2).map(|w| vec3::dist(w[0], w[1])).sum();
+    if pts.len() < 2 || !(length > 0.0) {
+        return pts.to_vec();
+    }
+    let target = ((length * GUIDE_DENSITY).ceil() as usize).max(2);
+    let mut n = 5;
+    let mut x = resample(pts, n);
+    loop {
+        for _ in 0..GUIDE_SWEEPS {
+            let next: Vec<Point3> = (0..n)
+                .map(|i| {
+                    if i == 0 || i == n - 1 {
+                        x[i]
+                    } else {
+                        locator
+                            .closest(vec3::scale(vec3::add(x[i - 1], x[i + 1]), 0.5))
+                            .point
+                    }
+                })
+                .collect();
+            let moved = x
+                .iter()
+                .zip(&next)
+                .fold(0.0f64, |m, (a, b)| m.max(vec3::dist(*a, *b)));
+            x = next;
+            if moved < GUIDE_TOLERANCE {
+                break;
+            }
+        }
+        if n >= target {
+            return x;
+        }
+        n = 2 * n - 1;
+        x = resample(&x, n);
+    }
+}
+
+/// `n` points evenly spaced by arc length along the polyline `pts` (its ends included).
+fn resample(pts: &[Point3], n: usize) -> Vec<Point3> {
+    let cum: Vec<f64> = std::iter::once(0.0)
+        .chain(pts.windows(2).scan(0.0, |s, w| {
+            *s += vec3::dist(w[0], w[1]);
+            Some(*s)
+        }))
+        .collect();
+    let total = *cum.last().expect("at least one point");
+    let mut seg = 0;
+    (0..n)
+        .map(|i| {
+            let s = total * i as f64 / (n - 1) as f64;
+            while seg + 2 < cum.len() && cum[seg + 1] < s {
+                seg += 1;
+            }
+            let span = cum[seg + 1] - cum[seg];
+            let t = if span > 0.0 {
+                ((s - cum[seg]) / span).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            vec3::add(pts[seg], vec3::scale(vec3::sub(pts[seg + 1], pts[seg]), t))
+        })
+        .collect()
+}
+
+/// How far each vertex lies from the polyline `guide`, in units of `scale`, squared and
+/// times `weight`: the penalties ([`crate::mesh::geodesic::generatrix_guided`]) that keep the
+/// generatrix's edge path near the guide.
+pub(super) fn guide_penalty(tube: &Mesh, guide: &[Point3], scale: f64, weight: f64) -> Vec<f64> {
+    tube.vertices()
+        .iter()
+        .map(|&x| {
+            let d = polyline_distance(guide, x);
+            weight * (d / scale).powi(2)
+        })
+        .collect()
+}
+
+/// The generatrix's vertices moved onto the straightened generatrix `guide` (each to its
+/// nearest point of it), but for its two loop vertices: the tube then has a smooth cut. Even kept
+/// near the geodesic, an edge path zigzags by up to half an edge round it, and the embedding
+/// reads the zigzag as the edge of the square: next to the cut the parameters crowd by 2-6
+/// degrees round the tube, by as much as the meshing zigzags (issue 16's voxel surfaces against
+/// meshes). A move that would turn one of the vertex's faces by more than `MAX_TURN` (against
+/// its normal before) is halved, up to four times, or not made. Returns every vertex's position,
+/// moved or not.
+pub(super) fn onto_guide(
+    tube: &Mesh,
+    topo: &Topology,
+    path: &[usize],
+    guide: &[Point3],
+) -> Vec<Point3> {
+    let mut p = tube.vertices().to_vec();
+    let faces = tube.faces();
+    let normal = |p: &[Point3], f: usize| {
+        let f = faces[f];
+        vec3::normalize(vec3::triangle_normal(p[f[0]], p[f[1]], p[f[2]]))
+    };
+    let inner = path.len().saturating_sub(2);
+    for &v in path.iter().skip(1).take(inner) {
+        let x = p[v];
+        let target = polyline_nearest(guide, x);
+        let before: Vec<Point3> = topo
+            .vertex_faces(v)
+            .iter()
+            .map(|&f| normal(&p, f))
+            .collect();
+        let mut step = vec3::sub(target, x);
+        for _ in 0..5 {
+            p[v] = vec3::add(x, step);
+            let ok = topo
+                .vertex_faces(v)
+                .iter()
+                .zip(&before)
+                .all(|(&f, n0)| vec3::dot(normal(&p, f), *n0) >= MAX_TURN.cos());
+            if ok {
+                break;
+            }
+            step = vec3::scale(step, 0.5);
+            p[v] = x;
+        }
+    }
+    p
+}
+
+/// Largest turn of a face's normal that [`onto_guide`] allows, radians (60 degrees).
+const MAX_TURN: f64 = std::f64::consts::FRAC_PI_3;
+
+/// The point of the polyline `pts` nearest to `x`.
+fn polyline_nearest(pts: &[Point3], x: Point3) -> Point3 {
+    if pts.len() == 1 {
+        return pts[0];
+    }
+    pts.windows(2)
+        .map(|w| closest_point_on_segment(x, w[0], w[1]))
+        .min_by(|a, b| vec3::dist(*a, x).total_cmp(&vec3::dist(*b, x)))
+        .expect("two points at least")
+}
+
+/// The point of segment `a b` nearest to `x`.
+fn closest_point_on_segment(x: Point3, a: Point3, b: Point3) -> Point3 {
+    let e = vec3::sub(b, a);
+    let l2 = vec3::dot(e, e);
+    if !(l2 > 0.0) {
+        return a;
+    }
+    let t = (vec3::dot(vec3::sub(x, a), e) / l2).clamp(0.0, 1.0);
+    vec3::add(a, vec3::scale(e, t))
+}
+
+/// Distance from `x` to the polyline `pts`.
+pub(super) fn polyline_distance(pts: &[Point3], x: Point3) -> f64 {
+    if pts.len() == 1 {
+        return vec3::dist(pts[0], x);
+    }
+    pts.windows(2)
+        .map(|w| vec3::dist(closest_point_on_segment(x, w[0], w[1]), x))
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// The shift putting the grid's cut through the seed point `a` and the loops' points nearest to

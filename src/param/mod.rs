@@ -16,7 +16,8 @@ pub use exact::{CutShift, CutShiftSummary};
 pub use sample::{SampleError, grid_params, sample_grid};
 pub use stretch::{StretchOptions, StretchReport, StretchStatus};
 
-use crate::mesh::geodesic::{Ends, Generatrix, GeodesicError, generatrix_with};
+use crate::mesh::closest::MeshLocator;
+use crate::mesh::geodesic::{Ends, Generatrix, GeodesicError, generatrix_guided, generatrix_with};
 use crate::mesh::{Mesh, Point3, Topology, vec3};
 
 /// Which boundary loop is the bottom (v = 0); the other is the top (v = 1).
@@ -204,6 +205,10 @@ pub struct ParamReport {
     /// from the seed vertex (mm).
     pub cut_shift: Option<CutShiftSummary>,
     pub seed_offset_mm: f64,
+    /// With `exact_cut`: the mean distance (mm) of the generatrix's vertices from the generatrix
+    /// straightened into a geodesic, as first traced, and as traced again near the geodesic
+    /// (before they are moved onto it, `exact::onto_guide`).
+    pub cut_to_geodesic_mm: Option<[f64; 2]>,
 }
 
 /// Stages 7-8: checks that `mesh` is an oriented two-loop tube, traces the generatrix, cuts the
@@ -233,7 +238,23 @@ pub fn parametrize(
         Some(a) => Ends::NearestTo(a),
         None => Ends::Geodesic,
     };
-    let cut_line = generatrix_with(mesh, &topo, &bottom, &top, seed, ends)?;
+    let mut cut_line = generatrix_with(mesh, &topo, &bottom, &top, seed, ends)?;
+    // The exact cut: the edge path traced again, kept near the generatrix straightened into a
+    // geodesic, so that it does not wander with the meshing (`exact::straightened`).
+    let mut cut_to_geodesic_mm = None;
+    let mut smoothed_cut = None;
+    if let Some(a) = exact {
+        let locator = MeshLocator::new(mesh);
+        let guide = exact::straightened(mesh, &locator, &bottom, &top, &cut_line, a);
+        let h = crate::mesh::trim::mean_edge_length(mesh);
+        let penalty = exact::guide_penalty(mesh, &guide, h, GUIDE_WEIGHT);
+        let before = path_distance(mesh, &cut_line.path, &guide);
+        cut_line = generatrix_guided(mesh, &topo, &bottom, &top, seed, ends, &penalty)?;
+        cut_to_geodesic_mm = Some([before, path_distance(mesh, &cut_line.path, &guide)]);
+        let moved = exact::onto_guide(mesh, &topo, &cut_line.path, &guide);
+        smoothed_cut = Some(mesh.with_vertices(moved).expect("moved along the surface"));
+    }
+    let mesh = smoothed_cut.as_ref().unwrap_or(mesh);
     let disk = cut::cut_open_with(mesh, &topo, &bottom, &top, &cut_line, opts.exact_cut)?;
     let disk_topo = Topology::build(&disk.mesh);
     let mut rows = embed::WeightRows::build(&disk.mesh, &disk_topo, opts.weights)?;
@@ -273,6 +294,7 @@ pub fn parametrize(
         flipped_triangles: flipped,
         cut_shift: cut_shift.as_ref().map(CutShift::summary),
         seed_offset_mm: vec3::dist(seed_point, mesh.vertices()[seed]),
+        cut_to_geodesic_mm,
     };
     let param = Parametrization {
         bottom_loop,
@@ -285,6 +307,20 @@ pub fn parametrize(
         cut_shift,
     };
     Ok((param, report))
+}
+
+/// How strongly the exact cut's edge path keeps to the straightened generatrix: a vertex one
+/// mean edge off it makes its edges cost `1 + GUIDE_WEIGHT` times their length.
+const GUIDE_WEIGHT: f64 = 4.0;
+
+/// The mean distance of the vertices of `path` from the polyline `guide`, mm.
+fn path_distance(mesh: &Mesh, path: &[usize], guide: &[Point3]) -> f64 {
+    let p = mesh.vertices();
+    let total: f64 = path
+        .iter()
+        .map(|&v| exact::polyline_distance(guide, p[v]))
+        .sum();
+    total / path.len().max(1) as f64
 }
 
 /// Checks the tube preconditions and returns [bottom, top] loops in the faces' winding.

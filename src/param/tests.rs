@@ -482,8 +482,12 @@ fn two_meshings_of_one_tube_give_the_same_landmarks_with_the_exact_cut() {
          shifts {:?} / {:?}",
         ra.cut_shift, rb.cut_shift
     );
+    // 0.092 mm with the cut's edge path as traced, 0.097 mm with its vertices moved onto the
+    // straightened geodesic (`exact::onto_guide`): on these even, near-equilateral meshings the
+    // move costs a little; on the voxel surfaces against meshes of issue 16 it is what brings
+    // G/S/C within 10 % (11.1 % without it; BENCHMARKS.md).
     assert!(
-        exact < 0.8 * snapped && exact < 0.1,
+        exact < 0.85 * snapped && exact < 0.1,
         "exact cut {exact:.3} mm vs snapped {snapped:.3} mm"
     );
     // Both seeds are the one surface point: the mid-plane ray towards -y.
@@ -496,4 +500,68 @@ fn two_meshings_of_one_tube_give_the_same_landmarks_with_the_exact_cut() {
         parametrize(&b, &exact_opts).unwrap().0.seed_point(),
     );
     assert!(seed_dist < 0.1, "seeds {seed_dist} mm apart");
+}
+
+#[test]
+fn the_exact_cut_follows_the_surface_geodesic_not_the_edges() {
+    // A cylinder whose rings turn by half a step each: its vertices run in helices, so an edge
+    // path along the axis must zigzag between them. With the exact cut the generatrix is traced
+    // again near the straightened geodesic (the axial line through the seed point) and its
+    // vertices are moved onto it, so the cut is that line up to the facets' sag.
+    let (r, len, n_theta, n_z) = (12.0, 50.0, 48, 41);
+    let step = TAU / n_theta as f64;
+    let twisted = tube(n_theta, n_z, |th, t| {
+        let th = th + 0.5 * step * t * (n_z - 1) as f64;
+        [r * th.cos(), r * th.sin(), len * t]
+    });
+    let opts = ParamOptions {
+        seed: SeedRule::Point {
+            point: [r, 0.0, 0.5 * len],
+        },
+        exact_cut: true,
+        ..ParamOptions::default()
+    };
+    let (p, report) = parametrize(&twisted, &opts).unwrap();
+    check_generatrix(&p);
+    check_embedding(&p);
+    let [first, kept] = report.cut_to_geodesic_mm.expect("exact cut");
+    eprintln!("generatrix to the geodesic: {first:.3} mm first, {kept:.3} mm traced near it");
+    assert!(kept < first, "{first} -> {kept}");
+    // The facets' sag at this resolution: r (1 - cos(step / 2)).
+    let sag = r * (1.0 - (0.5 * step).cos());
+    let path = &p.generatrix.path;
+    for &v in &path[1..path.len() - 1] {
+        let x = p.mesh.vertices()[v];
+        let off = r * x[1].atan2(x[0]).abs();
+        assert!(
+            off < 0.05,
+            "cut vertex {v} at {x:?} lies {off:.3} mm round from the line"
+        );
+        let radial = (x[0].hypot(x[1]) - r).abs();
+        // On the guide: between two of its points (each on a facet) the chord sags a little
+        // more than a facet does.
+        assert!(
+            radial <= 1.5 * sag,
+            "cut vertex {v} left the surface by {radial}"
+        );
+    }
+    // Without the exact cut the path zigzags by about a quarter step round the tube.
+    let (snapped, _) = parametrize(
+        &twisted,
+        &ParamOptions {
+            exact_cut: false,
+            ..opts.clone()
+        },
+    )
+    .unwrap();
+    let spread = snapped
+        .generatrix
+        .path
+        .iter()
+        .map(|&v| {
+            let x = snapped.mesh.vertices()[v];
+            r * x[1].atan2(x[0]).abs()
+        })
+        .fold(0.0, f64::max);
+    assert!(spread > 0.2, "the snapped path zigzags by {spread:.3} mm");
 }

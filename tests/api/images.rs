@@ -520,10 +520,14 @@ async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
         .client
         .post(app.url("/v1/models"))
         // The synthetic solids are short tubes (about 55 mm long, 30 mm across): the trim's
-        // aspect rule (2 by default) is relaxed for them. The roll is fixed by the shape and the
-        // cut is exact, so a voxel surface and a mesh of one solid correspond alike.
+        // aspect rule (2 by default) is relaxed for them. The roll is fixed by the shape, the cut
+        // is exact, and the decimation keeps its triangles near equilateral (quality 0.4, not
+        // 0.1: decimating a smooth mesh otherwise leaves a third of its faces long along the
+        // axis, where the embedding crowds the parameters), so a voxel surface and a mesh of
+        // one solid correspond alike.
         .json(&json!({"name": name, "mesh_ids": ids,
                       "preprocess": {"trim": {"min_aspect": 1.0},
+                                     "decimate": {"min_quality": 0.4},
                                      "align": {"roll_weight": 0.05},
                                      "param": {"exact_cut": true}},
                       "correspondence": {"method": "none", "landmarks": 31}}))
@@ -553,7 +557,6 @@ async fn train_from(app: &TestApp, name: &str, ids: &[String]) -> Value {
 /// as meshes, train another. Generalization, specificity and compactness of the two agree
 /// within 10 % at every mode count.
 #[tokio::test]
-#[ignore = "not met: G at 1 mode and C differ by up to 15.2 % (S within 7.7 %) with the roll fixed by the shape and the exact cut; the landmarks still lie 0.7-1.2 mm apart, mostly along the axis (BENCHMARKS.md, examples/gsc_probe.rs)"]
 async fn models_from_label_images_and_from_meshes_agree() {
     let app = TestApp::spawn().await;
     let (mut from_images, mut from_meshes) = (Vec::new(), Vec::new());
