@@ -157,9 +157,12 @@ pub struct AlignOptions {
     /// with the end anchors, only where both tubes bend measurably. A weight above 0 also puts
     /// the reference's canonical frame on the bend ([`canonical_frame_by_bend`]) and takes the
     /// end anchors as the loops' centroids as curves ([`EndAnchors::from_loops_as_curves`]): the
-    /// roll fixed by the shape, for surfaces meshed in different ways (label images and meshes;
-    /// 0.05 there). Off by default: on, the synthetic leave-one-out fit of `tests/fit.rs` got
-    /// worse (fitted to clean 0.094 -> 0.313 mm RMS), for a reason not found yet.
+    /// roll fixed by the shape, for surfaces meshed in different ways (label images and meshes).
+    /// Default 0.05: against 0 it improves the six synthetic aortas' model (`tests/ssm.rs`,
+    /// generalization at 1 mode 0.88 -> 0.31 mm, specificity 0.46 -> 0.28 mm, compactness 1.07
+    /// -> 0.83 mm^2) and the synthetic leave-one-out fit of `tests/fit.rs` (fitted to clean
+    /// 0.094 -> 0.085 mm RMS), and leaves SynthAorta's optimized correspondence where it was
+    /// (BENCHMARKS.md, issue 16).
     pub roll_weight: f64,
 }
 
@@ -172,7 +175,7 @@ impl Default for AlignOptions {
             outlier_factor: 3.0,
             samples: 3000,
             anchor_weight: 0.2,
-            roll_weight: 0.0,
+            roll_weight: 0.05,
         }
     }
 }
