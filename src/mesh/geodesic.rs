@@ -649,6 +649,43 @@ mod tests {
     }
 
     #[test]
+    fn penalties_steer_the_generatrix_and_zero_penalties_change_nothing() {
+        // On a 40 x 21 cylinder the plain generatrix from a mid-height seed runs straight down
+        // and up its column. Penalizing every vertex but those of the column two steps round
+        // makes the path leave the seed for that column and follow it to both loops.
+        let m = cylinder(10.0, 40.0, 40, 21);
+        let topo = Topology::build(&m);
+        let (b, t) = loops(&m, &topo);
+        let seed = 10 * 40;
+        let plain = generatrix(&m, &topo, &b, &t, seed).unwrap();
+        let zero = vec![0.0; m.n_vertices()];
+        let same = generatrix_guided(&m, &topo, &b, &t, seed, Ends::Geodesic, &zero).unwrap();
+        assert_eq!(same, plain);
+        let column = |v: usize| v % 40;
+        assert!(
+            plain.path.iter().all(|&v| column(v) == 0),
+            "{:?}",
+            plain.path
+        );
+        let pen: Vec<f64> = (0..m.n_vertices())
+            .map(|v| if column(v) == 2 { 0.0 } else { 50.0 })
+            .collect();
+        let g = generatrix_guided(&m, &topo, &b, &t, seed, Ends::Geodesic, &pen).unwrap();
+        // Off it: the seed, its neighbour on the way over, and the second half's two steps
+        // round the first half's neighbours (which the simple-cut rule blocks).
+        let off = g.path.iter().filter(|&&v| column(v) != 2).count();
+        assert!(
+            off <= 4,
+            "{off} vertices off the cheap column: {:?}",
+            g.path
+        );
+        assert_eq!(column(g.bottom()), 2);
+        assert_eq!(column(g.top()), 2);
+        // Its length is still in mm, along the edges it takes.
+        assert!((g.length - path_length(&m, &g.path)).abs() < 1e-12);
+    }
+
+    #[test]
     fn bad_seed_is_an_error() {
         let m = cylinder(1.0, 1.0, 8, 3);
         let topo = Topology::build(&m);
