@@ -10,6 +10,7 @@
 pub mod basis;
 pub mod fit;
 pub mod knots;
+pub mod nearest;
 pub mod polynomial;
 pub mod project;
 pub mod surface;

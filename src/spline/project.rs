@@ -8,6 +8,7 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use super::SplineError;
+use super::nearest::{MAX_NEAREST, SampleCells};
 use super::polynomial::PolynomialSurface;
 use super::surface::{BSplineSurface, SurfaceDerivs};
 use crate::mesh::Point3;
@@ -62,10 +63,14 @@ pub struct Projector<'a> {
     surface: &'a BSplineSurface,
     /// The same surface as polynomial patches, for [`Projector::project_from`].
     patches: PolynomialSurface,
-    params: Vec<(f64, f64)>,
+    /// Parameters of the samples: sample `i * n + j` at `(us[i], vs[j])`.
+    us: Vec<f64>,
+    vs: Vec<f64>,
     /// Parameter distance between neighbouring samples, `[u, v]`.
     spacing: [f64; 2],
     tree: ImmutableKdTree<f64, 3>,
+    /// The same samples in cells: the starts of points near the surface without the tree.
+    cells: Option<SampleCells>,
     opts: ProjectOptions,
 }
 
@@ -85,37 +90,89 @@ impl<'a> Projector<'a> {
         let us = surface.knots_u().uniform_parameters(m);
         let vs = surface.knots_v().uniform_parameters(n);
         let pts = surface.eval_grid(&us, &vs);
-        let params = us
-            .iter()
-            .flat_map(|&u| vs.iter().map(move |&v| (u, v)))
-            .collect();
         // Construction fails only for an empty slice, which m, n >= 2 rule out.
         let tree = ImmutableKdTree::new_from_slice(&pts)
             .map_err(|_| SplineError::GridTooSmall { m, n })?;
+        let cells = SampleCells::new(&pts, CELL_SPACINGS * mean_step(&pts, m, n));
+        let spacing = [
+            (us[m - 1] - us[0]) / (m - 1) as f64,
+            (vs[n - 1] - vs[0]) / (n - 1) as f64,
+        ];
         Ok(Self {
             surface,
             patches: PolynomialSurface::new(surface),
-            params,
-            spacing: [
-                (us[m - 1] - us[0]) / (m - 1) as f64,
-                (vs[n - 1] - vs[0]) / (n - 1) as f64,
-            ],
+            us,
+            vs,
+            spacing,
             tree,
+            cells,
             opts,
         })
     }
 
-    /// The closest point of the surface to `p` (mm).
-    pub fn project(&self, p: Point3) -> ClosestPoint {
-        let k = NonZero::new(self.opts.starts.max(1)).unwrap_or(NonZero::<usize>::MIN);
-        let starts = self
+    /// The indices (sample `i * n + j`) of the `starts` samples nearest to `p`, nearest first, as
+    /// the k-d tree gives them (`ordered`: also in its order): from the cells where they are
+    /// certain, else from the tree. `distance`: `p`'s distance to some point of the surface
+    /// (`INFINITY` if unknown), to skip the cells where they cannot answer. `None` for more
+    /// starts than the stack array holds.
+    fn starts(
+        &self,
+        p: Point3,
+        ordered: bool,
+        distance: f64,
+    ) -> Option<([u32; MAX_NEAREST], usize)> {
+        let k = self.opts.starts.max(1);
+        if k > MAX_NEAREST {
+            return None;
+        }
+        // From farther than 1.5 cell edges the cells never certify (their block's faces are
+        // nearer than the nearest sample): straight to the tree.
+        if let Some(near) = self
+            .cells
+            .as_ref()
+            .filter(|c| distance <= 1.5 * c.edge())
+            .and_then(|c| c.nearest(p, k, ordered))
+        {
+            return Some((near, k));
+        }
+        let mut out = [u32::MAX; MAX_NEAREST];
+        let found = self
             .tree
             .query(&p)
-            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .nearest_n::<SquaredEuclidean<f64>>(NonZero::new(k).unwrap_or(NonZero::<usize>::MIN))
             .execute();
+        for (o, s) in out.iter_mut().zip(&found) {
+            *o = s.item;
+        }
+        Some((out, found.len().min(k)))
+    }
+
+    /// The `starts` nearest samples by the k-d tree, nearest first.
+    fn tree_starts(&self, p: Point3) -> Vec<u32> {
+        let k = NonZero::new(self.opts.starts.max(1)).unwrap_or(NonZero::<usize>::MIN);
+        self.tree
+            .query(&p)
+            .nearest_n::<SquaredEuclidean<f64>>(k)
+            .execute()
+            .iter()
+            .map(|s| s.item)
+            .collect()
+    }
+
+    /// The closest point of the surface to `p` (mm).
+    pub fn project(&self, p: Point3) -> ClosestPoint {
+        let near = self.starts(p, true, f64::INFINITY);
+        let slow;
+        let items: &[u32] = match &near {
+            Some((near, count)) => &near[..*count],
+            None => {
+                slow = self.tree_starts(p);
+                &slow
+            }
+        };
         let mut best: Option<ClosestPoint> = None;
-        for s in starts {
-            let (u0, v0) = self.params[s.item as usize];
+        for &item in items {
+            let (u0, v0) = self.param(item);
             let c = newton(
                 self.surface,
                 |u, v| self.surface.derivs(u, v),
@@ -160,27 +217,35 @@ impl<'a> Projector<'a> {
         // On the boundary the run may have stopped at a seam (a closed tube's u = 0 = 1) with
         // the closest point just across it: the global search decides there.
         let edge = c.u <= ulo || c.u >= uhi || c.v <= vlo || c.v >= vhi;
-        if c.converged && !edge && self.starts_agree(p, c.u, c.v) {
+        if c.converged && !edge && self.starts_agree(p, c.u, c.v, c.distance) {
             return c;
         }
         self.project(p)
+    }
+
+    /// The parameters of sample `item`.
+    fn param(&self, item: u32) -> (f64, f64) {
+        let n = self.vs.len();
+        (self.us[item as usize / n], self.vs[item as usize % n])
+    }
+
+    /// Whether sample `item` lies within two sample spacings of `(u, v)`.
+    fn in_box(&self, item: u32, u: f64, v: f64) -> bool {
+        let (su, sv) = self.param(item);
+        (su - u).abs() <= 2.0 * self.spacing[0] && (sv - v).abs() <= 2.0 * self.spacing[1]
     }
 
     /// Whether every start [`Projector::project`] would take for `p` (its nearest samples)
     /// lies within two sample spacings of `(u, v)`: then its Newton runs end at `(u, v)` too,
     /// and a warm-started result is the one the global search gives. Where they do not (the
     /// point is near two sheets of the surface, or far from it), the global search decides.
-    fn starts_agree(&self, p: Point3, u: f64, v: f64) -> bool {
-        let k = NonZero::new(self.opts.starts.max(1)).unwrap_or(NonZero::<usize>::MIN);
-        self.tree
-            .query(&p)
-            .nearest_n::<SquaredEuclidean<f64>>(k)
-            .execute()
-            .iter()
-            .all(|s| {
-                let (su, sv) = self.params[s.item as usize];
-                (su - u).abs() <= 2.0 * self.spacing[0] && (sv - v).abs() <= 2.0 * self.spacing[1]
-            })
+    fn starts_agree(&self, p: Point3, u: f64, v: f64, distance: f64) -> bool {
+        let near = |item: &u32| self.in_box(*item, u, v);
+        // Only the set counts here, not its order.
+        match self.starts(p, false, distance) {
+            Some((items, count)) => items[..count].iter().all(near),
+            None => self.tree_starts(p).iter().all(near),
+        }
     }
 
     /// Projects many points in parallel (deterministic: each point is independent).
@@ -198,6 +263,30 @@ impl<'a> Projector<'a> {
                 .collect(),
         )
     }
+}
+
+/// Cell edge of [`SampleCells`] in mean sample steps: a point within about a step of the
+/// surface finds its nearest samples in the 27 cells around it.
+const CELL_SPACINGS: f64 = 2.0;
+
+/// Mean distance between neighbouring samples of the `m x n` grid `pts` (u slowest), mm.
+fn mean_step(pts: &[Point3], m: usize, n: usize) -> f64 {
+    let mut sum = 0.0;
+    let mut count = 0usize;
+    for i in 0..m {
+        for j in 0..n {
+            let a = pts[i * n + j];
+            if i + 1 < m {
+                sum += crate::mesh::vec3::dist(a, pts[(i + 1) * n + j]);
+                count += 1;
+            }
+            if j + 1 < n {
+                sum += crate::mesh::vec3::dist(a, pts[i * n + j + 1]);
+                count += 1;
+            }
+        }
+    }
+    sum / count.max(1) as f64
 }
 
 /// Bound-constrained Newton on `f(u, v) = |S(u, v) - p|^2 / 2` from `(u0, v0)`. Falls back to
@@ -421,6 +510,38 @@ mod tests {
                 assert!((w.distance - g.distance).abs() < 1e-9, "{w:?} vs {g:?}");
             }
         }
+    }
+
+    #[test]
+    fn starts_from_the_cells_are_the_trees() {
+        // Points on, near and far from the tube (inside and outside, across the seam): the
+        // starts the cells give, where they give them, are the tree's, in its order.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        let mut from_cells = 0;
+        for k in 0..400 {
+            let (u, v) = ((k as f64 * 0.618_034) % 1.0, (k as f64 * 0.381_966) % 1.0);
+            let off = [0.0, 0.3, -0.8, 1.5, -4.0, 9.0][k % 6];
+            let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
+            let tree = pr.tree_starts(q);
+            for ordered in [true, false] {
+                let (near, count) = pr.starts(q, ordered, f64::INFINITY).unwrap();
+                let mut got = near[..count].to_vec();
+                let mut want = tree.clone();
+                if !ordered {
+                    got.sort();
+                    want.sort();
+                }
+                assert_eq!(got, want, "{q:?} ordered {ordered}");
+            }
+            from_cells += pr
+                .cells
+                .as_ref()
+                .and_then(|c| c.nearest(q, 2, false))
+                .is_some() as usize;
+        }
+        // The points within about a sample step of the surface.
+        assert!(from_cells > 150, "{from_cells}");
     }
 
     #[test]

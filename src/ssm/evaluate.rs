@@ -277,6 +277,7 @@ pub fn evaluate(
                 .map(|c| c.iter().map(|c| c.distance).collect())
                 .collect();
             let mut last_best = 0;
+            let mut order_scratch = Vec::with_capacity(x.len());
             (0..nm)
                 .map(|k| {
                     let sd = beta[k] * full.eigenvalues[k].max(0.0).sqrt();
@@ -329,6 +330,7 @@ pub fn evaluate(
                             &mut anchor[j],
                             bound[j],
                             best,
+                            &mut order_scratch,
                         ) && d < best
                         {
                             best = d;
@@ -401,6 +403,11 @@ fn compactness(eigenvalues: &[f64], modes: usize, n: usize) -> Vec<ModeValue> {
 /// `warm`; `lb` (lower bounds of each distance, summing to `lb_sum`) set to the exact
 /// distances found and `anchor` to where they were found; `None` as soon as the exact partial
 /// sum plus the remaining lower bounds exceeds `bound` (a sum that cannot be the smallest).
+///
+/// The landmarks whose bounds are loosest (`anchor` distance less `lb`: how far they moved
+/// since last projected) go first, so a sum that cannot win stops early; a complete sum is
+/// added up in landmark order, as the reference adds it. `order` is scratch space.
+#[allow(clippy::too_many_arguments)]
 fn bounded_sum(
     proj: &Projector,
     x: &[Point3],
@@ -409,28 +416,37 @@ fn bounded_sum(
     anchor: &mut [(Point3, f64)],
     lb_sum: f64,
     bound: f64,
+    order: &mut Vec<usize>,
 ) -> Option<f64> {
+    order.clear();
+    order.extend(0..x.len());
+    let first = LOOSEST_FIRST.min(x.len());
+    if first > 0 && first < x.len() && bound.is_finite() {
+        let slack = |t: usize| anchor[t].1 - lb[t];
+        order.select_nth_unstable_by(first - 1, |&a, &b| {
+            slack(b).total_cmp(&slack(a)).then(a.cmp(&b))
+        });
+    }
     let mut sum = 0.0;
     let mut rest = lb_sum;
-    for (((p, w), l), a) in x
-        .iter()
-        .zip(warm.iter_mut())
-        .zip(lb.iter_mut())
-        .zip(anchor.iter_mut())
-    {
-        rest -= *l;
-        let c = proj.project_from(*p, w.0, w.1);
-        *w = (c.u, c.v);
-        *l = c.distance;
-        *a = (*p, c.distance);
+    for &t in order.iter() {
+        rest -= lb[t];
+        let c = proj.project_from(x[t], warm[t].0, warm[t].1);
+        warm[t] = (c.u, c.v);
+        lb[t] = c.distance;
+        anchor[t] = (x[t], c.distance);
         sum += c.distance;
         // `rest` shrunk by a relative 1e-12, so its rounding never stops the smallest sum.
         if sum + rest.max(0.0) * (1.0 - 1e-12) > bound {
             return None;
         }
     }
-    Some(sum)
+    // Every distance is exact now: the sum in landmark order.
+    Some(lb.iter().sum())
 }
+
+/// How many of the loosest-bounded landmarks [`bounded_sum`] projects first.
+const LOOSEST_FIRST: usize = 16;
 
 /// The PCA of the shapes `members` (the same mean, weights, Gram matrix and eigenpairs as
 /// [`pca`] of those shapes), with its first modes formed only at the landmarks `used`.

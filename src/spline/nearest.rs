@@ -1,0 +1,276 @@
+//! The few sample points nearest to a query point, from a uniform grid of cubic cells over the
+//! samples: for a point near the surface, a scan of the 27 cells around it (a fraction of a
+//! k-d tree query's cost, with no allocation), answered only where the answer is certain.
+
+use crate::mesh::Point3;
+
+/// The most nearest samples [`SampleCells::nearest`] finds (the projector's default is 2).
+pub const MAX_NEAREST: usize = 7;
+
+/// Two squared distances closer than this relative gap count as a tie: the answer is left to
+/// the caller's exact search, whose rounding and tie order may differ from this scan's.
+const TIE: f64 = 1e-12;
+
+/// Sample points bucketed by cell, each cell's points stored together.
+pub struct SampleCells {
+    origin: Point3,
+    /// Cell edge (mm).
+    h: f64,
+    inv_h: f64,
+    dims: [usize; 3],
+    /// The points of cell `(cx, cy, cz)` at `start[c]..start[c + 1]`, `c = (cz dims_y + cy)
+    /// dims_x + cx` (x fastest, so a row of cells is one slice).
+    start: Vec<u32>,
+    points: Vec<Point3>,
+    /// Index of each stored point in the slice it was built from.
+    items: Vec<u32>,
+}
+
+impl SampleCells {
+    /// Buckets `points` into cubic cells of edge about `h` (mm; enlarged so that there are at
+    /// most 8 cells per point). `None` for no points or a non-finite coordinate or `h`.
+    pub fn new(points: &[Point3], h: f64) -> Option<Self> {
+        if points.is_empty() || points.len() > u32::MAX as usize / 2 || !(h.is_finite() && h > 0.0)
+        {
+            return None;
+        }
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in points {
+            for a in 0..3 {
+                if !p[a].is_finite() {
+                    return None;
+                }
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+        let cells_for = |h: f64| -> f64 { extent.iter().map(|e| (e / h).floor() + 1.0).product() };
+        let mut h = h;
+        while cells_for(h) > 8.0 * points.len() as f64 {
+            h *= 1.25;
+        }
+        let inv_h = 1.0 / h;
+        let dims = extent.map(|e| (e * inv_h) as usize + 1);
+        let cell_of = |p: &Point3| -> usize {
+            let c: [usize; 3] =
+                std::array::from_fn(|a| (((p[a] - lo[a]) * inv_h) as usize).min(dims[a] - 1));
+            (c[2] * dims[1] + c[1]) * dims[0] + c[0]
+        };
+        let n_cells = dims[0] * dims[1] * dims[2];
+        let mut start = vec![0u32; n_cells + 1];
+        for p in points {
+            start[cell_of(p) + 1] += 1;
+        }
+        for c in 0..n_cells {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut stored = vec![[0.0; 3]; points.len()];
+        let mut items = vec![0u32; points.len()];
+        for (i, p) in points.iter().enumerate() {
+            let c = cell_of(p);
+            let at = fill[c] as usize;
+            fill[c] += 1;
+            stored[at] = *p;
+            items[at] = i as u32;
+        }
+        Some(Self {
+            origin: lo,
+            h,
+            inv_h,
+            dims,
+            start,
+            points: stored,
+            items,
+        })
+    }
+
+    /// The `k` (1..=[`MAX_NEAREST`]) points nearest to `p`, nearest first, as indices into the
+    /// slice the cells were built from: the same set as an exact search (a k-d tree's), and with
+    /// `ordered` the same order. `None` where that is not certain: the `k`-th and the next
+    /// (with `ordered`, any two of the first `k + 1`) within [`TIE`] of each other, or `p` too
+    /// far from the samples for the 27 cells scanned (the `k`-th farther than the nearest face
+    /// of their block).
+    pub fn nearest(&self, p: Point3, k: usize, ordered: bool) -> Option<[u32; MAX_NEAREST]> {
+        if k == 0 || k > MAX_NEAREST || !p.iter().all(|x| x.is_finite()) {
+            return None;
+        }
+        // The cell of p, clamped into the grid (a point outside sees the nearest cells).
+        let c: [usize; 3] = std::array::from_fn(|a| {
+            let t = ((p[a] - self.origin[a]) * self.inv_h).floor();
+            t.clamp(0.0, (self.dims[a] - 1) as f64) as usize
+        });
+        // Squared distances and items of the k + 1 nearest seen, ascending.
+        let mut best = [(f64::INFINITY, u32::MAX); MAX_NEAREST + 1];
+        let lo: [usize; 3] = std::array::from_fn(|a| c[a].saturating_sub(1));
+        let hi: [usize; 3] = std::array::from_fn(|a| (c[a] + 1).min(self.dims[a] - 1));
+        for z in lo[2]..=hi[2] {
+            for y in lo[1]..=hi[1] {
+                let row = (z * self.dims[1] + y) * self.dims[0];
+                let (a, b) = (
+                    self.start[row + lo[0]] as usize,
+                    self.start[row + hi[0] + 1] as usize,
+                );
+                // Positions in `points`; the items only of the winners, at the end.
+                for (at, q) in (a..b).zip(&self.points[a..b]) {
+                    let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                    let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                    if d2 < best[k].0 {
+                        let mut s = k;
+                        while s > 0 && best[s - 1].0 > d2 {
+                            best[s] = best[s - 1];
+                            s -= 1;
+                        }
+                        best[s] = (d2, at as u32);
+                    }
+                }
+            }
+        }
+        let outside = self.outside(p, lo, hi);
+        let dk = best[k - 1].0 * (1.0 + TIE);
+        if !(outside > 0.0 && dk < outside * outside) {
+            return None;
+        }
+        let separated = if ordered {
+            (1..=k).all(|s| best[s - 1].0 * (1.0 + TIE) < best[s].0)
+        } else {
+            dk < best[k].0
+        };
+        if !separated {
+            return None;
+        }
+        let mut out = [u32::MAX; MAX_NEAREST];
+        for s in 0..k {
+            out[s] = self.items[best[s].1 as usize];
+        }
+        Some(out)
+    }
+}
+
+impl SampleCells {
+    /// The cell edge (mm).
+    pub fn edge(&self) -> f64 {
+        self.h
+    }
+
+    /// Every point outside the cells `lo..=hi` is at least this far from `p` (the nearest face
+    /// of the block with cells beyond it), less a margin for the rounding of the cell
+    /// assignment.
+    fn outside(&self, p: Point3, lo: [usize; 3], hi: [usize; 3]) -> f64 {
+        let mut outside = f64::INFINITY;
+        for a in 0..3 {
+            if lo[a] > 0 {
+                outside = outside.min(p[a] - (self.origin[a] + lo[a] as f64 * self.h));
+            }
+            if hi[a] + 1 < self.dims[a] {
+                outside = outside.min(self.origin[a] + (hi[a] + 1) as f64 * self.h - p[a]);
+            }
+        }
+        outside - 1e-9 * (1.0 + self.h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The `k` nearest by brute force, nearest first (ties by index).
+    fn brute(points: &[Point3], p: Point3, k: usize) -> Vec<(f64, u32)> {
+        let mut d: Vec<(f64, u32)> = points
+            .iter()
+            .enumerate()
+            .map(|(i, q)| {
+                let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+                (d[0] * d[0] + d[1] * d[1] + d[2] * d[2], i as u32)
+            })
+            .collect();
+        d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        d.truncate(k + 1);
+        d
+    }
+
+    #[test]
+    fn answers_are_the_exact_nearest_or_none() {
+        // A wavy sheet of samples and query points near it, on it and far off it.
+        let mut pts = Vec::new();
+        for i in 0..60 {
+            for j in 0..40 {
+                let (x, y) = (0.7 * i as f64, 0.9 * j as f64);
+                pts.push([x, y, 2.0 * (0.2 * x).sin() * (0.15 * y).cos()]);
+            }
+        }
+        let cells = SampleCells::new(&pts, 1.6).unwrap();
+        let (mut answered, mut far_answered) = (0, 0);
+        let mut seed = 12345u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for t in 0..3000 {
+            let off = [0.0, 0.3, 1.0, 3.0, 20.0][t % 5];
+            let q = pts[(rnd() * pts.len() as f64) as usize];
+            // 20 mm above or below; the others anywhere within their offset.
+            let dz = if off == 20.0 {
+                if rnd() < 0.5 { -off } else { off }
+            } else {
+                off * (2.0 * rnd() - 1.0)
+            };
+            let p = [q[0] + rnd() - 0.5, q[1] + rnd() - 0.5, q[2] + dz];
+            for k in [1, 2, 3] {
+                let exact = brute(&pts, p, k);
+                for ordered in [false, true] {
+                    if let Some(near) = cells.nearest(p, k, ordered) {
+                        answered += 1;
+                        if off == 20.0 {
+                            far_answered += 1;
+                        }
+                        let mut got: Vec<u32> = near[..k].to_vec();
+                        let mut want: Vec<u32> = exact[..k].iter().map(|e| e.1).collect();
+                        if ordered {
+                            assert_eq!(got, want, "{p:?} k {k}");
+                        } else {
+                            got.sort();
+                            want.sort();
+                            assert_eq!(got, want, "{p:?} k {k}");
+                        }
+                    }
+                }
+            }
+        }
+        // Near the sheet nearly everything is answered (4 of 5 points, 3 k, 2 orders: 14,400
+        // questions); 20 mm off it nothing (beyond the two rings).
+        assert!(answered > 13_000, "{answered}");
+        assert_eq!(far_answered, 0);
+    }
+
+    #[test]
+    fn ties_and_distant_points_are_left_to_the_exact_search() {
+        // Two coincident samples (a closed tube's seam) tie for second place.
+        let pts = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [5.0, 5.0, 5.0],
+        ];
+        let cells = SampleCells::new(&pts, 1.0).unwrap();
+        let p = [0.1, 0.0, 0.0];
+        assert_eq!(cells.nearest(p, 2, false), None);
+        assert_eq!(cells.nearest(p, 2, true), None);
+        // The first and the tied pair: a certain set, but not a certain order.
+        let s = cells.nearest(p, 3, false).unwrap();
+        let mut set = s[..3].to_vec();
+        set.sort();
+        assert_eq!(set, vec![0, 1, 2]);
+        assert_eq!(cells.nearest(p, 3, true), None);
+        assert_eq!(cells.nearest(p, 1, true).unwrap()[0], 0);
+        // Just outside the samples' box (no cells beyond): still answered; far outside, not.
+        assert_eq!(cells.nearest([5.5, 5.5, 5.5], 1, false).unwrap()[0], 3);
+        assert_eq!(cells.nearest([40.0, 30.0, 2.0], 1, false), None);
+        assert!(SampleCells::new(&[], 1.0).is_none());
+        assert!(SampleCells::new(&[[f64::NAN, 0.0, 0.0]], 1.0).is_none());
+    }
+}
