@@ -161,8 +161,9 @@ pub struct AlignOptions {
     /// Default 0.05: against 0 it improves the six synthetic aortas' model (`tests/ssm.rs`,
     /// generalization at 1 mode 0.88 -> 0.31 mm, specificity 0.46 -> 0.28 mm, compactness 1.07
     /// -> 0.83 mm^2) and the synthetic leave-one-out fit of `tests/fit.rs` (fitted to clean
-    /// 0.094 -> 0.085 mm RMS), and leaves SynthAorta's optimized correspondence where it was
-    /// (BENCHMARKS.md, issue 16).
+    /// 0.094 -> 0.085 mm RMS); on SynthAorta the optimized correspondence stays where it was
+    /// (2.896 -> 2.883 mm from the truth) and its leave-one-out fit is a little worse (0.335 ->
+    /// 0.358 mm; BENCHMARKS.md, issue 16).
     pub roll_weight: f64,
 }
 
