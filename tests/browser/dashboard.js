@@ -124,8 +124,12 @@ async function main() {
     }
     log("progress seen:", seen.map((s) => s.value.toFixed(3) + (s.stage ? " " + s.stage : "")).join(" | "));
     check(seen[seen.length - 1].state === "succeeded", "the training job succeeded");
+    // The server reads the job every 200 ms for its event stream, and this three-shape training
+    // itself now ends within one such period on a quiet machine (the bar then shows the wait for
+    // the preprocessing jobs, then full): one value strictly between 0 and 1 is what the bar
+    // can be relied on to show, not more.
     const between = new Set(seen.filter((s) => s.value > 0 && s.value < 1).map((s) => s.value));
-    check(between.size >= 2, "the progress bar moved through " + between.size + " intermediate values");
+    check(between.size >= 1, "the progress bar moved through " + between.size + " intermediate values");
     check(seen.some((s) => s.stage.includes("stage:")), "the bar named a stage");
 
     // The model page: the mean drawn, the first slider deforms it.
