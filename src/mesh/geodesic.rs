@@ -313,26 +313,13 @@ pub fn generatrix_with(
     seed: usize,
     ends: Ends,
 ) -> Result<Generatrix, GeodesicError> {
-    generatrix_penalized(mesh, topo, bottom_loop, top_loop, seed, ends, None)
+    generatrix_guided(mesh, topo, bottom_loop, top_loop, seed, ends, None)
 }
 
-/// [`generatrix_with`] on edges whose lengths are scaled by per-vertex penalties (see
-/// [`Fronts::with_penalty`]): a path kept near a curve given off the edges (the exact cut's
-/// geodesic, `param::exact`). The whole path's length is still in mm.
+/// [`generatrix_with`] on edges whose lengths are scaled by per-vertex penalties, one per vertex
+/// (see [`Fronts::with_penalty`]; `None`: plain lengths): a path kept near a curve given off the
+/// edges (the exact cut's geodesic, `param::exact`). The whole path's length is still in mm.
 pub fn generatrix_guided(
-    mesh: &Mesh,
-    topo: &Topology,
-    bottom_loop: &[usize],
-    top_loop: &[usize],
-    seed: usize,
-    ends: Ends,
-    penalty: &[f64],
-) -> Result<Generatrix, GeodesicError> {
-    assert_eq!(penalty.len(), mesh.n_vertices(), "one penalty per vertex");
-    generatrix_penalized(mesh, topo, bottom_loop, top_loop, seed, ends, Some(penalty))
-}
-
-fn generatrix_penalized(
     mesh: &Mesh,
     topo: &Topology,
     bottom_loop: &[usize],
@@ -342,6 +329,9 @@ fn generatrix_penalized(
     penalty: Option<&[f64]>,
 ) -> Result<Generatrix, GeodesicError> {
     let n = mesh.n_vertices();
+    if let Some(pen) = penalty {
+        assert_eq!(pen.len(), n, "one penalty per vertex");
+    }
     if seed >= n {
         return Err(GeodesicError::SeedOutOfRange {
             seed,
@@ -659,7 +649,7 @@ mod tests {
         let seed = 10 * 40;
         let plain = generatrix(&m, &topo, &b, &t, seed).unwrap();
         let zero = vec![0.0; m.n_vertices()];
-        let same = generatrix_guided(&m, &topo, &b, &t, seed, Ends::Geodesic, &zero).unwrap();
+        let same = generatrix_guided(&m, &topo, &b, &t, seed, Ends::Geodesic, Some(&zero)).unwrap();
         assert_eq!(same, plain);
         let column = |v: usize| v % 40;
         assert!(
@@ -670,7 +660,7 @@ mod tests {
         let pen: Vec<f64> = (0..m.n_vertices())
             .map(|v| if column(v) == 2 { 0.0 } else { 50.0 })
             .collect();
-        let g = generatrix_guided(&m, &topo, &b, &t, seed, Ends::Geodesic, &pen).unwrap();
+        let g = generatrix_guided(&m, &topo, &b, &t, seed, Ends::Geodesic, Some(&pen)).unwrap();
         // Off it: the seed, its neighbour on the way over, and the second half's two steps
         // round the first half's neighbours (which the simple-cut rule blocks).
         let off = g.path.iter().filter(|&&v| column(v) != 2).count();

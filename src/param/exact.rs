@@ -13,7 +13,7 @@
 use super::{ParamError, SeedRule, seed_vertex};
 use crate::mesh::align::EndAnchors;
 use crate::mesh::closest::MeshLocator;
-use crate::mesh::geodesic::Generatrix;
+use crate::mesh::geodesic::{Ends, Generatrix, GeodesicError, generatrix_guided};
 use crate::mesh::{Mesh, Point3, Topology, vec3};
 
 /// Rows of the shift table: the shift at v = k / (ROWS - 1), interpolated between.
@@ -88,6 +88,7 @@ fn wrap(u: f64) -> f64 {
 pub(super) fn exact_seed(
     mesh: &Mesh,
     topo: &Topology,
+    locator: &MeshLocator,
     bottom: &[usize],
     top: &[usize],
     rule: &SeedRule,
@@ -103,7 +104,7 @@ pub(super) fn exact_seed(
             Ok(Some((v, p[v])))
         }
         SeedRule::Point { point } => {
-            let a = MeshLocator::new(mesh).closest(point).point;
+            let a = locator.closest(point).point;
             Ok(Some((nearest_vertex(a), a)))
         }
         SeedRule::MidSide { side } => {
@@ -192,6 +193,64 @@ fn loop_nearest(p: &[Point3], lp: &[usize], x: Point3) -> (Point3, f64) {
     (point, if f > 0.5 { f - 1.0 } else { f })
 }
 
+/// How strongly the exact cut's edge path keeps to the straightened generatrix: a vertex one
+/// mean edge off it makes its edges cost `1 + GUIDE_WEIGHT` times their length.
+const GUIDE_WEIGHT: f64 = 4.0;
+
+/// The exact cut's generatrix ([`guided_cut`]) and the tube it cuts.
+pub(super) struct GuidedCut {
+    pub generatrix: Generatrix,
+    /// The tube with the generatrix's inner vertices moved onto the geodesic ([`onto_guide`]).
+    pub tube: Mesh,
+    /// The mean distance (mm) of the generatrix's vertices from the geodesic: as `first` was
+    /// traced, and as traced again near it (before the move).
+    pub to_geodesic_mm: [f64; 2],
+}
+
+/// The edge path `first` (traced through the seed vertex nearest to `a`, ends nearest to `a`)
+/// straightened into a geodesic ([`straightened`]), traced again near it (vertex penalties
+/// `GUIDE_WEIGHT (d / mean edge)^2`) and its vertices moved onto it, so that the cut neither
+/// wanders nor zigzags with the meshing.
+pub(super) fn guided_cut(
+    tube: &Mesh,
+    topo: &Topology,
+    locator: &MeshLocator,
+    bottom: &[usize],
+    top: &[usize],
+    first: &Generatrix,
+    a: Point3,
+) -> Result<GuidedCut, GeodesicError> {
+    let guide = straightened(tube, locator, bottom, top, first, a);
+    let h = crate::mesh::trim::mean_edge_length(tube);
+    let penalty = guide_penalty(tube, &guide, h, GUIDE_WEIGHT);
+    let generatrix = generatrix_guided(
+        tube,
+        topo,
+        bottom,
+        top,
+        first.seed(),
+        Ends::NearestTo(a),
+        Some(&penalty),
+    )?;
+    let to_geodesic_mm = [
+        path_distance(tube, &first.path, &guide),
+        path_distance(tube, &generatrix.path, &guide),
+    ];
+    let moved = onto_guide(tube, topo, &generatrix.path, &guide);
+    Ok(GuidedCut {
+        tube: tube.with_vertices(moved).expect("moved along the surface"),
+        generatrix,
+        to_geodesic_mm,
+    })
+}
+
+/// The mean distance of the vertices of `path` from the polyline `guide`, mm.
+fn path_distance(tube: &Mesh, path: &[usize], guide: &[Point3]) -> f64 {
+    let p = tube.vertices();
+    let total: f64 = path.iter().map(|&v| polyline_distance(guide, p[v])).sum();
+    total / path.len().max(1) as f64
+}
+
 /// Points per mm that the straightened generatrix ends with (about 0.5 mm apart).
 const GUIDE_DENSITY: f64 = 2.0;
 /// Relaxation sweeps per resolution level, at most; a level stops earlier once no point moves
@@ -212,7 +271,7 @@ const GUIDE_TOLERANCE: f64 = 1e-5;
 /// to the locally shortest curve through the ends, with its points evenly spaced. (Written here:
 /// exact polyhedral geodesics, e.g. MMP or path flipping, are in no crate of ours, and the
 /// landmarks need the curve only to well under an edge.)
-pub(super) fn straightened(
+fn straightened(
     tube: &Mesh,
     locator: &MeshLocator,
     bottom: &[usize],
@@ -309,7 +368,7 @@ fn resample(pts: &[Point3], n: usize) -> Vec<Point3> {
 /// How far each vertex lies from the polyline `guide`, in units of `scale`, squared and
 /// times `weight`: the penalties ([`crate::mesh::geodesic::generatrix_guided`]) that keep the
 /// generatrix's edge path near the guide.
-pub(super) fn guide_penalty(tube: &Mesh, guide: &[Point3], scale: f64, weight: f64) -> Vec<f64> {
+fn guide_penalty(tube: &Mesh, guide: &[Point3], scale: f64, weight: f64) -> Vec<f64> {
     tube.vertices()
         .iter()
         .map(|&x| {
@@ -327,12 +386,7 @@ pub(super) fn guide_penalty(tube: &Mesh, guide: &[Point3], scale: f64, weight: f
 /// meshes). A move that would turn one of the vertex's faces by more than `MAX_TURN` (against
 /// its normal before) is halved, up to four times, or not made. Returns every vertex's position,
 /// moved or not.
-pub(super) fn onto_guide(
-    tube: &Mesh,
-    topo: &Topology,
-    path: &[usize],
-    guide: &[Point3],
-) -> Vec<Point3> {
+fn onto_guide(tube: &Mesh, topo: &Topology, path: &[usize], guide: &[Point3]) -> Vec<Point3> {
     let mut p = tube.vertices().to_vec();
     let faces = tube.faces();
     let normal = |p: &[Point3], f: usize| {
@@ -392,7 +446,7 @@ fn closest_point_on_segment(x: Point3, a: Point3, b: Point3) -> Point3 {
 }
 
 /// Distance from `x` to the polyline `pts`.
-pub(super) fn polyline_distance(pts: &[Point3], x: Point3) -> f64 {
+fn polyline_distance(pts: &[Point3], x: Point3) -> f64 {
     if pts.len() == 1 {
         return vec3::dist(pts[0], x);
     }

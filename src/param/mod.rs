@@ -17,7 +17,7 @@ pub use sample::{SampleError, grid_params, sample_grid};
 pub use stretch::{StretchOptions, StretchReport, StretchStatus};
 
 use crate::mesh::closest::MeshLocator;
-use crate::mesh::geodesic::{Ends, Generatrix, GeodesicError, generatrix_guided, generatrix_with};
+use crate::mesh::geodesic::{Ends, Generatrix, GeodesicError, generatrix_with};
 use crate::mesh::{Mesh, Point3, Topology, vec3};
 
 /// Which boundary loop is the bottom (v = 0); the other is the top (v = 1).
@@ -226,8 +226,10 @@ pub fn parametrize(
 ) -> Result<(Parametrization, ParamReport), ParamError> {
     let topo = Topology::build(mesh);
     let [bottom, top] = tube_loops(mesh, &topo, &opts.bottom)?;
-    let (seed, exact) = if opts.exact_cut {
-        match exact::exact_seed(mesh, &topo, &bottom, &top, &opts.seed)? {
+    // The exact cut's nearest points on the tube: the seed's, and the straightened generatrix's.
+    let locator = opts.exact_cut.then(|| MeshLocator::new(mesh));
+    let (seed, exact) = if let Some(locator) = &locator {
+        match exact::exact_seed(mesh, &topo, locator, &bottom, &top, &opts.seed)? {
             Some((v, a)) => (v, Some(a)),
             None => (seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?, None),
         }
@@ -239,20 +241,13 @@ pub fn parametrize(
         None => Ends::Geodesic,
     };
     let mut cut_line = generatrix_with(mesh, &topo, &bottom, &top, seed, ends)?;
-    // The exact cut: the edge path traced again, kept near the generatrix straightened into a
-    // geodesic, so that it does not wander with the meshing (`exact::straightened`).
     let mut cut_to_geodesic_mm = None;
     let mut smoothed_cut = None;
-    if let Some(a) = exact {
-        let locator = MeshLocator::new(mesh);
-        let guide = exact::straightened(mesh, &locator, &bottom, &top, &cut_line, a);
-        let h = crate::mesh::trim::mean_edge_length(mesh);
-        let penalty = exact::guide_penalty(mesh, &guide, h, GUIDE_WEIGHT);
-        let before = path_distance(mesh, &cut_line.path, &guide);
-        cut_line = generatrix_guided(mesh, &topo, &bottom, &top, seed, ends, &penalty)?;
-        cut_to_geodesic_mm = Some([before, path_distance(mesh, &cut_line.path, &guide)]);
-        let moved = exact::onto_guide(mesh, &topo, &cut_line.path, &guide);
-        smoothed_cut = Some(mesh.with_vertices(moved).expect("moved along the surface"));
+    if let (Some(a), Some(locator)) = (exact, &locator) {
+        let guided = exact::guided_cut(mesh, &topo, locator, &bottom, &top, &cut_line, a)?;
+        cut_line = guided.generatrix;
+        cut_to_geodesic_mm = Some(guided.to_geodesic_mm);
+        smoothed_cut = Some(guided.tube);
     }
     let mesh = smoothed_cut.as_ref().unwrap_or(mesh);
     let disk = cut::cut_open_with(mesh, &topo, &bottom, &top, &cut_line, opts.exact_cut)?;
@@ -307,20 +302,6 @@ pub fn parametrize(
         cut_shift,
     };
     Ok((param, report))
-}
-
-/// How strongly the exact cut's edge path keeps to the straightened generatrix: a vertex one
-/// mean edge off it makes its edges cost `1 + GUIDE_WEIGHT` times their length.
-const GUIDE_WEIGHT: f64 = 4.0;
-
-/// The mean distance of the vertices of `path` from the polyline `guide`, mm.
-fn path_distance(mesh: &Mesh, path: &[usize], guide: &[Point3]) -> f64 {
-    let p = mesh.vertices();
-    let total: f64 = path
-        .iter()
-        .map(|&v| exact::polyline_distance(guide, p[v]))
-        .sum();
-    total / path.len().max(1) as f64
 }
 
 /// Checks the tube preconditions and returns [bottom, top] loops in the faces' winding.
