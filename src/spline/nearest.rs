@@ -102,10 +102,51 @@ impl SampleCells {
             let t = ((p[a] - self.origin[a]) * self.inv_h).floor();
             t.clamp(0.0, (self.dims[a] - 1) as f64) as usize
         });
-        // Squared distances and items of the k + 1 nearest seen, ascending.
-        let mut best = [(f64::INFINITY, u32::MAX); MAX_NEAREST + 1];
         let lo: [usize; 3] = std::array::from_fn(|a| c[a].saturating_sub(1));
         let hi: [usize; 3] = std::array::from_fn(|a| (c[a] + 1).min(self.dims[a] - 1));
+        self.scan(p, k, ordered, lo, hi)
+    }
+
+    /// [`SampleCells::nearest`] for a point whose `k`-th nearest sample is known to lie within
+    /// `bound` (mm; e.g. the distance of the `k`-th nearest of a few samples around it): only
+    /// the cells meeting the ball of that radius are scanned, so for a point near the surface
+    /// a few cells instead of 27, and a point farther off still gets an answer. The same set
+    /// (with `ordered`, order) as an exact search, or `None` on a tie.
+    pub fn nearest_within(
+        &self,
+        p: Point3,
+        k: usize,
+        ordered: bool,
+        bound: f64,
+    ) -> Option<[u32; MAX_NEAREST]> {
+        if k == 0 || k > MAX_NEAREST || !p.iter().all(|x| x.is_finite()) || !(bound >= 0.0) {
+            return None;
+        }
+        // A hair wider than the bound, so the k-th nearest is certainly inside the block and
+        // strictly nearer than its faces (the rounding of the bound and of the assignment).
+        let r = bound * (1.0 + 1e-9) + 1e-9 * (1.0 + self.h);
+        let cell = |x: f64, a: usize| -> usize {
+            let t = ((x - self.origin[a]) * self.inv_h).floor();
+            t.clamp(0.0, (self.dims[a] - 1) as f64) as usize
+        };
+        let lo: [usize; 3] = std::array::from_fn(|a| cell(p[a] - r, a));
+        let hi: [usize; 3] = std::array::from_fn(|a| cell(p[a] + r, a));
+        self.scan(p, k, ordered, lo, hi)
+    }
+
+    /// The `k` nearest of the points in the cells `lo..=hi`, if they are certainly the `k`
+    /// nearest of all (nearer than the block's faces) and separated from the next by [`TIE`]
+    /// (with `ordered`, every consecutive pair of the first `k + 1`).
+    fn scan(
+        &self,
+        p: Point3,
+        k: usize,
+        ordered: bool,
+        lo: [usize; 3],
+        hi: [usize; 3],
+    ) -> Option<[u32; MAX_NEAREST]> {
+        // Squared distances and items of the k + 1 nearest seen, ascending.
+        let mut best = [(f64::INFINITY, u32::MAX); MAX_NEAREST + 1];
         for z in lo[2]..=hi[2] {
             for y in lo[1]..=hi[1] {
                 let row = (z * self.dims[1] + y) * self.dims[0];
@@ -245,6 +286,64 @@ mod tests {
         // questions); 20 mm off it nothing (beyond the two rings).
         assert!(answered > 13_000, "{answered}");
         assert_eq!(far_answered, 0);
+    }
+
+    #[test]
+    fn answers_within_a_bound_are_the_exact_nearest_or_none() {
+        // The wavy sheet again; the bound is the true k-th distance times a factor from 0.3
+        // (a wrong bound: the answer must still be exact or absent) to 3.
+        let mut pts = Vec::new();
+        for i in 0..60 {
+            for j in 0..40 {
+                let (x, y) = (0.7 * i as f64, 0.9 * j as f64);
+                pts.push([x, y, 2.0 * (0.2 * x).sin() * (0.15 * y).cos()]);
+            }
+        }
+        let cells = SampleCells::new(&pts, 1.6).unwrap();
+        let mut seed = 777u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut asked, mut answered) = (0, 0);
+        for t in 0..3000 {
+            let off = [0.0, 0.3, 1.0, 3.0][t % 4];
+            let q = pts[(rnd() * pts.len() as f64) as usize];
+            let p = [
+                q[0] + rnd() - 0.5,
+                q[1] + rnd() - 0.5,
+                q[2] + off * (2.0 * rnd() - 1.0),
+            ];
+            for k in [1, 2, 3] {
+                let exact = brute(&pts, p, k);
+                let true_bound = exact[k - 1].0.sqrt();
+                for factor in [0.3, 1.0, 1.2, 3.0] {
+                    for ordered in [false, true] {
+                        let valid = factor >= 1.0;
+                        asked += valid as usize;
+                        if let Some(near) = cells.nearest_within(p, k, ordered, factor * true_bound)
+                        {
+                            answered += valid as usize;
+                            let mut got: Vec<u32> = near[..k].to_vec();
+                            let mut want: Vec<u32> = exact[..k].iter().map(|e| e.1).collect();
+                            if !ordered {
+                                got.sort();
+                                want.sort();
+                            }
+                            assert_eq!(got, want, "{p:?} k {k} factor {factor}");
+                        }
+                    }
+                }
+            }
+        }
+        // With a true bound only ties (none on this sheet but by chance) go unanswered.
+        assert!(
+            answered as f64 > 0.99 * asked as f64,
+            "{answered} of {asked}"
+        );
+        assert_eq!(cells.nearest_within([0.0; 3], 1, false, f64::NAN), None);
     }
 
     #[test]

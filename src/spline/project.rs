@@ -69,6 +69,8 @@ pub struct Projector<'a> {
     /// Parameter distance between neighbouring samples, `[u, v]`.
     spacing: [f64; 2],
     tree: ImmutableKdTree<f64, 3>,
+    /// Mean distance between neighbouring samples (mm).
+    step: f64,
     /// The same samples in cells: the starts of points near the surface without the tree.
     cells: Option<SampleCells>,
     opts: ProjectOptions,
@@ -93,7 +95,8 @@ impl<'a> Projector<'a> {
         // Construction fails only for an empty slice, which m, n >= 2 rule out.
         let tree = ImmutableKdTree::new_from_slice(&pts)
             .map_err(|_| SplineError::GridTooSmall { m, n })?;
-        let cells = SampleCells::new(&pts, CELL_SPACINGS * mean_step(&pts, m, n));
+        let step = mean_step(&pts, m, n);
+        let cells = SampleCells::new(&pts, CELL_SPACINGS * step);
         let spacing = [
             (us[m - 1] - us[0]) / (m - 1) as f64,
             (vs[n - 1] - vs[0]) / (n - 1) as f64,
@@ -105,6 +108,7 @@ impl<'a> Projector<'a> {
             vs,
             spacing,
             tree,
+            step,
             cells,
             opts,
         })
@@ -161,6 +165,25 @@ impl<'a> Projector<'a> {
 
     /// The closest point of the surface to `p` (mm).
     pub fn project(&self, p: Point3) -> ClosestPoint {
+        self.global(p, |u, v| self.surface.derivs(u, v), false)
+    }
+
+    /// [`Projector::project`] with the surface evaluated from its polynomial patches and
+    /// Newton's quadratic stop: the same closest point, its distance equal to rounding
+    /// (about 1e-16 relative), in about half the time. For many projections whose figures
+    /// need not be bit for bit those of `project` (the model evaluation).
+    pub fn project_quick(&self, p: Point3) -> ClosestPoint {
+        self.global(p, |u, v| self.patches.d2(u, v), true)
+    }
+
+    /// The global search: a Newton run from each of the `starts` nearest samples, the best
+    /// result.
+    fn global(
+        &self,
+        p: Point3,
+        derivs: impl Fn(f64, f64) -> SurfaceDerivs + Copy,
+        quadratic: bool,
+    ) -> ClosestPoint {
         let near = self.starts(p, true, f64::INFINITY);
         let slow;
         let items: &[u32] = match &near {
@@ -173,36 +196,20 @@ impl<'a> Projector<'a> {
         let mut best: Option<ClosestPoint> = None;
         for &item in items {
             let (u0, v0) = self.param(item);
-            let c = newton(
-                self.surface,
-                |u, v| self.surface.derivs(u, v),
-                p,
-                u0,
-                v0,
-                &self.opts,
-            );
+            let c = newton(self.surface, derivs, p, u0, v0, &self.opts, quadratic);
             if best.is_none_or(|b| c.distance < b.distance) {
                 best = Some(c);
             }
         }
-        best.unwrap_or_else(|| {
-            newton(
-                self.surface,
-                |u, v| self.surface.derivs(u, v),
-                p,
-                0.5,
-                0.5,
-                &self.opts,
-            )
-        })
+        best.unwrap_or_else(|| newton(self.surface, derivs, p, 0.5, 0.5, &self.opts, quadratic))
     }
 
     /// The closest point found by one Newton run from the parameters `(u0, v0)` (e.g. those
     /// of a nearby point already projected), without the sample-tree search, the surface
     /// evaluated from its polynomial patches (the same values up to rounding, several times
     /// cheaper than the Cox-de Boor recursion). When that run does not converge, ends on the
-    /// domain's boundary or away from the global search's starts, [`Projector::project`]
-    /// instead, so the result is the one the global search gives.
+    /// domain's boundary or away from the global search's starts, [`Projector::project_quick`]
+    /// instead, so the result is the one the global search gives (to rounding).
     pub fn project_from(&self, p: Point3, u0: f64, v0: f64) -> ClosestPoint {
         let c = newton(
             self.surface,
@@ -211,6 +218,7 @@ impl<'a> Projector<'a> {
             u0,
             v0,
             &self.opts,
+            true,
         );
         let (ulo, uhi) = self.surface.knots_u().domain();
         let (vlo, vhi) = self.surface.knots_v().domain();
@@ -220,7 +228,7 @@ impl<'a> Projector<'a> {
         if c.converged && !edge && self.starts_agree(p, c.u, c.v, c.distance) {
             return c;
         }
-        self.project(p)
+        self.project_quick(p)
     }
 
     /// The parameters of sample `item`.
@@ -241,6 +249,19 @@ impl<'a> Projector<'a> {
     /// point is near two sheets of the surface, or far from it), the global search decides.
     fn starts_agree(&self, p: Point3, u: f64, v: f64, distance: f64) -> bool {
         let near = |item: &u32| self.in_box(*item, u, v);
+        // The nearest samples of a point `distance` off the surface lie about
+        // sqrt(distance^2 + step^2) away (its foot among them, about a sample step apart): the
+        // cells within that ball give them exactly when the estimate holds (the scan
+        // certifies itself), at a fraction of the 27 cells' cost; else the full search.
+        let bound = (distance * distance + self.step * self.step).sqrt();
+        if let Some(items) = self
+            .cells
+            .as_ref()
+            .filter(|c| bound <= WITHIN_CELLS * c.edge())
+            .and_then(|c| c.nearest_within(p, self.opts.starts.max(1), false, bound))
+        {
+            return items[..self.opts.starts.max(1)].iter().all(near);
+        }
         // Only the set counts here, not its order.
         match self.starts(p, false, distance) {
             Some((items, count)) => items[..count].iter().all(near),
@@ -269,6 +290,10 @@ impl<'a> Projector<'a> {
 /// surface finds its nearest samples in the 27 cells around it.
 const CELL_SPACINGS: f64 = 2.0;
 
+/// [`Projector::starts_agree`] scans the cells within its corner bound up to this many cell
+/// edges; beyond, the k-d tree (whose cost grows more slowly with the distance).
+const WITHIN_CELLS: f64 = 1.5;
+
 /// Mean distance between neighbouring samples of the `m x n` grid `pts` (u slowest), mm.
 fn mean_step(pts: &[Point3], m: usize, n: usize) -> f64 {
     let mut sum = 0.0;
@@ -293,6 +318,10 @@ fn mean_step(pts: &[Point3], m: usize, n: usize) -> f64 {
 /// Gauss-Newton where the full Hessian is not positive definite (far from the surface, on the
 /// concave side of a tight bend), and backtracks so `f` never increases.
 /// `derivs` evaluates the surface (the B-spline itself, or its polynomial patches).
+/// `quadratic`: also stop once two full Newton steps in a row (positive definite Hessian, no
+/// backtracking) contract so fast that the next one, extrapolated at the last step's rate of
+/// contraction (pessimistic for Newton's quadratic convergence), would move the parameters by
+/// less than the tolerance: saves the last evaluation, which would confirm the tolerance.
 fn newton(
     s: &BSplineSurface,
     derivs: impl Fn(f64, f64) -> SurfaceDerivs,
@@ -300,6 +329,7 @@ fn newton(
     u0: f64,
     v0: f64,
     opts: &ProjectOptions,
+    quadratic: bool,
 ) -> ClosestPoint {
     let (ulo, uhi) = s.knots_u().domain();
     let (vlo, vhi) = s.knots_v().domain();
@@ -309,6 +339,8 @@ fn newton(
     let mut f = 0.5 * dot(r, r);
     let mut iterations = 0;
     let mut converged = false;
+    // The last full Newton step's move (infinite after any other step).
+    let mut last_move = f64::INFINITY;
     while iterations < opts.max_iterations {
         iterations += 1;
         let g = [dot(r, d.su), dot(r, d.sv)];
@@ -333,7 +365,7 @@ fn newton(
             converged = true;
             break;
         }
-        let step = solve_step(&full, &gn, pg, fix_u, fix_v);
+        let (step, newton_step) = solve_step(&full, &gn, pg, fix_u, fix_v);
         // Backtracking on the clamped step.
         let mut t = 1.0;
         let mut accepted = false;
@@ -353,9 +385,16 @@ fn newton(
                 r = rn;
                 f = fn_;
                 accepted = true;
-                if moved < opts.tolerance {
+                let full_step = newton_step && t == 1.0;
+                if moved < opts.tolerance
+                    || (quadratic
+                        && full_step
+                        && last_move.is_finite()
+                        && moved * (moved / last_move) < opts.tolerance)
+                {
                     converged = true;
                 }
+                last_move = if full_step { moved } else { f64::INFINITY };
                 break;
             }
             t *= 0.5;
@@ -379,14 +418,14 @@ fn newton(
 }
 
 /// Newton step `H^{-1} g` on the free coordinates; Gauss-Newton (plus a tiny ridge) when the
-/// full Hessian is not positive definite.
+/// full Hessian is not positive definite. Also whether it was the full Newton step.
 fn solve_step(
     full: &[[f64; 2]; 2],
     gn: &[[f64; 2]; 2],
     g: [f64; 2],
     fix_u: bool,
     fix_v: bool,
-) -> [f64; 2] {
+) -> ([f64; 2], bool) {
     let pd = |h: &[[f64; 2]; 2]| {
         let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
         match (fix_u, fix_v) {
@@ -396,11 +435,12 @@ fn solve_step(
             (true, true) => true,
         }
     };
-    let mut h = if pd(full) { *full } else { *gn };
+    let use_full = pd(full);
+    let mut h = if use_full { *full } else { *gn };
     let ridge = 1e-12 * (gn[0][0] + gn[1][1]).max(f64::MIN_POSITIVE);
     h[0][0] += ridge;
     h[1][1] += ridge;
-    match (fix_u, fix_v) {
+    let step = match (fix_u, fix_v) {
         (true, true) => [0.0, 0.0],
         (true, false) => [0.0, g[1] / h[1][1]],
         (false, true) => [g[0] / h[0][0], 0.0],
@@ -411,7 +451,8 @@ fn solve_step(
                 (h[0][0] * g[1] - h[1][0] * g[0]) / det,
             ]
         }
-    }
+    };
+    (step, use_full)
 }
 
 #[cfg(test)]
@@ -542,6 +583,42 @@ mod tests {
         }
         // The points within about a sample step of the surface.
         assert!(from_cells > 150, "{from_cells}");
+    }
+
+    #[test]
+    fn the_agreement_check_decides_as_the_tree() {
+        // Points near and off the tube, each checked against the parameters of its warm
+        // Newton result and of nearby and distant parameters: the check answers as the tree's
+        // own starts would, with the corner bound or without.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        let (mut yes, mut no) = (0, 0);
+        for k in 0..600 {
+            let (u, v) = ((k as f64 * 0.618_034) % 1.0, (k as f64 * 0.381_966) % 1.0);
+            let off = [0.0, 0.3, -0.8, 1.5, -4.0, 9.0][k % 6];
+            let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
+            let c = pr.project_from(q, u, v);
+            for (cu, cv) in [
+                (c.u, c.v),
+                (c.u + 0.01, c.v),
+                (c.u, c.v - 0.03),
+                (1.0 - c.u, c.v),
+            ] {
+                let (cu, cv) = (cu.clamp(0.0, 1.0), cv.clamp(0.0, 1.0));
+                let want = pr.tree_starts(q).iter().all(|&i| pr.in_box(i, cu, cv));
+                assert_eq!(
+                    pr.starts_agree(q, cu, cv, c.distance),
+                    want,
+                    "{q:?} at {cu}, {cv}"
+                );
+                if want {
+                    yes += 1;
+                } else {
+                    no += 1;
+                }
+            }
+        }
+        assert!(yes > 500 && no > 500, "{yes} agree, {no} do not");
     }
 
     #[test]

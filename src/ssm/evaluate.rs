@@ -218,14 +218,34 @@ pub fn evaluate(
             let sub = SubModel::new(landmarks, &members, grid, weighting, &used, m_loo)?;
             let s = sub.coefficients_scaled(landmarks, &members, &landmarks[i]);
             let mut x: Vec<Point3> = used.iter().map(|&l| sub.mean[l]).collect();
-            // A reconstruction can lie a few mm off its shape, where the surface (a sinus
-            // bulge, the seam) has more than one local closest point; these few projections
-            // take the global search, as the reference does.
-            Ok((0..m_loo)
+            let recon: Vec<Vec<Point3>> = (0..m_loo)
                 .map(|k| {
                     sub.add_mode(&mut x, k, s[k]);
-                    mean_distance(&projectors[i], &x, 1)
+                    x.clone()
                 })
+                .collect();
+            // Per landmark the first mode count's distance by the global search, each next
+            // one's started from the last closest point (`project_from`, which takes the
+            // global search wherever the start could matter: a reconstruction can lie a few
+            // mm off its shape, near a sinus bulge or the seam, with more than one local
+            // closest point).
+            let proj = &projectors[i];
+            let d: Vec<Vec<f64>> = (0..x.len())
+                .into_par_iter()
+                .map(|t| {
+                    let mut c = proj.project_quick(recon[0][t]);
+                    let mut out = Vec::with_capacity(m_loo);
+                    out.push(c.distance);
+                    for r in &recon[1..] {
+                        c = proj.project_from(r[t], c.u, c.v);
+                        out.push(c.distance);
+                    }
+                    out
+                })
+                .collect();
+            // Summed in landmark order, as the reference sums them.
+            Ok((0..m_loo)
+                .map(|k| d.iter().map(|v| v[k]).sum::<f64>() / x.len() as f64)
                 .collect())
         })
         .collect();
@@ -248,7 +268,7 @@ pub fn evaluate(
     let mean_used: Vec<Point3> = used.iter().map(|&l| full.mean[l]).collect();
     let at_mean: Vec<Vec<ClosestPoint>> = projectors
         .par_iter()
-        .map(|p| mean_used.iter().map(|&x| p.project(x)).collect())
+        .map(|p| mean_used.iter().map(|&x| p.project_quick(x)).collect())
         .collect();
     let spec: Vec<Vec<f64>> = draws
         .par_iter()
