@@ -204,31 +204,51 @@ impl<'a> Projector<'a> {
         best.unwrap_or_else(|| newton(self.surface, derivs, p, 0.5, 0.5, &self.opts, quadratic))
     }
 
-    /// The closest point found by one Newton run from the parameters `(u0, v0)` (e.g. those
-    /// of a nearby point already projected), without the sample-tree search, the surface
-    /// evaluated from its polynomial patches (the same values up to rounding, several times
-    /// cheaper than the Cox-de Boor recursion). When that run does not converge, ends on the
-    /// domain's boundary or away from the global search's starts, [`Projector::project_quick`]
-    /// instead, so the result is the one the global search gives (to rounding).
+    /// The closest point found by a Newton run from the parameters `(u0, v0)` (e.g. those of
+    /// a nearby point already projected), the surface evaluated from its polynomial patches
+    /// (the same values up to rounding, several times cheaper than the Cox-de Boor recursion),
+    /// with the result the global search ([`Projector::project_quick`]) gives, to rounding:
+    /// the global search's starts (`p`'s nearest samples) within two sample spacings of the
+    /// run's end would end there too, so Newton runs only from the others, and the best
+    /// result wins as in the global search. Where no start is that near (the point is near
+    /// two sheets of the surface, across a closed tube's seam or far off), the runs from the
+    /// starts alone decide; where the warm run does not converge, the global search.
     pub fn project_from(&self, p: Point3, u0: f64, v0: f64) -> ClosestPoint {
-        let c = newton(
-            self.surface,
-            |u, v| self.patches.d2(u, v),
-            p,
-            u0,
-            v0,
-            &self.opts,
-            true,
-        );
-        let (ulo, uhi) = self.surface.knots_u().domain();
-        let (vlo, vhi) = self.surface.knots_v().domain();
-        // On the boundary the run may have stopped at a seam (a closed tube's u = 0 = 1) with
-        // the closest point just across it: the global search decides there.
-        let edge = c.u <= ulo || c.u >= uhi || c.v <= vlo || c.v >= vhi;
-        if c.converged && !edge && self.starts_agree(p, c.u, c.v, c.distance) {
-            return c;
+        let quick = |u, v| {
+            newton(
+                self.surface,
+                |u, v| self.patches.d2(u, v),
+                p,
+                u,
+                v,
+                &self.opts,
+                true,
+            )
+        };
+        let c = quick(u0, v0);
+        let k = self.opts.starts.max(1);
+        if !c.converged || k > MAX_NEAREST {
+            return self.project_quick(p);
         }
-        self.project_quick(p)
+        let (items, count) = self.near_starts(p, c.distance);
+        let mut covered = false;
+        let mut best: Option<ClosestPoint> = None;
+        for &item in &items[..count] {
+            if self.in_box(item, c.u, c.v) {
+                covered = true;
+                continue;
+            }
+            let (su, sv) = self.param(item);
+            let r = quick(su, sv);
+            if best.is_none_or(|b| r.distance < b.distance) {
+                best = Some(r);
+            }
+        }
+        match best {
+            Some(b) if !covered || b.distance < c.distance => b,
+            _ if covered => c,
+            _ => self.project_quick(p),
+        }
     }
 
     /// The parameters of sample `item`.
@@ -243,30 +263,31 @@ impl<'a> Projector<'a> {
         (su - u).abs() <= 2.0 * self.spacing[0] && (sv - v).abs() <= 2.0 * self.spacing[1]
     }
 
-    /// Whether every start [`Projector::project`] would take for `p` (its nearest samples)
-    /// lies within two sample spacings of `(u, v)`: then its Newton runs end at `(u, v)` too,
-    /// and a warm-started result is the one the global search gives. Where they do not (the
-    /// point is near two sheets of the surface, or far from it), the global search decides.
-    fn starts_agree(&self, p: Point3, u: f64, v: f64, distance: f64) -> bool {
-        let near = |item: &u32| self.in_box(*item, u, v);
-        // The nearest samples of a point `distance` off the surface lie about
-        // sqrt(distance^2 + step^2) away (its foot among them, about a sample step apart): the
-        // cells within that ball give them exactly when the estimate holds (the scan
-        // certifies itself), at a fraction of the 27 cells' cost; else the full search.
+    /// The starts [`Projector::project`] would take for `p` (its `starts` nearest samples),
+    /// as a set, for a point about `distance` off the surface. The nearest samples of such a
+    /// point lie about sqrt(distance^2 + step^2) away (its foot among them, about a sample
+    /// step apart): the cells within that ball give them exactly when the estimate holds (the
+    /// scan certifies itself), at a fraction of the 27 cells' cost; else the full search.
+    /// At most [`MAX_NEAREST`] starts.
+    fn near_starts(&self, p: Point3, distance: f64) -> ([u32; MAX_NEAREST], usize) {
+        let k = self.opts.starts.clamp(1, MAX_NEAREST);
         let bound = (distance * distance + self.step * self.step).sqrt();
         if let Some(items) = self
             .cells
             .as_ref()
             .filter(|c| bound <= WITHIN_CELLS * c.edge())
-            .and_then(|c| c.nearest_within(p, self.opts.starts.max(1), false, bound))
+            .and_then(|c| c.nearest_within(p, k, false, bound))
         {
-            return items[..self.opts.starts.max(1)].iter().all(near);
+            return (items, k);
         }
-        // Only the set counts here, not its order.
-        match self.starts(p, false, distance) {
-            Some((items, count)) => items[..count].iter().all(near),
-            None => self.tree_starts(p).iter().all(near),
-        }
+        self.starts(p, false, distance).unwrap_or_else(|| {
+            let mut out = [u32::MAX; MAX_NEAREST];
+            let tree = self.tree_starts(p);
+            for (o, t) in out.iter_mut().zip(&tree) {
+                *o = *t;
+            }
+            (out, tree.len().min(k))
+        })
     }
 
     /// Projects many points in parallel (deterministic: each point is independent).
@@ -290,7 +311,7 @@ impl<'a> Projector<'a> {
 /// surface finds its nearest samples in the 27 cells around it.
 const CELL_SPACINGS: f64 = 2.0;
 
-/// [`Projector::starts_agree`] scans the cells within its corner bound up to this many cell
+/// [`Projector::near_starts`] scans the cells within its corner bound up to this many cell
 /// edges; beyond, the k-d tree (whose cost grows more slowly with the distance).
 const WITHIN_CELLS: f64 = 1.5;
 
@@ -586,39 +607,45 @@ mod tests {
     }
 
     #[test]
-    fn the_agreement_check_decides_as_the_tree() {
-        // Points near and off the tube, each checked against the parameters of its warm
-        // Newton result and of nearby and distant parameters: the check answers as the tree's
-        // own starts would, with the corner bound or without.
+    fn near_starts_are_the_trees() {
+        // Points near and off the tube (inside and outside, across the seam), each with its
+        // distance: the starts are the tree's, as a set.
         let s = tube();
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
-        let (mut yes, mut no) = (0, 0);
         for k in 0..600 {
             let (u, v) = ((k as f64 * 0.618_034) % 1.0, (k as f64 * 0.381_966) % 1.0);
             let off = [0.0, 0.3, -0.8, 1.5, -4.0, 9.0][k % 6];
             let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
-            let c = pr.project_from(q, u, v);
-            for (cu, cv) in [
-                (c.u, c.v),
-                (c.u + 0.01, c.v),
-                (c.u, c.v - 0.03),
-                (1.0 - c.u, c.v),
-            ] {
-                let (cu, cv) = (cu.clamp(0.0, 1.0), cv.clamp(0.0, 1.0));
-                let want = pr.tree_starts(q).iter().all(|&i| pr.in_box(i, cu, cv));
-                assert_eq!(
-                    pr.starts_agree(q, cu, cv, c.distance),
-                    want,
-                    "{q:?} at {cu}, {cv}"
+            let c = pr.project(q);
+            let (near, count) = pr.near_starts(q, c.distance);
+            let mut got = near[..count].to_vec();
+            let mut want = pr.tree_starts(q);
+            got.sort();
+            want.sort();
+            assert_eq!(got, want, "{q:?}");
+        }
+    }
+
+    #[test]
+    fn warm_runs_across_the_seam_give_the_global_result() {
+        // Points by the tube's seam (u = 0 = 1), started from either side of it and from the
+        // middle: the global search's distance, whichever side the warm run ends on.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        for k in 0..200 {
+            let v = 0.05 + 0.9 * ((k as f64 * 0.618_034) % 1.0);
+            let u = [0.0, 0.003, 0.997, 1.0, 0.01][k % 5];
+            let off = [0.4, -0.6, 1.2, 0.0][k % 4];
+            let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
+            let g = pr.project(q);
+            for u0 in [0.0, 0.02, 0.98, 1.0, 0.5] {
+                let w = pr.project_from(q, u0, v);
+                assert!(
+                    (w.distance - g.distance).abs() < 1e-9,
+                    "{w:?} vs {g:?} from {u0}"
                 );
-                if want {
-                    yes += 1;
-                } else {
-                    no += 1;
-                }
             }
         }
-        assert!(yes > 500 && no > 500, "{yes} agree, {no} do not");
     }
 
     #[test]
