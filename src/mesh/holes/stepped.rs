@@ -57,10 +57,43 @@ fn fit_plane(mesh: &Mesh, area: &[Point3], region: &[usize]) -> Option<(Point3, 
     (norm(n) > 0.0 && w > 0.0).then(|| (scale(c, 1.0 / w), normalize(n)))
 }
 
+/// No face across a side (a boundary side, or one whose two vertices are one index).
+const NONE: u32 = u32::MAX;
+
+/// Face adjacency flattened for the flood fills of the pass: per face, the face across each
+/// side (`NONE` where there is none), and whether the face has a side that is not an interior
+/// edge of exactly two faces (a region with such a face is never a cap: `caps::measure` refuses
+/// a mesh boundary or a degenerate side inside). `None` when an edge has more than two faces
+/// or an index does not fit in 32 bits; the pass then walks the topology itself.
+fn face_neighbours(topo: &Topology) -> Option<(Vec<[u32; 3]>, Vec<bool>)> {
+    let n = topo.faces().len();
+    if n >= NONE as usize {
+        return None;
+    }
+    let mut across = vec![[NONE; 3]; n];
+    let mut open = vec![false; n];
+    for f in 0..n {
+        for (k, e) in topo.face_edges(f).into_iter().enumerate() {
+            let Some(e) = e else {
+                open[f] = true;
+                continue;
+            };
+            match topo.edges()[e].faces[..] {
+                [a, b] => across[f][k] = if a == f { b } else { a } as u32,
+                [_] => open[f] = true,
+                _ => return None,
+            }
+        }
+    }
+    Some((across, open))
+}
+
 /// What the stepped pass reads: the mesh, its normals raw and averaged, and the rule.
 struct Pass<'a> {
     mesh: &'a Mesh,
     topo: Topology,
+    /// [`face_neighbours`] of `topo`, when it applies.
+    adjacency: Option<(Vec<[u32; 3]>, Vec<bool>)>,
     area: Vec<Point3>,
     smooth: Vec<Point3>,
     rough: Vec<bool>,
@@ -79,17 +112,45 @@ impl Pass<'_> {
         core_of[seed] = id;
         let mut stack = vec![seed];
         while let Some(f) = stack.pop() {
-            for e in self.topo.face_edges(f).into_iter().flatten() {
-                for &g in &self.topo.edges()[e].faces {
-                    if core_of[g] == usize::MAX && dot(self.smooth[g], n0) >= self.cos_max {
-                        core_of[g] = id;
-                        core.push(g);
-                        stack.push(g);
+            self.for_each_across(f, |g| {
+                if core_of[g] == usize::MAX && dot(self.smooth[g], n0) >= self.cos_max {
+                    core_of[g] = id;
+                    core.push(g);
+                    stack.push(g);
+                }
+            });
+        }
+        core
+    }
+
+    /// Calls `visit` with the faces across the sides of face `f`, side by side in the
+    /// topology's order. Without the flat adjacency, `f` itself comes too (the faces of each
+    /// side's edge); every caller has marked `f` already, so both walks visit the same faces.
+    #[inline]
+    fn for_each_across(&self, f: usize, mut visit: impl FnMut(usize)) {
+        match &self.adjacency {
+            Some((across, _)) => {
+                for g in across[f] {
+                    if g != NONE {
+                        visit(g as usize);
+                    }
+                }
+            }
+            None => {
+                for e in self.topo.face_edges(f).into_iter().flatten() {
+                    for &g in &self.topo.edges()[e].faces {
+                        visit(g);
                     }
                 }
             }
         }
-        core
+    }
+
+    /// Whether face `f` has a side that is no interior edge of two faces (see
+    /// [`face_neighbours`]); `false` when the flat adjacency does not apply.
+    #[inline]
+    fn is_open(&self, f: usize) -> bool {
+        self.adjacency.as_ref().is_some_and(|(_, open)| open[f])
     }
 
     /// Whether a core is widened: big enough, with rough faces.
@@ -102,6 +163,10 @@ impl Pass<'_> {
     /// own plane (a core seeded off-centre tilts the first plane a little), never into a face
     /// in `remove`. Every widening stamps its faces in `member` with a fresh number (after
     /// `last_stamp`), so no stamp needs clearing. Returns the region and its stamp.
+    ///
+    /// The second widening stops, with an empty region, at the first face that has a mesh
+    /// boundary (or a degenerate side): `caps::measure` would refuse the region for it anyway,
+    /// and on an open tube most rough cores widen along the wall into an open end.
     fn widen(
         &self,
         core: Vec<usize>,
@@ -109,10 +174,10 @@ impl Pass<'_> {
         member: &mut [usize],
         last_stamp: &mut usize,
     ) -> (Vec<usize>, usize) {
-        let (p, faces, topo) = (self.mesh.vertices(), self.mesh.faces(), &self.topo);
+        let (p, faces) = (self.mesh.vertices(), self.mesh.faces());
         let mut stack = Vec::new();
         let mut region = core;
-        for _ in 0..2 {
+        for round in 0..2 {
             let Some((c, n)) = fit_plane(self.mesh, &self.area, &region) else {
                 region.clear();
                 break;
@@ -123,23 +188,36 @@ impl Pass<'_> {
                         .iter()
                         .all(|&v| dot(sub(p[v], c), n).abs() <= self.tol)
             };
+            let last = round == 1;
             *last_stamp += 1;
             let stamp = *last_stamp;
             let mut next: Vec<usize> = region.iter().copied().filter(|&f| within(f)).collect();
+            if last && next.iter().any(|&f| self.is_open(f)) {
+                region.clear();
+                break;
+            }
             for &f in &next {
                 member[f] = stamp;
             }
             stack.extend_from_slice(&next);
+            let mut open = false;
             while let Some(f) = stack.pop() {
-                for e in topo.face_edges(f).into_iter().flatten() {
-                    for &g in &topo.edges()[e].faces {
-                        if member[g] != stamp && within(g) {
-                            member[g] = stamp;
-                            next.push(g);
-                            stack.push(g);
-                        }
+                self.for_each_across(f, |g| {
+                    if member[g] != stamp && within(g) {
+                        member[g] = stamp;
+                        open |= last && self.is_open(g);
+                        next.push(g);
+                        stack.push(g);
                     }
+                });
+                if open {
+                    break;
                 }
+            }
+            if open {
+                stack.clear();
+                region.clear();
+                break;
             }
             region = next;
         }
@@ -193,6 +271,17 @@ pub(super) fn open_stepped(
     rule: &CapRule,
     protrusion: &ProtrusionRule,
 ) -> (Mesh, CapReport) {
+    open_stepped_walking(mesh, rule, protrusion, true)
+}
+
+/// [`open_stepped`], on the flat face adjacency when `flat` (and it applies) or on the
+/// topology's edges; the two give the same result (a test compares them).
+fn open_stepped_walking(
+    mesh: &Mesh,
+    rule: &CapRule,
+    protrusion: &ProtrusionRule,
+    flat: bool,
+) -> (Mesh, CapReport) {
     use rayon::prelude::*;
     let mut report = CapReport::default();
     let topo = Topology::build(mesh);
@@ -209,9 +298,11 @@ pub(super) fn open_stepped(
         .zip(&smooth)
         .map(|(a, s)| dot(normalize(*a), *s) < cos_max)
         .collect();
+    let adjacency = if flat { face_neighbours(&topo) } else { None };
     let pass = Pass {
         mesh,
         topo,
+        adjacency,
         area,
         smooth,
         rough,
@@ -400,6 +491,43 @@ mod tests {
             caps.iter().all(|c| !c.opened || c.radius > 15.0),
             "{caps:#?}"
         );
+    }
+
+    /// The flat adjacency (with the early stop at open faces) and the walk over the topology's
+    /// edges give the same caps and mesh: on closed voxel tubes (caps opened), on one with a
+    /// cap cut open (boundaries, a stepped cap left), and on the bench's raw synthetic aorta
+    /// (holes, ragged ends, nearly every core rough).
+    #[test]
+    fn the_flat_adjacency_gives_the_topology_walks_result() {
+        let closed = voxel_tube(10.0, 60.0, [0.35, -0.25, 1.0], [0.7, 0.7, 1.25]);
+        let axis = normalize([0.35, -0.25, 1.0]);
+        let p = closed.vertices();
+        let kept: Vec<crate::mesh::Face> = closed
+            .faces()
+            .iter()
+            .copied()
+            .filter(|f| f.iter().all(|&v| dot(p[v], axis) < 29.0))
+            .collect();
+        let half_open = Mesh::new(closed.vertices().to_vec(), kept).unwrap();
+        let raw = crate::synth::generate(&crate::synth::SynthOptions {
+            seed: 1,
+            ..Default::default()
+        })
+        .unwrap()
+        .mesh;
+        let (raw, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
+        let rule = CapRule::default();
+        let protrusion = ProtrusionRule::default();
+        for (name, m) in [("closed", closed), ("half open", half_open), ("raw", raw)] {
+            let (flat, _) = caps::open_flat(&m, &rule, &protrusion);
+            let a = open_stepped_walking(&flat, &rule, &protrusion, true);
+            let b = open_stepped_walking(&flat, &rule, &protrusion, false);
+            assert_eq!(a.1, b.1, "{name}");
+            assert_eq!(a.0, b.0, "{name}");
+            if name == "closed" {
+                assert_eq!(a.1.opened, 2, "{name}");
+            }
+        }
     }
 
     #[test]
