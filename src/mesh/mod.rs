@@ -43,10 +43,31 @@ pub enum MeshError {
 ///
 /// It may still be non-manifold, have degenerate faces or duplicate vertices: those are facts
 /// the report measures and repair removes, not reasons to refuse it.
-#[derive(Debug, Clone, PartialEq)]
+///
+/// Its [`Topology`] is built on first use ([`Mesh::topology`]) and kept: clones, and meshes
+/// with the same faces at new positions, share it, so the stages of a chain that read the same
+/// connectivity build it once.
+#[derive(Clone)]
 pub struct Mesh {
     vertices: Vec<Point3>,
     faces: Vec<Face>,
+    topology: std::sync::OnceLock<std::sync::Arc<Topology>>,
+}
+
+/// Two meshes are equal when their vertices and faces are (the kept topology follows from them).
+impl PartialEq for Mesh {
+    fn eq(&self, other: &Self) -> bool {
+        self.vertices == other.vertices && self.faces == other.faces
+    }
+}
+
+impl std::fmt::Debug for Mesh {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Mesh")
+            .field("vertices", &self.vertices)
+            .field("faces", &self.faces)
+            .finish()
+    }
 }
 
 impl Mesh {
@@ -71,7 +92,34 @@ impl Mesh {
                 });
             }
         }
-        Ok(Self { vertices, faces })
+        Ok(Self {
+            vertices,
+            faces,
+            topology: std::sync::OnceLock::new(),
+        })
+    }
+
+    /// The mesh's topology, built on the first call and kept (see the type's comment); the
+    /// same as `Topology::build(self)`.
+    pub fn topology(&self) -> &Topology {
+        self.topology
+            .get_or_init(|| std::sync::Arc::new(Topology::build(self)))
+    }
+
+    /// Keeps `topology` as this mesh's (what [`Mesh::topology`] returns): a stage that has
+    /// built the topology of its output's faces already hands it on. It must be the
+    /// topology of these faces and vertex count (checked in debug builds).
+    pub(crate) fn with_topology(self, topology: Topology) -> Self {
+        debug_assert!(
+            topology.n_vertices() == self.n_vertices() && topology.faces() == self.faces(),
+            "a topology of other faces"
+        );
+        let kept = std::sync::OnceLock::new();
+        let _ = kept.set(std::sync::Arc::new(topology));
+        Self {
+            topology: kept,
+            ..self
+        }
     }
 
     pub fn vertices(&self) -> &[Point3] {
@@ -111,7 +159,11 @@ impl Mesh {
             self.vertices.len(),
             "with_vertices keeps the vertex count"
         );
-        Self::new(vertices, self.faces.clone())
+        let moved = Self::new(vertices, self.faces.clone())?;
+        Ok(Self {
+            topology: self.topology.clone(),
+            ..moved
+        })
     }
 }
 
@@ -181,5 +233,63 @@ mod tests {
             Err(MeshError::NonFiniteVertex { index: 1 })
         );
         assert!(Mesh::new(tri, vec![[0, 1, 2]]).is_ok());
+    }
+
+    /// Every field of two topologies.
+    fn same_topology(a: &Topology, b: &Topology) {
+        assert_eq!(a.n_vertices(), b.n_vertices());
+        assert_eq!(a.faces(), b.faces());
+        assert_eq!(a.edges(), b.edges());
+        for f in 0..a.faces().len() {
+            assert_eq!(a.face_edges(f), b.face_edges(f));
+        }
+        for v in 0..a.n_vertices() {
+            assert_eq!(a.vertex_faces(v), b.vertex_faces(v));
+            assert_eq!(a.vertex_edges(v), b.vertex_edges(v));
+        }
+    }
+
+    /// The kept topology is a fresh build's; clones and moved copies share it, and repair
+    /// hands its own build on only when it is the output's.
+    #[test]
+    fn a_kept_topology_is_a_fresh_build() {
+        let raw = crate::synth::generate(&crate::synth::SynthOptions {
+            seed: 1,
+            ..Default::default()
+        })
+        .unwrap()
+        .mesh;
+        same_topology(raw.topology(), &Topology::build(&raw));
+        let copy = raw.clone();
+        assert!(std::ptr::eq(copy.topology(), raw.topology()));
+        let moved = raw
+            .with_vertices(
+                raw.vertices()
+                    .iter()
+                    .map(|p| vec3::scale(*p, 2.0))
+                    .collect(),
+            )
+            .unwrap();
+        assert!(std::ptr::eq(moved.topology(), raw.topology()));
+        assert_eq!(copy, raw);
+        for given in [None, Some(Topology::build(&raw))] {
+            let (out, _) =
+                crate::mesh::repair::repair_given(&raw, given, &Default::default()).unwrap();
+            same_topology(out.topology(), &Topology::build(&out));
+            let (plain, _) = crate::mesh::repair::repair(&raw, &Default::default()).unwrap();
+            assert_eq!(out, plain);
+        }
+        // A mesh repair changes (a duplicated face) gets a topology of its own output.
+        let (v, mut f) = raw.clone().into_parts();
+        f.push(f[0]);
+        let dup = Mesh::new(v, f).unwrap();
+        let (out, r) = crate::mesh::repair::repair_given(
+            &dup,
+            Some(Topology::build(&dup)),
+            &Default::default(),
+        )
+        .unwrap();
+        assert_eq!(r.duplicate_faces, 1);
+        same_topology(out.topology(), &Topology::build(&out));
     }
 }

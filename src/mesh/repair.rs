@@ -125,6 +125,17 @@ pub enum RepairError {
 ///    straight open tube it is the tube's volume, so positive means normals away from the axis;
 /// 8. remove unreferenced vertices, keeping the order of the rest.
 pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairReport), RepairError> {
+    repair_given(mesh, None, options)
+}
+
+/// [`repair`], given the input's topology (`Topology::build(mesh)`) when the caller has built
+/// it already: a mesh that merging and the face filters leave as it is needs no second build.
+/// The same result.
+pub fn repair_given(
+    mesh: &Mesh,
+    topology: Option<Topology>,
+    options: &RepairOptions,
+) -> Result<(Mesh, RepairReport), RepairError> {
     let tol = options.merge_tolerance;
     if !tol.is_finite() || tol < 0.0 {
         return Err(RepairError::InvalidTolerance { value: tol });
@@ -161,7 +172,10 @@ pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairRepor
     let duplicate_faces = before - faces.len();
 
     // One topology, rebuilt only when a step changed the faces: a clean mesh costs one build.
-    let mut topo = Topology::from_faces(vertices.len(), &faces);
+    let mut topo = match topology {
+        Some(t) if t.n_vertices() == vertices.len() && t.faces() == &faces[..] => t,
+        _ => Topology::from_faces(vertices.len(), &faces),
+    };
 
     // 4. Non-manifold edges.
     let mut non_manifold_faces = 0;
@@ -267,8 +281,15 @@ pub fn repair(mesh: &Mesh, options: &RepairOptions) -> Result<(Mesh, RepairRepor
     }
     let faces: Vec<Face> = faces.iter().map(|f| f.map(|v| new_index[v])).collect();
     let out = Mesh::new(kept, faces)?;
+    // A clean mesh keeps its faces: the topology built above is the output's, for the stages
+    // after repair.
+    let out = if topo.n_vertices() == out.n_vertices() && topo.faces() == out.faces() {
+        out.with_topology(topo)
+    } else {
+        out
+    };
     let orientation = orientation.unwrap_or_else(|| Orientation {
-        capped_volume: report::capped_volume(&out, &Topology::build(&out).boundary_loops()),
+        capped_volume: report::capped_volume(&out, &out.topology().boundary_loops()),
         ..Default::default()
     });
 

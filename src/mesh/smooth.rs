@@ -138,8 +138,8 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
             max: MAX_ITERATIONS,
         });
     }
-    let topo = Topology::build(mesh);
-    let stencil = Stencil::new(&topo, fix_boundary);
+    let topo = mesh.topology();
+    let stencil = Stencil::new(topo, fix_boundary);
 
     let before = mesh.vertices();
     let mut p = before.to_vec();

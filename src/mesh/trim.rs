@@ -106,8 +106,8 @@ pub fn trim(
     if !(0.0..=1.0).contains(&f0) || !(0.0..=1.0).contains(&f1) || f0 >= f1 {
         return Err(TrimError::BadFractions(f0, f1));
     }
-    let topo = Topology::build(mesh);
-    let ends = centerline::find_ends(mesh, &topo, options.ends)?;
+    let topo = mesh.topology();
+    let ends = centerline::find_ends(mesh, topo, options.ends)?;
     let cl = centerline::centerline(mesh, &topo, &ends, options.sections)?;
     let length = cl.length();
     let mut radii = cl.radii.clone();
@@ -186,8 +186,7 @@ pub fn trim(
         current = m;
         s_current = s_new;
     }
-    let topo = Topology::build(&current);
-    let loops = topo.boundary_loops();
+    let loops = current.topology().boundary_loops();
     let on = |p: &Plane, l: &Vec<usize>| {
         let tol = 1e-6 * (1.0 + crate::mesh::vec3::norm(p.point));
         l.iter()

@@ -218,7 +218,7 @@ pub fn cut_open_with(
         split_edges: 0,
     };
     split_dividing_edges(&mut disk);
-    let t = Topology::build(&disk.mesh);
+    let t = disk.mesh.topology();
     let loops = t.boundary_loops().len();
     let used = (0..disk.mesh.n_vertices())
         .filter(|&v| !t.vertex_faces(v).is_empty())
@@ -313,7 +313,7 @@ fn sides(uv: [f64; 2]) -> u8 {
 /// none is left (a split never creates a new one: the midpoint is interior).
 pub fn split_dividing_edges(disk: &mut CutDisk) {
     loop {
-        let topo = Topology::build(&disk.mesh);
+        let topo = disk.mesh.topology();
         let mut touched = vec![false; disk.mesh.n_faces()];
         let mut batch = Vec::new();
         for e in topo.edges() {

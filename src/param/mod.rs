@@ -224,8 +224,8 @@ pub fn parametrize(
     mesh: &Mesh,
     opts: &ParamOptions,
 ) -> Result<(Parametrization, ParamReport), ParamError> {
-    let topo = Topology::build(mesh);
-    let [bottom, top] = tube_loops(mesh, &topo, &opts.bottom)?;
+    let topo = mesh.topology();
+    let [bottom, top] = tube_loops(mesh, topo, &opts.bottom)?;
     // The exact cut's nearest points on the tube: the seed's, and the straightened generatrix's.
     let locator = opts.exact_cut.then(|| MeshLocator::new(mesh));
     let (seed, exact) = if let Some(locator) = &locator {
@@ -251,7 +251,7 @@ pub fn parametrize(
     }
     let mesh = smoothed_cut.as_ref().unwrap_or(mesh);
     let disk = cut::cut_open_with(mesh, &topo, &bottom, &top, &cut_line, opts.exact_cut)?;
-    let disk_topo = Topology::build(&disk.mesh);
+    let disk_topo = disk.mesh.topology();
     let mut rows = embed::WeightRows::build(&disk.mesh, &disk_topo, opts.weights)?;
     let uv0 = embed::embed(&rows, &disk.boundary_uv)?;
     let (uv, stretch_report) = stretch::minimize_stretch(

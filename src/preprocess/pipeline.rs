@@ -172,9 +172,13 @@ pub fn preprocess(
         progress,
         done: 0,
     };
-    refuse_ambiguous_components(raw)?;
+    // The raw mesh's topology, built afresh (not kept on the caller's mesh), serves the
+    // component check and repair.
+    let raw_topology = Topology::build(raw);
+    refuse_ambiguous_components(raw, &raw_topology)?;
     let (repaired, repair_report) = chain.run(Stage::Repaired, || {
-        repair::repair(raw, &options.repair).map_err(PreprocessError::Repair)
+        repair::repair_given(raw, Some(raw_topology), &options.repair)
+            .map_err(PreprocessError::Repair)
     })?;
 
     // Flat caps (of the tube's ends and of branches) are opened first, so they become loops
@@ -184,7 +188,7 @@ pub fn preprocess(
     let caps_seconds = caps_started.elapsed().as_secs_f64();
     // A tube open at both ends has its holes filled first, so the trimming planes never cross
     // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
-    let open_ends = Topology::build(&opened).boundary_loops().len() >= 2;
+    let open_ends = opened.topology().boundary_loops().len() >= 2;
     let fill = |m: &Mesh| {
         holes::fill_holes(m, &options.holes)
             .map(|(m, mut r)| {
@@ -344,7 +348,7 @@ fn end_loops(
     bottom: &Plane,
     top: &Plane,
 ) -> Result<(Vec<usize>, Vec<usize>), PreprocessError> {
-    let loops = Topology::build(mesh).boundary_loops();
+    let loops = mesh.topology().boundary_loops();
     if loops.len() != 2 {
         return Err(PreprocessError::NotATube(format!(
             "{} boundary loops after decimation, not two",
@@ -373,8 +377,8 @@ fn end_loops(
 /// Repair keeps the largest component; when the two largest are of about equal area (within
 /// 20 %) there is no telling which one is the aorta, so the choice is left to the caller rather
 /// than made silently.
-fn refuse_ambiguous_components(raw: &Mesh) -> Result<(), PreprocessError> {
-    let (label, count) = Topology::build(raw).face_components();
+fn refuse_ambiguous_components(raw: &Mesh, topology: &Topology) -> Result<(), PreprocessError> {
+    let (label, count) = topology.face_components();
     if count < 2 {
         return Ok(());
     }

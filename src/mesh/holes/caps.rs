@@ -145,14 +145,14 @@ pub(super) fn open_flat(
     if !rule.open {
         return (mesh.clone(), report);
     }
-    let topo = Topology::build(mesh);
+    let topo = mesh.topology();
     let normals = face_normals(mesh);
-    let (regions, region_of) = planar_regions(mesh, &topo, &normals, rule);
+    let (regions, region_of) = planar_regions(mesh, topo, &normals, rule);
     let mut remove = vec![false; mesh.n_faces()];
     for (id, region) in regions {
         let Some(cap) = measure(
             mesh,
-            &topo,
+            topo,
             Wall::Faces(&normals),
             id,
             &region,

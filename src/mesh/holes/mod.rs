@@ -192,7 +192,7 @@ pub fn open_caps(mesh: &Mesh, opts: &HoleOptions) -> (Mesh, CapReport) {
 /// input's vertices first (unused ones dropped) and is checked to be one manifold surface with
 /// exactly two boundary loops.
 pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport), HoleError> {
-    let topo = Topology::build(mesh);
+    let topo = mesh.topology();
     let (nm_e, nm_v) = (
         topo.non_manifold_edges().len(),
         topo.non_manifold_vertices().len(),
@@ -228,7 +228,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
         use rayon::prelude::*;
         hole_loops
             .par_iter()
-            .map(|l| classify::classify_loop(mesh, &topo, l, &opts.rule).0)
+            .map(|l| classify::classify_loop(mesh, topo, l, &opts.rule).0)
             .collect()
     };
     let mut holes: Vec<HoleFill> = Vec::new();
@@ -255,6 +255,9 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
     let mut faces: Vec<Face> = mesh.faces().to_vec();
     // Which hole last removed or filled around a vertex, to report absorbed holes.
     let mut touched_by: Vec<Option<usize>> = vec![None; verts.len()];
+    // Whether a cut or fill has changed the working faces (until then the input's topology is
+    // theirs).
+    let mut changed = false;
     for h in order {
         // A type-1 hole that no earlier cut or fill has touched is still its input loop (a fill
         // adds faces only inside its own loop): no whole-mesh topology is needed to find it.
@@ -267,7 +270,13 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
         if untouched {
             to_fill.push(holes[h].loop_vertices.clone());
         } else {
-            let topo = Topology::from_faces(verts.len(), &faces);
+            let rebuilt;
+            let topo = if changed {
+                rebuilt = Topology::from_faces(verts.len(), &faces);
+                &rebuilt
+            } else {
+                topo
+            };
             let current = topo.boundary_loops();
             let Some(li) = find_loop(&current, &holes[h].loop_vertices) else {
                 holes[h].absorbed_by = holes[h].loop_vertices.iter().find_map(|&v| touched_by[v]);
@@ -301,6 +310,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
                     k += 1;
                     !remove[k - 1]
                 });
+                changed = true;
                 holes[h].faces_removed = n_before - faces.len();
                 let topo = Topology::from_faces(verts.len(), &faces);
                 for l in topo.boundary_loops() {
@@ -334,6 +344,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
                 Vec::new()
             };
             let patch = fill::fill_loop(&mut verts, &mut faces, &topo, &l, &release, opts, h)?;
+            changed = true;
             touched_by.resize(verts.len(), Some(h));
             for &v in &l {
                 touched_by[v] = Some(h);
@@ -351,7 +362,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
         }
     }
     let out = fill::compact(&verts, &faces);
-    let t = Topology::build(&out);
+    let t = out.topology();
     let n_loops = t.boundary_loops().len();
     let comps = t.face_components().1;
     let nm = t.non_manifold_edges().len() + t.non_manifold_vertices().len();

@@ -91,7 +91,7 @@ fn face_neighbours(topo: &Topology) -> Option<(Vec<[u32; 3]>, Vec<bool>)> {
 /// What the stepped pass reads: the mesh, its normals raw and averaged, and the rule.
 struct Pass<'a> {
     mesh: &'a Mesh,
-    topo: Topology,
+    topo: &'a Topology,
     /// [`face_neighbours`] of `topo`, when it applies.
     adjacency: Option<(Vec<[u32; 3]>, Vec<bool>)>,
     area: Vec<Point3>,
@@ -242,7 +242,7 @@ impl Pass<'_> {
         };
         let cap = caps::measure(
             self.mesh,
-            &self.topo,
+            self.topo,
             wall,
             stamp,
             &region,
@@ -284,11 +284,11 @@ fn open_stepped_walking(
 ) -> (Mesh, CapReport) {
     use rayon::prelude::*;
     let mut report = CapReport::default();
-    let topo = Topology::build(mesh);
+    let topo = mesh.topology();
     let n_faces = mesh.n_faces();
     let area = area_vectors(mesh);
     let smooth = smoothed_normals(mesh, rule.step_rings);
-    let tol = rule.step_tol * caps::mean_edge(mesh, &topo);
+    let tol = rule.step_tol * caps::mean_edge(mesh, topo);
     let cos_max = rule.normal_deg.to_radians().cos();
     // A face is rough when its own normal strays from the averaged one by more than the rule's
     // angle: a terrace or riser of a staircase. A smooth surface's planes were the first pass's
@@ -298,7 +298,7 @@ fn open_stepped_walking(
         .zip(&smooth)
         .map(|(a, s)| dot(normalize(*a), *s) < cos_max)
         .collect();
-    let adjacency = if flat { face_neighbours(&topo) } else { None };
+    let adjacency = if flat { face_neighbours(topo) } else { None };
     let pass = Pass {
         mesh,
         topo,
