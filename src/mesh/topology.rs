@@ -106,6 +106,124 @@ impl Topology {
 
     /// Same as `build`, for a face list whose indices are all below `n_vertices`.
     pub fn from_faces(n_vertices: usize, faces: &[Face]) -> Self {
+        if n_vertices < u32::MAX as usize && 3 * faces.len() < u32::MAX as usize {
+            Self::from_faces_packed(n_vertices, faces)
+        } else {
+            Self::from_faces_wide(n_vertices, faces)
+        }
+    }
+
+    /// [`Topology::from_faces`] with each face side's sort key packed in one `u64` (larger
+    /// vertex, then `3 * face + side`: the wide build's (larger vertex, face, side) order), and
+    /// the vertex lists filled by plain loops in the wide build's order. The same topology;
+    /// needs fewer than 2^32 vertices and face sides.
+    fn from_faces_packed(n_vertices: usize, faces: &[Face]) -> Self {
+        let mut start = vec![0u32; n_vertices + 1];
+        for f in faces {
+            for k in 0..3 {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                if a != b {
+                    start[a.min(b) + 1] += 1;
+                }
+            }
+        }
+        for i in 0..n_vertices {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let mut bucket = vec![0u64; start[n_vertices] as usize];
+        for (fi, f) in faces.iter().enumerate() {
+            for k in 0..3 {
+                let (a, b) = (f[k], f[(k + 1) % 3]);
+                if a != b {
+                    let lo = a.min(b);
+                    bucket[fill[lo] as usize] = ((a.max(b) as u64) << 32) | (3 * fi + k) as u64;
+                    fill[lo] += 1;
+                }
+            }
+        }
+        drop(fill);
+        let mut edges: Vec<Edge> = Vec::with_capacity(bucket.len() / 2 + 1);
+        let mut face_edges = vec![[NO_EDGE; 3]; faces.len()];
+        for lo in 0..n_vertices {
+            let sides = &mut bucket[start[lo] as usize..start[lo + 1] as usize];
+            sides.sort_unstable();
+            let mut i = 0;
+            while i < sides.len() {
+                let hi = (sides[i] >> 32) as usize;
+                let ei = edges.len();
+                let mut efaces = EdgeFaces::default();
+                while i < sides.len() && (sides[i] >> 32) as usize == hi {
+                    let side = (sides[i] & 0xffff_ffff) as usize;
+                    let (fi, k) = (side / 3, side % 3);
+                    // A face repeating a vertex may use one edge twice: list it once.
+                    if efaces.last() != Some(&fi) {
+                        efaces.push(fi);
+                    }
+                    face_edges[fi][k] = ei;
+                    i += 1;
+                }
+                edges.push(Edge {
+                    v: [lo, hi],
+                    faces: efaces,
+                });
+            }
+        }
+        drop(bucket);
+        // Faces around each vertex (a face's distinct corners, in face then corner order).
+        let mut vf_start = vec![0usize; n_vertices + 1];
+        for f in faces {
+            for k in 0..3 {
+                if !f[..k].contains(&f[k]) {
+                    vf_start[f[k] + 1] += 1;
+                }
+            }
+        }
+        for i in 0..n_vertices {
+            vf_start[i + 1] += vf_start[i];
+        }
+        let mut at = vf_start.clone();
+        let mut vf = vec![0usize; vf_start[n_vertices]];
+        for (fi, f) in faces.iter().enumerate() {
+            for k in 0..3 {
+                if !f[..k].contains(&f[k]) {
+                    vf[at[f[k]]] = fi;
+                    at[f[k]] += 1;
+                }
+            }
+        }
+        // Edges around each vertex, in edge order.
+        let mut ve_start = vec![0usize; n_vertices + 1];
+        for e in &edges {
+            ve_start[e.v[0] + 1] += 1;
+            ve_start[e.v[1] + 1] += 1;
+        }
+        for i in 0..n_vertices {
+            ve_start[i + 1] += ve_start[i];
+        }
+        at.copy_from_slice(&ve_start);
+        let mut ve = vec![0usize; ve_start[n_vertices]];
+        for (ei, e) in edges.iter().enumerate() {
+            for v in e.v {
+                ve[at[v]] = ei;
+                at[v] += 1;
+            }
+        }
+        Self {
+            n_vertices,
+            faces: faces.to_vec(),
+            edges,
+            face_edges,
+            vf_start,
+            vf,
+            ve_start,
+            ve,
+        }
+    }
+
+    /// [`Topology::from_faces`] on `usize` sort keys: any size (the reference the packed build
+    /// is tested against).
+    fn from_faces_wide(n_vertices: usize, faces: &[Face]) -> Self {
         // Bucket every face side by its smaller vertex (a counting sort), then sort each small
         // bucket by (larger vertex, face, side). Linear in the face count and cache-friendly,
         // where one global sort of all sides cost most of the build on 70,000 faces.
@@ -545,6 +663,25 @@ mod tests {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
         /// The bucketed build agrees with a plain map from vertex pairs to faces, and fans
         /// partition the faces around each vertex.
+        /// The packed build is the wide one, field by field.
+        #[test]
+        fn packed_build_is_the_wide_build(
+            faces in proptest::collection::vec([0usize..12, 0usize..12, 0usize..12], 1..60)
+        ) {
+            let (a, b) = (
+                Topology::from_faces_packed(14, &faces),
+                Topology::from_faces_wide(14, &faces),
+            );
+            proptest::prop_assert_eq!(a.n_vertices, b.n_vertices);
+            proptest::prop_assert_eq!(&a.faces, &b.faces);
+            proptest::prop_assert_eq!(&a.edges, &b.edges);
+            proptest::prop_assert_eq!(&a.face_edges, &b.face_edges);
+            proptest::prop_assert_eq!(&a.vf_start, &b.vf_start);
+            proptest::prop_assert_eq!(&a.vf, &b.vf);
+            proptest::prop_assert_eq!(&a.ve_start, &b.ve_start);
+            proptest::prop_assert_eq!(&a.ve, &b.ve);
+        }
+
         #[test]
         fn build_matches_a_naive_edge_map(
             faces in proptest::collection::vec([0usize..12, 0usize..12, 0usize..12], 1..50)
