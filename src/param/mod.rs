@@ -224,11 +224,27 @@ pub fn parametrize(
     mesh: &Mesh,
     opts: &ParamOptions,
 ) -> Result<(Parametrization, ParamReport), ParamError> {
+    parametrize_located(mesh, opts, None)
+}
+
+/// [`parametrize`], given a locator of `mesh` (`MeshLocator::new(mesh)`) for the exact cut when
+/// the caller has one (the pipeline keeps it for the fit report); built here when `None` and
+/// the exact cut needs it. The same result.
+pub fn parametrize_located(
+    mesh: &Mesh,
+    opts: &ParamOptions,
+    locator: Option<&MeshLocator>,
+) -> Result<(Parametrization, ParamReport), ParamError> {
     let topo = mesh.topology();
     let [bottom, top] = tube_loops(mesh, topo, &opts.bottom)?;
     // The exact cut's nearest points on the tube: the seed's, and the straightened generatrix's.
-    let locator = opts.exact_cut.then(|| MeshLocator::new(mesh));
-    let (seed, exact) = if let Some(locator) = &locator {
+    let built = (opts.exact_cut && locator.is_none()).then(|| MeshLocator::new(mesh));
+    let locator = if opts.exact_cut {
+        locator.or(built.as_ref())
+    } else {
+        None
+    };
+    let (seed, exact) = if let Some(locator) = locator {
         match exact::exact_seed(mesh, &topo, locator, &bottom, &top, &opts.seed)? {
             Some((v, a)) => (v, Some(a)),
             None => (seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?, None),

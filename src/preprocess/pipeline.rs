@@ -273,9 +273,12 @@ pub fn preprocess(
             };
         }
     }
+    // The aligned mesh's locator: the exact cut's, kept for the fit report's distances.
+    let mut kept_locator: Option<MeshLocator> = None;
     let (_, (parametrization, param_report)) = chain.run(Stage::Parametrization, || {
-        let (p, rep) =
-            param::parametrize(&aligned, &param_options).map_err(PreprocessError::Param)?;
+        let locator = kept_locator.insert(MeshLocator::new(&aligned));
+        let (p, rep) = param::parametrize_located(&aligned, &param_options, Some(locator))
+            .map_err(PreprocessError::Param)?;
         Ok((p.mesh.clone(), (p, rep)))
     })?;
     // The seed as a point of the surface (`exact_cut`) or its vertex: what the next shape's
@@ -305,7 +308,7 @@ pub fn preprocess(
         Ok((mesh, (surface, rep)))
     })?;
 
-    let locator = MeshLocator::new(&aligned);
+    let locator = kept_locator.unwrap_or_else(|| MeshLocator::new(&aligned));
     let dense = surface.sample_grid(4 * nu, 4 * nv);
     let surface_to_mesh = closest::distance_stats(&dense, &locator);
     let projector =
