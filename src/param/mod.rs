@@ -269,14 +269,17 @@ pub fn parametrize_located(
     let disk = cut::cut_open_with(mesh, &topo, &bottom, &top, &cut_line, opts.exact_cut)?;
     let disk_topo = disk.mesh.topology();
     let mut rows = embed::WeightRows::build(&disk.mesh, &disk_topo, opts.weights)?;
-    let uv0 = embed::embed(&rows, &disk.boundary_uv)?;
-    let (uv, stretch_report) = stretch::minimize_stretch(
+    // One embedder for the first solve and the stretch iterations: one analysis of the pattern.
+    let mut embedder = embed::Embedder::default();
+    let uv0 = embedder.embed(&rows, &disk.boundary_uv)?;
+    let (uv, stretch_report) = stretch::minimize_stretch_with(
         &disk.mesh,
-        &disk_topo,
+        disk_topo,
         &mut rows,
         &disk.boundary_uv,
         uv0,
         &opts.stretch,
+        &mut embedder,
     )?;
     let flipped = stretch_report.flipped_triangles;
     if flipped > 0 && !opts.allow_flipped {

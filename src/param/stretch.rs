@@ -162,6 +162,29 @@ pub fn minimize_stretch(
     uv0: Vec<[f64; 2]>,
     opts: &StretchOptions,
 ) -> Result<(Vec<[f64; 2]>, StretchReport), EmbedError> {
+    minimize_stretch_with(
+        mesh,
+        topo,
+        rows,
+        boundary_uv,
+        uv0,
+        opts,
+        &mut Embedder::default(),
+    )
+}
+
+/// [`minimize_stretch`] with the embedder that solved `uv0` (`Embedder::embed` on these rows and
+/// border): its pattern and symbolic LU serve the iterations too, so the system is analysed
+/// once. The same result (the analysis of one pattern is the same whichever solve made it).
+pub fn minimize_stretch_with(
+    mesh: &Mesh,
+    topo: &Topology,
+    rows: &mut WeightRows,
+    boundary_uv: &[Option<[f64; 2]>],
+    uv0: Vec<[f64; 2]>,
+    opts: &StretchOptions,
+    embedder: &mut Embedder,
+) -> Result<(Vec<[f64; 2]>, StretchReport), EmbedError> {
     let mut current = measure(mesh, topo, &uv0);
     let mut report = StretchReport {
         history: vec![current.normalized],
@@ -180,7 +203,6 @@ pub fn minimize_stretch(
     // reweighting changes the values, never the pattern. A warm-started BiCGSTAB (faer) was
     // tried and needed 120-150 iterations on a 10,000-face bulged tube, 2x slower than the
     // factorization.
-    let mut embedder = Embedder::default();
     for _ in 0..opts.max_iterations {
         rows.reweight(&current.per_vertex);
         let next_uv = embedder.embed(rows, boundary_uv)?;
@@ -261,6 +283,34 @@ mod tests {
             }
         }
         (Mesh::new(v, f).unwrap(), b)
+    }
+
+    /// The embedder of the first solve, handed on, gives the iterations of a fresh one bit for bit.
+    #[test]
+    fn a_shared_embedder_gives_the_fresh_ones_iterates() {
+        let (m, b) = bumpy_grid(14, 0.4);
+        let topo = Topology::build(&m);
+        let opts = StretchOptions::default();
+        let mut rows = WeightRows::build(&m, &topo, WeightKind::MeanValue).unwrap();
+        let mut shared_rows = rows.clone();
+        let uv0 = embed(&rows, &b).unwrap();
+        let fresh = minimize_stretch(&m, &topo, &mut rows, &b, uv0.clone(), &opts).unwrap();
+        let mut embedder = Embedder::default();
+        let uv0_shared = embedder.embed(&shared_rows, &b).unwrap();
+        assert_eq!(uv0_shared, uv0);
+        let shared = minimize_stretch_with(
+            &m,
+            &topo,
+            &mut shared_rows,
+            &b,
+            uv0_shared,
+            &opts,
+            &mut embedder,
+        )
+        .unwrap();
+        assert!(fresh.1.iterations > 0);
+        assert_eq!(shared, fresh);
+        assert_eq!(shared_rows, rows);
     }
 
     #[test]
