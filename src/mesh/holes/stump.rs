@@ -33,6 +33,7 @@ pub fn stump_faces(
     let below = |f: &Face| {
         f.iter().all(|&v| !protected[v]) && f.iter().map(|&v| phi[v]).sum::<f64>() / 3.0 < level
     };
+    let across = Across::new(topo);
     // Flood from the loop's faces through edges, within the faces below the level.
     let mut remove = vec![false; n_f];
     let mut stack: Vec<usize> = loop_vertices
@@ -44,7 +45,7 @@ pub fn stump_faces(
         remove[fi] = true;
     }
     while let Some(fi) = stack.pop() {
-        for g in edge_neighbours(topo, fi) {
+        for &g in across.of(fi) {
             if !remove[g] && below(&faces[g]) {
                 remove[g] = true;
                 stack.push(g);
@@ -53,7 +54,7 @@ pub fn stump_faces(
     }
     // Loop until the kept part is one piece and manifold at every vertex on the cut.
     for _ in 0..100 {
-        let mut changed = absorb_islands(topo, &mut remove, protected, level)?;
+        let mut changed = absorb_islands(topo, &across, &mut remove, protected, level)?;
         changed |= trim_ears(topo, &mut remove, protected);
         changed |= fix_fans(topo, &mut remove, protected);
         if !changed {
@@ -72,10 +73,36 @@ fn edge_neighbours(topo: &Topology, fi: usize) -> impl Iterator<Item = usize> + 
     })
 }
 
+/// [`edge_neighbours`] of every face, listed once in one array (the flood and the island
+/// labelling walk them many times per cut): the same faces in the same order.
+struct Across {
+    start: Vec<usize>,
+    faces: Vec<usize>,
+}
+
+impl Across {
+    fn new(topo: &Topology) -> Self {
+        let n_f = topo.faces().len();
+        let mut start = Vec::with_capacity(n_f + 1);
+        let mut faces = Vec::with_capacity(3 * n_f);
+        start.push(0);
+        for fi in 0..n_f {
+            faces.extend(edge_neighbours(topo, fi));
+            start.push(faces.len());
+        }
+        Self { start, faces }
+    }
+
+    fn of(&self, fi: usize) -> &[usize] {
+        &self.faces[self.start[fi]..self.start[fi + 1]]
+    }
+}
+
 /// Kept faces in pieces other than the largest become removed (they were cut loose inside the
 /// stump); a loose piece with a tube end on it is an error instead.
 fn absorb_islands(
     topo: &Topology,
+    across: &Across,
     remove: &mut [bool],
     protected: &[bool],
     level: f64,
@@ -93,7 +120,7 @@ fn absorb_islands(
         label[seed] = id;
         while let Some(fi) = stack.pop() {
             size += 1;
-            for g in edge_neighbours(topo, fi) {
+            for &g in across.of(fi) {
                 if !remove[g] && label[g] == usize::MAX {
                     label[g] = id;
                     stack.push(g);
@@ -212,6 +239,21 @@ mod tests {
     use super::*;
     use crate::mesh::holes::classify::geodesic_distance;
     use crate::mesh::holes::testmesh;
+
+    /// The flat lists are `edge_neighbours`, face by face, on a mesh with boundaries and a
+    /// degenerate face.
+    #[test]
+    fn across_lists_the_edge_neighbours() {
+        let (m, _) = testmesh::cylinder_with_side_tube(10.0, 60.0, 3.0, 8.0);
+        let (v, mut f) = m.into_parts();
+        f.push([f[0][0], f[0][0], f[0][1]]);
+        let topo = Topology::from_faces(v.len(), &f);
+        let across = Across::new(&topo);
+        for fi in 0..f.len() {
+            let want: Vec<usize> = edge_neighbours(&topo, fi).collect();
+            assert_eq!(across.of(fi), &want[..]);
+        }
+    }
 
     #[test]
     fn cut_leaves_one_manifold_piece_with_one_new_loop() {
