@@ -7,7 +7,7 @@
 //! query scan many triangles. A BVH over the triangles' boxes prunes with exact box distances
 //! whatever the triangle sizes, and is about 150 lines.
 
-use super::vec3::{add, cross, dot, norm, scale, sub};
+use super::vec3::{add, cross, dot, scale, sub};
 use super::{Face, Mesh, Point3};
 use rayon::prelude::*;
 
@@ -117,33 +117,6 @@ impl MeshLocator {
     /// `closest` for every point, in parallel (rayon); output order matches `points`.
     pub fn closest_many(&self, points: &[Point3]) -> Vec<ClosestPoint> {
         points.par_iter().map(|&p| self.closest(p)).collect()
-    }
-
-    /// `closest` for each point of a sequence, each search bounded by the one before: the
-    /// nearest distance at `p` is at most the previous point's plus `|p - previous|`, so the
-    /// descent starts with that bound (widened by a margin far above rounding) instead of
-    /// none. Exactly `closest`'s answers (a test compares them): every face a bounded search
-    /// skips lies beyond the bound, hence beyond the nearest, and the faces at the nearest
-    /// distance are visited in the same order, so the same one is kept. Fast where neighbours
-    /// in the sequence are near each other (a sampled surface's rows); never wrong elsewhere.
-    pub fn closest_chain(&self, points: &[Point3]) -> Vec<ClosestPoint> {
-        let mut out: Vec<ClosestPoint> = Vec::with_capacity(points.len());
-        for (i, &p) in points.iter().enumerate() {
-            let found = match out.last() {
-                Some(prev) => {
-                    let reach = prev.distance + norm(sub(p, points[i - 1]));
-                    let bound2 = reach * reach * (1.0 + 1e-6) + 1e-9;
-                    if bound2.is_finite() {
-                        self.search(p, bound2)
-                    } else {
-                        None
-                    }
-                }
-                None => None,
-            };
-            out.push(found.unwrap_or_else(|| self.closest(p)));
-        }
-        out
     }
 
     /// Branch-and-bound descent: nearer child first, subtrees whose box is no nearer than the
@@ -368,18 +341,9 @@ pub struct DistanceStats {
 /// Distances from each point of `from` to the surface behind `to`, summarized. Computed in
 /// parallel. For an empty `from` every figure is 0 and `n_points` is 0.
 pub fn distance_stats(from: &[Point3], to: &MeshLocator) -> DistanceStats {
-    // Runs of consecutive points, each searched from the bound its predecessor gives
-    // (`closest_chain`: the same distances as one `closest` per point).
-    let distances: Vec<f64> = from
-        .par_chunks(CHAIN)
-        .flat_map_iter(|run| to.closest_chain(run).into_iter().map(|c| c.distance))
-        .collect();
+    let distances: Vec<f64> = from.par_iter().map(|&p| to.closest(p).distance).collect();
     stats_of(distances)
 }
-
-/// Points per run of [`MeshLocator::closest_chain`] in [`distance_stats`] (enough runs for
-/// every thread, long enough that the unbounded first search is rare).
-const CHAIN: usize = 64;
 
 /// Summary of a list of non-negative distances (mm); consumes it to sort in place.
 pub fn stats_of(mut distances: Vec<f64>) -> DistanceStats {
@@ -418,33 +382,6 @@ mod tests {
     use crate::mesh::vec3::dist;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-
-    /// A bounded chain gives `closest`'s answers bit for bit: on a random soup (sequences
-    /// along lines, and scattered points) and on a smooth tube sampled row by row.
-    #[test]
-    fn closest_chain_is_closest() {
-        let mut rng = ChaCha8Rng::seed_from_u64(18);
-        let soup = random_mesh(&mut rng, 400);
-        let tube = crate::mesh::centerline::tests::bent_tube(10.0, 60.0, 32, 40);
-        for mesh in [soup, tube] {
-            let loc = MeshLocator::new(&mesh);
-            let mut points = Vec::new();
-            for _ in 0..20 {
-                let (a, b) = (random_point(&mut rng, 40.0), random_point(&mut rng, 40.0));
-                for k in 0..50 {
-                    points.push(add(a, scale(sub(b, a), k as f64 / 49.0)));
-                }
-            }
-            points.extend((0..300).map(|_| random_point(&mut rng, 60.0)));
-            // Points on the mesh itself (distance zero, ties between faces at shared edges).
-            points.extend(mesh.vertices().iter().take(200).copied());
-            let chained = loc.closest_chain(&points);
-            let single: Vec<ClosestPoint> = points.iter().map(|&p| loc.closest(p)).collect();
-            assert_eq!(chained, single);
-            let stats = distance_stats(&points, &loc);
-            assert_eq!(stats, stats_of(single.iter().map(|c| c.distance).collect()));
-        }
-    }
 
     fn random_point(rng: &mut ChaCha8Rng, half: f64) -> Point3 {
         std::array::from_fn(|_| rng.random_range(-half..half))
