@@ -189,6 +189,9 @@ pub fn preprocess(
     // A tube open at both ends has its holes filled first, so the trimming planes never cross
     // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
     let open_ends = opened.topology().boundary_loops().len() >= 2;
+    // Meshes keep their topologies: each whole-mesh stage's input is dropped once the next
+    // stage has it, so at most two of them are held at a time.
+    drop(repaired);
     let fill = |m: &Mesh| {
         holes::fill_holes(m, &options.holes)
             .map(|(m, mut r)| {
@@ -210,11 +213,13 @@ pub fn preprocess(
     };
     let (trimmed, hole_report, trim_report) = if open_ends {
         let (filled, h) = chain.run(Stage::Filled, || fill(&opened))?;
+        drop(opened);
         chain.add_seconds(Stage::Filled, caps_seconds);
         let (trimmed, t) = chain.run(Stage::Trimmed, || cut(&filled))?;
         (trimmed, h, t)
     } else {
         let (cut_open, t) = chain.run(Stage::Trimmed, || cut(&opened))?;
+        drop(opened);
         let (filled, h) = chain.run(Stage::Filled, || fill(&cut_open))?;
         chain.add_seconds(Stage::Filled, caps_seconds);
         (filled, h, t)
@@ -223,9 +228,11 @@ pub fn preprocess(
     let (smoothed, smooth_report) = chain.run(Stage::Smoothed, || {
         smooth::smooth(&trimmed, &options.smooth).map_err(PreprocessError::Smooth)
     })?;
+    drop(trimmed);
     let (decimated, decimate_report) = chain.run(Stage::Decimated, || {
         decimate::decimate(&smoothed, &options.decimate).map_err(PreprocessError::Decimate)
     })?;
+    drop(smoothed);
 
     let [bottom_plane, top_plane] = trim_report.planes;
     let (bottom_loop, top_loop) = end_loops(&decimated, &bottom_plane, &top_plane)?;
