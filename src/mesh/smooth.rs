@@ -149,7 +149,7 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
         stencil.step(&scratch, &mut p, mu);
     }
 
-    let loops = volume_loops(&topo);
+    let loops = volume_loops(topo);
     let mut volume_offset = 0.0;
     if let (true, Some(loops)) = (preserve_volume, &loops) {
         let target = report::capped_volume(mesh, loops);

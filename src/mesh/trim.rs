@@ -108,7 +108,7 @@ pub fn trim(
     }
     let topo = mesh.topology();
     let ends = centerline::find_ends(mesh, topo, options.ends)?;
-    let cl = centerline::centerline(mesh, &topo, &ends, options.sections)?;
+    let cl = centerline::centerline(mesh, topo, &ends, options.sections)?;
     let length = cl.length();
     let mut radii = cl.radii.clone();
     radii.sort_by(f64::total_cmp);

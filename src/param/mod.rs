@@ -245,30 +245,30 @@ pub fn parametrize_located(
         None
     };
     let (seed, exact) = if let Some(locator) = locator {
-        match exact::exact_seed(mesh, &topo, locator, &bottom, &top, &opts.seed)? {
+        match exact::exact_seed(mesh, topo, locator, &bottom, &top, &opts.seed)? {
             Some((v, a)) => (v, Some(a)),
-            None => (seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?, None),
+            None => (seed_vertex(mesh, topo, &bottom, &top, &opts.seed)?, None),
         }
     } else {
-        (seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?, None)
+        (seed_vertex(mesh, topo, &bottom, &top, &opts.seed)?, None)
     };
     let ends = match exact {
         Some(a) => Ends::NearestTo(a),
         None => Ends::Geodesic,
     };
-    let mut cut_line = generatrix_with(mesh, &topo, &bottom, &top, seed, ends)?;
+    let mut cut_line = generatrix_with(mesh, topo, &bottom, &top, seed, ends)?;
     let mut cut_to_geodesic_mm = None;
     let mut smoothed_cut = None;
     if let (Some(a), Some(locator)) = (exact, &locator) {
-        let guided = exact::guided_cut(mesh, &topo, locator, &bottom, &top, &cut_line, a)?;
+        let guided = exact::guided_cut(mesh, topo, locator, &bottom, &top, &cut_line, a)?;
         cut_line = guided.generatrix;
         cut_to_geodesic_mm = Some(guided.to_geodesic_mm);
         smoothed_cut = Some(guided.tube);
     }
     let mesh = smoothed_cut.as_ref().unwrap_or(mesh);
-    let disk = cut::cut_open_with(mesh, &topo, &bottom, &top, &cut_line, opts.exact_cut)?;
+    let disk = cut::cut_open_with(mesh, topo, &bottom, &top, &cut_line, opts.exact_cut)?;
     let disk_topo = disk.mesh.topology();
-    let mut rows = embed::WeightRows::build(&disk.mesh, &disk_topo, opts.weights)?;
+    let mut rows = embed::WeightRows::build(&disk.mesh, disk_topo, opts.weights)?;
     // One embedder for the first solve and the stretch iterations: one analysis of the pattern.
     let mut embedder = embed::Embedder::default();
     let uv0 = embedder.embed(&rows, &disk.boundary_uv)?;

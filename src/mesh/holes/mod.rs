@@ -293,7 +293,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
                 let work = Mesh::new(verts.clone(), faces.clone())
                     .expect("the working faces index the working vertices");
                 let remove =
-                    stump_cut_faces(&work, &topo, &current[li], p, &pad(&protected, verts.len()))
+                    stump_cut_faces(&work, topo, &current[li], p, &pad(&protected, verts.len()))
                         .map_err(|source| HoleError::Cut { hole: h, source })?;
                 let mut affected: HashSet<usize> = HashSet::new();
                 for (fi, f) in faces.iter().enumerate() {
