@@ -138,8 +138,8 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
             max: MAX_ITERATIONS,
         });
     }
-    let topo = Topology::build(mesh);
-    let stencil = Stencil::new(&topo, fix_boundary);
+    let topo = mesh.topology();
+    let stencil = Stencil::new(topo, fix_boundary);
 
     let before = mesh.vertices();
     let mut p = before.to_vec();
@@ -149,7 +149,7 @@ pub fn smooth(mesh: &Mesh, options: &SmoothOptions) -> Result<(Mesh, SmoothRepor
         stencil.step(&scratch, &mut p, mu);
     }
 
-    let loops = volume_loops(&topo);
+    let loops = volume_loops(topo);
     let mut volume_offset = 0.0;
     if let (true, Some(loops)) = (preserve_volume, &loops) {
         let target = report::capped_volume(mesh, loops);

@@ -224,43 +224,62 @@ pub fn parametrize(
     mesh: &Mesh,
     opts: &ParamOptions,
 ) -> Result<(Parametrization, ParamReport), ParamError> {
-    let topo = Topology::build(mesh);
-    let [bottom, top] = tube_loops(mesh, &topo, &opts.bottom)?;
+    parametrize_located(mesh, opts, None)
+}
+
+/// [`parametrize`], given a locator of `mesh` (`MeshLocator::new(mesh)`) for the exact cut when
+/// the caller has one (the pipeline keeps it for the fit report); built here when `None` and
+/// the exact cut needs it. The same result.
+pub fn parametrize_located(
+    mesh: &Mesh,
+    opts: &ParamOptions,
+    locator: Option<&MeshLocator>,
+) -> Result<(Parametrization, ParamReport), ParamError> {
+    let topo = mesh.topology();
+    let [bottom, top] = tube_loops(mesh, topo, &opts.bottom)?;
     // The exact cut's nearest points on the tube: the seed's, and the straightened generatrix's.
-    let locator = opts.exact_cut.then(|| MeshLocator::new(mesh));
-    let (seed, exact) = if let Some(locator) = &locator {
-        match exact::exact_seed(mesh, &topo, locator, &bottom, &top, &opts.seed)? {
+    let built = (opts.exact_cut && locator.is_none()).then(|| MeshLocator::new(mesh));
+    let locator = if opts.exact_cut {
+        locator.or(built.as_ref())
+    } else {
+        None
+    };
+    let (seed, exact) = if let Some(locator) = locator {
+        match exact::exact_seed(mesh, topo, locator, &bottom, &top, &opts.seed)? {
             Some((v, a)) => (v, Some(a)),
-            None => (seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?, None),
+            None => (seed_vertex(mesh, topo, &bottom, &top, &opts.seed)?, None),
         }
     } else {
-        (seed_vertex(mesh, &topo, &bottom, &top, &opts.seed)?, None)
+        (seed_vertex(mesh, topo, &bottom, &top, &opts.seed)?, None)
     };
     let ends = match exact {
         Some(a) => Ends::NearestTo(a),
         None => Ends::Geodesic,
     };
-    let mut cut_line = generatrix_with(mesh, &topo, &bottom, &top, seed, ends)?;
+    let mut cut_line = generatrix_with(mesh, topo, &bottom, &top, seed, ends)?;
     let mut cut_to_geodesic_mm = None;
     let mut smoothed_cut = None;
     if let (Some(a), Some(locator)) = (exact, &locator) {
-        let guided = exact::guided_cut(mesh, &topo, locator, &bottom, &top, &cut_line, a)?;
+        let guided = exact::guided_cut(mesh, topo, locator, &bottom, &top, &cut_line, a)?;
         cut_line = guided.generatrix;
         cut_to_geodesic_mm = Some(guided.to_geodesic_mm);
         smoothed_cut = Some(guided.tube);
     }
     let mesh = smoothed_cut.as_ref().unwrap_or(mesh);
-    let disk = cut::cut_open_with(mesh, &topo, &bottom, &top, &cut_line, opts.exact_cut)?;
-    let disk_topo = Topology::build(&disk.mesh);
-    let mut rows = embed::WeightRows::build(&disk.mesh, &disk_topo, opts.weights)?;
-    let uv0 = embed::embed(&rows, &disk.boundary_uv)?;
-    let (uv, stretch_report) = stretch::minimize_stretch(
+    let disk = cut::cut_open_with(mesh, topo, &bottom, &top, &cut_line, opts.exact_cut)?;
+    let disk_topo = disk.mesh.topology();
+    let mut rows = embed::WeightRows::build(&disk.mesh, disk_topo, opts.weights)?;
+    // One embedder for the first solve and the stretch iterations: one analysis of the pattern.
+    let mut embedder = embed::Embedder::default();
+    let uv0 = embedder.embed(&rows, &disk.boundary_uv)?;
+    let (uv, stretch_report) = stretch::minimize_stretch_with(
         &disk.mesh,
-        &disk_topo,
+        disk_topo,
         &mut rows,
         &disk.boundary_uv,
         uv0,
         &opts.stretch,
+        &mut embedder,
     )?;
     let flipped = stretch_report.flipped_triangles;
     if flipped > 0 && !opts.allow_flipped {

@@ -172,9 +172,13 @@ pub fn preprocess(
         progress,
         done: 0,
     };
-    refuse_ambiguous_components(raw)?;
+    // The raw mesh's topology, built afresh (not kept on the caller's mesh), serves the
+    // component check and repair.
+    let raw_topology = Topology::build(raw);
+    refuse_ambiguous_components(raw, &raw_topology)?;
     let (repaired, repair_report) = chain.run(Stage::Repaired, || {
-        repair::repair(raw, &options.repair).map_err(PreprocessError::Repair)
+        repair::repair_given(raw, Some(raw_topology), &options.repair)
+            .map_err(PreprocessError::Repair)
     })?;
 
     // Flat caps (of the tube's ends and of branches) are opened first, so they become loops
@@ -184,7 +188,10 @@ pub fn preprocess(
     let caps_seconds = caps_started.elapsed().as_secs_f64();
     // A tube open at both ends has its holes filled first, so the trimming planes never cross
     // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
-    let open_ends = Topology::build(&opened).boundary_loops().len() >= 2;
+    let open_ends = opened.topology().boundary_loops().len() >= 2;
+    // Meshes keep their topologies: each whole-mesh stage's input is dropped once the next
+    // stage has it, so at most two of them are held at a time.
+    drop(repaired);
     let fill = |m: &Mesh| {
         holes::fill_holes(m, &options.holes)
             .map(|(m, mut r)| {
@@ -206,11 +213,13 @@ pub fn preprocess(
     };
     let (trimmed, hole_report, trim_report) = if open_ends {
         let (filled, h) = chain.run(Stage::Filled, || fill(&opened))?;
+        drop(opened);
         chain.add_seconds(Stage::Filled, caps_seconds);
         let (trimmed, t) = chain.run(Stage::Trimmed, || cut(&filled))?;
         (trimmed, h, t)
     } else {
         let (cut_open, t) = chain.run(Stage::Trimmed, || cut(&opened))?;
+        drop(opened);
         let (filled, h) = chain.run(Stage::Filled, || fill(&cut_open))?;
         chain.add_seconds(Stage::Filled, caps_seconds);
         (filled, h, t)
@@ -219,9 +228,11 @@ pub fn preprocess(
     let (smoothed, smooth_report) = chain.run(Stage::Smoothed, || {
         smooth::smooth(&trimmed, &options.smooth).map_err(PreprocessError::Smooth)
     })?;
+    drop(trimmed);
     let (decimated, decimate_report) = chain.run(Stage::Decimated, || {
         decimate::decimate(&smoothed, &options.decimate).map_err(PreprocessError::Decimate)
     })?;
+    drop(smoothed);
 
     let [bottom_plane, top_plane] = trim_report.planes;
     let (bottom_loop, top_loop) = end_loops(&decimated, &bottom_plane, &top_plane)?;
@@ -269,9 +280,12 @@ pub fn preprocess(
             };
         }
     }
+    // The aligned mesh's locator: the exact cut's, kept for the fit report's distances.
+    let mut kept_locator: Option<MeshLocator> = None;
     let (_, (parametrization, param_report)) = chain.run(Stage::Parametrization, || {
-        let (p, rep) =
-            param::parametrize(&aligned, &param_options).map_err(PreprocessError::Param)?;
+        let locator = kept_locator.insert(MeshLocator::new(&aligned));
+        let (p, rep) = param::parametrize_located(&aligned, &param_options, Some(locator))
+            .map_err(PreprocessError::Param)?;
         Ok((p.mesh.clone(), (p, rep)))
     })?;
     // The seed as a point of the surface (`exact_cut`) or its vertex: what the next shape's
@@ -301,7 +315,7 @@ pub fn preprocess(
         Ok((mesh, (surface, rep)))
     })?;
 
-    let locator = MeshLocator::new(&aligned);
+    let locator = kept_locator.unwrap_or_else(|| MeshLocator::new(&aligned));
     let dense = surface.sample_grid(4 * nu, 4 * nv);
     let surface_to_mesh = closest::distance_stats(&dense, &locator);
     let projector =
@@ -344,7 +358,7 @@ fn end_loops(
     bottom: &Plane,
     top: &Plane,
 ) -> Result<(Vec<usize>, Vec<usize>), PreprocessError> {
-    let loops = Topology::build(mesh).boundary_loops();
+    let loops = mesh.topology().boundary_loops();
     if loops.len() != 2 {
         return Err(PreprocessError::NotATube(format!(
             "{} boundary loops after decimation, not two",
@@ -373,8 +387,8 @@ fn end_loops(
 /// Repair keeps the largest component; when the two largest are of about equal area (within
 /// 20 %) there is no telling which one is the aorta, so the choice is left to the caller rather
 /// than made silently.
-fn refuse_ambiguous_components(raw: &Mesh) -> Result<(), PreprocessError> {
-    let (label, count) = Topology::build(raw).face_components();
+fn refuse_ambiguous_components(raw: &Mesh, topology: &Topology) -> Result<(), PreprocessError> {
+    let (label, count) = topology.face_components();
     if count < 2 {
         return Ok(());
     }
