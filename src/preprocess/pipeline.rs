@@ -2,6 +2,7 @@
 //! smoothing, decimation, alignment, parametrization, regular sampling and B-spline fitting, each
 //! timed and counted (the paper's Table 1 as a live table).
 
+use rayon::prelude::*;
 use super::{PreprocessError, PreprocessOptions, Stage, StageRecord};
 use crate::mesh::align::{self, AlignReport, EndAnchors, Similarity};
 use crate::mesh::centerline::CenterlineError;
@@ -320,11 +321,12 @@ pub fn preprocess(
     let surface_to_mesh = closest::distance_stats(&dense, &locator);
     let projector =
         Projector::new(&surface, ProjectOptions::default()).map_err(PreprocessError::Fit)?;
+    // The patches' projection: the same distances to rounding, in about half the time.
     let mesh_to_surface = closest::stats_of(
-        projector
-            .project_all(aligned.vertices())
-            .iter()
-            .map(|c| c.distance)
+        aligned
+            .vertices()
+            .par_iter()
+            .map(|&p| projector.project_quick(p).distance)
             .collect(),
     );
 
