@@ -2,7 +2,6 @@
 //! smoothing, decimation, alignment, parametrization, regular sampling and B-spline fitting, each
 //! timed and counted (the paper's Table 1 as a live table).
 
-use rayon::prelude::*;
 use super::{PreprocessError, PreprocessOptions, Stage, StageRecord};
 use crate::mesh::align::{self, AlignReport, EndAnchors, Similarity};
 use crate::mesh::centerline::CenterlineError;
@@ -18,6 +17,7 @@ use crate::spline::GridOrder;
 use crate::spline::fit::{self, FitReport};
 use crate::spline::project::{ProjectOptions, Projector};
 use crate::spline::surface::BSplineSurface;
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// The reference a mesh is aligned to: a preprocessed (decimated, aligned) mesh, its end-loop

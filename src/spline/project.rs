@@ -170,8 +170,9 @@ impl<'a> Projector<'a> {
 
     /// [`Projector::project`] with the surface evaluated from its polynomial patches and
     /// Newton's quadratic stop: the same closest point, its distance equal to rounding
-    /// (about 1e-16 relative), in about half the time. For many projections whose figures
-    /// need not be bit for bit those of `project` (the model evaluation).
+    /// (about 1e-16 relative), each evaluation several times cheaper and one fewer per run.
+    /// For many projections whose figures need not be bit for bit those of `project` (the
+    /// model evaluation, the preprocessing's fit report).
     pub fn project_quick(&self, p: Point3) -> ClosestPoint {
         self.global(p, |u, v| self.patches.d2(u, v), true)
     }
