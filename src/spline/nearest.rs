@@ -232,9 +232,8 @@ mod tests {
         d
     }
 
-    #[test]
-    fn answers_are_the_exact_nearest_or_none() {
-        // A wavy sheet of samples and query points near it, on it and far off it.
+    /// Samples of a wavy sheet, 60 x 40, 0.7 and 0.9 mm apart.
+    fn wavy_sheet() -> Vec<Point3> {
         let mut pts = Vec::new();
         for i in 0..60 {
             for j in 0..40 {
@@ -242,15 +241,26 @@ mod tests {
                 pts.push([x, y, 2.0 * (0.2 * x).sin() * (0.15 * y).cos()]);
             }
         }
-        let cells = SampleCells::new(&pts, 1.6).unwrap();
-        let (mut answered, mut far_answered) = (0, 0);
-        let mut seed = 12345u64;
-        let mut rnd = || {
+        pts
+    }
+
+    /// Uniform numbers in [0, 1) from a seeded linear congruential generator.
+    fn uniform(mut seed: u64) -> impl FnMut() -> f64 {
+        move || {
             seed = seed
                 .wrapping_mul(6364136223846793005)
                 .wrapping_add(1442695040888963407);
             (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        }
+    }
+
+    #[test]
+    fn answers_are_the_exact_nearest_or_none() {
+        // A wavy sheet of samples and query points near it, on it and far off it.
+        let pts = wavy_sheet();
+        let cells = SampleCells::new(&pts, 1.6).unwrap();
+        let (mut answered, mut far_answered) = (0, 0);
+        let mut rnd = uniform(12345u64);
         for t in 0..3000 {
             let off = [0.0, 0.3, 1.0, 3.0, 20.0][t % 5];
             let q = pts[(rnd() * pts.len() as f64) as usize];
@@ -292,21 +302,9 @@ mod tests {
     fn answers_within_a_bound_are_the_exact_nearest_or_none() {
         // The wavy sheet again; the bound is the true k-th distance times a factor from 0.3
         // (a wrong bound: the answer must still be exact or absent) to 3.
-        let mut pts = Vec::new();
-        for i in 0..60 {
-            for j in 0..40 {
-                let (x, y) = (0.7 * i as f64, 0.9 * j as f64);
-                pts.push([x, y, 2.0 * (0.2 * x).sin() * (0.15 * y).cos()]);
-            }
-        }
+        let pts = wavy_sheet();
         let cells = SampleCells::new(&pts, 1.6).unwrap();
-        let mut seed = 777u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rnd = uniform(777u64);
         let (mut asked, mut answered) = (0, 0);
         for t in 0..3000 {
             let off = [0.0, 0.3, 1.0, 3.0][t % 4];
