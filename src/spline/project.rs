@@ -227,11 +227,14 @@ impl<'a> Projector<'a> {
             )
         };
         let c = quick(u0, v0);
-        let k = self.opts.starts.max(1);
-        if !c.converged || k > MAX_NEAREST {
+        let starts = if c.converged {
+            self.near_starts(p, c.distance)
+        } else {
+            None
+        };
+        let Some((items, count)) = starts else {
             return self.project_quick(p);
-        }
-        let (items, count) = self.near_starts(p, c.distance);
+        };
         let mut covered = false;
         let mut best: Option<ClosestPoint> = None;
         for &item in &items[..count] {
@@ -269,9 +272,9 @@ impl<'a> Projector<'a> {
     /// point lie about sqrt(distance^2 + step^2) away (its foot among them, about a sample
     /// step apart): the cells within that ball give them exactly when the estimate holds (the
     /// scan certifies itself), at a fraction of the 27 cells' cost; else the full search.
-    /// At most [`MAX_NEAREST`] starts.
-    fn near_starts(&self, p: Point3, distance: f64) -> ([u32; MAX_NEAREST], usize) {
-        let k = self.opts.starts.clamp(1, MAX_NEAREST);
+    /// `None` for more starts than [`MAX_NEAREST`].
+    fn near_starts(&self, p: Point3, distance: f64) -> Option<([u32; MAX_NEAREST], usize)> {
+        let k = self.opts.starts.max(1);
         let bound = (distance * distance + self.step * self.step).sqrt();
         if let Some(items) = self
             .cells
@@ -279,16 +282,9 @@ impl<'a> Projector<'a> {
             .filter(|c| bound <= WITHIN_CELLS * c.edge())
             .and_then(|c| c.nearest_within(p, k, false, bound))
         {
-            return (items, k);
+            return Some((items, k));
         }
-        self.starts(p, false, distance).unwrap_or_else(|| {
-            let mut out = [u32::MAX; MAX_NEAREST];
-            let tree = self.tree_starts(p);
-            for (o, t) in out.iter_mut().zip(&tree) {
-                *o = *t;
-            }
-            (out, tree.len().min(k))
-        })
+        self.starts(p, false, distance)
     }
 
     /// Projects many points in parallel (deterministic: each point is independent).
@@ -618,7 +614,7 @@ mod tests {
             let off = [0.0, 0.3, -0.8, 1.5, -4.0, 9.0][k % 6];
             let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
             let c = pr.project(q);
-            let (near, count) = pr.near_starts(q, c.distance);
+            let (near, count) = pr.near_starts(q, c.distance).unwrap();
             let mut got = near[..count].to_vec();
             let mut want = pr.tree_starts(q);
             got.sort();
