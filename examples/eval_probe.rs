@@ -13,20 +13,10 @@ use aorta_ssm::synth::{self, SynthOptions};
 use std::time::Instant;
 
 fn largest_difference(a: &ModelEvaluation, b: &ModelEvaluation) -> f64 {
-    let mut worst: f64 = 0.0;
-    for (ca, cb) in [
-        (&a.generalization, &b.generalization),
-        (&a.specificity, &b.specificity),
-        (&a.compactness, &b.compactness),
-    ] {
-        assert_eq!(ca.len(), cb.len());
-        for (x, y) in ca.iter().zip(cb) {
-            worst = worst
-                .max((x.value - y.value).abs())
-                .max((x.std_error - y.std_error).abs());
-        }
-    }
-    worst
+    assert_eq!(a.generalization.len(), b.generalization.len());
+    assert_eq!(a.specificity.len(), b.specificity.len());
+    assert_eq!(a.compactness.len(), b.compactness.len());
+    a.largest_difference(b).into_iter().fold(0.0, f64::max)
 }
 
 /// CPU seconds of the whole process so far (user + system, every thread): what the

@@ -139,21 +139,9 @@ fn reference_evaluation(
         let slow: ModelEvaluation =
             evaluate_reference(&trained.surfaces, lm, grid, c.weighting, &eo)
                 .map_err(|e| fail(e.to_string()))?;
-        for (k, (ca, cb)) in [
-            (&fast.generalization, &slow.generalization),
-            (&fast.specificity, &slow.specificity),
-            (&fast.compactness, &slow.compactness),
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            for (x, y) in ca.iter().zip(cb) {
-                let d = (x.value - y.value)
-                    .abs()
-                    .max((x.std_error - y.std_error).abs());
-                by_measure[k] = by_measure[k].max(d);
-                worst = worst.max(d);
-            }
+        for (b, d) in by_measure.iter_mut().zip(fast.largest_difference(&slow)) {
+            *b = b.max(d);
+            worst = worst.max(d);
         }
     }
     Ok(json!({

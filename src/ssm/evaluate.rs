@@ -375,6 +375,26 @@ pub fn evaluate(
     })
 }
 
+impl ModelEvaluation {
+    /// The largest difference of any value or standard error from `other`'s, per curve
+    /// (generalization, specificity, compactness), over the mode counts both have.
+    pub fn largest_difference(&self, other: &ModelEvaluation) -> [f64; 3] {
+        let mut out = [0.0f64; 3];
+        for (o, (ca, cb)) in out.iter_mut().zip([
+            (&self.generalization, &other.generalization),
+            (&self.specificity, &other.specificity),
+            (&self.compactness, &other.compactness),
+        ]) {
+            for (x, y) in ca.iter().zip(cb) {
+                *o = o
+                    .max((x.value - y.value).abs())
+                    .max((x.std_error - y.std_error).abs());
+            }
+        }
+        out
+    }
+}
+
 /// Mean and standard error per mode count of `values[item][m - 1]`, m = 1..=modes.
 fn curve(values: &[Vec<f64>], modes: usize) -> Vec<ModeValue> {
     (1..=modes)
