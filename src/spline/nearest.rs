@@ -55,7 +55,7 @@ impl SampleCells {
         let dims = extent.map(|e| (e * inv_h) as usize + 1);
         let cell_of = |p: &Point3| -> usize {
             let c: [usize; 3] =
-                std::array::from_fn(|a| (((p[a] - lo[a]) * inv_h) as usize).min(dims[a] - 1));
+                std::array::from_fn(|a| cell_index((p[a] - lo[a]) * inv_h, dims[a]));
             (c[2] * dims[1] + c[1]) * dims[0] + c[0]
         };
         let n_cells = dims[0] * dims[1] * dims[2];
@@ -98,10 +98,8 @@ impl SampleCells {
             return None;
         }
         // The cell of p, clamped into the grid (a point outside sees the nearest cells).
-        let c: [usize; 3] = std::array::from_fn(|a| {
-            let t = ((p[a] - self.origin[a]) * self.inv_h).floor();
-            t.clamp(0.0, (self.dims[a] - 1) as f64) as usize
-        });
+        let c: [usize; 3] =
+            std::array::from_fn(|a| cell_index((p[a] - self.origin[a]) * self.inv_h, self.dims[a]));
         let lo: [usize; 3] = std::array::from_fn(|a| c[a].saturating_sub(1));
         let hi: [usize; 3] = std::array::from_fn(|a| (c[a] + 1).min(self.dims[a] - 1));
         self.scan(p, k, ordered, lo, hi)
@@ -126,8 +124,7 @@ impl SampleCells {
         // strictly nearer than its faces (the rounding of the bound and of the assignment).
         let r = bound * (1.0 + 1e-9) + 1e-9 * (1.0 + self.h);
         let cell = |x: f64, a: usize| -> usize {
-            let t = ((x - self.origin[a]) * self.inv_h).floor();
-            t.clamp(0.0, (self.dims[a] - 1) as f64) as usize
+            cell_index((x - self.origin[a]) * self.inv_h, self.dims[a])
         };
         let lo: [usize; 3] = std::array::from_fn(|a| cell(p[a] - r, a));
         let hi: [usize; 3] = std::array::from_fn(|a| cell(p[a] + r, a));
@@ -144,6 +141,24 @@ impl SampleCells {
         ordered: bool,
         lo: [usize; 3],
         hi: [usize; 3],
+    ) -> Option<[u32; MAX_NEAREST]> {
+        // The projector's default of two starts through a copy with `k` a constant, whose
+        // insertion the compiler unrolls.
+        if k == 2 {
+            self.scan_block(p, 2, ordered, [lo, hi])
+        } else {
+            self.scan_block(p, k, ordered, [lo, hi])
+        }
+    }
+
+    /// [`SampleCells::scan`] of the cells `block[0]..=block[1]`, inlined into each caller.
+    #[inline(always)]
+    fn scan_block(
+        &self,
+        p: Point3,
+        k: usize,
+        ordered: bool,
+        [lo, hi]: [[usize; 3]; 2],
     ) -> Option<[u32; MAX_NEAREST]> {
         // Squared distances and items of the k + 1 nearest seen, ascending.
         let mut best = [(f64::INFINITY, u32::MAX); MAX_NEAREST + 1];
@@ -188,6 +203,15 @@ impl SampleCells {
         }
         Some(out)
     }
+}
+
+/// The cell `floor(t)` clamped to `0..dims` (`t` in cell edges from the origin; NaN gives 0),
+/// by a truncating cast and an integer clamp: the same index for every `t`, and several times
+/// cheaper than a float `floor` (not in x86_64's baseline instruction set) and a cast to
+/// `usize` (which saturates in two steps).
+#[inline(always)]
+fn cell_index(t: f64, dims: usize) -> usize {
+    (t as i64).clamp(0, dims as i64 - 1) as usize
 }
 
 impl SampleCells {

@@ -56,8 +56,10 @@ impl Spans {
         let last = self.start.len() - 1;
         match self.uniform {
             Some((a, inv_w)) => {
-                // `as usize` saturates (negative and NaN give 0), so the guess is in range.
-                let mut k = (((t - a) * inv_w) as usize).min(last);
+                // The guess, cast to `i64` (NaN gives 0) and clamped into range as integers:
+                // the same index as a saturating cast to `usize` and `min`, with a cheaper
+                // conversion.
+                let mut k = ((((t - a) * inv_w) as i64).clamp(0, last as i64)) as usize;
                 if k > 0 && t < self.start[k] {
                     k -= 1;
                 } else if k < last && t >= self.start[k + 1] {
