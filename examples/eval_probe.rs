@@ -5,7 +5,7 @@
 //! from `evaluate_reference`, for profiling and before / after timings of `ssm::evaluate`.
 //! Env: REPS, SHAPES (default 6), NO_REFERENCE (skip the reference).
 
-use aorta_ssm::ssm::evaluate::{ModelEvaluation, evaluate, evaluate_reference};
+use aorta_ssm::ssm::evaluate::{ModelEvaluation, evaluate_on, evaluate_reference, prepare};
 use aorta_ssm::ssm::landmarks::LandmarkGrid;
 use aorta_ssm::ssm::reparam::Reparam;
 use aorta_ssm::ssm::train::{self, TrainOptions};
@@ -65,9 +65,11 @@ fn main() {
     for rep in 0..reps {
         let t = Instant::now();
         let cpu = cpu_seconds();
+        // As training runs them: one preparation of the surfaces for both.
+        let prepared = prepare(&trained.surfaces, &eo).expect("prepare");
         let evs: Vec<ModelEvaluation> = sets
             .iter()
-            .map(|lm| evaluate(&trained.surfaces, lm, grid, c.weighting, &eo).expect("evaluate"))
+            .map(|lm| evaluate_on(&prepared, lm, grid, c.weighting, &eo).expect("evaluate"))
             .collect();
         let s = t.elapsed().as_secs_f64();
         let cpu = cpu_seconds() - cpu;

@@ -3,6 +3,7 @@
 //! Used for surface-to-mesh distances (SPEC 1.2 step 10) and model fitting.
 
 use std::num::NonZero;
+use std::sync::OnceLock;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
@@ -58,7 +59,8 @@ pub struct ClosestPoint {
     pub converged: bool,
 }
 
-/// A surface prepared for many projections (the sample tree is built once).
+/// A surface prepared for many projections (the samples' cells are built once, their k-d tree
+/// on its first use).
 pub struct Projector<'a> {
     surface: &'a BSplineSurface,
     /// The same surface as polynomial patches, for [`Projector::project_from`].
@@ -68,7 +70,13 @@ pub struct Projector<'a> {
     vs: Vec<f64>,
     /// Parameter distance between neighbouring samples, `[u, v]`.
     spacing: [f64; 2],
-    tree: ImmutableKdTree<f64, 3>,
+    /// The samples, `i * n + j`: what the tree is built from.
+    samples: Vec<Point3>,
+    /// The k-d tree of the samples, built on first use: most projections near the surface
+    /// take their starts from the cells, and the tree costs as much to build as the rest.
+    /// `None` if it could not be built (kiddo refuses only more items than its `u32` indices
+    /// hold, billions of samples): the projection then starts from the domain's centre.
+    tree: OnceLock<Option<ImmutableKdTree<f64, 3>>>,
     /// Mean distance between neighbouring samples (mm).
     step: f64,
     /// The same samples in cells: the starts of points near the surface without the tree.
@@ -77,7 +85,7 @@ pub struct Projector<'a> {
 }
 
 impl<'a> Projector<'a> {
-    /// Samples the surface and builds the start-point tree.
+    /// Samples the surface and buckets the samples into cells.
     pub fn new(surface: &'a BSplineSurface, opts: ProjectOptions) -> Result<Self, SplineError> {
         let [nu, nv] = surface.size();
         let [m, n] = opts.samples.unwrap_or([(4 * nu).max(16), (4 * nv).max(16)]);
@@ -92,9 +100,6 @@ impl<'a> Projector<'a> {
         let us = surface.knots_u().uniform_parameters(m);
         let vs = surface.knots_v().uniform_parameters(n);
         let pts = surface.eval_grid(&us, &vs);
-        // Construction fails only for an empty slice, which m, n >= 2 rule out.
-        let tree = ImmutableKdTree::new_from_slice(&pts)
-            .map_err(|_| SplineError::GridTooSmall { m, n })?;
         let step = mean_step(&pts, m, n);
         let cells = SampleCells::new(&pts, CELL_SPACINGS * step);
         let spacing = [
@@ -107,7 +112,8 @@ impl<'a> Projector<'a> {
             us,
             vs,
             spacing,
-            tree,
+            samples: pts,
+            tree: OnceLock::new(),
             step,
             cells,
             opts,
@@ -140,8 +146,10 @@ impl<'a> Projector<'a> {
             return Some((near, k));
         }
         let mut out = [u32::MAX; MAX_NEAREST];
-        let found = self
-            .tree
+        let Some(tree) = self.tree() else {
+            return Some((out, 0));
+        };
+        let found = tree
             .query(&p)
             .nearest_n::<SquaredEuclidean<f64>>(NonZero::new(k).unwrap_or(NonZero::<usize>::MIN))
             .execute();
@@ -151,16 +159,24 @@ impl<'a> Projector<'a> {
         Some((out, found.len().min(k)))
     }
 
+    /// The samples' k-d tree, built on the first call.
+    fn tree(&self) -> Option<&ImmutableKdTree<f64, 3>> {
+        self.tree
+            .get_or_init(|| ImmutableKdTree::new_from_slice(&self.samples).ok())
+            .as_ref()
+    }
+
     /// The `starts` nearest samples by the k-d tree, nearest first.
     fn tree_starts(&self, p: Point3) -> Vec<u32> {
         let k = NonZero::new(self.opts.starts.max(1)).unwrap_or(NonZero::<usize>::MIN);
-        self.tree
-            .query(&p)
-            .nearest_n::<SquaredEuclidean<f64>>(k)
-            .execute()
-            .iter()
-            .map(|s| s.item)
-            .collect()
+        self.tree().map_or_else(Vec::new, |t| {
+            t.query(&p)
+                .nearest_n::<SquaredEuclidean<f64>>(k)
+                .execute()
+                .iter()
+                .map(|s| s.item)
+                .collect()
+        })
     }
 
     /// The closest point of the surface to `p` (mm).
@@ -310,7 +326,11 @@ const CELL_SPACINGS: f64 = 2.0;
 
 /// [`Projector::near_starts`] scans the cells within its corner bound up to this many cell
 /// edges; beyond, the k-d tree (whose cost grows more slowly with the distance).
-const WITHIN_CELLS: f64 = 1.5;
+const WITHIN_CELLS: f64 = 3.0;
+
+/// The distance change (mm) below which [`newton`]'s quadratic stop ends a run: far under the
+/// 1e-9 mm to which the evaluation's figures are held equal to the reference's.
+const QUICK_DISTANCE_TOLERANCE: f64 = 1e-13;
 
 /// Mean distance between neighbouring samples of the `m x n` grid `pts` (u slowest), mm.
 fn mean_step(pts: &[Point3], m: usize, n: usize) -> f64 {
@@ -339,7 +359,11 @@ fn mean_step(pts: &[Point3], m: usize, n: usize) -> f64 {
 /// `quadratic`: also stop once two full Newton steps in a row (positive definite Hessian, no
 /// backtracking) contract so fast that the next one, extrapolated at the last step's rate of
 /// contraction (pessimistic for Newton's quadratic convergence), would move the parameters by
-/// less than the tolerance: saves the last evaluation, which would confirm the tolerance.
+/// less than the tolerance, or would change the distance by less than
+/// [`QUICK_DISTANCE_TOLERANCE`]: saves the evaluations that would only confirm digits the
+/// distance does not have. The distance is stationary at the minimum, so a parameter error `e`
+/// changes it by about `|J e|^2 / (2 d)` (at most `|J e|`, for a point on the surface), with
+/// `|J e| <= e sqrt(|S_u|^2 + |S_v|^2)`.
 fn newton(
     s: &BSplineSurface,
     derivs: impl Fn(f64, f64) -> SurfaceDerivs,
@@ -405,10 +429,12 @@ fn newton(
                 accepted = true;
                 let full_step = newton_step && t == 1.0;
                 if moved < opts.tolerance
-                    || (quadratic
-                        && full_step
-                        && last_move.is_finite()
-                        && moved * (moved / last_move) < opts.tolerance)
+                    || (quadratic && full_step && last_move.is_finite() && {
+                        let next = moved * (moved / last_move);
+                        let je = next * (dot(d.su, d.su) + dot(d.sv, d.sv)).sqrt();
+                        next < opts.tolerance
+                            || je.min(je * je / (2.0 * (2.0 * f).sqrt())) < QUICK_DISTANCE_TOLERANCE
+                    })
                 {
                     converged = true;
                 }

@@ -184,8 +184,40 @@ pub fn evaluate(
     weighting: Weighting,
     options: &EvaluateOptions,
 ) -> Result<ModelEvaluation, EvaluateError> {
+    check_inputs(surfaces.len(), landmarks.len(), options)?;
+    evaluate_on(
+        &prepare(surfaces, options)?,
+        landmarks,
+        grid,
+        weighting,
+        options,
+    )
+}
+
+/// The training surfaces prepared for [`evaluate_on`] with `options.project`: one
+/// [`Projector`] each, built in parallel.
+pub fn prepare<'s>(
+    surfaces: &'s [BSplineSurface],
+    options: &EvaluateOptions,
+) -> Result<Vec<Projector<'s>>, EvaluateError> {
+    Ok(surfaces
+        .par_iter()
+        .map(|s| Projector::new(s, options.project.clone()))
+        .collect::<Result<Vec<_>, _>>()?)
+}
+
+/// [`evaluate`] against training surfaces already [`prepare`]d with the same `options`, so
+/// that several landmark sets on the same surfaces (training's identity and optimized
+/// correspondences) share one preparation.
+pub fn evaluate_on(
+    projectors: &[Projector<'_>],
+    landmarks: &[Vec<Point3>],
+    grid: [usize; 2],
+    weighting: Weighting,
+    options: &EvaluateOptions,
+) -> Result<ModelEvaluation, EvaluateError> {
     let n = landmarks.len();
-    check_inputs(surfaces.len(), n, options)?;
+    check_inputs(projectors.len(), n, options)?;
     let np = landmarks[0].len();
     for (i, s) in landmarks.iter().enumerate() {
         if s.len() != np {
@@ -198,10 +230,6 @@ pub fn evaluate(
         }
     }
     let used: Vec<usize> = (0..np).step_by(options.landmark_stride).collect();
-    let projectors = surfaces
-        .iter()
-        .map(|s| Projector::new(s, options.project.clone()))
-        .collect::<Result<Vec<_>, _>>()?;
     // Generalization.
     let m_loo = (n - 2).min(options.max_modes);
     let left_out: Vec<usize> = if n <= options.max_left_out {

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::correspond::{CorrespondenceReport, optimize_correspondence};
-use super::evaluate::{EvaluateOptions, ModelEvaluation, evaluate};
+use super::evaluate::{EvaluateOptions, ModelEvaluation, evaluate_on, prepare};
 use super::landmarks::LandmarkGrid;
 use super::model::{ModelError, ShapeModel};
 use super::optimize::{OptimizeOptions, OptimizeStatus};
@@ -603,8 +603,11 @@ pub fn build_model_with(
         .map(|s| lgrid.landmarks(s, &layout).x)
         .collect();
     let eval_options = evaluate_options_with(grid, e);
+    // One preparation of the surfaces (their projectors) for both evaluations.
+    let projectors =
+        prepare(&surfaces, &eval_options).map_err(|e| TrainError::Evaluate(e.to_string()))?;
     let ev = |lm: &[Vec<Point3>]| {
-        evaluate(&surfaces, lm, grid, c.weighting, &eval_options)
+        evaluate_on(&projectors, lm, grid, c.weighting, &eval_options)
             .map_err(|e| TrainError::Evaluate(e.to_string()))
     };
     let initial = ev(&initial_landmarks)?;
@@ -614,6 +617,8 @@ pub fn build_model_with(
         ev(&result.landmarks)?
     };
     let (left_out, nearest_candidates) = (optimized.left_out, optimized.nearest_candidates);
+    // The projectors borrow the surfaces the run hands on.
+    drop(projectors);
     timings.push(Timing {
         stage: "evaluate".into(),
         seconds: t.elapsed().as_secs_f64(),
