@@ -321,7 +321,7 @@ pub fn preprocess(
     let surface_to_mesh = closest::distance_stats(&dense, &locator);
     let projector =
         Projector::new(&surface, ProjectOptions::default()).map_err(PreprocessError::Fit)?;
-    // The patches' projection: the same distances to rounding, in about half the time.
+    // The patches' projection: the same distances within 1e-13 mm, in about half the time.
     let mesh_to_surface = closest::stats_of(
         aligned
             .vertices()

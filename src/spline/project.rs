@@ -185,8 +185,9 @@ impl<'a> Projector<'a> {
     }
 
     /// [`Projector::project`] with the surface evaluated from its polynomial patches and
-    /// Newton's quadratic stop: the same closest point, its distance equal to rounding
-    /// (about 1e-16 relative), each evaluation several times cheaper and one fewer per run.
+    /// Newton's quadratic stop: the same closest point, its distance within
+    /// [`QUICK_DISTANCE_TOLERANCE`] (1e-13 mm) of the converged one, each evaluation several
+    /// times cheaper and fewer of them per run.
     /// For many projections whose figures need not be bit for bit those of `project` (the
     /// model evaluation, the preprocessing's fit report).
     pub fn project_quick(&self, p: Point3) -> ClosestPoint {
@@ -224,8 +225,8 @@ impl<'a> Projector<'a> {
     /// The closest point found by a Newton run from the parameters `(u0, v0)` (e.g. those of
     /// a nearby point already projected), the surface evaluated from its polynomial patches
     /// (the same values up to rounding, several times cheaper than the Cox-de Boor recursion),
-    /// with the result the global search ([`Projector::project_quick`]) gives, to rounding:
-    /// the global search's starts (`p`'s nearest samples) within two sample spacings of the
+    /// with the result the global search ([`Projector::project_quick`]) gives, to within its
+    /// stop: the global search's starts (`p`'s nearest samples) within two sample spacings of the
     /// run's end would end there too, so Newton runs only from the others, and the best
     /// result wins as in the global search. Where no start is that near (the point is near
     /// two sheets of the surface, across a closed tube's seam or far off), the runs from the
