@@ -7,8 +7,9 @@
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::SupernodalThreshold;
+use faer::sparse::linalg::cholesky as spchol;
 use faer::sparse::linalg::lu as splu;
-use faer::sparse::linalg::solvers::{Llt, Lu, SymbolicLlt};
+use faer::sparse::linalg::solvers::Lu;
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat, Triplet};
 use faer::{Conj, Mat, Par, Side};
 use std::sync::Arc;
@@ -115,11 +116,8 @@ impl Triplets {
     /// Factors a symmetric positive definite matrix (both triangles stored; the lower is read).
     pub fn factor_spd(&self) -> Result<Factor, SolveError> {
         let m = self.matrix(true)?;
-        let llt = m.sp_cholesky(Side::Lower).map_err(llt_error)?;
-        Ok(Factor {
-            n: self.n,
-            inner: Inner::Llt(llt),
-        })
+        let symbolic = symbolic_cholesky(&m)?;
+        cholesky(symbolic, &m)
     }
 
     /// Factors a general square matrix by LU with partial pivoting.
@@ -144,7 +142,7 @@ pub struct Pattern {
     symbolic: SymbolicSparseColMat<usize>,
     argsort: Argsort<usize>,
     lu: Option<Arc<splu::SymbolicLu<usize>>>,
-    llt: Option<SymbolicLlt<usize>>,
+    llt: Option<Arc<spchol::SymbolicCholesky<usize>>>,
 }
 
 impl Pattern {
@@ -234,32 +232,67 @@ impl Pattern {
         let symbolic = match &self.llt {
             Some(s) => s.clone(),
             None => {
-                let s = SymbolicLlt::try_new(m.symbolic(), Side::Lower)
-                    .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+                let s = symbolic_cholesky(&m)?;
                 self.llt = Some(s.clone());
                 s
             }
         };
-        let llt =
-            Llt::try_new_with_symbolic(symbolic, m.as_ref(), Side::Lower).map_err(llt_error)?;
-        Ok(Factor {
-            n: self.n,
-            inner: Inner::Llt(llt),
-        })
+        cholesky(symbolic, &m)
     }
 }
 
-fn llt_error(e: faer::sparse::linalg::LltError) -> SolveError {
-    match e {
-        faer::sparse::linalg::LltError::Numeric(
-            faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index },
-        ) => SolveError::NotPositiveDefinite { index },
-        other => SolveError::Assembly(format!("{other:?}")),
-    }
+/// The symbolic Cholesky (AMD ordering, faer's choice of simplicial or supernodal) of the
+/// lower triangle of `m`.
+fn symbolic_cholesky(
+    m: &SparseColMat<usize, f64>,
+) -> Result<Arc<spchol::SymbolicCholesky<usize>>, SolveError> {
+    spchol::factorize_symbolic_cholesky(
+        m.symbolic(),
+        Side::Lower,
+        Default::default(),
+        Default::default(),
+    )
+    .map(Arc::new)
+    .map_err(|e| SolveError::Assembly(format!("{e:?}")))
+}
+
+/// The numeric Cholesky of `m`'s lower triangle, on one thread: faer's parallel supernodal
+/// factorization made trimming's harmonic field (34,000 unknowns) slower on two cores than on
+/// one (`bench --workload preprocess`, trimmed 0.062-0.067 s against 0.052-0.053 s), and on one
+/// thread the factor is the same bits on any pool.
+fn cholesky(
+    symbolic: Arc<spchol::SymbolicCholesky<usize>>,
+    m: &SparseColMat<usize, f64>,
+) -> Result<Factor, SolveError> {
+    let par = Par::Seq;
+    let mut values = vec![0.0; symbolic.len_val()];
+    let mut mem =
+        MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
+            .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+    symbolic
+        .factorize_numeric_llt(
+            &mut values,
+            m.as_ref(),
+            Side::Lower,
+            Default::default(),
+            par,
+            MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .map_err(|e| match e {
+            faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
+                SolveError::NotPositiveDefinite { index }
+            }
+        })?;
+    Ok(Factor {
+        n: symbolic.nrows(),
+        inner: Inner::Llt(symbolic, values),
+    })
 }
 
 enum Inner {
-    Llt(Llt<usize, f64>),
+    /// The symbolic Cholesky and the factor's values.
+    Llt(Arc<spchol::SymbolicCholesky<usize>>, Vec<f64>),
     Lu(Lu<usize, f64>),
     /// A [`Pattern`]'s LU: the shared symbolic part and this matrix's numeric one.
     PatternLu(Arc<splu::SymbolicLu<usize>>, splu::NumericLu<usize, f64>),
@@ -276,7 +309,18 @@ impl Factor {
     pub fn solve(&self, rhs: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, SolveError> {
         let mut b = Mat::<f64>::from_fn(self.n, rhs.len(), |i, j| rhs[j][i]);
         match &self.inner {
-            Inner::Llt(f) => f.solve_in_place(b.as_mut()),
+            Inner::Llt(symbolic, values) => {
+                let par = Par::Seq;
+                let mut mem =
+                    MemBuffer::try_new(symbolic.solve_in_place_scratch::<f64>(rhs.len(), par))
+                        .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+                spchol::LltRef::new(symbolic, values).solve_in_place_with_conj(
+                    Conj::No,
+                    b.as_mut(),
+                    par,
+                    MemStack::new(&mut mem),
+                );
+            }
             Inner::Lu(f) => f.solve_in_place(b.as_mut()),
             Inner::PatternLu(symbolic, numeric) => {
                 let par = Par::Seq;
