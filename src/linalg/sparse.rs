@@ -5,11 +5,9 @@
 //! iterations).
 
 use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::linalg::cholesky as spchol;
 use faer::sparse::linalg::lu as splu;
-use faer::sparse::linalg::solvers::Lu;
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat, Triplet};
 use faer::{Conj, Mat, Par, Side};
 use std::sync::Arc;
@@ -123,11 +121,7 @@ impl Triplets {
     /// Factors a general square matrix by LU with partial pivoting.
     pub fn factor_lu(&self) -> Result<Factor, SolveError> {
         let m = self.matrix(false)?;
-        let lu = m.sp_lu().map_err(|_| SolveError::Singular)?;
-        Ok(Factor {
-            n: self.n,
-            inner: Inner::Lu(lu),
-        })
+        lu(symbolic_lu(&m)?, &m)
     }
 }
 
@@ -137,7 +131,6 @@ impl Triplets {
 /// part (fill-reducing ordering, elimination tree, supernodes) is computed on first use and
 /// kept.
 pub struct Pattern {
-    n: usize,
     n_entries: usize,
     symbolic: SymbolicSparseColMat<usize>,
     argsort: Argsort<usize>,
@@ -158,7 +151,6 @@ impl Pattern {
         let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs)
             .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
         Ok(Self {
-            n,
             n_entries: entries.len(),
             symbolic,
             argsort,
@@ -185,44 +177,12 @@ impl Pattern {
         let symbolic = match &self.lu {
             Some(s) => s.clone(),
             None => {
-                // Supernodal always: faer's automatic choice takes its simplicial LU for the
-                // embeddings' systems (about 5,000 unknowns from a 10,000-face mesh), which
-                // took 4.8 times the instructions of the supernodal one (callgrind, `bench
-                // --workload preprocess`: 2.68 G against 0.46 G for twelve factorizations).
-                let s = Arc::new(
-                    splu::factorize_symbolic_lu(
-                        m.symbolic(),
-                        splu::LuSymbolicParams {
-                            supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
-                            ..Default::default()
-                        },
-                    )
-                    .map_err(|_| SolveError::Singular)?,
-                );
+                let s = symbolic_lu(&m)?;
                 self.lu = Some(s.clone());
                 s
             }
         };
-        // One thread: the factors, and so every embedding, are the same bits on any pool.
-        let par = Par::Seq;
-        let mut numeric = splu::NumericLu::new();
-        let mut mem = MemBuffer::try_new(
-            symbolic.factorize_numeric_lu_scratch::<f64>(par, Default::default()),
-        )
-        .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
-        symbolic
-            .factorize_numeric_lu(
-                &mut numeric,
-                m.as_ref(),
-                par,
-                MemStack::new(&mut mem),
-                Default::default(),
-            )
-            .map_err(|_| SolveError::Singular)?;
-        Ok(Factor {
-            n: self.n,
-            inner: Inner::PatternLu(symbolic, numeric),
-        })
+        lu(symbolic, &m)
     }
 
     /// Cholesky of the symmetric positive definite matrix with these `values` (both triangles
@@ -239,6 +199,47 @@ impl Pattern {
         };
         cholesky(symbolic, &m)
     }
+}
+
+/// The symbolic LU (COLAMD ordering) of `m`, for faer's supernodal LU always: faer's own
+/// choice takes its simplicial LU for the embeddings' systems (about 5,000 unknowns from a
+/// 10,000-face mesh), which took 4.8 times the instructions of the supernodal one (callgrind,
+/// `bench --workload preprocess`: 2.68 G against 0.46 G for twelve factorizations).
+fn symbolic_lu(m: &SparseColMat<usize, f64>) -> Result<Arc<splu::SymbolicLu<usize>>, SolveError> {
+    splu::factorize_symbolic_lu(
+        m.symbolic(),
+        splu::LuSymbolicParams {
+            supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+            ..Default::default()
+        },
+    )
+    .map(Arc::new)
+    .map_err(|_| SolveError::Singular)
+}
+
+/// The numeric LU with partial pivoting of `m`, on one thread, like [`cholesky`].
+fn lu(
+    symbolic: Arc<splu::SymbolicLu<usize>>,
+    m: &SparseColMat<usize, f64>,
+) -> Result<Factor, SolveError> {
+    let par = Par::Seq;
+    let mut numeric = splu::NumericLu::new();
+    let mut mem =
+        MemBuffer::try_new(symbolic.factorize_numeric_lu_scratch::<f64>(par, Default::default()))
+            .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+    symbolic
+        .factorize_numeric_lu(
+            &mut numeric,
+            m.as_ref(),
+            par,
+            MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .map_err(|_| SolveError::Singular)?;
+    Ok(Factor {
+        n: symbolic.nrows(),
+        inner: Inner::Lu(symbolic, numeric),
+    })
 }
 
 /// The symbolic Cholesky (AMD ordering, faer's choice of simplicial or supernodal) of the
@@ -293,9 +294,8 @@ fn cholesky(
 enum Inner {
     /// The symbolic Cholesky and the factor's values.
     Llt(Arc<spchol::SymbolicCholesky<usize>>, Vec<f64>),
-    Lu(Lu<usize, f64>),
-    /// A [`Pattern`]'s LU: the shared symbolic part and this matrix's numeric one.
-    PatternLu(Arc<splu::SymbolicLu<usize>>, splu::NumericLu<usize, f64>),
+    /// The symbolic LU and the factors' values and row pivots.
+    Lu(Arc<splu::SymbolicLu<usize>>, splu::NumericLu<usize, f64>),
 }
 
 /// A factored matrix, reusable for many right-hand sides.
@@ -321,8 +321,7 @@ impl Factor {
                     MemStack::new(&mut mem),
                 );
             }
-            Inner::Lu(f) => f.solve_in_place(b.as_mut()),
-            Inner::PatternLu(symbolic, numeric) => {
+            Inner::Lu(symbolic, numeric) => {
                 let par = Par::Seq;
                 let mut mem =
                     MemBuffer::try_new(symbolic.solve_in_place_scratch::<f64>(rhs.len(), par))
