@@ -201,6 +201,11 @@ impl Pattern {
     }
 }
 
+/// Workspace of faer's layout `req`.
+fn scratch(req: faer::dyn_stack::StackReq) -> Result<MemBuffer, SolveError> {
+    MemBuffer::try_new(req).map_err(|e| SolveError::Assembly(format!("{e:?}")))
+}
+
 /// The symbolic LU (COLAMD ordering) of `m`, for faer's supernodal LU always: faer's own
 /// choice takes its simplicial LU for the embeddings' systems (about 5,000 unknowns from a
 /// 10,000-face mesh), which took 4.8 times the instructions of the supernodal one (callgrind,
@@ -224,9 +229,7 @@ fn lu(
 ) -> Result<Factor, SolveError> {
     let par = Par::Seq;
     let mut numeric = splu::NumericLu::new();
-    let mut mem =
-        MemBuffer::try_new(symbolic.factorize_numeric_lu_scratch::<f64>(par, Default::default()))
-            .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+    let mut mem = scratch(symbolic.factorize_numeric_lu_scratch::<f64>(par, Default::default()))?;
     symbolic
         .factorize_numeric_lu(
             &mut numeric,
@@ -267,9 +270,7 @@ fn cholesky(
 ) -> Result<Factor, SolveError> {
     let par = Par::Seq;
     let mut values = vec![0.0; symbolic.len_val()];
-    let mut mem =
-        MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
-            .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+    let mut mem = scratch(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))?;
     symbolic
         .factorize_numeric_llt(
             &mut values,
@@ -311,9 +312,7 @@ impl Factor {
         match &self.inner {
             Inner::Llt(symbolic, values) => {
                 let par = Par::Seq;
-                let mut mem =
-                    MemBuffer::try_new(symbolic.solve_in_place_scratch::<f64>(rhs.len(), par))
-                        .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+                let mut mem = scratch(symbolic.solve_in_place_scratch::<f64>(rhs.len(), par))?;
                 spchol::LltRef::new(symbolic, values).solve_in_place_with_conj(
                     Conj::No,
                     b.as_mut(),
@@ -323,9 +322,7 @@ impl Factor {
             }
             Inner::Lu(symbolic, numeric) => {
                 let par = Par::Seq;
-                let mut mem =
-                    MemBuffer::try_new(symbolic.solve_in_place_scratch::<f64>(rhs.len(), par))
-                        .map_err(|e| SolveError::Assembly(format!("{e:?}")))?;
+                let mut mem = scratch(symbolic.solve_in_place_scratch::<f64>(rhs.len(), par))?;
                 splu::LuRef::new_unchecked(symbolic, numeric).solve_in_place_with_conj(
                     Conj::No,
                     b.as_mut(),
