@@ -201,6 +201,12 @@ impl Pattern {
     }
 }
 
+/// Every factorization and solve runs on one thread: faster here than faer's parallel ones at
+/// these sizes (trimming's harmonic field, 34,000 unknowns: trimmed 0.052-0.053 s against
+/// 0.062-0.067 s on two cores, `bench --workload preprocess`), and the factors are the same bits
+/// on any pool.
+const PAR: Par = Par::Seq;
+
 /// Workspace of faer's layout `req`.
 fn scratch(req: faer::dyn_stack::StackReq) -> Result<MemBuffer, SolveError> {
     MemBuffer::try_new(req).map_err(|e| SolveError::Assembly(format!("{e:?}")))
@@ -222,19 +228,18 @@ fn symbolic_lu(m: &SparseColMat<usize, f64>) -> Result<Arc<splu::SymbolicLu<usiz
     .map_err(|_| SolveError::Singular)
 }
 
-/// The numeric LU with partial pivoting of `m`, on one thread, like [`cholesky`].
+/// The numeric LU with partial pivoting of `m`, on one thread ([`PAR`]).
 fn lu(
     symbolic: Arc<splu::SymbolicLu<usize>>,
     m: &SparseColMat<usize, f64>,
 ) -> Result<Factor, SolveError> {
-    let par = Par::Seq;
     let mut numeric = splu::NumericLu::new();
-    let mut mem = scratch(symbolic.factorize_numeric_lu_scratch::<f64>(par, Default::default()))?;
+    let mut mem = scratch(symbolic.factorize_numeric_lu_scratch::<f64>(PAR, Default::default()))?;
     symbolic
         .factorize_numeric_lu(
             &mut numeric,
             m.as_ref(),
-            par,
+            PAR,
             MemStack::new(&mut mem),
             Default::default(),
         )
@@ -260,24 +265,20 @@ fn symbolic_cholesky(
     .map_err(|e| SolveError::Assembly(format!("{e:?}")))
 }
 
-/// The numeric Cholesky of `m`'s lower triangle, on one thread: faer's parallel supernodal
-/// factorization made trimming's harmonic field (34,000 unknowns) slower on two cores than on
-/// one (`bench --workload preprocess`, trimmed 0.062-0.067 s against 0.052-0.053 s), and on one
-/// thread the factor is the same bits on any pool.
+/// The numeric Cholesky of `m`'s lower triangle, on one thread ([`PAR`]).
 fn cholesky(
     symbolic: Arc<spchol::SymbolicCholesky<usize>>,
     m: &SparseColMat<usize, f64>,
 ) -> Result<Factor, SolveError> {
-    let par = Par::Seq;
     let mut values = vec![0.0; symbolic.len_val()];
-    let mut mem = scratch(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))?;
+    let mut mem = scratch(symbolic.factorize_numeric_llt_scratch::<f64>(PAR, Default::default()))?;
     symbolic
         .factorize_numeric_llt(
             &mut values,
             m.as_ref(),
             Side::Lower,
             Default::default(),
-            par,
+            PAR,
             MemStack::new(&mut mem),
             Default::default(),
         )
@@ -311,22 +312,20 @@ impl Factor {
         let mut b = Mat::<f64>::from_fn(self.n, rhs.len(), |i, j| rhs[j][i]);
         match &self.inner {
             Inner::Llt(symbolic, values) => {
-                let par = Par::Seq;
-                let mut mem = scratch(symbolic.solve_in_place_scratch::<f64>(rhs.len(), par))?;
+                let mut mem = scratch(symbolic.solve_in_place_scratch::<f64>(rhs.len(), PAR))?;
                 spchol::LltRef::new(symbolic, values).solve_in_place_with_conj(
                     Conj::No,
                     b.as_mut(),
-                    par,
+                    PAR,
                     MemStack::new(&mut mem),
                 );
             }
             Inner::Lu(symbolic, numeric) => {
-                let par = Par::Seq;
-                let mut mem = scratch(symbolic.solve_in_place_scratch::<f64>(rhs.len(), par))?;
+                let mut mem = scratch(symbolic.solve_in_place_scratch::<f64>(rhs.len(), PAR))?;
                 splu::LuRef::new_unchecked(symbolic, numeric).solve_in_place_with_conj(
                     Conj::No,
                     b.as_mut(),
-                    par,
+                    PAR,
                     MemStack::new(&mut mem),
                 );
             }
