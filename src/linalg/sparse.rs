@@ -245,7 +245,6 @@ fn lu(
         )
         .map_err(|_| SolveError::Singular)?;
     Ok(Factor {
-        n: symbolic.nrows(),
         inner: Inner::Lu(symbolic, numeric),
     })
 }
@@ -288,7 +287,6 @@ fn cholesky(
             }
         })?;
     Ok(Factor {
-        n: symbolic.nrows(),
         inner: Inner::Llt(symbolic, values),
     })
 }
@@ -302,14 +300,22 @@ enum Inner {
 
 /// A factored matrix, reusable for many right-hand sides.
 pub struct Factor {
-    n: usize,
     inner: Inner,
 }
 
 impl Factor {
+    /// The matrix's dimension.
+    fn n(&self) -> usize {
+        match &self.inner {
+            Inner::Llt(symbolic, _) => symbolic.nrows(),
+            Inner::Lu(symbolic, _) => symbolic.nrows(),
+        }
+    }
+
     /// Solves A X = B for right-hand-side columns `rhs[j]` (each of length n).
     pub fn solve(&self, rhs: &[Vec<f64>]) -> Result<Vec<Vec<f64>>, SolveError> {
-        let mut b = Mat::<f64>::from_fn(self.n, rhs.len(), |i, j| rhs[j][i]);
+        let n = self.n();
+        let mut b = Mat::<f64>::from_fn(n, rhs.len(), |i, j| rhs[j][i]);
         match &self.inner {
             Inner::Llt(symbolic, values) => {
                 let mut mem = scratch(symbolic.solve_in_place_scratch::<f64>(rhs.len(), PAR))?;
@@ -331,7 +337,7 @@ impl Factor {
             }
         }
         let out: Vec<Vec<f64>> = (0..rhs.len())
-            .map(|j| (0..self.n).map(|i| b[(i, j)]).collect())
+            .map(|j| (0..n).map(|i| b[(i, j)]).collect())
             .collect();
         if out.iter().flatten().all(|x| x.is_finite()) {
             Ok(out)
