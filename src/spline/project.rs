@@ -14,7 +14,7 @@ use super::polynomial::PolynomialSurface;
 use super::surface::{BSplineSurface, SurfaceDerivs};
 use crate::mesh::Point3;
 use crate::mesh::closest::{DistanceStats, stats_of};
-use crate::mesh::vec3::{dot, sub};
+use crate::mesh::vec3::{cross, dot, sub};
 
 /// Settings of the projection.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -57,6 +57,44 @@ pub struct ClosestPoint {
     pub iterations: usize,
     /// Whether the winning start met the tolerance (or a stationarity test) before the cap.
     pub converged: bool,
+}
+
+/// Where a projection on the polynomial patches ended, with the patches' derivatives there:
+/// the warm start of the next projection of a nearby point ([`Projector::project_from_foot`]),
+/// which then skips its first evaluation (the same one, so the same bits).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Foot {
+    pub u: f64,
+    pub v: f64,
+    derivs: SurfaceDerivs,
+    /// The unit normal there (zero where the tangents are parallel).
+    normal: Point3,
+}
+
+impl Foot {
+    fn new(c: &ClosestPoint, derivs: SurfaceDerivs) -> Self {
+        let n = cross(derivs.su, derivs.sv);
+        let l = dot(n, n).sqrt();
+        Foot {
+            u: c.u,
+            v: c.v,
+            derivs,
+            normal: if l > 0.0 { n.map(|x| x / l) } else { [0.0; 3] },
+        }
+    }
+
+    /// A guess of the distance from `p` to the surface, for a `p` near this foot: its
+    /// distance to the tangent plane here. Neither a bound nor exact (off by about the
+    /// curvature times the squared move along the plane); for ordering work only, never for
+    /// a result.
+    pub fn estimate(&self, p: Point3) -> f64 {
+        let r = sub(p, self.derivs.s);
+        if self.normal == [0.0; 3] {
+            dot(r, r).sqrt()
+        } else {
+            dot(r, self.normal).abs()
+        }
+    }
 }
 
 /// A surface prepared for many projections (the samples' cells are built once, their k-d tree
@@ -181,7 +219,7 @@ impl<'a> Projector<'a> {
 
     /// The closest point of the surface to `p` (mm).
     pub fn project(&self, p: Point3) -> ClosestPoint {
-        self.global(p, |u, v| self.surface.derivs(u, v), false)
+        self.global(p, |u, v| self.surface.derivs(u, v), false).0
     }
 
     /// [`Projector::project`] with the surface evaluated from its polynomial patches and
@@ -191,7 +229,14 @@ impl<'a> Projector<'a> {
     /// For many projections whose figures need not be bit for bit those of `project` (the
     /// model evaluation, the preprocessing's fit report).
     pub fn project_quick(&self, p: Point3) -> ClosestPoint {
-        self.global(p, |u, v| self.patches.d2(u, v), true)
+        self.project_quick_foot(p).0
+    }
+
+    /// [`Projector::project_quick`], with where it ended as a warm start for
+    /// [`Projector::project_from_foot`].
+    pub fn project_quick_foot(&self, p: Point3) -> (ClosestPoint, Foot) {
+        let (c, derivs) = self.global(p, |u, v| self.patches.d2(u, v), true);
+        (c, Foot::new(&c, derivs))
     }
 
     /// The global search: a Newton run from each of the `starts` nearest samples, the best
@@ -201,7 +246,7 @@ impl<'a> Projector<'a> {
         p: Point3,
         derivs: impl Fn(f64, f64) -> SurfaceDerivs + Copy,
         quadratic: bool,
-    ) -> ClosestPoint {
+    ) -> (ClosestPoint, SurfaceDerivs) {
         let near = self.starts(p, true, f64::INFINITY);
         let slow;
         let items: &[u32] = match &near {
@@ -211,15 +256,33 @@ impl<'a> Projector<'a> {
                 &slow
             }
         };
-        let mut best: Option<ClosestPoint> = None;
+        let mut best: Option<(ClosestPoint, SurfaceDerivs)> = None;
         for &item in items {
             let (u0, v0) = self.param(item);
-            let c = newton(self.surface, derivs, p, u0, v0, &self.opts, quadratic);
-            if best.is_none_or(|b| c.distance < b.distance) {
+            let c = newton(
+                self.surface,
+                derivs,
+                p,
+                (u0, v0),
+                None,
+                &self.opts,
+                quadratic,
+            );
+            if best.is_none_or(|b| c.0.distance < b.0.distance) {
                 best = Some(c);
             }
         }
-        best.unwrap_or_else(|| newton(self.surface, derivs, p, 0.5, 0.5, &self.opts, quadratic))
+        best.unwrap_or_else(|| {
+            newton(
+                self.surface,
+                derivs,
+                p,
+                (0.5, 0.5),
+                None,
+                &self.opts,
+                quadratic,
+            )
+        })
     }
 
     /// The closest point found by a Newton run from the parameters `(u0, v0)` (e.g. those of
@@ -232,43 +295,61 @@ impl<'a> Projector<'a> {
     /// two sheets of the surface, across a closed tube's seam or far off), the runs from the
     /// starts alone decide; where the warm run does not converge, the global search.
     pub fn project_from(&self, p: Point3, u0: f64, v0: f64) -> ClosestPoint {
-        let quick = |u, v| {
-            newton(
+        self.warm(p, (u0, v0), None).0
+    }
+
+    /// [`Projector::project_from`] started from where an earlier projection ended (its
+    /// derivatives there spare the first evaluation: the same result, bit for bit), with where
+    /// this one ended.
+    pub fn project_from_foot(&self, p: Point3, start: &Foot) -> (ClosestPoint, Foot) {
+        self.warm(p, (start.u, start.v), Some(start.derivs))
+    }
+
+    /// [`Projector::project_from`] from `(u0, v0)`, with the patches' derivatives there if
+    /// known.
+    fn warm(
+        &self,
+        p: Point3,
+        start: (f64, f64),
+        at_start: Option<SurfaceDerivs>,
+    ) -> (ClosestPoint, Foot) {
+        let quick = |uv: (f64, f64), at: Option<SurfaceDerivs>| {
+            let (c, derivs) = newton(
                 self.surface,
                 |u, v| self.patches.d2(u, v),
                 p,
-                u,
-                v,
+                uv,
+                at,
                 &self.opts,
                 true,
-            )
+            );
+            (c, Foot::new(&c, derivs))
         };
-        let c = quick(u0, v0);
+        let (c, foot) = quick(start, at_start);
         let starts = if c.converged {
-            self.near_starts(p, c.distance)
+            self.near_starts(p, c.distance, (c.u, c.v))
         } else {
             None
         };
         let Some((items, count)) = starts else {
-            return self.project_quick(p);
+            return self.project_quick_foot(p);
         };
         let mut covered = false;
-        let mut best: Option<ClosestPoint> = None;
+        let mut best: Option<(ClosestPoint, Foot)> = None;
         for &item in &items[..count] {
             if self.in_box(item, c.u, c.v) {
                 covered = true;
                 continue;
             }
-            let (su, sv) = self.param(item);
-            let r = quick(su, sv);
-            if best.is_none_or(|b| r.distance < b.distance) {
+            let r = quick(self.param(item), None);
+            if best.is_none_or(|b| r.0.distance < b.0.distance) {
                 best = Some(r);
             }
         }
         match best {
-            Some(b) if !covered || b.distance < c.distance => b,
-            _ if covered => c,
-            _ => self.project_quick(p),
+            Some(b) if !covered || b.0.distance < c.distance => b,
+            _ if covered => (c, foot),
+            _ => self.project_quick_foot(p),
         }
     }
 
@@ -276,6 +357,30 @@ impl<'a> Projector<'a> {
     fn param(&self, item: u32) -> (f64, f64) {
         let n = self.vs.len();
         (self.us[item as usize / n], self.vs[item as usize % n])
+    }
+
+    /// The `k`-th smallest (`k` in 1..=4) distance from `p` to the four samples at the
+    /// corners of the parameter cell of `(u, v)` (the nearest cell if outside the domain).
+    fn corner_bound(&self, p: Point3, k: usize, (u, v): (f64, f64)) -> f64 {
+        let (m, n) = (self.us.len(), self.vs.len());
+        let cell = |x: f64, lo: f64, h: f64, len: usize| -> usize {
+            // `as` saturates: NaN and negatives give 0.
+            (((x - lo) / h) as usize).min(len - 2)
+        };
+        let i = cell(u, self.us[0], self.spacing[0], m);
+        let j = cell(v, self.vs[0], self.spacing[1], n);
+        let mut d = [
+            i * n + j,
+            i * n + j + 1,
+            (i + 1) * n + j,
+            (i + 1) * n + j + 1,
+        ]
+        .map(|s| {
+            let q = sub(self.samples[s], p);
+            dot(q, q)
+        });
+        d.sort_unstable_by(f64::total_cmp);
+        d[k - 1].sqrt()
     }
 
     /// Whether sample `item` lies within two sample spacings of `(u, v)`.
@@ -290,9 +395,22 @@ impl<'a> Projector<'a> {
     /// step apart): the cells within that ball give them exactly when the estimate holds (the
     /// scan certifies itself), at a fraction of the 27 cells' cost; else the full search.
     /// `None` for more starts than [`MAX_NEAREST`].
-    fn near_starts(&self, p: Point3, distance: f64) -> Option<([u32; MAX_NEAREST], usize)> {
+    ///
+    /// `foot` is the parameters of a surface point about `distance` from `p`: the samples at
+    /// the corners of its parameter cell are a few of all, so the `k`-th nearest of them
+    /// (for `k` up to 4) bounds the `k`-th nearest of all, often well inside the estimate,
+    /// and the ball shrinks to that.
+    fn near_starts(
+        &self,
+        p: Point3,
+        distance: f64,
+        foot: (f64, f64),
+    ) -> Option<([u32; MAX_NEAREST], usize)> {
         let k = self.opts.starts.max(1);
-        let bound = (distance * distance + self.step * self.step).sqrt();
+        let mut bound = (distance * distance + self.step * self.step).sqrt();
+        if k <= 4 {
+            bound = bound.min(self.corner_bound(p, k, foot));
+        }
         if let Some(items) = self
             .cells
             .as_ref()
@@ -330,7 +448,9 @@ const CELL_SPACINGS: f64 = 2.0;
 const WITHIN_CELLS: f64 = 3.0;
 
 /// The distance change (mm) below which [`newton`]'s quadratic stop ends a run: far under the
-/// 1e-9 mm to which the evaluation's figures are held equal to the reference's.
+/// 1e-9 mm to which the evaluation's figures are held equal to the reference's. Not looser:
+/// the stop extrapolates the next step from the last two, and at 1e-11 the figures of nearly
+/// coincident surfaces (`ssm::evaluate`'s tests) drifted 2.6e-8 mm from the reference's.
 const QUICK_DISTANCE_TOLERANCE: f64 = 1e-13;
 
 /// Mean distance between neighbouring samples of the `m x n` grid `pts` (u slowest), mm.
@@ -369,15 +489,19 @@ fn newton(
     s: &BSplineSurface,
     derivs: impl Fn(f64, f64) -> SurfaceDerivs,
     p: Point3,
-    u0: f64,
-    v0: f64,
+    (u0, v0): (f64, f64),
+    at_start: Option<SurfaceDerivs>,
     opts: &ProjectOptions,
     quadratic: bool,
-) -> ClosestPoint {
+) -> (ClosestPoint, SurfaceDerivs) {
     let (ulo, uhi) = s.knots_u().domain();
     let (vlo, vhi) = s.knots_v().domain();
     let (mut u, mut v) = (u0.clamp(ulo, uhi), v0.clamp(vlo, vhi));
-    let mut d = derivs(u, v);
+    // A start inside the domain is not moved by the clamp, so derivatives taken there hold.
+    let mut d = match at_start {
+        Some(d) if (u, v) == (u0, v0) => d,
+        _ => derivs(u, v),
+    };
     let mut r = sub(d.s, p);
     let mut f = 0.5 * dot(r, r);
     let mut iterations = 0;
@@ -452,14 +576,17 @@ fn newton(
             break;
         }
     }
-    ClosestPoint {
-        u,
-        v,
-        point: d.s,
-        distance: (2.0 * f).sqrt(),
-        iterations,
-        converged,
-    }
+    (
+        ClosestPoint {
+            u,
+            v,
+            point: d.s,
+            distance: (2.0 * f).sqrt(),
+            iterations,
+            converged,
+        },
+        d,
+    )
 }
 
 /// Newton step `H^{-1} g` on the free coordinates; Gauss-Newton (plus a tiny ridge) when the
@@ -520,6 +647,18 @@ mod tests {
         fit_uniform_grid(&pts, [51, 51], GridOrder::USlowest, &FitOptions::default())
             .unwrap()
             .0
+    }
+
+    /// The `k`-th of a sequence of points spread over `s` with `v` in `vs`: its parameters and
+    /// the point `offs[k % offs.len()]` mm along the normal there.
+    fn spread(s: &BSplineSurface, k: usize, vs: (f64, f64), offs: &[f64]) -> (f64, f64, Point3) {
+        let u = (k as f64 * 0.618_034) % 1.0;
+        let v = vs.0 + (vs.1 - vs.0) * ((k as f64 * 0.381_966) % 1.0);
+        let q = vec3::add(
+            s.point(u, v),
+            vec3::scale(s.normal(u, v), offs[k % offs.len()]),
+        );
+        (u, v, q)
     }
 
     #[test]
@@ -606,9 +745,7 @@ mod tests {
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
         let mut from_cells = 0;
         for k in 0..400 {
-            let (u, v) = ((k as f64 * 0.618_034) % 1.0, (k as f64 * 0.381_966) % 1.0);
-            let off = [0.0, 0.3, -0.8, 1.5, -4.0, 9.0][k % 6];
-            let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
+            let (_, _, q) = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
             let tree = pr.tree_starts(q);
             for ordered in [true, false] {
                 let (near, count) = pr.starts(q, ordered, f64::INFINITY).unwrap();
@@ -637,11 +774,9 @@ mod tests {
         let s = tube();
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
         for k in 0..600 {
-            let (u, v) = ((k as f64 * 0.618_034) % 1.0, (k as f64 * 0.381_966) % 1.0);
-            let off = [0.0, 0.3, -0.8, 1.5, -4.0, 9.0][k % 6];
-            let q = vec3::add(s.point(u, v), vec3::scale(s.normal(u, v), off));
+            let (_, _, q) = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
             let c = pr.project(q);
-            let (near, count) = pr.near_starts(q, c.distance).unwrap();
+            let (near, count) = pr.near_starts(q, c.distance, (c.u, c.v)).unwrap();
             let mut got = near[..count].to_vec();
             let mut want = pr.tree_starts(q);
             got.sort();
@@ -668,6 +803,84 @@ mod tests {
                     (w.distance - g.distance).abs() < 1e-9,
                     "{w:?} vs {g:?} from {u0}"
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn runs_from_a_foot_are_those_from_its_parameters() {
+        // A chain of nearby points, each projected from where the last ended: from the foot
+        // (its derivatives reused) the same bits as from its parameters alone.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        for k in 0..60 {
+            let (_, _, mut q) = spread(&s, k, (0.1, 0.9), &[0.3]);
+            let (first, mut foot) = pr.project_quick_foot(q);
+            assert_eq!(first, pr.project_quick(q));
+            for step in 0..6 {
+                q = vec3::add(q, [0.2, -0.15 * step as f64, 0.25]);
+                let plain = pr.project_from(q, foot.u, foot.v);
+                let c;
+                (c, foot) = pr.project_from_foot(q, &foot);
+                assert_eq!(c, plain, "{q:?}");
+                assert_eq!((foot.u, foot.v), (c.u, c.v));
+            }
+        }
+    }
+
+    #[test]
+    fn quick_projections_agree_with_the_exact_ones() {
+        // The patches and the quadratic stop: the same closest point, the distance within a
+        // few times the stop's tolerance of the B-spline Newton run's.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        for k in 0..300 {
+            let (_, _, q) = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
+            let (a, b) = (pr.project(q), pr.project_quick(q));
+            assert!(
+                (a.distance - b.distance).abs() < 10.0 * QUICK_DISTANCE_TOLERANCE,
+                "{a:?} vs {b:?}"
+            );
+            assert!(
+                vec3::norm(vec3::sub(a.point, b.point)) < 1e-4,
+                "{a:?} vs {b:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_foot_estimates_nearby_distances() {
+        // At the projected point itself the tangent plane gives the distance; a move along the
+        // surface adds at most about the curvature times its square (along the axis, none).
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        for k in 0..100 {
+            let (_, _, q) = spread(&s, k, (0.2, 0.8), &[0.5, -0.8, 2.0, 0.0]);
+            let (c, foot) = pr.project_quick_foot(q);
+            assert!((foot.estimate(q) - c.distance).abs() < 1e-9, "{q:?}");
+            let moved = vec3::add(q, [0.0, 0.0, 0.5]);
+            let exact = pr.project_quick(moved).distance;
+            assert!((foot.estimate(moved) - exact).abs() < 0.05, "{moved:?}");
+        }
+    }
+
+    #[test]
+    fn the_corner_bound_bounds_the_nearest_samples() {
+        // The k-th nearest of a cell's four corner samples is never nearer than the k-th
+        // nearest of all the samples, wherever the parameters are (also outside the domain).
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        for k in 0..300 {
+            let (u, v, q) = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
+            let mut all: Vec<f64> = pr
+                .samples
+                .iter()
+                .map(|x| vec3::norm(vec3::sub(*x, q)))
+                .collect();
+            all.sort_by(f64::total_cmp);
+            let (fu, fv) = [(u, v), (u + 0.01, v - 0.02), (-0.5, 1.5), (f64::NAN, v)][k % 4];
+            for n in 1..=4 {
+                assert!(pr.corner_bound(q, n, (fu, fv)) >= all[n - 1], "{q:?} {n}");
             }
         }
     }

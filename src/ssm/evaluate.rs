@@ -11,7 +11,7 @@
 use crate::mesh::Point3;
 use crate::spline::BSplineSurface;
 use crate::spline::SplineError;
-use crate::spline::project::{ClosestPoint, ProjectOptions, Projector};
+use crate::spline::project::{ClosestPoint, Foot, ProjectOptions, Projector};
 use crate::ssm::pca::{
     Pca, PcaError, Weighting, area_weights, mean_shape, normalized_weights, pca, sorted_eigen,
 };
@@ -261,11 +261,12 @@ pub fn evaluate_on(
             let d: Vec<Vec<f64>> = (0..x.len())
                 .into_par_iter()
                 .map(|t| {
-                    let mut c = proj.project_quick(recon[0][t]);
+                    let (c, mut foot) = proj.project_quick_foot(recon[0][t]);
                     let mut out = Vec::with_capacity(m_loo);
                     out.push(c.distance);
                     for r in &recon[1..] {
-                        c = proj.project_from(r[t], c.u, c.v);
+                        let c;
+                        (c, foot) = proj.project_from_foot(r[t], &foot);
                         out.push(c.distance);
                     }
                     out
@@ -294,17 +295,17 @@ pub fn evaluate_on(
     // The mean's used landmarks projected onto every surface: the warm starts of every
     // sample's projections and the start of its lower bounds.
     let mean_used: Vec<Point3> = used.iter().map(|&l| full.mean[l]).collect();
-    let at_mean: Vec<Vec<ClosestPoint>> = projectors
+    let at_mean: Vec<Vec<(ClosestPoint, Foot)>> = projectors
         .par_iter()
-        .map(|p| mean_used.iter().map(|&x| p.project_quick(x)).collect())
+        .map(|p| mean_used.iter().map(|&x| p.project_quick_foot(x)).collect())
         .collect();
     let spec: Vec<Vec<f64>> = draws
         .par_iter()
         .map(|beta| {
             let mut x = mean_used.clone();
-            let mut warm: Vec<Vec<(f64, f64)>> = at_mean
+            let mut warm: Vec<Vec<Foot>> = at_mean
                 .iter()
-                .map(|c| c.iter().map(|c| (c.u, c.v)).collect())
+                .map(|c| c.iter().map(|c| c.1).collect())
                 .collect();
             // lb[j][t] <= |x_t - S_j|: the exact distance d where x_t was last projected onto
             // S_j (at the point a, kept in `anchor`), less |x_t - a| (the distance to a set is
@@ -316,16 +317,16 @@ pub fn evaluate_on(
                     mean_used
                         .iter()
                         .zip(c)
-                        .map(|(&a, c)| (a, c.distance))
+                        .map(|(&a, c)| (a, c.0.distance))
                         .collect()
                 })
                 .collect();
             let mut lb: Vec<Vec<f64>> = at_mean
                 .iter()
-                .map(|c| c.iter().map(|c| c.distance).collect())
+                .map(|c| c.iter().map(|c| c.0.distance).collect())
                 .collect();
-            let mut last_best = 0;
             let mut order_scratch = Vec::with_capacity(x.len());
+            let mut est = vec![vec![0.0; x.len()]; n];
             (0..nm)
                 .map(|k| {
                     let sd = beta[k] * full.eigenvalues[k].max(0.0).sqrt();
@@ -356,15 +357,21 @@ pub fn evaluate_on(
                         order.sort_by(|&a, &b| d2[a].total_cmp(&d2[b]).then(a.cmp(&b)));
                         order.truncate(candidates);
                     }
-                    // Last mode count's nearest first, then by the lower bounds: the best
-                    // complete sum comes early and the others stop, or never start.
+                    // The likely nearest first (by the sum of each landmark's distance
+                    // estimated from where it was last projected): the best complete sum
+                    // comes early and the others stop, or never start. The order decides
+                    // the work only, never the result.
                     let bound: Vec<f64> = lb.iter().map(|l| l.iter().sum()).collect();
-                    order.sort_by(|&a, &b| {
-                        (b == last_best)
-                            .cmp(&(a == last_best))
-                            .then(bound[a].total_cmp(&bound[b]))
-                            .then(a.cmp(&b))
-                    });
+                    let mut guess = vec![0.0; n];
+                    if order.len() > 1 {
+                        for &j in &order {
+                            for ((e, f), &p) in est[j].iter_mut().zip(&warm[j]).zip(&x) {
+                                *e = f.estimate(p);
+                            }
+                            guess[j] = est[j].iter().sum();
+                        }
+                    }
+                    order.sort_by(|&a, &b| guess[a].total_cmp(&guess[b]).then(a.cmp(&b)));
                     let mut best = f64::INFINITY;
                     for &j in &order {
                         if bound[j] > best {
@@ -376,13 +383,13 @@ pub fn evaluate_on(
                             &mut warm[j],
                             &mut lb[j],
                             &mut anchor[j],
+                            &est[j],
                             bound[j],
                             best,
                             &mut order_scratch,
                         ) && d < best
                         {
                             best = d;
-                            last_best = j;
                         }
                     }
                     best / x.len() as f64
@@ -467,40 +474,43 @@ fn compactness(eigenvalues: &[f64], modes: usize, n: usize) -> Vec<ModeValue> {
         .collect()
 }
 
-/// Sum of the distances of `x` to the projector's surface, each Newton run started from
-/// `warm`; `lb` (lower bounds of each distance, summing to `lb_sum`) set to the exact
-/// distances found and `anchor` to where they were found; `None` as soon as the exact partial
-/// sum plus the remaining lower bounds exceeds `bound` (a sum that cannot be the smallest).
+/// Sum of the distances of `x` to the projector's surface, each Newton run started from the
+/// landmark's foot in `warm` (which is then set to where the run ended); `lb` (lower bounds of
+/// each distance, summing to `lb_sum`) set to the exact distances found and `anchor` to where
+/// they were found; `None` as soon as the exact partial sum plus the remaining lower bounds
+/// exceeds `bound` (a sum that cannot be the smallest).
 ///
-/// The landmarks whose bounds are loosest (`anchor` distance less `lb`: how far they moved
-/// since last projected) go first, so a sum that cannot win stops early; a complete sum is
-/// added up in landmark order, as the reference adds it. `order` is scratch space.
+/// When a sum can stop, the landmarks that should raise it most (`est`, a guess of each
+/// distance from its foot, less `lb`) go first, so a sum that cannot win stops early; a
+/// complete sum is added up in landmark order, as the reference adds it. `order` is scratch
+/// space.
 #[allow(clippy::too_many_arguments)]
 fn bounded_sum(
     proj: &Projector,
     x: &[Point3],
-    warm: &mut [(f64, f64)],
+    warm: &mut [Foot],
     lb: &mut [f64],
     anchor: &mut [(Point3, f64)],
+    est: &[f64],
     lb_sum: f64,
     bound: f64,
     order: &mut Vec<usize>,
 ) -> Option<f64> {
     order.clear();
     order.extend(0..x.len());
-    let first = LOOSEST_FIRST.min(x.len());
+    let first = LIKELIEST_FIRST.min(x.len());
     if first > 0 && first < x.len() && bound.is_finite() {
-        let slack = |t: usize| anchor[t].1 - lb[t];
-        order.select_nth_unstable_by(first - 1, |&a, &b| {
-            slack(b).total_cmp(&slack(a)).then(a.cmp(&b))
-        });
+        let gain = |t: usize| est[t] - lb[t];
+        let by_gain = |&a: &usize, &b: &usize| gain(b).total_cmp(&gain(a)).then(a.cmp(&b));
+        order.select_nth_unstable_by(first - 1, by_gain);
+        order[..first].sort_unstable_by(by_gain);
     }
     let mut sum = 0.0;
     let mut rest = lb_sum;
     for &t in order.iter() {
         rest -= lb[t];
-        let c = proj.project_from(x[t], warm[t].0, warm[t].1);
-        warm[t] = (c.u, c.v);
+        let c;
+        (c, warm[t]) = proj.project_from_foot(x[t], &warm[t]);
         lb[t] = c.distance;
         anchor[t] = (x[t], c.distance);
         sum += c.distance;
@@ -513,8 +523,8 @@ fn bounded_sum(
     Some(lb.iter().sum())
 }
 
-/// How many of the loosest-bounded landmarks [`bounded_sum`] projects first.
-const LOOSEST_FIRST: usize = 16;
+/// How many of the landmarks with the largest expected gain [`bounded_sum`] projects first.
+const LIKELIEST_FIRST: usize = 64;
 
 /// The PCA of the shapes `members` (the same mean, weights, Gram matrix and eigenpairs as
 /// [`pca`] of those shapes), with its first modes formed only at the landmarks `used`.
