@@ -314,7 +314,7 @@ impl<'a> Projector<'a> {
         at_start: Option<SurfaceDerivs>,
     ) -> (ClosestPoint, Foot) {
         let quick = |uv: (f64, f64), at: Option<SurfaceDerivs>| {
-            let (c, derivs) = newton(
+            newton(
                 self.surface,
                 |u, v| self.patches.d2(u, v),
                 p,
@@ -322,12 +322,11 @@ impl<'a> Projector<'a> {
                 at,
                 &self.opts,
                 true,
-            );
-            (c, Foot::new(&c, derivs))
+            )
         };
-        let (c, foot) = quick(start, at_start);
+        let (c, derivs) = quick(start, at_start);
         let starts = if c.converged {
-            self.near_starts(p, c.distance, (c.u, c.v))
+            self.near_starts(p, c.distance)
         } else {
             None
         };
@@ -335,7 +334,7 @@ impl<'a> Projector<'a> {
             return self.project_quick_foot(p);
         };
         let mut covered = false;
-        let mut best: Option<(ClosestPoint, Foot)> = None;
+        let mut best: Option<(ClosestPoint, SurfaceDerivs)> = None;
         for &item in &items[..count] {
             if self.in_box(item, c.u, c.v) {
                 covered = true;
@@ -346,41 +345,19 @@ impl<'a> Projector<'a> {
                 best = Some(r);
             }
         }
-        match best {
+        // The foot (its normal) only of the run that is kept.
+        let (c, derivs) = match best {
             Some(b) if !covered || b.0.distance < c.distance => b,
-            _ if covered => (c, foot),
-            _ => self.project_quick_foot(p),
-        }
+            _ if covered => (c, derivs),
+            _ => return self.project_quick_foot(p),
+        };
+        (c, Foot::new(&c, derivs))
     }
 
     /// The parameters of sample `item`.
     fn param(&self, item: u32) -> (f64, f64) {
         let n = self.vs.len();
         (self.us[item as usize / n], self.vs[item as usize % n])
-    }
-
-    /// The `k`-th smallest (`k` in 1..=4) distance from `p` to the four samples at the
-    /// corners of the parameter cell of `(u, v)` (the nearest cell if outside the domain).
-    fn corner_bound(&self, p: Point3, k: usize, (u, v): (f64, f64)) -> f64 {
-        let (m, n) = (self.us.len(), self.vs.len());
-        let cell = |x: f64, lo: f64, h: f64, len: usize| -> usize {
-            // `as` saturates: NaN and negatives give 0.
-            (((x - lo) / h) as usize).min(len - 2)
-        };
-        let i = cell(u, self.us[0], self.spacing[0], m);
-        let j = cell(v, self.vs[0], self.spacing[1], n);
-        let mut d = [
-            i * n + j,
-            i * n + j + 1,
-            (i + 1) * n + j,
-            (i + 1) * n + j + 1,
-        ]
-        .map(|s| {
-            let q = sub(self.samples[s], p);
-            dot(q, q)
-        });
-        d.sort_unstable_by(f64::total_cmp);
-        d[k - 1].sqrt()
     }
 
     /// Whether sample `item` lies within two sample spacings of `(u, v)`.
@@ -395,22 +372,9 @@ impl<'a> Projector<'a> {
     /// step apart): the cells within that ball give them exactly when the estimate holds (the
     /// scan certifies itself), at a fraction of the 27 cells' cost; else the full search.
     /// `None` for more starts than [`MAX_NEAREST`].
-    ///
-    /// `foot` is the parameters of a surface point about `distance` from `p`: the samples at
-    /// the corners of its parameter cell are a few of all, so the `k`-th nearest of them
-    /// (for `k` up to 4) bounds the `k`-th nearest of all, often well inside the estimate,
-    /// and the ball shrinks to that.
-    fn near_starts(
-        &self,
-        p: Point3,
-        distance: f64,
-        foot: (f64, f64),
-    ) -> Option<([u32; MAX_NEAREST], usize)> {
+    fn near_starts(&self, p: Point3, distance: f64) -> Option<([u32; MAX_NEAREST], usize)> {
         let k = self.opts.starts.max(1);
-        let mut bound = (distance * distance + self.step * self.step).sqrt();
-        if k <= 4 {
-            bound = bound.min(self.corner_bound(p, k, foot));
-        }
+        let bound = (distance * distance + self.step * self.step).sqrt();
         if let Some(items) = self
             .cells
             .as_ref()
@@ -649,16 +613,15 @@ mod tests {
             .0
     }
 
-    /// The `k`-th of a sequence of points spread over `s` with `v` in `vs`: its parameters and
-    /// the point `offs[k % offs.len()]` mm along the normal there.
-    fn spread(s: &BSplineSurface, k: usize, vs: (f64, f64), offs: &[f64]) -> (f64, f64, Point3) {
+    /// The `k`-th of a sequence of points spread over `s` with `v` in `vs`, each
+    /// `offs[k % offs.len()]` mm along the normal.
+    fn spread(s: &BSplineSurface, k: usize, vs: (f64, f64), offs: &[f64]) -> Point3 {
         let u = (k as f64 * 0.618_034) % 1.0;
         let v = vs.0 + (vs.1 - vs.0) * ((k as f64 * 0.381_966) % 1.0);
-        let q = vec3::add(
+        vec3::add(
             s.point(u, v),
             vec3::scale(s.normal(u, v), offs[k % offs.len()]),
-        );
-        (u, v, q)
+        )
     }
 
     #[test]
@@ -745,7 +708,7 @@ mod tests {
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
         let mut from_cells = 0;
         for k in 0..400 {
-            let (_, _, q) = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
+            let q = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
             let tree = pr.tree_starts(q);
             for ordered in [true, false] {
                 let (near, count) = pr.starts(q, ordered, f64::INFINITY).unwrap();
@@ -774,9 +737,9 @@ mod tests {
         let s = tube();
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
         for k in 0..600 {
-            let (_, _, q) = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
+            let q = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
             let c = pr.project(q);
-            let (near, count) = pr.near_starts(q, c.distance, (c.u, c.v)).unwrap();
+            let (near, count) = pr.near_starts(q, c.distance).unwrap();
             let mut got = near[..count].to_vec();
             let mut want = pr.tree_starts(q);
             got.sort();
@@ -814,7 +777,7 @@ mod tests {
         let s = tube();
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
         for k in 0..60 {
-            let (_, _, mut q) = spread(&s, k, (0.1, 0.9), &[0.3]);
+            let mut q = spread(&s, k, (0.1, 0.9), &[0.3]);
             let (first, mut foot) = pr.project_quick_foot(q);
             assert_eq!(first, pr.project_quick(q));
             for step in 0..6 {
@@ -835,7 +798,7 @@ mod tests {
         let s = tube();
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
         for k in 0..300 {
-            let (_, _, q) = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
+            let q = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
             let (a, b) = (pr.project(q), pr.project_quick(q));
             assert!(
                 (a.distance - b.distance).abs() < 10.0 * QUICK_DISTANCE_TOLERANCE,
@@ -855,33 +818,12 @@ mod tests {
         let s = tube();
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
         for k in 0..100 {
-            let (_, _, q) = spread(&s, k, (0.2, 0.8), &[0.5, -0.8, 2.0, 0.0]);
+            let q = spread(&s, k, (0.2, 0.8), &[0.5, -0.8, 2.0, 0.0]);
             let (c, foot) = pr.project_quick_foot(q);
             assert!((foot.estimate(q) - c.distance).abs() < 1e-9, "{q:?}");
             let moved = vec3::add(q, [0.0, 0.0, 0.5]);
             let exact = pr.project_quick(moved).distance;
             assert!((foot.estimate(moved) - exact).abs() < 0.05, "{moved:?}");
-        }
-    }
-
-    #[test]
-    fn the_corner_bound_bounds_the_nearest_samples() {
-        // The k-th nearest of a cell's four corner samples is never nearer than the k-th
-        // nearest of all the samples, wherever the parameters are (also outside the domain).
-        let s = tube();
-        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
-        for k in 0..300 {
-            let (u, v, q) = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
-            let mut all: Vec<f64> = pr
-                .samples
-                .iter()
-                .map(|x| vec3::norm(vec3::sub(*x, q)))
-                .collect();
-            all.sort_by(f64::total_cmp);
-            let (fu, fv) = [(u, v), (u + 0.01, v - 0.02), (-0.5, 1.5), (f64::NAN, v)][k % 4];
-            for n in 1..=4 {
-                assert!(pr.corner_bound(q, n, (fu, fv)) >= all[n - 1], "{q:?} {n}");
-            }
         }
     }
 
