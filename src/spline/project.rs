@@ -417,6 +417,11 @@ const WITHIN_CELLS: f64 = 3.0;
 /// coincident surfaces (`ssm::evaluate`'s tests) drifted 2.6e-8 mm from the reference's.
 const QUICK_DISTANCE_TOLERANCE: f64 = 1e-13;
 
+/// [`newton`]'s model stop holds only where the Newton step moves the surface point by at most
+/// this (mm): there the quadratic model of the distance is exact to far more digits than the
+/// stop needs.
+const MODEL_STOP_MOVE: f64 = 1e-5;
+
 /// Mean distance between neighbouring samples of the `m x n` grid `pts` (u slowest), mm.
 fn mean_step(pts: &[Point3], m: usize, n: usize) -> f64 {
     let mut sum = 0.0;
@@ -497,6 +502,22 @@ fn newton(
             break;
         }
         let (step, newton_step) = solve_step(&full, &gn, pg, fix_u, fix_v);
+        if quadratic && newton_step && {
+            // The step to the Newton model's minimum would lower d^2 = 2 f by g.s (H s = g); where
+            // that step moves the surface point by under `MODEL_STOP_MOVE` the model is exact
+            // to a relative 1e-6 (the next terms are of the move over the curvature radius),
+            // so this is the distance still to gain, doubled for safety. A free coordinate
+            // held at a bound gains less than this unconstrained model says.
+            let je = (step[0] * step[0] + step[1] * step[1]).sqrt() * gscale.sqrt();
+            let gain = 2.0 * (pg[0] * step[0] + pg[1] * step[1]);
+            let d = (2.0 * f).sqrt();
+            je <= MODEL_STOP_MOVE
+                && gain >= 0.0
+                && d - (2.0 * f - gain).max(0.0).sqrt() < QUICK_DISTANCE_TOLERANCE
+        } {
+            converged = true;
+            break;
+        }
         // Backtracking on the clamped step.
         let mut t = 1.0;
         let mut accepted = false;
@@ -809,6 +830,40 @@ mod tests {
                 "{a:?} vs {b:?}"
             );
         }
+    }
+
+    #[test]
+    fn warm_runs_stop_on_the_model_within_the_tolerance() {
+        // Chains of moves from a few mm down to a nanometre, each run from the last foot:
+        // every distance within a few times the stop's tolerance of the B-spline Newton run's,
+        // and a point barely moved stops on its first Newton model, where it started, without
+        // evaluating the surface again.
+        let s = tube();
+        let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        let mut model_stops = 0;
+        for k in 0..80 {
+            let mut q = spread(&s, k, (0.05, 0.95), &[0.4, -1.2, 2.5]);
+            let (_, mut foot) = pr.project_quick_foot(q);
+            for (i, size) in [2.0, 0.5, 0.1, 1e-2, 1e-4, 1e-6, 1e-9]
+                .into_iter()
+                .enumerate()
+            {
+                let dir = [0.6, -0.3 + 0.1 * i as f64, 0.74];
+                q = vec3::add(q, dir.map(|x| x * size));
+                let c;
+                (c, foot) = pr.project_from_foot(q, &foot);
+                let exact = pr.project(q);
+                assert!(
+                    (c.distance - exact.distance).abs() < 10.0 * QUICK_DISTANCE_TOLERANCE,
+                    "{c:?} vs {exact:?}"
+                );
+                if size == 1e-9 {
+                    assert_eq!(c.iterations, 1, "{c:?}");
+                    model_stops += 1;
+                }
+            }
+        }
+        assert_eq!(model_stops, 80);
     }
 
     #[test]
