@@ -3,7 +3,10 @@
 
 pub mod pipeline;
 
-pub use pipeline::{PreprocessReport, Preprocessed, Reference, preprocess};
+pub use pipeline::{
+    Decimated, PreprocessReport, Preprocessed, Reference, preprocess, preprocess_from_decimated,
+    preprocess_to_decimated,
+};
 
 use crate::mesh::align::{AlignError, AlignOptions};
 use crate::mesh::decimate::{DecimateError, DecimateOptions};

@@ -166,6 +166,33 @@ pub fn preprocess(
     options: &PreprocessOptions,
     progress: &mut ProgressFn<'_>,
 ) -> Result<Preprocessed, PreprocessError> {
+    let decimated = preprocess_to_decimated(raw, options, progress)?;
+    preprocess_from_decimated(decimated, reference, options, progress)
+}
+
+/// A mesh through the stages that do not depend on the reference (repair to decimation), with
+/// their records and reports: what [`preprocess_from_decimated`] takes on from. Training runs
+/// this half of every mesh side by side, the reference's among them, and only the rest waits
+/// for the reference.
+pub struct Decimated {
+    mesh: Mesh,
+    stages: Vec<StageRecord>,
+    meshes: Vec<(Stage, Mesh)>,
+    done: usize,
+    repair: RepairReport,
+    holes: HoleReport,
+    trim: TrimReport,
+    smooth: SmoothReport,
+    decimate: DecimateReport,
+}
+
+/// The first half of [`preprocess`]: repair, caps and hole filling, trimming, smoothing and
+/// decimation of a raw mesh (mm).
+pub fn preprocess_to_decimated(
+    raw: &Mesh,
+    options: &PreprocessOptions,
+    progress: &mut ProgressFn<'_>,
+) -> Result<Decimated, PreprocessError> {
     let mut chain = Chain {
         stages: Vec::new(),
         meshes: Vec::new(),
@@ -234,7 +261,45 @@ pub fn preprocess(
         decimate::decimate(&smoothed, &options.decimate).map_err(PreprocessError::Decimate)
     })?;
     drop(smoothed);
+    Ok(Decimated {
+        mesh: decimated,
+        stages: chain.stages,
+        meshes: chain.meshes,
+        done: chain.done,
+        repair: repair_report,
+        holes: hole_report,
+        trim: trim_report,
+        smooth: smooth_report,
+        decimate: decimate_report,
+    })
+}
 
+/// The second half of [`preprocess`], from [`preprocess_to_decimated`]'s result: alignment
+/// (to `reference` if given), parametrization, sampling, the B-spline fit and its report.
+pub fn preprocess_from_decimated(
+    from: Decimated,
+    reference: Option<&Reference>,
+    options: &PreprocessOptions,
+    progress: &mut ProgressFn<'_>,
+) -> Result<Preprocessed, PreprocessError> {
+    let Decimated {
+        mesh: decimated,
+        stages,
+        meshes,
+        done,
+        repair: repair_report,
+        holes: hole_report,
+        trim: trim_report,
+        smooth: smooth_report,
+        decimate: decimate_report,
+    } = from;
+    let mut chain = Chain {
+        stages,
+        meshes,
+        keep: options.keep_meshes,
+        progress,
+        done,
+    };
     let [bottom_plane, top_plane] = trim_report.planes;
     let (bottom_loop, top_loop) = end_loops(&decimated, &bottom_plane, &top_plane)?;
     // With the roll fixed by the shape (`align.roll_weight` > 0), the loops' centroids as curves

@@ -1,5 +1,6 @@
-//! Training a shape model from raw meshes (SPEC 1.3): preprocess every mesh (the reference first,
-//! the others aligned to it, in parallel and deterministic), take landmarks on a regular grid,
+//! Training a shape model from raw meshes (SPEC 1.3): preprocess every mesh (the stages before
+//! alignment of all side by side, then the reference's alignment and the rest, then the others'
+//! aligned to it, in parallel and deterministic), take landmarks on a regular grid,
 //! optionally optimize the correspondence, then PCA and a `ShapeModel` with a report of what was
 //! done. Pure domain: no I/O; progress and cancellation through a callback.
 
@@ -17,7 +18,9 @@ use super::optimize::{OptimizeOptions, OptimizeStatus};
 use super::pca::{PcaError, Weighting};
 use super::reparam::{Reparam, ReparamOptions};
 use crate::mesh::{Mesh, Point3};
-use crate::preprocess::{self, PreprocessError, PreprocessOptions, Preprocessed, Reference, Stage};
+use crate::preprocess::{
+    self, Decimated, PreprocessError, PreprocessOptions, Preprocessed, Reference, Stage,
+};
 use crate::spline::BSplineSurface;
 
 /// How landmarks are put into correspondence.
@@ -389,7 +392,9 @@ pub fn train(
         .validate(options.correspondence.landmarks)?;
     let mut timings = Vec::new();
 
-    // The reference alone first: everything else aligns to its aligned mesh and takes its seed.
+    // Every mesh's first half (repair to decimation) side by side, the reference's among them:
+    // none of it depends on the reference. Then the reference's second half alone (everything
+    // else aligns to its aligned mesh and takes its seed), then the others' side by side.
     let t = Instant::now();
     let r = options.reference;
     let done = AtomicUsize::new(0);
@@ -403,20 +408,54 @@ pub fn train(
     let mut ref_options = options.preprocess.clone();
     // The aligned mesh is the reference geometry, so the reference run must keep it.
     ref_options.keep_meshes = true;
-    let reference_pre = run_one(&meshes[r], None, &ref_options, r, &step)?;
+    let mut others_options = options.preprocess.clone();
+    // Stage meshes are not needed for training; dropping them saves memory per shape.
+    others_options.keep_meshes = false;
+    let options_of = |i: usize| {
+        if i == r {
+            &ref_options
+        } else {
+            &others_options
+        }
+    };
+    let mut firsts: Vec<Option<Result<Decimated, TrainError>>> = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            Some(
+                preprocess::preprocess_to_decimated(&meshes[i], options_of(i), &mut |s, f| {
+                    step(s, f)
+                })
+                .map_err(|e| train_error(i, e)),
+            )
+        })
+        .collect();
+    let reference_first = firsts[r].take().expect("every mesh has a first half")?;
+    let reference_pre =
+        preprocess::preprocess_from_decimated(reference_first, None, &ref_options, &mut |s, f| {
+            step(s, f)
+        })
+        .map_err(|e| train_error(r, e))?;
     done.fetch_add(1, Ordering::Relaxed);
     let reference = Reference::of(&reference_pre).ok_or_else(|| TrainError::Preprocess {
         index: r,
         source: PreprocessError::Internal("the aligned mesh was not kept".into()),
     })?;
-    let mut others_options = options.preprocess.clone();
-    // Stage meshes are not needed for training; dropping them saves memory per shape.
-    others_options.keep_meshes = false;
-    let others: Vec<(usize, Result<Preprocessed, TrainError>)> = (0..n)
+    let others: Vec<(usize, Result<Preprocessed, TrainError>)> = firsts
         .into_par_iter()
-        .filter(|&i| i != r)
-        .map(|i| {
-            let out = run_one(&meshes[i], Some(&reference), &others_options, i, &step);
+        .enumerate()
+        .filter(|(i, _)| *i != r)
+        .map(|(i, first)| {
+            let out = first
+                .expect("every mesh has a first half")
+                .and_then(|first| {
+                    preprocess::preprocess_from_decimated(
+                        first,
+                        Some(&reference),
+                        &others_options,
+                        &mut |s, f| step(s, f),
+                    )
+                    .map_err(|e| train_error(i, e))
+                });
             done.fetch_add(1, Ordering::Relaxed);
             (i, out)
         })
@@ -765,20 +804,12 @@ pub struct Evaluation {
     pub nearest_candidates: usize,
 }
 
-/// Preprocesses mesh `index`, reporting through the shared progress and stopping on cancel.
-fn run_one(
-    mesh: &Mesh,
-    reference: Option<&Reference>,
-    options: &PreprocessOptions,
-    index: usize,
-    step: &(dyn Fn(Stage, f64) -> bool + Sync),
-) -> Result<Preprocessed, TrainError> {
-    preprocess::preprocess(mesh, reference, options, &mut |stage, f| step(stage, f)).map_err(|e| {
-        match e {
-            PreprocessError::Cancelled => TrainError::Cancelled,
-            source => TrainError::Preprocess { index, source },
-        }
-    })
+/// Mesh `index`'s preprocessing error as training reports it (a cancel as the training's).
+fn train_error(index: usize, e: PreprocessError) -> TrainError {
+    match e {
+        PreprocessError::Cancelled => TrainError::Cancelled,
+        source => TrainError::Preprocess { index, source },
+    }
 }
 
 #[cfg(test)]
