@@ -4,7 +4,7 @@
 //! optionally optimize the correspondence, then PCA and a `ShapeModel` with a report of what was
 //! done. Pure domain: no I/O; progress and cancellation through a callback.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -397,9 +397,15 @@ pub fn train(
     // else aligns to its aligned mesh and takes its seed), then the others' side by side.
     let t = Instant::now();
     let r = options.reference;
-    let done = AtomicUsize::new(0);
-    let step = |stage: Stage, f: f64| {
-        let shapes = done.load(Ordering::Relaxed) as f64 + f;
+    // Each shape's own fraction of its chain (f64 bits); the preprocessing's progress is their
+    // mean, whichever half of which shape is running.
+    let fractions: Vec<AtomicU64> = (0..n).map(|_| AtomicU64::new(0)).collect();
+    let step = |i: usize, stage: Stage, f: f64| {
+        fractions[i].store(f.to_bits(), Ordering::Relaxed);
+        let shapes: f64 = fractions
+            .iter()
+            .map(|x| f64::from_bits(x.load(Ordering::Relaxed)))
+            .sum();
         progress(
             &format!("preprocess.{}", stage.name()),
             0.8 * shapes / n as f64,
@@ -423,7 +429,7 @@ pub fn train(
         .map(|i| {
             Some(
                 preprocess::preprocess_to_decimated(&meshes[i], options_of(i), &mut |s, f| {
-                    step(s, f)
+                    step(i, s, f)
                 })
                 .map_err(|e| train_error(i, e)),
             )
@@ -432,10 +438,9 @@ pub fn train(
     let reference_first = firsts[r].take().expect("every mesh has a first half")?;
     let reference_pre =
         preprocess::preprocess_from_decimated(reference_first, None, &ref_options, &mut |s, f| {
-            step(s, f)
+            step(r, s, f)
         })
         .map_err(|e| train_error(r, e))?;
-    done.fetch_add(1, Ordering::Relaxed);
     let reference = Reference::of(&reference_pre).ok_or_else(|| TrainError::Preprocess {
         index: r,
         source: PreprocessError::Internal("the aligned mesh was not kept".into()),
@@ -452,11 +457,10 @@ pub fn train(
                         first,
                         Some(&reference),
                         &others_options,
-                        &mut |s, f| step(s, f),
+                        &mut |s, f| step(i, s, f),
                     )
                     .map_err(|e| train_error(i, e))
                 });
-            done.fetch_add(1, Ordering::Relaxed);
             (i, out)
         })
         .collect();
@@ -891,5 +895,35 @@ mod tests {
         // Cancellation stops it.
         let err = train(&meshes, &o, &|_, _| false).unwrap_err();
         assert!(matches!(err, TrainError::Cancelled));
+    }
+
+    #[test]
+    fn preprocessing_progress_is_the_shapes_mean_fraction() {
+        // Both halves of every shape report into one mean: never past the preprocessing's 0.8,
+        // never back, and at its end every shape's chain is complete.
+        let meshes: Vec<Mesh> = (1..=3).map(synth).collect();
+        let seen = std::sync::Mutex::new(Vec::new());
+        // One thread, so the reports arrive in the order they were computed.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            train(&meshes, &none_options(), &|stage, f| {
+                seen.lock().unwrap().push((stage.to_string(), f));
+                true
+            })
+        })
+        .expect("train");
+        let seen = seen.into_inner().unwrap();
+        let pre: Vec<f64> = seen
+            .iter()
+            .filter(|(s, _)| s.starts_with("preprocess."))
+            .map(|&(_, f)| f)
+            .collect();
+        assert!(pre.len() > 10, "{seen:?}");
+        assert!(pre.windows(2).all(|w| w[0] <= w[1]), "{pre:?}");
+        assert!((0.0..=0.8).contains(&pre[0]));
+        assert!((pre[pre.len() - 1] - 0.8).abs() < 1e-12, "{pre:?}");
     }
 }
