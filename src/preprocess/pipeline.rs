@@ -276,6 +276,7 @@ pub fn preprocess_to_decimated(
 
 /// The second half of [`preprocess`], from [`preprocess_to_decimated`]'s result: alignment
 /// (to `reference` if given), parametrization, sampling, the B-spline fit and its report.
+/// `options` are the first half's (the trimming planes and kept meshes carry over from it).
 pub fn preprocess_from_decimated(
     from: Decimated,
     reference: Option<&Reference>,
