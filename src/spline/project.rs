@@ -229,7 +229,7 @@ impl<'a> Projector<'a> {
     /// For many projections whose figures need not be bit for bit those of `project` (the
     /// model evaluation, the preprocessing's fit report).
     pub fn project_quick(&self, p: Point3) -> ClosestPoint {
-        self.project_quick_foot(p).0
+        self.global(p, |u, v| self.patches.d2(u, v), true).0
     }
 
     /// [`Projector::project_quick`], with where it ended as a warm start for
@@ -510,10 +510,10 @@ fn newton(
             // held at a bound gains less than this unconstrained model says.
             let je = (step[0] * step[0] + step[1] * step[1]).sqrt() * gscale.sqrt();
             let gain = 2.0 * (pg[0] * step[0] + pg[1] * step[1]);
-            let d = (2.0 * f).sqrt();
+            let distance = (2.0 * f).sqrt();
             je <= MODEL_STOP_MOVE
                 && gain >= 0.0
-                && d - (2.0 * f - gain).max(0.0).sqrt() < QUICK_DISTANCE_TOLERANCE
+                && distance - (2.0 * f - gain).max(0.0).sqrt() < QUICK_DISTANCE_TOLERANCE
         } {
             converged = true;
             break;
