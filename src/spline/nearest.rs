@@ -120,15 +120,102 @@ impl SampleCells {
         if k == 0 || k > MAX_NEAREST || !p.iter().all(|x| x.is_finite()) || !(bound >= 0.0) {
             return None;
         }
-        // A hair wider than the bound, so the k-th nearest is certainly inside the block and
-        // strictly nearer than its faces (the rounding of the bound and of the assignment).
+        let (lo, hi) = self.ball(p, bound);
+        self.scan(p, k, ordered, lo, hi)
+    }
+
+    /// [`SampleCells::nearest_within`] for an unordered answer, with what it scanned kept for
+    /// the next query near `p` ([`SampleCells::nearest_kept`]): the [`KEPT`] nearest samples
+    /// seen and a lower bound of the distance from `p` to every other sample. The
+    /// answer is the one `nearest_within` gives (the same cells, the same `k + 1` nearest of
+    /// them, the same tests).
+    pub fn nearest_within_keeping(
+        &self,
+        p: Point3,
+        k: usize,
+        bound: f64,
+    ) -> Option<([u32; MAX_NEAREST], Kept)> {
+        if k == 0 || k > KEPT || !p.iter().all(|x| x.is_finite()) || !(bound >= 0.0) {
+            return None;
+        }
+        let (lo, hi) = self.ball(p, bound);
+        let best = self.scan_block(p, KEPT, [lo, hi]);
+        let outside = self.outside(p, lo, hi);
+        let answer = certified(&best, outside, k, false).map(|b| self.answer(b, k))?;
+        let mut kept = Kept {
+            at: p,
+            positions: [u32::MAX; KEPT],
+            count: 0,
+            clear: outside.min(best[KEPT].0.sqrt()),
+        };
+        for (slot, &(d2, at)) in kept.positions.iter_mut().zip(&best[..KEPT]) {
+            if d2.is_finite() {
+                *slot = at;
+                kept.count += 1;
+            }
+        }
+        Some((answer, kept))
+    }
+
+    /// The `k` samples nearest to `p` (unordered, as [`SampleCells::nearest_within`] with
+    /// `ordered` off gives them) from a [`Kept`] scan near `p` alone, without the cells: every
+    /// sample not kept lies at least `clear - |p - at|` from `p` (the triangle inequality), so
+    /// where the `k`-th nearest kept sample is nearer than that and apart from the next kept
+    /// one by [`TIE`], they are the `k` nearest of all. `None` otherwise (moved too far, or a
+    /// tie), for the full search.
+    pub fn nearest_kept(&self, kept: &Kept, p: Point3, k: usize) -> Option<[u32; MAX_NEAREST]> {
+        let count = kept.count as usize;
+        if k == 0 || k > count || !p.iter().all(|x| x.is_finite()) {
+            return None;
+        }
+        let m = [p[0] - kept.at[0], p[1] - kept.at[1], p[2] - kept.at[2]];
+        let moved = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+        // Less a margin for the rounding of `moved` and of the kept distances.
+        let clear = kept.clear - moved * (1.0 + 1e-12) - 1e-9 * (1.0 + self.h);
+        let mut best = [(f64::INFINITY, u32::MAX); MAX_NEAREST + 1];
+        // The projector's two starts with `k` a constant, as in `scan`.
+        if k == 2 {
+            for &at in &kept.positions[..count] {
+                insert(&mut best, 2, self.distance2(p, at), at);
+            }
+        } else {
+            for &at in &kept.positions[..count] {
+                insert(&mut best, k, self.distance2(p, at), at);
+            }
+        }
+        let b = certified(&best, clear, k, false)?;
+        Some(self.answer(b, k))
+    }
+
+    /// The cells meeting the ball of radius `bound` around `p`, a hair wider, so that a
+    /// sample within `bound` is certainly inside the block and strictly nearer than its faces
+    /// (the rounding of the bound and of the assignment).
+    fn ball(&self, p: Point3, bound: f64) -> ([usize; 3], [usize; 3]) {
         let r = bound * (1.0 + 1e-9) + 1e-9 * (1.0 + self.h);
         let cell = |x: f64, a: usize| -> usize {
             cell_index((x - self.origin[a]) * self.inv_h, self.dims[a])
         };
-        let lo: [usize; 3] = std::array::from_fn(|a| cell(p[a] - r, a));
-        let hi: [usize; 3] = std::array::from_fn(|a| cell(p[a] + r, a));
-        self.scan(p, k, ordered, lo, hi)
+        (
+            std::array::from_fn(|a| cell(p[a] - r, a)),
+            std::array::from_fn(|a| cell(p[a] + r, a)),
+        )
+    }
+
+    /// Squared distance from `p` to the stored point at `at`.
+    #[inline(always)]
+    fn distance2(&self, p: Point3, at: u32) -> f64 {
+        let q = self.points[at as usize];
+        let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+        d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+    }
+
+    /// The items of the `k` nearest in `best`.
+    fn answer(&self, best: &[(f64, u32); MAX_NEAREST + 1], k: usize) -> [u32; MAX_NEAREST] {
+        let mut out = [u32::MAX; MAX_NEAREST];
+        for s in 0..k {
+            out[s] = self.items[best[s].1 as usize];
+        }
+        out
     }
 
     /// The `k` nearest of the points in the cells `lo..=hi`, if they are certainly the `k`
@@ -144,23 +231,24 @@ impl SampleCells {
     ) -> Option<[u32; MAX_NEAREST]> {
         // The projector's default of two starts through a copy with `k` a constant, whose
         // insertion the compiler unrolls.
-        if k == 2 {
-            self.scan_block(p, 2, ordered, [lo, hi])
+        let best = if k == 2 {
+            self.scan_block(p, 2, [lo, hi])
         } else {
-            self.scan_block(p, k, ordered, [lo, hi])
-        }
+            self.scan_block(p, k, [lo, hi])
+        };
+        certified(&best, self.outside(p, lo, hi), k, ordered).map(|b| self.answer(b, k))
     }
 
-    /// [`SampleCells::scan`] of the cells `block[0]..=block[1]`, inlined into each caller.
+    /// The squared distances and positions of the `keep + 1` points of the cells
+    /// `block[0]..=block[1]` nearest to `p`, ascending (the rest of the slots infinite),
+    /// inlined into each caller.
     #[inline(always)]
     fn scan_block(
         &self,
         p: Point3,
-        k: usize,
-        ordered: bool,
+        keep: usize,
         [lo, hi]: [[usize; 3]; 2],
-    ) -> Option<[u32; MAX_NEAREST]> {
-        // Squared distances and items of the k + 1 nearest seen, ascending.
+    ) -> [(f64, u32); MAX_NEAREST + 1] {
         let mut best = [(f64::INFINITY, u32::MAX); MAX_NEAREST + 1];
         for z in lo[2]..=hi[2] {
             for y in lo[1]..=hi[1] {
@@ -173,36 +261,64 @@ impl SampleCells {
                 for (at, q) in (a..b).zip(&self.points[a..b]) {
                     let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
                     let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                    if d2 < best[k].0 {
-                        let mut s = k;
-                        while s > 0 && best[s - 1].0 > d2 {
-                            best[s] = best[s - 1];
-                            s -= 1;
-                        }
-                        best[s] = (d2, at as u32);
-                    }
+                    insert(&mut best, keep, d2, at as u32);
                 }
             }
         }
-        let outside = self.outside(p, lo, hi);
-        let dk = best[k - 1].0 * (1.0 + TIE);
-        if !(outside > 0.0 && dk < outside * outside) {
-            return None;
-        }
-        let separated = if ordered {
-            (1..=k).all(|s| best[s - 1].0 * (1.0 + TIE) < best[s].0)
-        } else {
-            dk < best[k].0
-        };
-        if !separated {
-            return None;
-        }
-        let mut out = [u32::MAX; MAX_NEAREST];
-        for s in 0..k {
-            out[s] = self.items[best[s].1 as usize];
-        }
-        Some(out)
+        best
     }
+}
+
+/// Inserts `(d2, at)` into the ascending `best[..=keep]` if it is nearer than the last, an
+/// equal distance after those already there.
+#[inline(always)]
+fn insert(best: &mut [(f64, u32); MAX_NEAREST + 1], keep: usize, d2: f64, at: u32) {
+    if d2 < best[keep].0 {
+        let mut s = keep;
+        while s > 0 && best[s - 1].0 > d2 {
+            best[s] = best[s - 1];
+            s -= 1;
+        }
+        best[s] = (d2, at);
+    }
+}
+
+/// `best` (ascending squared distances) if its first `k` are certainly the `k` nearest of all
+/// points: the `k`-th nearer than `clear` (every point not in `best` is at least that far)
+/// and apart from the next by [`TIE`] (with `ordered`, every consecutive pair of the first
+/// `k + 1`).
+fn certified(
+    best: &[(f64, u32); MAX_NEAREST + 1],
+    clear: f64,
+    k: usize,
+    ordered: bool,
+) -> Option<&[(f64, u32); MAX_NEAREST + 1]> {
+    let dk = best[k - 1].0 * (1.0 + TIE);
+    if !(clear > 0.0 && dk < clear * clear) {
+        return None;
+    }
+    let separated = if ordered {
+        (1..=k).all(|s| best[s - 1].0 * (1.0 + TIE) < best[s].0)
+    } else {
+        dk < best[k].0
+    };
+    separated.then_some(best)
+}
+
+/// How many samples a [`Kept`] scan keeps: the projector's two starts and two more. More
+/// would let a point move farther before the kept samples stop answering, but each kept one
+/// costs every scanned sample a longer insertion and every later answer a distance.
+pub const KEPT: usize = 4;
+
+/// What [`SampleCells::nearest_within_keeping`] scanned around a point `at`: the positions of
+/// the [`KEPT`] samples nearest to it (`count` of them where the cells held fewer) and
+/// `clear`, a lower bound of the distance from `at` to every other sample (mm).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kept {
+    at: Point3,
+    positions: [u32; KEPT],
+    count: u8,
+    clear: f64,
 }
 
 /// The cell `floor(t)` clamped to `0..dims` (`t` in cell edges from the origin; NaN gives 0),
@@ -278,6 +394,17 @@ mod tests {
         }
     }
 
+    /// A random point within half a millimetre of a random sample across the sheet and
+    /// within `off` of it in height.
+    fn near_a_sample(pts: &[Point3], rnd: &mut impl FnMut() -> f64, off: f64) -> Point3 {
+        let q = pts[(rnd() * pts.len() as f64) as usize];
+        [
+            q[0] + rnd() - 0.5,
+            q[1] + rnd() - 0.5,
+            q[2] + off * (2.0 * rnd() - 1.0),
+        ]
+    }
+
     #[test]
     fn answers_are_the_exact_nearest_or_none() {
         // A wavy sheet of samples and query points near it, on it and far off it.
@@ -331,13 +458,7 @@ mod tests {
         let mut rnd = uniform(777u64);
         let (mut asked, mut answered) = (0, 0);
         for t in 0..3000 {
-            let off = [0.0, 0.3, 1.0, 3.0][t % 4];
-            let q = pts[(rnd() * pts.len() as f64) as usize];
-            let p = [
-                q[0] + rnd() - 0.5,
-                q[1] + rnd() - 0.5,
-                q[2] + off * (2.0 * rnd() - 1.0),
-            ];
+            let p = near_a_sample(&pts, &mut rnd, [0.0, 0.3, 1.0, 3.0][t % 4]);
             for k in [1, 2, 3] {
                 let exact = brute(&pts, p, k);
                 let true_bound = exact[k - 1].0.sqrt();
@@ -366,6 +487,70 @@ mod tests {
             "{answered} of {asked}"
         );
         assert_eq!(cells.nearest_within([0.0; 3], 1, false, f64::NAN), None);
+    }
+
+    #[test]
+    fn answers_from_kept_samples_are_the_exact_nearest_or_none() {
+        // Points near the wavy sheet scanned once, then moved by 0.001 to 3 mm in random
+        // directions: each answer from the kept samples alone is the exact set, and small
+        // moves are mostly answered.
+        let pts = wavy_sheet();
+        let cells = SampleCells::new(&pts, 1.6).unwrap();
+        let mut rnd = uniform(4242u64);
+        let mut answered = [0usize; 5];
+        let mut asked = [0usize; 5];
+        for t in 0..2000 {
+            let p = near_a_sample(&pts, &mut rnd, [0.0, 0.3, 1.0][t % 3]);
+            for k in [1, 2, 3] {
+                let exact = brute(&pts, p, k);
+                let bound = 1.2 * exact[k - 1].0.sqrt();
+                let Some((near, kept)) = cells.nearest_within_keeping(p, k, bound) else {
+                    continue;
+                };
+                let mut got: Vec<u32> = near[..k].to_vec();
+                let mut want: Vec<u32> = exact[..k].iter().map(|e| e.1).collect();
+                got.sort();
+                want.sort();
+                assert_eq!(got, want, "{p:?} k {k}");
+                assert_eq!(Some(near), cells.nearest_within(p, k, false, bound));
+                for (i, size) in [1e-3, 0.03, 0.1, 0.5, 3.0].into_iter().enumerate() {
+                    let dir = [2.0 * rnd() - 1.0, 2.0 * rnd() - 1.0, 2.0 * rnd() - 1.0];
+                    let l = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+                    let moved = std::array::from_fn(|a| p[a] + size * dir[a] / l);
+                    asked[i] += 1;
+                    if let Some(near) = cells.nearest_kept(&kept, moved, k) {
+                        answered[i] += 1;
+                        let mut got: Vec<u32> = near[..k].to_vec();
+                        let mut want: Vec<u32> =
+                            brute(&pts, moved, k)[..k].iter().map(|e| e.1).collect();
+                        got.sort();
+                        want.sort();
+                        assert_eq!(got, want, "{moved:?} k {k} from {p:?}");
+                    }
+                }
+            }
+        }
+        // A micron's move keeps nearly every answer, 3 mm (several sample steps) almost none.
+        assert!(
+            answered[0] as f64 > 0.95 * asked[0] as f64,
+            "{answered:?} of {asked:?}"
+        );
+        assert!(
+            answered[2] as f64 > 0.3 * asked[2] as f64,
+            "{answered:?} of {asked:?}"
+        );
+        assert!(answered[4] < asked[4] / 10, "{answered:?} of {asked:?}");
+        assert_eq!(
+            cells.nearest_kept(
+                &Kept {
+                    count: 0,
+                    ..cells.nearest_within_keeping(pts[0], 1, 1.0).unwrap().1
+                },
+                pts[0],
+                1
+            ),
+            None
+        );
     }
 
     #[test]

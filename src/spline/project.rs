@@ -9,7 +9,7 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use super::SplineError;
-use super::nearest::{MAX_NEAREST, SampleCells};
+use super::nearest::{Kept, MAX_NEAREST, SampleCells};
 use super::polynomial::PolynomialSurface;
 use super::surface::{BSplineSurface, SurfaceDerivs};
 use crate::mesh::Point3;
@@ -69,6 +69,9 @@ pub struct Foot {
     derivs: SurfaceDerivs,
     /// The unit normal there (zero where the tangents are parallel).
     normal: Point3,
+    /// The samples nearest to the point last projected, where its starts came from the cells:
+    /// the next run's starts from them alone while the point stays near.
+    kept: Option<Kept>,
 }
 
 impl Foot {
@@ -80,6 +83,7 @@ impl Foot {
             v: c.v,
             derivs,
             normal: if l > 0.0 { n.map(|x| x / l) } else { [0.0; 3] },
+            kept: None,
         }
     }
 
@@ -295,23 +299,30 @@ impl<'a> Projector<'a> {
     /// two sheets of the surface, across a closed tube's seam or far off), the runs from the
     /// starts alone decide; where the warm run does not converge, the global search.
     pub fn project_from(&self, p: Point3, u0: f64, v0: f64) -> ClosestPoint {
-        self.warm(p, (u0, v0), None).0
+        self.warm(p, (u0, v0), None, None).0
     }
 
     /// [`Projector::project_from`] started from where an earlier projection ended (its
-    /// derivatives there spare the first evaluation: the same result, bit for bit), with where
-    /// this one ended.
+    /// derivatives there spare the first evaluation, and the samples kept from its starts'
+    /// search the next search while the point stays near: the same result, bit for bit),
+    /// with where this one ended.
     pub fn project_from_foot(&self, p: Point3, start: &Foot) -> (ClosestPoint, Foot) {
-        self.warm(p, (start.u, start.v), Some(start.derivs))
+        self.warm(
+            p,
+            (start.u, start.v),
+            Some(start.derivs),
+            start.kept.as_ref(),
+        )
     }
 
-    /// [`Projector::project_from`] from `(u0, v0)`, with the patches' derivatives there if
-    /// known.
+    /// [`Projector::project_from`] from `(u0, v0)`, with the patches' derivatives there and
+    /// the samples kept near the last point if known.
     fn warm(
         &self,
         p: Point3,
         start: (f64, f64),
         at_start: Option<SurfaceDerivs>,
+        kept: Option<&Kept>,
     ) -> (ClosestPoint, Foot) {
         let quick = |uv: (f64, f64), at: Option<SurfaceDerivs>| {
             newton(
@@ -326,11 +337,11 @@ impl<'a> Projector<'a> {
         };
         let (c, derivs) = quick(start, at_start);
         let starts = if c.converged {
-            self.near_starts(p, c.distance)
+            self.near_starts(p, c.distance, kept)
         } else {
             None
         };
-        let Some((items, count)) = starts else {
+        let Some((items, count, kept)) = starts else {
             return self.project_quick_foot(p);
         };
         let mut covered = false;
@@ -351,7 +362,9 @@ impl<'a> Projector<'a> {
             _ if covered => (c, derivs),
             _ => return self.project_quick_foot(p),
         };
-        (c, Foot::new(&c, derivs))
+        let mut foot = Foot::new(&c, derivs);
+        foot.kept = kept;
+        (c, foot)
     }
 
     /// The parameters of sample `item`.
@@ -367,23 +380,35 @@ impl<'a> Projector<'a> {
     }
 
     /// The starts [`Projector::project`] would take for `p` (its `starts` nearest samples),
-    /// as a set, for a point about `distance` off the surface. The nearest samples of such a
-    /// point lie about sqrt(distance^2 + step^2) away (its foot among them, about a sample
-    /// step apart): the cells within that ball give them exactly when the estimate holds (the
-    /// scan certifies itself), at a fraction of the 27 cells' cost; else the full search.
-    /// `None` for more starts than [`MAX_NEAREST`].
-    fn near_starts(&self, p: Point3, distance: f64) -> Option<([u32; MAX_NEAREST], usize)> {
+    /// as a set, for a point about `distance` off the surface, with the samples the cells'
+    /// scan saw (for the next point nearby). First from the samples `kept` near the last
+    /// point, where they certify the answer alone (about a tenth of a scan's cost). Else: the
+    /// nearest samples of such a point lie about sqrt(distance^2 + step^2) away (its foot
+    /// among them, about a sample step apart), and the cells within that ball give them
+    /// exactly when the estimate holds (the scan certifies itself), at a fraction of the 27
+    /// cells' cost; else the full search. `None` for more starts than [`MAX_NEAREST`].
+    fn near_starts(
+        &self,
+        p: Point3,
+        distance: f64,
+        kept: Option<&Kept>,
+    ) -> Option<([u32; MAX_NEAREST], usize, Option<Kept>)> {
         let k = self.opts.starts.max(1);
-        let bound = (distance * distance + self.step * self.step).sqrt();
-        if let Some(items) = self
-            .cells
-            .as_ref()
-            .filter(|c| bound <= WITHIN_CELLS * c.edge())
-            .and_then(|c| c.nearest_within(p, k, false, bound))
-        {
-            return Some((items, k));
+        if let Some(cells) = &self.cells {
+            if let Some(kept) = kept
+                && let Some(items) = cells.nearest_kept(kept, p, k)
+            {
+                return Some((items, k, Some(*kept)));
+            }
+            let bound = (distance * distance + self.step * self.step).sqrt();
+            if bound <= WITHIN_CELLS * cells.edge()
+                && let Some((items, kept)) = cells.nearest_within_keeping(p, k, bound)
+            {
+                return Some((items, k, Some(kept)));
+            }
         }
         self.starts(p, false, distance)
+            .map(|(items, count)| (items, count, None))
     }
 
     /// Projects many points in parallel (deterministic: each point is independent).
@@ -754,19 +779,38 @@ mod tests {
     #[test]
     fn near_starts_are_the_trees() {
         // Points near and off the tube (inside and outside, across the seam), each with its
-        // distance: the starts are the tree's, as a set.
+        // distance: the starts are the tree's, as a set. Then the same points moved by up to
+        // a sample step, their starts from the samples kept at the first: the tree's again.
         let s = tube();
         let pr = Projector::new(&s, ProjectOptions::default()).unwrap();
+        let as_set = |near: [u32; MAX_NEAREST], count: usize| {
+            let mut got = near[..count].to_vec();
+            got.sort();
+            got
+        };
+        let (mut moved, mut from_kept) = (0, 0);
         for k in 0..600 {
             let q = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8, 1.5, -4.0, 9.0]);
             let c = pr.project(q);
-            let (near, count) = pr.near_starts(q, c.distance).unwrap();
-            let mut got = near[..count].to_vec();
+            let (near, count, kept) = pr.near_starts(q, c.distance, None).unwrap();
             let mut want = pr.tree_starts(q);
-            got.sort();
             want.sort();
-            assert_eq!(got, want, "{q:?}");
+            assert_eq!(as_set(near, count), want, "{q:?}");
+            let Some(kept) = kept else { continue };
+            for (i, size) in [1e-3, 0.02, 0.1, 0.3, 1.0].into_iter().enumerate() {
+                let dir = [0.48, -0.6 + 0.3 * i as f64, 0.64];
+                let q = vec3::add(q, dir.map(|x| x * size * pr.step));
+                let c = pr.project(q);
+                let (near, count, again) = pr.near_starts(q, c.distance, Some(&kept)).unwrap();
+                let mut want = pr.tree_starts(q);
+                want.sort();
+                assert_eq!(as_set(near, count), want, "{q:?}");
+                moved += 1;
+                from_kept += usize::from(again == Some(kept));
+            }
         }
+        // Most small moves are answered from the kept samples alone.
+        assert!(4 * from_kept > 2 * moved, "{from_kept} of {moved}");
     }
 
     #[test]
