@@ -24,7 +24,13 @@ pub struct SampleCells {
     points: Vec<Point3>,
     /// Index of each stored point in the slice it was built from.
     items: Vec<u32>,
+    /// Which cells these are (unique in the process): a [`Kept`] answers only for the cells
+    /// that made it, whatever foot a caller hands back.
+    id: u64,
 }
+
+/// The next [`SampleCells`] id.
+static NEXT_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 impl SampleCells {
     /// Buckets `points` into cubic cells of edge about `h` (mm; enlarged so that there are at
@@ -84,6 +90,7 @@ impl SampleCells {
             start,
             points: stored,
             items,
+            id: NEXT_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
         })
     }
 
@@ -143,6 +150,7 @@ impl SampleCells {
         let outside = self.outside(p, lo, hi);
         let answer = certified(&best, outside, k, false).map(|b| self.answer(b, k))?;
         let mut kept = Kept {
+            cells: self.id,
             at: p,
             positions: [u32::MAX; KEPT],
             count: 0,
@@ -165,7 +173,7 @@ impl SampleCells {
     /// tie), for the full search.
     pub fn nearest_kept(&self, kept: &Kept, p: Point3, k: usize) -> Option<[u32; MAX_NEAREST]> {
         let count = kept.count as usize;
-        if k == 0 || k > count || !p.iter().all(|x| x.is_finite()) {
+        if kept.cells != self.id || k == 0 || k > count || !p.iter().all(|x| x.is_finite()) {
             return None;
         }
         let m = [p[0] - kept.at[0], p[1] - kept.at[1], p[2] - kept.at[2]];
@@ -315,6 +323,8 @@ pub const KEPT: usize = 4;
 /// `clear`, a lower bound of the distance from `at` to every other sample (mm).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Kept {
+    /// The id of the cells scanned.
+    cells: u64,
     at: Point3,
     positions: [u32; KEPT],
     count: u8,
@@ -540,6 +550,12 @@ mod tests {
             "{answered:?} of {asked:?}"
         );
         assert!(answered[4] < asked[4] / 10, "{answered:?} of {asked:?}");
+        // Samples kept by other cells (a foot handed to another surface's projector) are
+        // never taken, even from the same points.
+        let (_, kept) = cells.nearest_within_keeping(pts[0], 1, 1.0).unwrap();
+        let twin = SampleCells::new(&pts, 1.6).unwrap();
+        assert!(cells.nearest_kept(&kept, pts[0], 1).is_some());
+        assert_eq!(twin.nearest_kept(&kept, pts[0], 1), None);
         assert_eq!(
             cells.nearest_kept(
                 &Kept {
