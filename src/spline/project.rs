@@ -9,7 +9,7 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use super::SplineError;
-use super::nearest::{Kept, MAX_NEAREST, SampleCells};
+use super::nearest::{KEPT, Kept, MAX_NEAREST, SampleCells};
 use super::polynomial::PolynomialSurface;
 use super::surface::{BSplineSurface, SurfaceDerivs};
 use crate::mesh::Point3;
@@ -382,7 +382,7 @@ impl<'a> Projector<'a> {
     /// The starts [`Projector::project`] would take for `p` (its `starts` nearest samples),
     /// as a set, for a point about `distance` off the surface, with the samples the cells'
     /// scan saw (for the next point nearby). First from the samples `kept` near the last
-    /// point, where they certify the answer alone (about a tenth of a scan's cost). Else: the
+    /// point, where they certify the answer alone (about a sixth of a scan's cost). Else: the
     /// nearest samples of such a point lie about sqrt(distance^2 + step^2) away (its foot
     /// among them, about a sample step apart), and the cells within that ball give them
     /// exactly when the estimate holds (the scan certifies itself), at a fraction of the 27
@@ -401,10 +401,20 @@ impl<'a> Projector<'a> {
                 return Some((items, k, Some(*kept)));
             }
             let bound = (distance * distance + self.step * self.step).sqrt();
-            if bound <= WITHIN_CELLS * cells.edge()
-                && let Some((items, kept)) = cells.nearest_within_keeping(p, k, bound)
-            {
-                return Some((items, k, Some(kept)));
+            if bound <= WITHIN_CELLS * cells.edge() {
+                // More starts than a scan keeps: the same scan, nothing kept.
+                let found = if k <= KEPT {
+                    cells
+                        .nearest_within_keeping(p, k, bound)
+                        .map(|(items, kept)| (items, Some(kept)))
+                } else {
+                    cells
+                        .nearest_within(p, k, false, bound)
+                        .map(|items| (items, None))
+                };
+                if let Some((items, kept)) = found {
+                    return Some((items, k, kept));
+                }
             }
         }
         self.starts(p, false, distance)
@@ -811,6 +821,21 @@ mod tests {
         }
         // Most small moves are answered from the kept samples alone.
         assert!(4 * from_kept > 2 * moved, "{from_kept} of {moved}");
+        // More starts than a scan keeps: the tree's set still, with nothing kept.
+        let six = ProjectOptions {
+            starts: 6,
+            ..ProjectOptions::default()
+        };
+        let pr = Projector::new(&s, six).unwrap();
+        for k in 0..120 {
+            let q = spread(&s, k, (0.0, 1.0), &[0.0, 0.3, -0.8]);
+            let c = pr.project(q);
+            let (near, count, kept) = pr.near_starts(q, c.distance, None).unwrap();
+            let mut want = pr.tree_starts(q);
+            want.sort();
+            assert_eq!(as_set(near, count), want, "{q:?}");
+            assert_eq!(kept, None);
+        }
     }
 
     #[test]
