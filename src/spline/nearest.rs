@@ -3,6 +3,7 @@
 //! k-d tree query's cost, with no allocation), answered only where the answer is certain.
 
 use crate::mesh::Point3;
+use crate::mesh::vec3::{dot, norm, sub};
 
 /// The most nearest samples [`SampleCells::nearest`] finds (the projector's default is 2).
 pub const MAX_NEAREST: usize = 7;
@@ -133,16 +134,19 @@ impl SampleCells {
 
     /// [`SampleCells::nearest_within`] for an unordered answer, with what it scanned kept for
     /// the next query near `p` ([`SampleCells::nearest_kept`]): the [`KEPT`] nearest samples
-    /// seen and a lower bound of the distance from `p` to every other sample. The
-    /// answer is the one `nearest_within` gives (the same cells, the same `k + 1` nearest of
-    /// them, the same tests).
+    /// seen and a lower bound of the distance from `p` to every other sample (`None` for more
+    /// than [`KEPT`] starts: nothing is kept). The answer is the one `nearest_within` gives
+    /// (the same cells, the same `k + 1` nearest of them, the same tests).
     pub fn nearest_within_keeping(
         &self,
         p: Point3,
         k: usize,
         bound: f64,
-    ) -> Option<([u32; MAX_NEAREST], Kept)> {
-        if k == 0 || k > KEPT || !p.iter().all(|x| x.is_finite()) || !(bound >= 0.0) {
+    ) -> Option<([u32; MAX_NEAREST], Option<Kept>)> {
+        if k > KEPT {
+            return self.nearest_within(p, k, false, bound).map(|a| (a, None));
+        }
+        if k == 0 || !p.iter().all(|x| x.is_finite()) || !(bound >= 0.0) {
             return None;
         }
         let (lo, hi) = self.ball(p, bound);
@@ -162,7 +166,7 @@ impl SampleCells {
                 kept.count += 1;
             }
         }
-        Some((answer, kept))
+        Some((answer, Some(kept)))
     }
 
     /// The `k` samples nearest to `p` (unordered, as [`SampleCells::nearest_within`] with
@@ -176,8 +180,7 @@ impl SampleCells {
         if kept.cells != self.id || k == 0 || k > count || !p.iter().all(|x| x.is_finite()) {
             return None;
         }
-        let m = [p[0] - kept.at[0], p[1] - kept.at[1], p[2] - kept.at[2]];
-        let moved = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
+        let moved = norm(sub(p, kept.at));
         // Less a margin for the rounding of `moved` and of the kept distances.
         let clear = kept.clear - moved * (1.0 + 1e-12) - 1e-9 * (1.0 + self.h);
         let mut best = [(f64::INFINITY, u32::MAX); MAX_NEAREST + 1];
@@ -212,9 +215,8 @@ impl SampleCells {
     /// Squared distance from `p` to the stored point at `at`.
     #[inline(always)]
     fn distance2(&self, p: Point3, at: u32) -> f64 {
-        let q = self.points[at as usize];
-        let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
-        d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        let d = sub(self.points[at as usize], p);
+        dot(d, d)
     }
 
     /// The items of the `k` nearest in `best`.
@@ -517,6 +519,7 @@ mod tests {
                 let Some((near, kept)) = cells.nearest_within_keeping(p, k, bound) else {
                     continue;
                 };
+                let kept = kept.expect("up to KEPT starts, the scan keeps its samples");
                 let mut got: Vec<u32> = near[..k].to_vec();
                 let mut want: Vec<u32> = exact[..k].iter().map(|e| e.1).collect();
                 got.sort();
@@ -553,20 +556,25 @@ mod tests {
         // Samples kept by other cells (a foot handed to another surface's projector) are
         // never taken, even from the same points.
         let (_, kept) = cells.nearest_within_keeping(pts[0], 1, 1.0).unwrap();
+        let kept = kept.unwrap();
         let twin = SampleCells::new(&pts, 1.6).unwrap();
         assert!(cells.nearest_kept(&kept, pts[0], 1).is_some());
         assert_eq!(twin.nearest_kept(&kept, pts[0], 1), None);
         assert_eq!(
-            cells.nearest_kept(
-                &Kept {
-                    count: 0,
-                    ..cells.nearest_within_keeping(pts[0], 1, 1.0).unwrap().1
-                },
-                pts[0],
-                1
-            ),
+            cells.nearest_kept(&Kept { count: 0, ..kept }, pts[0], 1),
             None
         );
+        // More starts than a scan keeps: `nearest_within`'s answer, nothing kept.
+        for k in KEPT + 1..=MAX_NEAREST {
+            let p = [10.3, 12.1, 0.4];
+            let bound = 1.2 * brute(&pts, p, k)[k - 1].0.sqrt();
+            let near = cells.nearest_within(p, k, false, bound);
+            assert!(near.is_some());
+            assert_eq!(
+                cells.nearest_within_keeping(p, k, bound),
+                near.map(|a| (a, None))
+            );
+        }
     }
 
     #[test]

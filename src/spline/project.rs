@@ -9,7 +9,7 @@ use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 
 use super::SplineError;
-use super::nearest::{KEPT, Kept, MAX_NEAREST, SampleCells};
+use super::nearest::{Kept, MAX_NEAREST, SampleCells};
 use super::polynomial::PolynomialSurface;
 use super::surface::{BSplineSurface, SurfaceDerivs};
 use crate::mesh::Point3;
@@ -401,20 +401,10 @@ impl<'a> Projector<'a> {
                 return Some((items, k, Some(*kept)));
             }
             let bound = (distance * distance + self.step * self.step).sqrt();
-            if bound <= WITHIN_CELLS * cells.edge() {
-                // More starts than a scan keeps: the same scan, nothing kept.
-                let found = if k <= KEPT {
-                    cells
-                        .nearest_within_keeping(p, k, bound)
-                        .map(|(items, kept)| (items, Some(kept)))
-                } else {
-                    cells
-                        .nearest_within(p, k, false, bound)
-                        .map(|items| (items, None))
-                };
-                if let Some((items, kept)) = found {
-                    return Some((items, k, kept));
-                }
+            if bound <= WITHIN_CELLS * cells.edge()
+                && let Some((items, kept)) = cells.nearest_within_keeping(p, k, bound)
+            {
+                return Some((items, k, kept));
             }
         }
         self.starts(p, false, distance)
