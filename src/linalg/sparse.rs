@@ -8,7 +8,9 @@ use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::linalg::cholesky as spchol;
 use faer::sparse::linalg::lu as splu;
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat, Triplet};
+use faer::sparse::{
+    Argsort, Pair, SparseColMat, SymbolicSparseColMat, SymbolicSparseColMatRef, Triplet,
+};
 use faer::{Conj, Mat, Par, Side};
 use std::sync::Arc;
 
@@ -114,7 +116,7 @@ impl Triplets {
     /// Factors a symmetric positive definite matrix (both triangles stored; the lower is read).
     pub fn factor_spd(&self) -> Result<Factor, SolveError> {
         let m = self.matrix(true)?;
-        let symbolic = symbolic_cholesky(&m)?;
+        let symbolic = symbolic_cholesky(m.symbolic())?;
         cholesky(symbolic, &m)
     }
 
@@ -123,6 +125,47 @@ impl Triplets {
         let m = self.matrix(false)?;
         lu(symbolic_lu(&m)?, &m)
     }
+}
+
+/// Factors the symmetric positive definite n x n matrix whose lower triangle has the pattern
+/// `col_ptr` / `row_idx` (compressed columns, rows ascending and distinct within each) and the
+/// values that `values(col_ptr, row_idx)` returns in the pattern's order. The fill-reducing
+/// ordering and the symbolic factorization read the pattern only, so they run on the pool
+/// beside `values`; the result is [`Triplets::factor_spd`]'s for the same matrix.
+pub fn factor_spd_lower(
+    n: usize,
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    values: impl FnOnce(&[usize], &[usize]) -> Vec<f64> + Send,
+) -> Result<Factor, SolveError> {
+    let well_formed = col_ptr.len() == n + 1
+        && col_ptr[0] == 0
+        && col_ptr.windows(2).all(|w| w[0] <= w[1])
+        && col_ptr[n] == row_idx.len()
+        && (0..n).all(|c| {
+            let rows = &row_idx[col_ptr[c]..col_ptr[c + 1]];
+            rows.first().is_none_or(|&r| r >= c)
+                && rows.last().is_none_or(|&r| r < n)
+                && rows.windows(2).all(|w| w[0] < w[1])
+        });
+    if !well_formed {
+        return Err(SolveError::Assembly(format!(
+            "not the lower triangle of a {n} x {n} matrix in compressed columns"
+        )));
+    }
+    let symbolic = SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx);
+    let (analysed, values) = rayon::join(
+        || symbolic_cholesky(symbolic.as_ref()),
+        || values(symbolic.col_ptr(), symbolic.row_idx()),
+    );
+    if values.len() != symbolic.row_idx().len() {
+        return Err(SolveError::Assembly(format!(
+            "{} values for a pattern of {} entries",
+            values.len(),
+            symbolic.row_idx().len()
+        )));
+    }
+    cholesky(analysed?, &SparseColMat::new(symbolic, values))
 }
 
 /// The sparsity pattern of a square n x n matrix, given as the (row, col) of every entry in
@@ -192,7 +235,7 @@ impl Pattern {
         let symbolic = match &self.llt {
             Some(s) => s.clone(),
             None => {
-                let s = symbolic_cholesky(&m)?;
+                let s = symbolic_cholesky(m.symbolic())?;
                 self.llt = Some(s.clone());
                 s
             }
@@ -250,18 +293,13 @@ fn lu(
 }
 
 /// The symbolic Cholesky (AMD ordering, faer's choice of simplicial or supernodal) of the
-/// lower triangle of `m`.
+/// lower triangle of the pattern `m`.
 fn symbolic_cholesky(
-    m: &SparseColMat<usize, f64>,
+    m: SymbolicSparseColMatRef<'_, usize>,
 ) -> Result<Arc<spchol::SymbolicCholesky<usize>>, SolveError> {
-    spchol::factorize_symbolic_cholesky(
-        m.symbolic(),
-        Side::Lower,
-        Default::default(),
-        Default::default(),
-    )
-    .map(Arc::new)
-    .map_err(|e| SolveError::Assembly(format!("{e:?}")))
+    spchol::factorize_symbolic_cholesky(m, Side::Lower, Default::default(), Default::default())
+        .map(Arc::new)
+        .map_err(|e| SolveError::Assembly(format!("{e:?}")))
 }
 
 /// The numeric Cholesky of `m`'s lower triangle, on one thread ([`PAR`]).
@@ -475,6 +513,36 @@ mod tests {
         let mut bad = Triplets::new(2);
         bad.entries.push(Triplet::new(0, 2, 1.0));
         assert!(matches!(bad.factor_spd(), Err(SolveError::Assembly(_))));
+    }
+
+    /// A lower triangle given as a pattern and its values factors as the same matrix from
+    /// triplets does, bit for bit; a malformed pattern or a wrong count of values is an error.
+    #[test]
+    fn a_lower_pattern_factors_like_the_triplets() {
+        let n = 30;
+        let t = laplacian_1d(n);
+        let lower = t.matrix(true).unwrap();
+        let (col_ptr, row_idx) = (
+            lower.symbolic().col_ptr().to_vec(),
+            lower.symbolic().row_idx().to_vec(),
+        );
+        let values = lower.val().to_vec();
+        let rhs = vec![(0..n).map(|i| (i as f64 * 0.7).cos()).collect::<Vec<f64>>()];
+        let want = t.factor_spd().unwrap().solve(&rhs).unwrap();
+        let got = factor_spd_lower(n, col_ptr.clone(), row_idx.clone(), |c, r| {
+            assert_eq!((c, r), (&col_ptr[..], &row_idx[..]));
+            values.clone()
+        })
+        .unwrap()
+        .solve(&rhs)
+        .unwrap();
+        assert_eq!(want, got);
+        let upper_entry = factor_spd_lower(2, vec![0, 1, 2], vec![1, 0], |_, _| vec![1.0; 2]);
+        assert!(matches!(upper_entry, Err(SolveError::Assembly(_))));
+        let short = factor_spd_lower(2, vec![0, 1], vec![0], |_, _| vec![1.0]);
+        assert!(matches!(short, Err(SolveError::Assembly(_))));
+        let few = factor_spd_lower(2, vec![0, 1, 2], vec![0, 1], |_, _| vec![1.0]);
+        assert!(matches!(few, Err(SolveError::Assembly(_))));
     }
 
     #[test]

@@ -6,7 +6,9 @@
 use super::vec3::{add, cross, dist, dot, norm, normalize, scale, sub};
 use super::{Mesh, Point3};
 use super::{Topology, geodesic};
-use crate::linalg::sparse::{SolveError, Triplets};
+#[cfg(test)]
+use crate::linalg::sparse::Triplets;
+use crate::linalg::sparse::{SolveError, factor_spd_lower};
 use std::cmp::Ordering;
 
 /// How the two ends were found.
@@ -299,12 +301,115 @@ fn cot_weight(a: Point3, b: Point3, c: Point3) -> f64 {
 }
 
 /// Solves the Laplace equation with value 0 on `zero`, 1 on `one` (cotangent weights).
+///
+/// The matrix is assembled by columns, in parallel, straight into the compressed lower
+/// triangle that the Cholesky reads, while the fill-reducing ordering runs on the pattern
+/// (`factor_spd_lower`). Each entry sums its terms in the order of a triplet assembly over the
+/// faces (face, then side), so the matrix and the field are `harmonic_field_by_triplets`'s,
+/// bit for bit.
 pub fn harmonic_field(
     mesh: &Mesh,
     zero: &[usize],
     one: &[usize],
 ) -> Result<Vec<f64>, CenterlineError> {
+    use rayon::prelude::*;
     let n = mesh.n_vertices();
+    let (fixed, index, free) = dirichlet(n, zero, one);
+    let topo = mesh.topology();
+    let faces = mesh.faces();
+    let p = mesh.vertices();
+    // The pattern: per free vertex (a column), itself and its free neighbours numbered after it.
+    let neighbours: Vec<Vec<usize>> = free
+        .par_iter()
+        .map(|&y| {
+            let mut rows = vec![index[y]];
+            for &e in topo.vertex_edges(y) {
+                let [a, b] = topo.edges()[e].v;
+                let x = if a == y { b } else { a };
+                if index[x] != usize::MAX && index[x] > index[y] {
+                    rows.push(index[x]);
+                }
+            }
+            rows[1..].sort_unstable();
+            rows
+        })
+        .collect();
+    let mut col_ptr = Vec::with_capacity(free.len() + 1);
+    col_ptr.push(0);
+    for rows in &neighbours {
+        col_ptr.push(col_ptr.last().copied().unwrap_or(0) + rows.len());
+    }
+    let row_idx: Vec<usize> = neighbours.into_iter().flatten().collect();
+    let mut rhs = vec![0.0; free.len()];
+    let rhs_out = &mut rhs;
+    // Column `c` (vertex `free[c]`): its slots' values and its right-hand side, from its faces
+    // in face order, each side in order, as the triplets of those entries were added.
+    let column = |c: usize, rows: &[usize], slots: &mut [f64]| -> f64 {
+        let y = free[c];
+        let mut b = 0.0;
+        for &fi in topo.vertex_faces(y) {
+            let f = faces[fi];
+            for k in 0..3 {
+                let (i, j, o) = (f[k], f[(k + 1) % 3], f[(k + 2) % 3]);
+                if i == j || (y != i && y != j) {
+                    continue;
+                }
+                let w = 0.5 * cot_weight(p[i], p[j], p[o]);
+                let x = if y == i { j } else { i };
+                slots[0] += w;
+                match fixed[x] {
+                    Some(val) => b += w * val,
+                    None if index[x] > c => {
+                        let s = rows
+                            .iter()
+                            .position(|&r| r == index[x])
+                            .expect("a neighbour");
+                        slots[s] -= w;
+                    }
+                    None => {}
+                }
+            }
+        }
+        // A vertex on no face (after repair there are none) would make the matrix singular.
+        slots[0] += 1e-12;
+        b
+    };
+    let factor = factor_spd_lower(free.len(), col_ptr, row_idx, |col_ptr, row_idx| {
+        let mut values = vec![0.0; row_idx.len()];
+        // Blocks of columns, each with its own run of the values.
+        let block = 256;
+        let mut parts = Vec::new();
+        let mut rest: &mut [f64] = &mut values;
+        let mut rhs_rest: &mut [f64] = rhs_out;
+        for c0 in (0..col_ptr.len() - 1).step_by(block) {
+            let c1 = (c0 + block).min(col_ptr.len() - 1);
+            let (v, r) = std::mem::take(&mut rest).split_at_mut(col_ptr[c1] - col_ptr[c0]);
+            let (b, rr) = std::mem::take(&mut rhs_rest).split_at_mut(c1 - c0);
+            rest = r;
+            rhs_rest = rr;
+            parts.push((c0, c1, v, b));
+        }
+        parts.into_par_iter().for_each(|(c0, c1, v, b)| {
+            for c in c0..c1 {
+                let (lo, hi) = (col_ptr[c] - col_ptr[c0], col_ptr[c + 1] - col_ptr[c0]);
+                b[c - c0] = column(c, &row_idx[col_ptr[c]..col_ptr[c + 1]], &mut v[lo..hi]);
+            }
+        });
+        values
+    })?;
+    let x = factor.solve(&[rhs])?;
+    Ok((0..n)
+        .map(|v| fixed[v].unwrap_or_else(|| x[0][index[v]]))
+        .collect())
+}
+
+/// The boundary values (0 on `zero`, then 1 on `one`), each free vertex's unknown, and the
+/// free vertices in order.
+fn dirichlet(
+    n: usize,
+    zero: &[usize],
+    one: &[usize],
+) -> (Vec<Option<f64>>, Vec<usize>, Vec<usize>) {
     let mut fixed = vec![None; n];
     for &v in zero {
         fixed[v] = Some(0.0);
@@ -313,13 +418,26 @@ pub fn harmonic_field(
         fixed[v] = Some(1.0);
     }
     let mut index = vec![usize::MAX; n];
-    let mut n_free = 0;
+    let mut free = Vec::new();
     for v in 0..n {
         if fixed[v].is_none() {
-            index[v] = n_free;
-            n_free += 1;
+            index[v] = free.len();
+            free.push(v);
         }
     }
+    (fixed, index, free)
+}
+
+/// [`harmonic_field`] by a triplet assembly over the faces: the reference it is tested against.
+#[cfg(test)]
+fn harmonic_field_by_triplets(
+    mesh: &Mesh,
+    zero: &[usize],
+    one: &[usize],
+) -> Result<Vec<f64>, CenterlineError> {
+    let n = mesh.n_vertices();
+    let (fixed, index, free) = dirichlet(n, zero, one);
+    let n_free = free.len();
     let mut a = Triplets::with_capacity(n_free, mesh.n_faces() * 9);
     let mut rhs = vec![0.0; n_free];
     let p = mesh.vertices();
@@ -587,6 +705,47 @@ pub(crate) mod tests {
         let f = harmonic_field(&m, &ends.bottom, &ends.top).unwrap();
         for v in 0..m.n_vertices() {
             assert!((-1e-9..=1.0 + 1e-9).contains(&f[v]));
+        }
+    }
+
+    /// The field assembled by columns is the triplet assembly's, bit for bit: on a bent tube,
+    /// on one with a face that repeats a vertex and a vertex on no face, on a synthetic raw
+    /// aorta with its branch holes, and with random vertex sets held at 0 and 1.
+    #[test]
+    fn the_field_by_columns_is_the_triplets_bit_for_bit() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let tube = bent_tube(10.0, 60.0, 24, 40);
+        let (mut v, mut f) = tube.clone().into_parts();
+        f.push([30, 30, 31]);
+        f.push([50, 51, 50]);
+        v.push([0.0, 0.0, 500.0]);
+        let odd = Mesh::new(v, f).unwrap();
+        let aorta = crate::synth::generate(&crate::synth::SynthOptions {
+            target_faces: 20_000,
+            ..crate::synth::SynthOptions::with_seed(3)
+        })
+        .unwrap()
+        .mesh;
+        for mesh in [&tube, &odd, &aorta] {
+            let ends = find_ends(mesh, mesh.topology(), None).unwrap();
+            let mut cases = vec![(ends.bottom.clone(), ends.top.clone())];
+            for _ in 0..3 {
+                let pick = |rng: &mut rand_chacha::ChaCha8Rng, p: f64| -> Vec<usize> {
+                    (0..mesh.n_vertices())
+                        .filter(|_| rng.random::<f64>() < p)
+                        .collect()
+                };
+                cases.push((pick(&mut rng, 0.05), pick(&mut rng, 0.05)));
+            }
+            for (zero, one) in &cases {
+                let want = harmonic_field_by_triplets(mesh, zero, one).unwrap();
+                let got = harmonic_field(mesh, zero, one).unwrap();
+                assert_eq!(want.len(), got.len());
+                for (w, g) in want.iter().zip(&got) {
+                    assert_eq!(w.to_bits(), g.to_bits());
+                }
+            }
         }
     }
 
