@@ -26,6 +26,7 @@
 
 use super::vec3::{add, cross, dot, norm, scale, sub};
 use super::{Mesh, MeshError, Point3};
+use rayon::prelude::*;
 
 /// Settings for `decimate`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -473,83 +474,27 @@ impl State {
             [0.0; 3]
         };
 
-        // Sized by degree up front: growing 10^5 small lists one push at a time showed up in
-        // profiles.
-        let mut degree = vec![0u32; n];
-        for f in &faces {
-            for &v in f {
-                degree[v as usize] += 1;
-            }
-        }
-        let mut vf: Vec<Vec<u32>> = degree
-            .iter()
-            .map(|&d| Vec::with_capacity(d as usize + 4))
-            .collect();
-        let mut quad = vec![Quadric::default(); n];
-        for (fi, f) in faces.iter().enumerate() {
-            let [a, b, c] = f.map(|v| sub(pos[v as usize], center));
-            let nrm = cross(sub(b, a), sub(c, a));
-            let len = norm(nrm);
-            if len > 0.0 {
-                let qf = Quadric::plane(scale(nrm, 1.0 / len), a, 0.5 * len);
-                for &v in f {
-                    quad[v as usize] = quad[v as usize].add(&qf);
-                }
-            }
-            for &v in f {
-                vf[v as usize].push(fi as u32);
-            }
-        }
-
-        // Undirected edges with their number of faces: 1 boundary, 2 interior, more non-manifold.
-        let mut keys: Vec<u64> = Vec::with_capacity(faces.len() * 3);
-        for f in &faces {
-            for k in 0..3 {
-                let (a, b) = (f[k], f[(k + 1) % 3]);
-                keys.push(((a.min(b) as u64) << 32) | a.max(b) as u64);
-            }
-        }
-        keys.sort_unstable();
-        let mut boundary = vec![false; n];
-        let mut locked = vec![false; n];
-        let mut edges: Vec<[u32; 2]> = Vec::with_capacity(keys.len() / 2 + 1);
-        // A vertex has as many edges as faces (interior) or one more (boundary).
-        let mut ve: Vec<Vec<u32>> = degree
-            .iter()
-            .map(|&d| Vec::with_capacity(d as usize + 4))
-            .collect();
-        let mut i = 0;
-        while i < keys.len() {
-            let mut j = i + 1;
-            while j < keys.len() && keys[j] == keys[i] {
-                j += 1;
-            }
-            let (a, b) = ((keys[i] >> 32) as u32, keys[i] as u32);
-            match j - i {
-                1 => {
-                    for v in [a, b] {
-                        boundary[v as usize] = true;
-                        locked[v as usize] = true;
+        // The quadrics (summed in face order) beside the connectivity, which needs only the
+        // faces: the mesh's topology (usually built by the stage before, so kept) lists the
+        // undirected edges in (smaller, larger vertex) order with their faces.
+        let (quad, (vf, edges, ve, boundary, locked)) = rayon::join(
+            || {
+                let mut quad = vec![Quadric::default(); n];
+                for f in &faces {
+                    let [a, b, c] = f.map(|v| sub(pos[v as usize], center));
+                    let nrm = cross(sub(b, a), sub(c, a));
+                    let len = norm(nrm);
+                    if len > 0.0 {
+                        let qf = Quadric::plane(scale(nrm, 1.0 / len), a, 0.5 * len);
+                        for &v in f {
+                            quad[v as usize] = quad[v as usize].add(&qf);
+                        }
                     }
                 }
-                2 => {}
-                _ => {
-                    locked[a as usize] = true;
-                    locked[b as usize] = true;
-                }
-            }
-            ve[a as usize].push(edges.len() as u32);
-            ve[b as usize].push(edges.len() as u32);
-            edges.push([a, b]);
-            i = j;
-        }
-        let mut scratch = (Vec::new(), Vec::new());
-        for v in 0..n {
-            if !locked[v] && fan_count(v as u32, &faces, &vf[v], &mut scratch) > 1 {
-                locked[v] = true;
-            }
-        }
-
+                quad
+            },
+            || connectivity(mesh, &faces),
+        );
         let mut state = Self {
             pos,
             quad,
@@ -569,7 +514,9 @@ impl State {
             cos_max: options.max_normal_change_deg.to_radians().cos(),
             min_quality: options.min_quality,
         };
+        // Each plan reads the state only; collected in edge order.
         let initial: Vec<(f64, u32)> = (0..state.edges.len() as u32)
+            .into_par_iter()
             .filter_map(|e| {
                 let [a, b] = state.edges[e as usize];
                 state.plan(a, b).map(|plan| (plan.cost, e))
@@ -791,6 +738,80 @@ impl State {
             .collect();
         Mesh::new(vertices, faces)
     }
+}
+
+/// What [`State`] needs of the faces alone: the live faces and edges around each vertex (each
+/// list sized by degree up front: growing 10^5 small lists one push at a time showed up in
+/// profiles), the undirected edges in (smaller, larger vertex) order, and which vertices are
+/// on the boundary and which are locked (on the boundary, on a non-manifold edge, or a bow-tie).
+#[allow(clippy::type_complexity)]
+fn connectivity(
+    mesh: &Mesh,
+    faces: &[[u32; 3]],
+) -> (
+    Vec<Vec<u32>>,
+    Vec<[u32; 2]>,
+    Vec<Vec<u32>>,
+    Vec<bool>,
+    Vec<bool>,
+) {
+    let n = mesh.n_vertices();
+    let mut degree = vec![0u32; n];
+    for f in faces {
+        for &v in f {
+            degree[v as usize] += 1;
+        }
+    }
+    let mut vf: Vec<Vec<u32>> = degree
+        .iter()
+        .map(|&d| Vec::with_capacity(d as usize + 4))
+        .collect();
+    for (fi, f) in faces.iter().enumerate() {
+        for &v in f {
+            vf[v as usize].push(fi as u32);
+        }
+    }
+    // Edges with their number of faces: 1 boundary, 2 interior, more non-manifold (no face
+    // repeats a vertex here, so an edge's faces are its face sides).
+    let topo_edges = mesh.topology().edges();
+    let mut boundary = vec![false; n];
+    let mut locked = vec![false; n];
+    let mut edges: Vec<[u32; 2]> = Vec::with_capacity(topo_edges.len());
+    // A vertex has as many edges as faces (interior) or one more (boundary).
+    let mut ve: Vec<Vec<u32>> = degree
+        .iter()
+        .map(|&d| Vec::with_capacity(d as usize + 4))
+        .collect();
+    for edge in topo_edges {
+        let [a, b] = edge.v.map(|v| v as u32);
+        match edge.faces.len() {
+            1 => {
+                for v in [a, b] {
+                    boundary[v as usize] = true;
+                    locked[v as usize] = true;
+                }
+            }
+            2 => {}
+            _ => {
+                locked[a as usize] = true;
+                locked[b as usize] = true;
+            }
+        }
+        ve[a as usize].push(edges.len() as u32);
+        ve[b as usize].push(edges.len() as u32);
+        edges.push([a, b]);
+    }
+    let bow_tie: Vec<bool> = (0..n)
+        .into_par_iter()
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |scratch, v| !locked[v] && fan_count(v as u32, faces, &vf[v], scratch) > 1,
+        )
+        .collect();
+    for (l, b) in locked.iter_mut().zip(bow_tie) {
+        *l |= b;
+    }
+    (vf, edges, ve, boundary, locked)
 }
 
 /// Twice-area normal and quality `4 sqrt(3) area / sum of squared edge lengths` of a triangle.
@@ -1243,6 +1264,87 @@ mod tests {
             }
             assert_eq!(queue.heap.len(), model.len());
         }
+    }
+
+    /// The connectivity read off the mesh's topology is the one a sort of the face sides gives
+    /// (the construction it replaced): the same edges in the same order, the same lists and
+    /// flags, on a noisy tube, one with a fin (a non-manifold edge) and one with a bow-tie.
+    #[test]
+    fn connectivity_is_the_sorted_face_sides() {
+        let tube = cylinder_seeded(30, 20, 5.0, 10.0, 0.2, 7);
+        let (mut v, mut f) = tube.clone().into_parts();
+        let e = f[300];
+        v.push([0.0, 0.0, 5.0]);
+        f.push([e[0], e[1], v.len() - 1]);
+        let finned = Mesh::new(v.clone(), f.clone()).unwrap();
+        // Two triangles hung off one tube vertex by that vertex alone.
+        let w = f[10][0];
+        let base = v.len();
+        v.extend([
+            [9.0, 0.0, 0.0],
+            [9.0, 1.0, 0.0],
+            [9.0, 0.0, 1.0],
+            [9.0, 1.0, 1.0],
+        ]);
+        f.push([w, base, base + 1]);
+        f.push([w, base + 2, base + 3]);
+        let bow_tie = Mesh::new(v, f).unwrap();
+        for m in [&tube, &finned, &bow_tie] {
+            let faces: Vec<[u32; 3]> = m.faces().iter().map(|f| f.map(|v| v as u32)).collect();
+            let (vf, edges, ve, boundary, locked) = connectivity(m, &faces);
+            let mut keys: Vec<u64> = faces
+                .iter()
+                .flat_map(|f| {
+                    (0..3).map(move |k| {
+                        let (a, b) = (f[k], f[(k + 1) % 3]);
+                        ((a.min(b) as u64) << 32) | a.max(b) as u64
+                    })
+                })
+                .collect();
+            keys.sort_unstable();
+            let n = m.n_vertices();
+            let (mut want_edges, mut want_ve) = (Vec::new(), vec![Vec::new(); n]);
+            let (mut want_boundary, mut want_locked) = (vec![false; n], vec![false; n]);
+            for run in keys.chunk_by(|x, y| x == y) {
+                let (a, b) = ((run[0] >> 32) as u32, run[0] as u32);
+                if run.len() != 2 {
+                    want_locked[a as usize] = true;
+                    want_locked[b as usize] = true;
+                }
+                if run.len() == 1 {
+                    want_boundary[a as usize] = true;
+                    want_boundary[b as usize] = true;
+                }
+                want_ve[a as usize].push(want_edges.len() as u32);
+                want_ve[b as usize].push(want_edges.len() as u32);
+                want_edges.push([a, b]);
+            }
+            let mut want_vf = vec![Vec::new(); n];
+            for (fi, f) in faces.iter().enumerate() {
+                for &v in f {
+                    want_vf[v as usize].push(fi as u32);
+                }
+            }
+            let s = &mut (Vec::new(), Vec::new());
+            for v in 0..n {
+                if !want_locked[v] && fan_count(v as u32, &faces, &want_vf[v], s) > 1 {
+                    want_locked[v] = true;
+                }
+            }
+            assert_eq!(edges, want_edges);
+            assert_eq!(ve, want_ve);
+            assert_eq!(vf, want_vf);
+            assert_eq!(boundary, want_boundary);
+            assert_eq!(locked, want_locked);
+        }
+        // The fin's edge and the bow-tie's vertex are locked.
+        let faces: Vec<[u32; 3]> = bow_tie
+            .faces()
+            .iter()
+            .map(|f| f.map(|v| v as u32))
+            .collect();
+        let locked = connectivity(&bow_tie, &faces).4;
+        assert!(locked[w] && locked[e[0]] && locked[e[1]]);
     }
 
     #[test]

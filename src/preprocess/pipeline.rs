@@ -139,22 +139,144 @@ impl Chain<'_, '_> {
         stage: Stage,
         f: impl FnOnce() -> Result<(Mesh, T), PreprocessError>,
     ) -> Result<(Mesh, T), PreprocessError> {
+        self.starting(stage)?;
+        let timed = Timed::of(f);
+        self.record(stage, timed)
+    }
+
+    /// Reports the stage as starting; `Cancelled` when the callback says stop.
+    fn starting(&mut self, stage: Stage) -> Result<(), PreprocessError> {
         if !(self.progress)(stage, self.done as f64 / Stage::ALL.len() as f64) {
             return Err(PreprocessError::Cancelled);
         }
-        let t = Instant::now();
-        let (mesh, extra) = f()?;
+        Ok(())
+    }
+
+    /// Records a stage that has run, with its seconds (and keeps its mesh when asked).
+    fn record<T>(
+        &mut self,
+        stage: Stage,
+        timed: Timed<(Mesh, T)>,
+    ) -> Result<(Mesh, T), PreprocessError> {
+        let (mesh, extra) = timed.result?;
         self.stages.push(StageRecord {
             name: stage.name().to_string(),
             vertices: mesh.n_vertices(),
             faces: mesh.n_faces(),
-            seconds: t.elapsed().as_secs_f64(),
+            seconds: timed.seconds,
         });
         self.done += 1;
         if self.keep {
             self.meshes.push((stage, mesh.clone()));
         }
         Ok((mesh, extra))
+    }
+
+    /// Records a stage run ahead (beside cap opening): reported as starting, then recorded.
+    fn replay<T>(
+        &mut self,
+        stage: Stage,
+        timed: Timed<(Mesh, T)>,
+    ) -> Result<(Mesh, T), PreprocessError> {
+        self.starting(stage)?;
+        self.record(stage, timed)
+    }
+}
+
+/// A stage's result and the seconds it took.
+struct Timed<T> {
+    result: Result<T, PreprocessError>,
+    seconds: f64,
+}
+
+impl<T> Timed<T> {
+    fn of(f: impl FnOnce() -> Result<T, PreprocessError>) -> Self {
+        let t = Instant::now();
+        let result = f();
+        Timed {
+            result,
+            seconds: t.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+/// Hole filling and trimming of a mesh whose caps are open, in the order its loops call for,
+/// each timed; the second does not run when the first failed.
+struct FillAndTrim {
+    /// Two open ends or more: filled first, then trimmed; else trimmed open, then filled.
+    open_ends: bool,
+    first: Timed<(Mesh, StageReport)>,
+    second: Option<Timed<(Mesh, StageReport)>>,
+}
+
+/// The report of either stage of [`FillAndTrim`].
+enum StageReport {
+    Holes(HoleReport),
+    Trim(TrimReport),
+}
+
+impl StageReport {
+    fn holes(self) -> HoleReport {
+        match self {
+            StageReport::Holes(h) => h,
+            StageReport::Trim(_) => unreachable!("a filling stage reports holes"),
+        }
+    }
+
+    fn trim(self) -> TrimReport {
+        match self {
+            StageReport::Trim(t) => t,
+            StageReport::Holes(_) => unreachable!("a trimming stage reports its cut"),
+        }
+    }
+}
+
+fn fill_stage(
+    m: &Mesh,
+    options: &PreprocessOptions,
+) -> Result<(Mesh, StageReport), PreprocessError> {
+    holes::fill_holes(m, &options.holes)
+        .map(|(m, r)| (m, StageReport::Holes(r)))
+        .map_err(PreprocessError::Holes)
+}
+
+fn trim_stage(
+    m: &Mesh,
+    options: &PreprocessOptions,
+) -> Result<(Mesh, StageReport), PreprocessError> {
+    trim::trim(m, &options.trim)
+        .map(|(t, r, _)| (t, StageReport::Trim(r)))
+        .map_err(|e| match e {
+            // Not a shape this pipeline is for: say so, not which stage noticed.
+            TrimError::NotATube { .. } | TrimError::Centerline(CenterlineError::NoEnds) => {
+                PreprocessError::NotATube(e.to_string())
+            }
+            other => PreprocessError::Trim(other),
+        })
+}
+
+/// Hole filling or trimming, as [`fill_and_trim`] runs them.
+type StageFn = fn(&Mesh, &PreprocessOptions) -> Result<(Mesh, StageReport), PreprocessError>;
+
+/// Fills and trims `opened` (see [`FillAndTrim`]).
+fn fill_and_trim(opened: &Mesh, options: &PreprocessOptions) -> FillAndTrim {
+    // A tube open at both ends has its holes filled first, so the trimming planes never cross
+    // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
+    let open_ends = opened.topology().boundary_loops().len() >= 2;
+    let (first_stage, second_stage): (StageFn, StageFn) = if open_ends {
+        (fill_stage, trim_stage)
+    } else {
+        (trim_stage, fill_stage)
+    };
+    let first = Timed::of(|| first_stage(opened, options));
+    let second = match &first.result {
+        Ok((m, _)) => Some(Timed::of(|| second_stage(m, options))),
+        Err(_) => None,
+    };
+    FillAndTrim {
+        open_ends,
+        first,
+        second,
     }
 }
 
@@ -210,49 +332,42 @@ pub fn preprocess_to_decimated(
     })?;
 
     // Flat caps (of the tube's ends and of branches) are opened first, so they become loops
-    // like any open end; the time counts towards hole filling.
-    let caps_started = Instant::now();
-    let (opened, cap_report) = holes::open_caps(&repaired, &options.holes);
-    let caps_seconds = caps_started.elapsed().as_secs_f64();
-    // A tube open at both ends has its holes filled first, so the trimming planes never cross
-    // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
-    let open_ends = opened.topology().boundary_loops().len() >= 2;
+    // like any open end; the time counts towards hole filling. Filling and trimming run beside
+    // the caps' second (stair-stepped) pass on the mesh as it is when no cap opens, which is
+    // most meshes: the same work on the same mesh, so the same result, without the wait. When
+    // a cap does open, they run again on the opened mesh.
+    chain.starting(Stage::Filled)?;
+    let (opened, cap_report, ahead, caps_seconds) =
+        holes::open_caps_beside(&repaired, &options.holes, |m| fill_and_trim(m, options));
     // Meshes keep their topologies: each whole-mesh stage's input is dropped once the next
     // stage has it, so at most two of them are held at a time.
     drop(repaired);
-    let fill = |m: &Mesh| {
-        holes::fill_holes(m, &options.holes)
-            .map(|(m, mut r)| {
-                r.caps = cap_report.clone();
-                (m, r)
-            })
-            .map_err(PreprocessError::Holes)
-    };
-    let cut = |m: &Mesh| {
-        trim::trim(m, &options.trim)
-            .map(|(t, r, _)| (t, r))
-            .map_err(|e| match e {
-                // Not a shape this pipeline is for: say so, not which stage noticed.
-                TrimError::NotATube { .. } | TrimError::Centerline(CenterlineError::NoEnds) => {
-                    PreprocessError::NotATube(e.to_string())
-                }
-                other => PreprocessError::Trim(other),
-            })
-    };
-    let (trimmed, hole_report, trim_report) = if open_ends {
-        let (filled, h) = chain.run(Stage::Filled, || fill(&opened))?;
-        drop(opened);
-        chain.add_seconds(Stage::Filled, caps_seconds);
-        let (trimmed, t) = chain.run(Stage::Trimmed, || cut(&filled))?;
-        (trimmed, h, t)
+    let done = ahead.unwrap_or_else(|| fill_and_trim(&opened, options));
+    drop(opened);
+    // `Filled` was reported as starting before the caps; a mesh trimmed first reports its
+    // stages in its own order.
+    let (first_mesh, first_report) = if done.open_ends {
+        chain.record(Stage::Filled, done.first)?
     } else {
-        let (cut_open, t) = chain.run(Stage::Trimmed, || cut(&opened))?;
-        drop(opened);
-        let (filled, h) = chain.run(Stage::Filled, || fill(&cut_open))?;
-        chain.add_seconds(Stage::Filled, caps_seconds);
-        (filled, h, t)
+        chain.replay(Stage::Trimmed, done.first)?
     };
-
+    let second = done
+        .second
+        .expect("the second stage runs when the first succeeded");
+    let second_name = if done.open_ends {
+        Stage::Trimmed
+    } else {
+        Stage::Filled
+    };
+    let (second_mesh, second_report) = chain.replay(second_name, second)?;
+    drop(first_mesh);
+    chain.add_seconds(Stage::Filled, caps_seconds);
+    let (trimmed, mut hole_report, trim_report) = if done.open_ends {
+        (second_mesh, first_report.holes(), second_report.trim())
+    } else {
+        (second_mesh, second_report.holes(), first_report.trim())
+    };
+    hole_report.caps = cap_report;
     let (smoothed, smooth_report) = chain.run(Stage::Smoothed, || {
         smooth::smooth(&trimmed, &options.smooth).map_err(PreprocessError::Smooth)
     })?;

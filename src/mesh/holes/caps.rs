@@ -28,6 +28,8 @@ use super::classify::{self, HoleKind, Protrusion, ProtrusionRule};
 use crate::mesh::topology::Topology;
 use crate::mesh::vec3::{add, dist, dot, norm, normalize, scale, sub, triangle_normal};
 use crate::mesh::{Face, Mesh, Point3};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
 /// Thresholds of the cap rule (see the module comment).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -124,7 +126,60 @@ impl CapReport {
 /// ones. The result has the same vertices (cap interiors become unused) and the faces without
 /// the caps'; when nothing is opened it is the input.
 pub fn open_caps(mesh: &Mesh, rule: &CapRule, protrusion: &ProtrusionRule) -> (Mesh, CapReport) {
+    let (flat, report) = open_flat(mesh, rule, protrusion);
+    stepped_after_flat(flat, report, rule, protrusion)
+}
+
+/// [`open_caps`], with `beside` run on the mesh as it is when no cap opens, next to the
+/// stair-stepped pass (the longest part of cap opening, and one that leaves a core idle for
+/// much of its time): `Some` of its result when no cap opened, so the caller goes on from there
+/// without waiting. When the first pass opens a cap, `beside` does not run; when only the second
+/// does, its result is dropped (`None`; it is not even computed when no other core took it up
+/// before the pass ended) and the caller redoes that work on the opened mesh.
+/// The mesh and report are [`open_caps`]'s, whatever `beside` does; the seconds are the cap
+/// passes' own (not `beside`'s).
+pub fn open_caps_beside<T: Send>(
+    mesh: &Mesh,
+    rule: &CapRule,
+    protrusion: &ProtrusionRule,
+    beside: impl FnOnce(&Mesh) -> T + Send,
+) -> (Mesh, CapReport, Option<T>, f64) {
+    let started = Instant::now();
     let (flat, mut report) = open_flat(mesh, rule, protrusion);
+    if report.opened > 0 {
+        let (out, report) = stepped_after_flat(flat, report, rule, protrusion);
+        return (out, report, None, started.elapsed().as_secs_f64());
+    }
+    if !rule.open || !rule.stepped {
+        let seconds = started.elapsed().as_secs_f64();
+        let done = beside(&flat);
+        return (flat, report, Some(done), seconds);
+    }
+    // When no core is free, `beside` runs after the pass on the same thread (nobody stole it),
+    // and then only if the pass opened no cap: no work is thrown away on a busy pool.
+    let opened_any = AtomicBool::new(false);
+    let ((out, stepped, seconds), done) = rayon::join(
+        || {
+            let (out, stepped) = super::stepped::open_stepped(&flat, rule, protrusion);
+            opened_any.store(stepped.opened > 0, Ordering::Release);
+            (out, stepped, started.elapsed().as_secs_f64())
+        },
+        || (!opened_any.load(Ordering::Acquire)).then(|| beside(&flat)),
+    );
+    let done = done.filter(|_| stepped.opened == 0);
+    report.caps.extend(stepped.caps);
+    report.opened += stepped.opened;
+    report.faces_removed += stepped.faces_removed;
+    (out, report, done, seconds)
+}
+
+/// The stair-stepped pass on the first pass's result, its caps added to the first's report.
+fn stepped_after_flat(
+    flat: Mesh,
+    mut report: CapReport,
+    rule: &CapRule,
+    protrusion: &ProtrusionRule,
+) -> (Mesh, CapReport) {
     if !rule.open || !rule.stepped {
         return (flat, report);
     }

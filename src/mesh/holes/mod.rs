@@ -185,6 +185,16 @@ pub fn open_caps(mesh: &Mesh, opts: &HoleOptions) -> (Mesh, CapReport) {
     caps::open_caps(mesh, &opts.caps, &opts.rule)
 }
 
+/// [`open_caps`] with `beside` run next to it on the mesh as it is when no cap opens; `Some` of
+/// its result when none did, and the cap passes' seconds (see [`caps::open_caps_beside`]).
+pub fn open_caps_beside<T: Send>(
+    mesh: &Mesh,
+    opts: &HoleOptions,
+    beside: impl FnOnce(&Mesh) -> T + Send,
+) -> (Mesh, CapReport, Option<T>, f64) {
+    caps::open_caps_beside(mesh, &opts.caps, &opts.rule, beside)
+}
+
 /// Fills every hole of a repaired, single-component, manifold tube; the two end loops stay open.
 ///
 /// Holes are classified on the input mesh (type 2 first, so a stump cut swallows nearby small

@@ -446,6 +446,58 @@ mod tests {
         assert!((apart - 60.0).abs() < 1.25, "{apart}");
     }
 
+    /// `open_caps_beside` gives `open_caps`'s mesh and report, and `beside`'s result exactly
+    /// when no cap opened: on a tube with stair-stepped caps, one with a flat cap and an open
+    /// one, with one thread (where `beside` waits for the pass and is skipped once a cap opens)
+    /// and with two.
+    #[test]
+    fn caps_opened_beside_other_work_are_the_caps_opened_alone() {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let stepped = voxel_tube(10.0, 60.0, [0.35, -0.25, 1.0], [0.7, 0.7, 1.25]);
+        let (flat_capped, _) = crate::mesh::holes::testmesh::cylinder_with_capped_side_tube();
+        let open = crate::mesh::centerline::tests::bent_tube(12.0, 60.0, 48, 80);
+        let (rule, protrusion) = (CapRule::default(), ProtrusionRule::default());
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            for (name, m, opens) in [
+                ("stepped", &stepped, true),
+                ("flat", &flat_capped, true),
+                ("open", &open, false),
+            ] {
+                let (alone, alone_report) = caps::open_caps(m, &rule, &protrusion);
+                let calls = AtomicUsize::new(0);
+                let (beside, report, done, seconds) = pool.install(|| {
+                    caps::open_caps_beside(m, &rule, &protrusion, |seen: &Mesh| {
+                        calls.fetch_add(1, Ordering::Relaxed);
+                        (seen.vertices().to_vec(), seen.faces().to_vec())
+                    })
+                });
+                assert_eq!(report, alone_report, "{name}, {threads} thread(s)");
+                assert_eq!(report.opened > 0, opens, "{name}");
+                assert_eq!(beside.vertices(), alone.vertices(), "{name}");
+                assert_eq!(beside.faces(), alone.faces(), "{name}");
+                assert!(seconds >= 0.0);
+                match done {
+                    Some((v, f)) => {
+                        assert!(!opens, "{name}: a result beside opened caps");
+                        assert_eq!((&v[..], &f[..]), (alone.vertices(), alone.faces()));
+                    }
+                    None => assert!(opens, "{name}: no result though no cap opened"),
+                }
+                let called = calls.load(Ordering::Relaxed);
+                if name == "flat" || (opens && threads == 1) {
+                    assert_eq!(called, 0, "{name}: work done that was thrown away");
+                }
+                if !opens {
+                    assert_eq!(called, 1, "{name}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn a_terrace_on_a_voxel_wall_is_not_opened() {
         // A wide voxelized tube, capped far away: its wall has long terraces where it runs
