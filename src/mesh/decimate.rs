@@ -27,6 +27,7 @@
 use super::vec3::{add, cross, dot, norm, scale, sub};
 use super::{Mesh, MeshError, Point3};
 use rayon::prelude::*;
+use smallvec::SmallVec;
 
 /// Settings for `decimate`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -303,6 +304,12 @@ struct Plan {
 
 const NONE: u32 = u32::MAX;
 
+/// The live faces or edges around one vertex. Inline up to ten (an interior vertex has about six
+/// of each, a few more between collapses), so a collapse reads a vertex's list from the vertex's
+/// own slot instead of through a pointer to a separate allocation: the loop is bound by such
+/// loads. The same order and operations as a `Vec`.
+type List = SmallVec<[u32; 10]>;
+
 /// Indexed 4-ary min-heap of edges keyed by collapse cost: one slot per edge, updated in place
 /// when a collapse changes an edge's cost. A lazy heap (push a new entry, drop stale ones on pop)
 /// was measured first: 90 % of its pops were stale and they took half the run time. Keys pack
@@ -438,11 +445,11 @@ struct State {
     faces: Vec<[u32; 3]>,
     face_alive: Vec<bool>,
     /// Live faces around each vertex.
-    vf: Vec<Vec<u32>>,
+    vf: Vec<List>,
     /// Current end points of each edge (renamed as vertices merge).
     edges: Vec<[u32; 2]>,
     /// Live edges around each vertex.
-    ve: Vec<Vec<u32>>,
+    ve: Vec<List>,
     n_faces: usize,
     /// Scratch marks for neighbour tests, compared against `stamp`.
     mark: Vec<u32>,
@@ -748,13 +755,7 @@ impl State {
 fn connectivity(
     mesh: &Mesh,
     faces: &[[u32; 3]],
-) -> (
-    Vec<Vec<u32>>,
-    Vec<[u32; 2]>,
-    Vec<Vec<u32>>,
-    Vec<bool>,
-    Vec<bool>,
-) {
+) -> (Vec<List>, Vec<[u32; 2]>, Vec<List>, Vec<bool>, Vec<bool>) {
     let n = mesh.n_vertices();
     let mut degree = vec![0u32; n];
     for f in faces {
@@ -762,9 +763,9 @@ fn connectivity(
             degree[v as usize] += 1;
         }
     }
-    let mut vf: Vec<Vec<u32>> = degree
+    let mut vf: Vec<List> = degree
         .iter()
-        .map(|&d| Vec::with_capacity(d as usize + 4))
+        .map(|&d| List::with_capacity(d as usize + 4))
         .collect();
     for (fi, f) in faces.iter().enumerate() {
         for &v in f {
@@ -778,9 +779,9 @@ fn connectivity(
     let mut locked = vec![false; n];
     let mut edges: Vec<[u32; 2]> = Vec::with_capacity(topo_edges.len());
     // A vertex has as many edges as faces (interior) or one more (boundary).
-    let mut ve: Vec<Vec<u32>> = degree
+    let mut ve: Vec<List> = degree
         .iter()
-        .map(|&d| Vec::with_capacity(d as usize + 4))
+        .map(|&d| List::with_capacity(d as usize + 4))
         .collect();
     for edge in topo_edges {
         let [a, b] = edge.v.map(|v| v as u32);
@@ -1332,8 +1333,8 @@ mod tests {
                 }
             }
             assert_eq!(edges, want_edges);
-            assert_eq!(ve, want_ve);
-            assert_eq!(vf, want_vf);
+            assert!(ve.iter().map(|l| &l[..]).eq(want_ve.iter().map(|l| &l[..])));
+            assert!(vf.iter().map(|l| &l[..]).eq(want_vf.iter().map(|l| &l[..])));
             assert_eq!(boundary, want_boundary);
             assert_eq!(locked, want_locked);
         }
