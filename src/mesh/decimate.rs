@@ -747,9 +747,9 @@ impl State {
     }
 }
 
-/// What [`State`] needs of the faces alone: the live faces and edges around each vertex (each
-/// list sized by degree up front: growing 10^5 small lists one push at a time showed up in
-/// profiles), the undirected edges in (smaller, larger vertex) order, and which vertices are
+/// What [`State`] needs of the faces alone, read off the mesh's topology: the live faces and
+/// edges around each vertex (each list sized by degree up front: growing 10^5 small lists one
+/// push at a time showed up in profiles), the undirected edges in (smaller, larger vertex) order, and which vertices are
 /// on the boundary and which are locked (on the boundary, on a non-manifold edge, or a bow-tie).
 #[allow(clippy::type_complexity)]
 fn connectivity(
@@ -757,31 +757,26 @@ fn connectivity(
     faces: &[[u32; 3]],
 ) -> (Vec<List>, Vec<[u32; 2]>, Vec<List>, Vec<bool>, Vec<bool>) {
     let n = mesh.n_vertices();
-    let mut degree = vec![0u32; n];
-    for f in faces {
-        for &v in f {
-            degree[v as usize] += 1;
-        }
-    }
-    let mut vf: Vec<List> = degree
-        .iter()
-        .map(|&d| List::with_capacity(d as usize + 4))
+    let topo = mesh.topology();
+    // The topology lists each vertex's faces in face order, as pushing them face by face would.
+    let vf: Vec<List> = (0..n)
+        .map(|v| {
+            let around = topo.vertex_faces(v);
+            let mut list = List::with_capacity(around.len() + 4);
+            list.extend(around.iter().map(|&f| f as u32));
+            list
+        })
         .collect();
-    for (fi, f) in faces.iter().enumerate() {
-        for &v in f {
-            vf[v as usize].push(fi as u32);
-        }
-    }
     // Edges with their number of faces: 1 boundary, 2 interior, more non-manifold (no face
     // repeats a vertex here, so an edge's faces are its face sides).
-    let topo_edges = mesh.topology().edges();
+    let topo_edges = topo.edges();
     let mut boundary = vec![false; n];
     let mut locked = vec![false; n];
     let mut edges: Vec<[u32; 2]> = Vec::with_capacity(topo_edges.len());
     // A vertex has as many edges as faces (interior) or one more (boundary).
-    let mut ve: Vec<List> = degree
+    let mut ve: Vec<List> = vf
         .iter()
-        .map(|&d| List::with_capacity(d as usize + 4))
+        .map(|l| List::with_capacity(l.len() + 4))
         .collect();
     for edge in topo_edges {
         let [a, b] = edge.v.map(|v| v as u32);

@@ -201,51 +201,27 @@ impl<T> Timed<T> {
 }
 
 /// Hole filling and trimming of a mesh whose caps are open, in the order its loops call for,
-/// each timed; the second does not run when the first failed.
+/// each timed; the second does not run (`None`) when the first failed.
 struct FillAndTrim {
     /// Two open ends or more: filled first, then trimmed; else trimmed open, then filled.
     open_ends: bool,
-    first: Timed<(Mesh, StageReport)>,
-    second: Option<Timed<(Mesh, StageReport)>>,
-}
-
-/// The report of either stage of [`FillAndTrim`].
-enum StageReport {
-    Holes(HoleReport),
-    Trim(TrimReport),
-}
-
-impl StageReport {
-    fn holes(self) -> HoleReport {
-        match self {
-            StageReport::Holes(h) => h,
-            StageReport::Trim(_) => unreachable!("a filling stage reports holes"),
-        }
-    }
-
-    fn trim(self) -> TrimReport {
-        match self {
-            StageReport::Trim(t) => t,
-            StageReport::Holes(_) => unreachable!("a trimming stage reports its cut"),
-        }
-    }
+    filled: Option<Timed<(Mesh, HoleReport)>>,
+    trimmed: Option<Timed<(Mesh, TrimReport)>>,
 }
 
 fn fill_stage(
     m: &Mesh,
     options: &PreprocessOptions,
-) -> Result<(Mesh, StageReport), PreprocessError> {
-    holes::fill_holes(m, &options.holes)
-        .map(|(m, r)| (m, StageReport::Holes(r)))
-        .map_err(PreprocessError::Holes)
+) -> Result<(Mesh, HoleReport), PreprocessError> {
+    holes::fill_holes(m, &options.holes).map_err(PreprocessError::Holes)
 }
 
 fn trim_stage(
     m: &Mesh,
     options: &PreprocessOptions,
-) -> Result<(Mesh, StageReport), PreprocessError> {
+) -> Result<(Mesh, TrimReport), PreprocessError> {
     trim::trim(m, &options.trim)
-        .map(|(t, r, _)| (t, StageReport::Trim(r)))
+        .map(|(t, r, _)| (t, r))
         .map_err(|e| match e {
             // Not a shape this pipeline is for: say so, not which stage noticed.
             TrimError::NotATube { .. } | TrimError::Centerline(CenterlineError::NoEnds) => {
@@ -255,28 +231,32 @@ fn trim_stage(
         })
 }
 
-/// Hole filling or trimming, as [`fill_and_trim`] runs them.
-type StageFn = fn(&Mesh, &PreprocessOptions) -> Result<(Mesh, StageReport), PreprocessError>;
-
 /// Fills and trims `opened` (see [`FillAndTrim`]).
 fn fill_and_trim(opened: &Mesh, options: &PreprocessOptions) -> FillAndTrim {
     // A tube open at both ends has its holes filled first, so the trimming planes never cross
     // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
     let open_ends = opened.topology().boundary_loops().len() >= 2;
-    let (first_stage, second_stage): (StageFn, StageFn) = if open_ends {
-        (fill_stage, trim_stage)
+    let (filled, trimmed) = if open_ends {
+        let filled = Timed::of(|| fill_stage(opened, options));
+        let trimmed = filled
+            .result
+            .as_ref()
+            .ok()
+            .map(|(m, _)| Timed::of(|| trim_stage(m, options)));
+        (Some(filled), trimmed)
     } else {
-        (trim_stage, fill_stage)
-    };
-    let first = Timed::of(|| first_stage(opened, options));
-    let second = match &first.result {
-        Ok((m, _)) => Some(Timed::of(|| second_stage(m, options))),
-        Err(_) => None,
+        let trimmed = Timed::of(|| trim_stage(opened, options));
+        let filled = trimmed
+            .result
+            .as_ref()
+            .ok()
+            .map(|(m, _)| Timed::of(|| fill_stage(m, options)));
+        (filled, Some(trimmed))
     };
     FillAndTrim {
         open_ends,
-        first,
-        second,
+        filled,
+        trimmed,
     }
 }
 
@@ -340,34 +320,28 @@ pub fn preprocess_to_decimated(
     let (opened, cap_report, ahead, caps_seconds) =
         holes::open_caps_beside(&repaired, &options.holes, |m| fill_and_trim(m, options));
     // Meshes keep their topologies: each whole-mesh stage's input is dropped once the next
-    // stage has it, so at most two of them are held at a time.
+    // stage has it (beside the caps, the opened mesh and the filled and trimmed ones are held
+    // at once).
     drop(repaired);
     let done = ahead.unwrap_or_else(|| fill_and_trim(&opened, options));
     drop(opened);
+    let ran = "a stage is skipped only after a failed one, which returned above";
     // `Filled` was reported as starting before the caps; a mesh trimmed first reports its
     // stages in its own order.
-    let (first_mesh, first_report) = if done.open_ends {
-        chain.record(Stage::Filled, done.first)?
-    } else {
-        chain.replay(Stage::Trimmed, done.first)?
-    };
-    let second = done
-        .second
-        .expect("the second stage runs when the first succeeded");
-    let second_name = if done.open_ends {
-        Stage::Trimmed
-    } else {
-        Stage::Filled
-    };
-    let (second_mesh, second_report) = chain.replay(second_name, second)?;
-    drop(first_mesh);
-    chain.add_seconds(Stage::Filled, caps_seconds);
     let (trimmed, mut hole_report, trim_report) = if done.open_ends {
-        (second_mesh, first_report.holes(), second_report.trim())
+        let (filled, h) = chain.record(Stage::Filled, done.filled.expect(ran))?;
+        drop(filled);
+        let (trimmed, t) = chain.replay(Stage::Trimmed, done.trimmed.expect(ran))?;
+        (trimmed, h, t)
     } else {
-        (second_mesh, second_report.holes(), first_report.trim())
+        let (cut_open, t) = chain.replay(Stage::Trimmed, done.trimmed.expect(ran))?;
+        drop(cut_open);
+        let (filled, h) = chain.replay(Stage::Filled, done.filled.expect(ran))?;
+        (filled, h, t)
     };
+    chain.add_seconds(Stage::Filled, caps_seconds);
     hole_report.caps = cap_report;
+
     let (smoothed, smooth_report) = chain.run(Stage::Smoothed, || {
         smooth::smooth(&trimmed, &options.smooth).map_err(PreprocessError::Smooth)
     })?;

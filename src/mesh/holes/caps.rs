@@ -120,6 +120,13 @@ impl CapReport {
         }
         self.caps.push(cap);
     }
+
+    /// Adds a later pass's caps and counts to this report.
+    fn absorb(&mut self, later: CapReport) {
+        self.caps.extend(later.caps);
+        self.opened += later.opened;
+        self.faces_removed += later.faces_removed;
+    }
 }
 
 /// Opens the flat caps of `mesh` (see the module comment for the rule), then the stair-stepped
@@ -167,9 +174,7 @@ pub fn open_caps_beside<T: Send>(
         || (!opened_any.load(Ordering::Acquire)).then(|| beside(&flat)),
     );
     let done = done.filter(|_| stepped.opened == 0);
-    report.caps.extend(stepped.caps);
-    report.opened += stepped.opened;
-    report.faces_removed += stepped.faces_removed;
+    report.absorb(stepped);
     (out, report, done, seconds)
 }
 
@@ -184,9 +189,7 @@ fn stepped_after_flat(
         return (flat, report);
     }
     let (out, stepped) = super::stepped::open_stepped(&flat, rule, protrusion);
-    report.caps.extend(stepped.caps);
-    report.opened += stepped.opened;
-    report.faces_removed += stepped.faces_removed;
+    report.absorb(stepped);
     (out, report)
 }
 
