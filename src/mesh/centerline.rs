@@ -512,14 +512,20 @@ fn cross_sections(
             }
         }
     }
+    // The first segment seen on each mesh edge, shared by the levels (each clears its own).
+    let mut first_on_edge = vec![usize::MAX; topo.edges().len()];
     per_level
         .iter()
-        .map(|segments| largest_piece(segments))
+        .map(|segments| largest_piece(segments, &mut first_on_edge))
         .collect()
 }
 
 /// Centroid, mean radius and length of the largest connected piece of a contour.
-fn largest_piece(segments: &[(Point3, Point3, [usize; 2])]) -> Option<(Point3, f64, f64)> {
+/// `first_on_edge` (one slot per mesh edge, all `usize::MAX`) is scratch, left as it came.
+fn largest_piece(
+    segments: &[(Point3, Point3, [usize; 2])],
+    first_on_edge: &mut [usize],
+) -> Option<(Point3, f64, f64)> {
     if segments.is_empty() {
         return None;
     }
@@ -538,34 +544,49 @@ fn largest_piece(segments: &[(Point3, Point3, [usize; 2])]) -> Option<(Point3, f
         }
         r
     }
-    let mut by_edge: std::collections::HashMap<usize, usize> =
-        std::collections::HashMap::with_capacity(2 * segments.len());
+    // Each segment joins the first one seen on each of its edges (an array by edge, not a
+    // hash map: this runs for every level).
     for (si, s) in segments.iter().enumerate() {
         for &e in &s.2 {
             if e == usize::MAX {
                 continue;
             }
-            if let Some(&other) = by_edge.get(&e) {
+            let other = first_on_edge[e];
+            if other != usize::MAX {
                 let (ra, rb) = (find(&mut parent, si), find(&mut parent, other));
                 parent[ra] = rb;
             } else {
-                by_edge.insert(e, si);
+                first_on_edge[e] = si;
             }
         }
     }
-    let mut groups: std::collections::HashMap<usize, (Point3, f64)> =
-        std::collections::HashMap::new();
+    for s in segments {
+        for &e in &s.2 {
+            if e != usize::MAX {
+                first_on_edge[e] = usize::MAX;
+            }
+        }
+    }
+    // Each piece's length-weighted midpoint sum and length, summed in segment order, by root.
+    let mut groups: Vec<Option<(Point3, f64)>> = vec![None; segments.len()];
     for si in 0..segments.len() {
         let r = find(&mut parent, si);
         let (a, b, _) = segments[si];
         let len = dist(a, b);
-        let g = groups.entry(r).or_insert(([0.0; 3], 0.0));
+        let g = groups[r].get_or_insert(([0.0; 3], 0.0));
         g.0 = add(g.0, scale(add(a, b), 0.5 * len));
         g.1 += len;
     }
-    let (root, (sum, total)) = groups
-        .into_iter()
-        .max_by(|a, b| a.1.1.total_cmp(&b.1.1).then(b.0.cmp(&a.0)))?;
+    // The longest piece; of equally long ones, the lowest root's.
+    let mut best: Option<(usize, (Point3, f64))> = None;
+    for (r, g) in groups.into_iter().enumerate() {
+        if let Some(g) = g
+            && best.is_none_or(|(_, b)| g.1.total_cmp(&b.1).is_gt())
+        {
+            best = Some((r, g));
+        }
+    }
+    let (root, (sum, total)) = best?;
     if total <= 0.0 {
         return None;
     }

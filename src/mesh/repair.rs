@@ -162,12 +162,12 @@ pub fn repair_given(
     }
 
     // 3. Duplicate faces.
-    let mut seen: HashSet<[usize; 3]> = HashSet::with_capacity(faces.len());
     let before = faces.len();
-    faces.retain(|f| {
-        let mut key = *f;
-        key.sort_unstable();
-        seen.insert(key)
+    let duplicate = repeated_faces(vertices.len(), &faces);
+    let mut i = 0;
+    faces.retain(|_| {
+        i += 1;
+        !duplicate[i - 1]
     });
     let duplicate_faces = before - faces.len();
 
@@ -312,6 +312,51 @@ pub fn repair_given(
         capped_volume: orientation.capped_volume,
     };
     Ok((out, report))
+}
+
+/// Marks every face whose vertex set an earlier face already has (the first one is kept), for
+/// faces whose indices are all below `n_vertices`. The faces are bucketed by their smallest
+/// vertex (a counting sort) and each small bucket sorted by the other two: linear in practice
+/// and `n log n` at worst, where a hash set of the sorted triples cost several times as much
+/// on a 70,000-face scan.
+fn repeated_faces(n_vertices: usize, faces: &[Face]) -> Vec<bool> {
+    let sorted = |f: &Face| {
+        let mut k = *f;
+        k.sort_unstable();
+        k
+    };
+    if n_vertices >= u32::MAX as usize || faces.len() >= u32::MAX as usize {
+        let mut seen: HashSet<[usize; 3]> = HashSet::with_capacity(faces.len());
+        return faces.iter().map(|f| !seen.insert(sorted(f))).collect();
+    }
+    let mut start = vec![0u32; n_vertices + 1];
+    for f in faces {
+        start[sorted(f)[0] + 1] += 1;
+    }
+    for i in 0..n_vertices {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    // (the other two vertices packed, the face): equal triples sort next to each other, the
+    // earliest face first.
+    let mut bucket = vec![(0u64, 0u32); faces.len()];
+    for (fi, f) in faces.iter().enumerate() {
+        let k = sorted(f);
+        bucket[fill[k[0]] as usize] = (((k[1] as u64) << 32) | k[2] as u64, fi as u32);
+        fill[k[0]] += 1;
+    }
+    drop(fill);
+    let mut repeated = vec![false; faces.len()];
+    for lo in 0..n_vertices {
+        let run = &mut bucket[start[lo] as usize..start[lo + 1] as usize];
+        run.sort_unstable();
+        for w in run.windows(2) {
+            if w[0].0 == w[1].0 {
+                repeated[w[1].1 as usize] = true;
+            }
+        }
+    }
+    repeated
 }
 
 fn face_area(v: &[Point3], f: Face) -> f64 {
@@ -901,6 +946,23 @@ mod tests {
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(400))]
+        /// The bucketed test marks exactly the faces a set of sorted triples finds seen before.
+        #[test]
+        fn repeated_faces_are_those_a_set_has_seen(
+            faces in proptest::collection::vec([0usize..8, 0usize..8, 0usize..8], 1..80)
+        ) {
+            let mut seen = HashSet::new();
+            let want: Vec<bool> = faces
+                .iter()
+                .map(|f| {
+                    let mut k = *f;
+                    k.sort_unstable();
+                    !seen.insert(k)
+                })
+                .collect();
+            proptest::prop_assert_eq!(repeated_faces(8, &faces), want);
+        }
+
         #[test]
         fn repair_of_any_soup_is_clean_and_stable(m in soup()) {
             // The report takes any soup too.

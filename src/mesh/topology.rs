@@ -99,6 +99,86 @@ pub fn faces_near(n_vertices: usize, faces: &[Face], seeds: &[usize], rings: usi
     near
 }
 
+/// Every face side (two distinct vertices) bucketed by its smaller vertex, a counting sort:
+/// `bucket[start[v]..start[v + 1]]` holds the sides whose smaller vertex is `v`, each packed as
+/// (larger vertex << 32) | (3 * face + side), in face order. Sorting a bucket brings each
+/// edge's sides together, by face then side. Needs fewer than 2^32 vertices and face sides.
+fn packed_sides(n_vertices: usize, faces: &[Face]) -> (Vec<u32>, Vec<u64>) {
+    let mut start = vec![0u32; n_vertices + 1];
+    for f in faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            if a != b {
+                start[a.min(b) + 1] += 1;
+            }
+        }
+    }
+    for i in 0..n_vertices {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut bucket = vec![0u64; start[n_vertices] as usize];
+    for (fi, f) in faces.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            if a != b {
+                let lo = a.min(b);
+                bucket[fill[lo] as usize] = ((a.max(b) as u64) << 32) | (3 * fi + k) as u64;
+                fill[lo] += 1;
+            }
+        }
+    }
+    drop(fill);
+    (start, bucket)
+}
+
+/// Connected components over faces sharing an edge, labelled as
+/// [`Topology::face_components`] labels them (in the order of each component's first face), for
+/// a face list whose indices are all below `n_vertices`, without the rest of the topology: a
+/// stage that only keeps or drops pieces (trimming's cuts) needs no edge list, vertex lists or
+/// face sides, which are most of a build's time and memory.
+pub fn face_components_of(n_vertices: usize, faces: &[Face]) -> (Vec<usize>, usize) {
+    if n_vertices >= u32::MAX as usize || 3 * faces.len() >= u32::MAX as usize {
+        return Topology::from_faces(n_vertices, faces).face_components();
+    }
+    let (start, mut bucket) = packed_sides(n_vertices, faces);
+    // Union-find over the faces, joined along every edge.
+    let mut parent: Vec<u32> = (0..faces.len() as u32).collect();
+    fn root(parent: &mut [u32], mut x: u32) -> u32 {
+        while parent[x as usize] != x {
+            parent[x as usize] = parent[parent[x as usize] as usize];
+            x = parent[x as usize];
+        }
+        x
+    }
+    for lo in 0..n_vertices {
+        let sides = &mut bucket[start[lo] as usize..start[lo + 1] as usize];
+        sides.sort_unstable();
+        for w in sides.windows(2) {
+            if w[0] >> 32 == w[1] >> 32 {
+                let face = |side: u64| (side & 0xffff_ffff) as u32 / 3;
+                let (a, b) = (root(&mut parent, face(w[0])), root(&mut parent, face(w[1])));
+                if a != b {
+                    parent[a.max(b) as usize] = a.min(b);
+                }
+            }
+        }
+    }
+    // Labels in the order of each component's first face.
+    let mut label_of_root = vec![usize::MAX; faces.len()];
+    let mut label = Vec::with_capacity(faces.len());
+    let mut count = 0;
+    for f in 0..faces.len() as u32 {
+        let r = root(&mut parent, f) as usize;
+        if label_of_root[r] == usize::MAX {
+            label_of_root[r] = count;
+            count += 1;
+        }
+        label.push(label_of_root[r]);
+    }
+    (label, count)
+}
+
 impl Topology {
     pub fn build(mesh: &Mesh) -> Self {
         Self::from_faces(mesh.n_vertices(), mesh.faces())
@@ -118,31 +198,7 @@ impl Topology {
     /// the vertex lists filled by plain loops in the wide build's order. The same topology;
     /// needs fewer than 2^32 vertices and face sides.
     fn from_faces_packed(n_vertices: usize, faces: &[Face]) -> Self {
-        let mut start = vec![0u32; n_vertices + 1];
-        for f in faces {
-            for k in 0..3 {
-                let (a, b) = (f[k], f[(k + 1) % 3]);
-                if a != b {
-                    start[a.min(b) + 1] += 1;
-                }
-            }
-        }
-        for i in 0..n_vertices {
-            start[i + 1] += start[i];
-        }
-        let mut fill = start.clone();
-        let mut bucket = vec![0u64; start[n_vertices] as usize];
-        for (fi, f) in faces.iter().enumerate() {
-            for k in 0..3 {
-                let (a, b) = (f[k], f[(k + 1) % 3]);
-                if a != b {
-                    let lo = a.min(b);
-                    bucket[fill[lo] as usize] = ((a.max(b) as u64) << 32) | (3 * fi + k) as u64;
-                    fill[lo] += 1;
-                }
-            }
-        }
-        drop(fill);
+        let (start, mut bucket) = packed_sides(n_vertices, faces);
         let mut edges: Vec<Edge> = Vec::with_capacity(bucket.len() / 2 + 1);
         let mut face_edges = vec![[NO_EDGE; 3]; faces.len()];
         for lo in 0..n_vertices {
@@ -501,36 +557,83 @@ impl Topology {
             next[a].push((b, ei));
             n_half += 1;
         }
-        let mut used = vec![false; self.edges.len()];
-        let mut loops = Vec::new();
-        let mut done = 0;
-        for start in 0..self.n_vertices {
-            while let Some(&(_, first_edge)) = next[start].iter().find(|&&(_, ei)| !used[ei]) {
-                let mut cycle = vec![start];
-                let mut cur_edge = first_edge;
-                let mut cur = start;
-                loop {
-                    used[cur_edge] = true;
-                    done += 1;
-                    let (b, _) = *next[cur].iter().find(|&&(_, ei)| ei == cur_edge).unwrap();
-                    cur = b;
-                    if cur == start {
-                        break;
-                    }
-                    cycle.push(cur);
-                    match next[cur].iter().find(|&&(_, ei)| !used[ei]) {
-                        Some(&(_, ei)) => cur_edge = ei,
-                        None => break, // inconsistent winding: an open chain, reported as is
-                    }
-                }
-                loops.push(cycle);
-            }
-            if done == n_half {
-                break;
-            }
-        }
-        loops
+        walk_loops(self.n_vertices, self.edges.len(), &next, n_half)
     }
+}
+
+/// [`Topology::boundary_loops`] of a face list whose indices are all below `n_vertices`,
+/// without the rest of the topology: the same loops, from the same vertex, in the same order.
+/// The face sides are bucketed by their smaller vertex and sorted as the build sorts them, so
+/// the edges come in the build's order, each with its first face and side.
+pub fn boundary_loops_of(n_vertices: usize, faces: &[Face]) -> Vec<Vec<usize>> {
+    if n_vertices >= u32::MAX as usize || 3 * faces.len() >= u32::MAX as usize {
+        return Topology::from_faces(n_vertices, faces).boundary_loops();
+    }
+    let (start, mut bucket) = packed_sides(n_vertices, faces);
+    let mut next: Vec<Vec<(usize, usize)>> = vec![Vec::new(); n_vertices];
+    let (mut n_edges, mut n_half) = (0, 0);
+    for lo in 0..n_vertices {
+        let sides = &mut bucket[start[lo] as usize..start[lo + 1] as usize];
+        sides.sort_unstable();
+        let mut i = 0;
+        while i < sides.len() {
+            let hi = sides[i] >> 32;
+            // The edge's first side (lowest face, then side) and whether another face uses it.
+            let first = (sides[i] & 0xffff_ffff) as usize;
+            let mut other_face = false;
+            while i < sides.len() && sides[i] >> 32 == hi {
+                other_face |= (sides[i] & 0xffff_ffff) as usize / 3 != first / 3;
+                i += 1;
+            }
+            if !other_face {
+                let (f, k) = (faces[first / 3], first % 3);
+                next[f[k]].push((f[(k + 1) % 3], n_edges));
+                n_half += 1;
+            }
+            n_edges += 1;
+        }
+    }
+    drop(bucket);
+    walk_loops(n_vertices, n_edges, &next, n_half)
+}
+
+/// Chains the directed boundary half-edges (`next[a]`: (b, edge) in edge order, `n_half` in
+/// all, edges numbered below `n_edges`) into loops, from the lowest vertex on.
+fn walk_loops(
+    n_vertices: usize,
+    n_edges: usize,
+    next: &[Vec<(usize, usize)>],
+    n_half: usize,
+) -> Vec<Vec<usize>> {
+    let mut used = vec![false; n_edges];
+    let mut loops = Vec::new();
+    let mut done = 0;
+    for start in 0..n_vertices {
+        while let Some(&(_, first_edge)) = next[start].iter().find(|&&(_, ei)| !used[ei]) {
+            let mut cycle = vec![start];
+            let mut cur_edge = first_edge;
+            let mut cur = start;
+            loop {
+                used[cur_edge] = true;
+                done += 1;
+                let (b, _) = *next[cur].iter().find(|&&(_, ei)| ei == cur_edge).unwrap();
+                cur = b;
+                if cur == start {
+                    break;
+                }
+                cycle.push(cur);
+                match next[cur].iter().find(|&&(_, ei)| !used[ei]) {
+                    Some(&(_, ei)) => cur_edge = ei,
+                    None => break, // inconsistent winding: an open chain, reported as is
+                }
+            }
+            loops.push(cycle);
+        }
+        if done == n_half {
+            break;
+        }
+    }
+    loops
 }
 
 /// Union-find root with path halving.
@@ -680,6 +783,28 @@ mod tests {
             proptest::prop_assert_eq!(&a.vf, &b.vf);
             proptest::prop_assert_eq!(&a.ve_start, &b.ve_start);
             proptest::prop_assert_eq!(&a.ve, &b.ve);
+        }
+
+        /// Loops without the topology are the topology's, vertex for vertex.
+        #[test]
+        fn boundary_loops_of_the_faces_are_the_topologys(
+            faces in proptest::collection::vec([0usize..30, 0usize..30, 0usize..30], 1..80)
+        ) {
+            proptest::prop_assert_eq!(
+                boundary_loops_of(30, &faces),
+                Topology::from_faces(30, &faces).boundary_loops()
+            );
+        }
+
+        /// Components without the topology are the topology's, label for label.
+        #[test]
+        fn face_components_of_the_faces_are_the_topologys(
+            faces in proptest::collection::vec([0usize..30, 0usize..30, 0usize..30], 1..80)
+        ) {
+            proptest::prop_assert_eq!(
+                face_components_of(30, &faces),
+                Topology::from_faces(30, &faces).face_components()
+            );
         }
 
         #[test]

@@ -4,8 +4,9 @@
 //! single-loop ends. Caps and ragged ends are removed by the cut.
 
 use super::centerline::{self, Centerline, CenterlineError, EndSource};
+use super::topology::face_components_of;
 use super::vec3::{add, dot, normalize, scale, sub};
-use super::{Face, Mesh, Point3, Topology};
+use super::{Face, Mesh, Point3};
 use std::collections::HashMap;
 
 /// A cutting plane: the kept side is the one `normal` points to.
@@ -179,13 +180,9 @@ pub fn trim(
     let (sb, wb) = window(&bottom);
     let (st, wt) = window(&top);
 
-    let mut current = mesh.clone();
-    let mut s_current = s;
-    for (plane, near) in [(bottom, Near::Below(sb + wb)), (top, Near::Above(st - wt))] {
-        let (m, s_new) = cut(&current, &s_current, &plane, near)?;
-        current = m;
-        s_current = s_new;
-    }
+    let (bottom_cut, s_bottom) = cut(mesh, &s, &bottom, Near::Below(sb + wb))?;
+    let (current, _) = cut(&bottom_cut, &s_bottom, &top, Near::Above(st - wt))?;
+    drop(bottom_cut);
     let loops = current.topology().boundary_loops();
     let on = |p: &Plane, l: &Vec<usize>| {
         let tol = 1e-6 * (1.0 + crate::mesh::vec3::norm(p.point));
@@ -370,8 +367,7 @@ fn cut(mesh: &Mesh, s: &[f64], plane: &Plane, near: Near) -> Result<(Mesh, Vec<f
         return Err(TrimError::Empty);
     }
     // Keep the largest component (by face count): what the plane severed is gone.
-    let topo = Topology::from_faces(vertices.len(), &faces);
-    let (label, count) = topo.face_components();
+    let (label, count) = face_components_of(vertices.len(), &faces);
     let mut sizes = vec![0usize; count];
     for &l in &label {
         sizes[l] += 1;
@@ -424,6 +420,7 @@ pub(crate) fn mean_edge_length(mesh: &Mesh) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::mesh::Topology;
 
     /// A straight open tube along z with wavy (ragged) ends of amplitude `wave` mm.
     fn ragged_tube(radius: f64, length: f64, wave: f64, n_t: usize, n_z: usize) -> Mesh {

@@ -322,8 +322,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
                 });
                 changed = true;
                 holes[h].faces_removed = n_before - faces.len();
-                let topo = Topology::from_faces(verts.len(), &faces);
-                for l in topo.boundary_loops() {
+                for l in crate::mesh::topology::boundary_loops_of(verts.len(), &faces) {
                     let is_end = l.iter().all(|&v| protected.get(v) == Some(&true));
                     if !is_end && l.iter().any(|v| affected.contains(v)) {
                         to_fill.push(l);
