@@ -183,7 +183,7 @@ pub fn measure_with(mesh: &Mesh, topo: &Topology) -> MeshReport {
     MeshReport {
         vertices: mesh.n_vertices(),
         faces: mesh.n_faces(),
-        components: topo.face_components().1,
+        components: topo.n_face_components(),
         boundary_loops,
         non_manifold_edges: topo.non_manifold_edges().len(),
         non_manifold_vertices: topo.non_manifold_vertices().len(),

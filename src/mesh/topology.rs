@@ -74,6 +74,9 @@ pub struct Topology {
     /// CSR: edges (indices into `edges`) around each vertex.
     ve_start: Vec<usize>,
     ve: Vec<usize>,
+    /// [`Topology::face_components`], computed on first use and kept: the raw mesh's topology
+    /// is asked by the pipeline's check, by repair and, handed on, by hole filling.
+    components: std::sync::OnceLock<(Vec<usize>, usize)>,
 }
 
 /// Indices of the faces touching a vertex within `rings` edges of `seeds` (`n_vertices` bounds
@@ -274,6 +277,7 @@ impl Topology {
             vf,
             ve_start,
             ve,
+            components: std::sync::OnceLock::new(),
         }
     }
 
@@ -359,6 +363,7 @@ impl Topology {
             vf,
             ve_start,
             ve,
+            components: std::sync::OnceLock::new(),
         }
     }
 
@@ -508,6 +513,19 @@ impl Topology {
 
     /// Connected components over faces (faces sharing an edge): a label per face and the count.
     pub fn face_components(&self) -> (Vec<usize>, usize) {
+        self.components().clone()
+    }
+
+    /// The number of [`Topology::face_components`].
+    pub fn n_face_components(&self) -> usize {
+        self.components().1
+    }
+
+    fn components(&self) -> &(Vec<usize>, usize) {
+        self.components.get_or_init(|| self.label_face_components())
+    }
+
+    fn label_face_components(&self) -> (Vec<usize>, usize) {
         let n = self.faces.len();
         let mut label = vec![usize::MAX; n];
         let mut count = 0;

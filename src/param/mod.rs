@@ -336,7 +336,7 @@ fn tube_loops(
     if edges > 0 || vertices > 0 {
         return Err(ParamError::NonManifold { edges, vertices });
     }
-    let components = topo.face_components().1;
+    let components = topo.n_face_components();
     if components != 1 {
         return Err(ParamError::Components { components });
     }

@@ -213,7 +213,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
             vertices: nm_v,
         });
     }
-    let components = topo.face_components().1;
+    let components = topo.n_face_components();
     if components != 1 {
         return Err(HoleError::NotOneComponent { components });
     }
@@ -300,10 +300,17 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
                         searched_mm: p.rejoin_distance,
                     });
                 }
-                let work = Mesh::new(verts.clone(), faces.clone())
-                    .expect("the working faces index the working vertices");
+                // Until a cut or fill changes them, the working faces are the input's.
+                let copy;
+                let work = if changed {
+                    copy = Mesh::new(verts.clone(), faces.clone())
+                        .expect("the working faces index the working vertices");
+                    &copy
+                } else {
+                    mesh
+                };
                 let remove =
-                    stump_cut_faces(&work, topo, &current[li], p, &pad(&protected, verts.len()))
+                    stump_cut_faces(work, topo, &current[li], p, &pad(&protected, verts.len()))
                         .map_err(|source| HoleError::Cut { hole: h, source })?;
                 let mut affected: HashSet<usize> = HashSet::new();
                 for (fi, f) in faces.iter().enumerate() {
@@ -373,7 +380,7 @@ pub fn fill_holes(mesh: &Mesh, opts: &HoleOptions) -> Result<(Mesh, HoleReport),
     let out = fill::compact(&verts, &faces);
     let t = out.topology();
     let n_loops = t.boundary_loops().len();
-    let comps = t.face_components().1;
+    let comps = t.n_face_components();
     let nm = t.non_manifold_edges().len() + t.non_manifold_vertices().len();
     if n_loops != 2 || comps != 1 || nm != 0 {
         return Err(HoleError::NotClean {
