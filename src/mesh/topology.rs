@@ -154,12 +154,12 @@ pub fn face_components_of(n_vertices: usize, faces: &[Face]) -> (Vec<usize>, usi
         }
         x
     }
+    let face = |side: u64| (side & 0xffff_ffff) as u32 / 3;
     for lo in 0..n_vertices {
         let sides = &mut bucket[start[lo] as usize..start[lo + 1] as usize];
         sides.sort_unstable();
         for w in sides.windows(2) {
             if w[0] >> 32 == w[1] >> 32 {
-                let face = |side: u64| (side & 0xffff_ffff) as u32 / 3;
                 let (a, b) = (root(&mut parent, face(w[0])), root(&mut parent, face(w[1])));
                 if a != b {
                     parent[a.max(b) as usize] = a.min(b);

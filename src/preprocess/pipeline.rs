@@ -231,26 +231,34 @@ fn trim_stage(
         })
 }
 
+/// Runs `first` on `m`, then `second` on its mesh unless it failed, each timed.
+#[allow(clippy::type_complexity)]
+fn first_then<A, B>(
+    m: &Mesh,
+    first: impl FnOnce(&Mesh) -> Result<(Mesh, A), PreprocessError>,
+    second: impl FnOnce(&Mesh) -> Result<(Mesh, B), PreprocessError>,
+) -> (Timed<(Mesh, A)>, Option<Timed<(Mesh, B)>>) {
+    let done = Timed::of(|| first(m));
+    let next = done
+        .result
+        .as_ref()
+        .ok()
+        .map(|(out, _)| Timed::of(|| second(out)));
+    (done, next)
+}
+
 /// Fills and trims `opened` (see [`FillAndTrim`]).
 fn fill_and_trim(opened: &Mesh, options: &PreprocessOptions) -> FillAndTrim {
     // A tube open at both ends has its holes filled first, so the trimming planes never cross
     // a hole; a capped tube (fewer than two loops) is trimmed open first, then filled.
     let open_ends = opened.topology().boundary_loops().len() >= 2;
+    let fill = |m: &Mesh| fill_stage(m, options);
+    let trim = |m: &Mesh| trim_stage(m, options);
     let (filled, trimmed) = if open_ends {
-        let filled = Timed::of(|| fill_stage(opened, options));
-        let trimmed = filled
-            .result
-            .as_ref()
-            .ok()
-            .map(|(m, _)| Timed::of(|| trim_stage(m, options)));
+        let (filled, trimmed) = first_then(opened, fill, trim);
         (Some(filled), trimmed)
     } else {
-        let trimmed = Timed::of(|| trim_stage(opened, options));
-        let filled = trimmed
-            .result
-            .as_ref()
-            .ok()
-            .map(|(m, _)| Timed::of(|| fill_stage(m, options)));
+        let (trimmed, filled) = first_then(opened, trim, fill);
         (filled, Some(trimmed))
     };
     FillAndTrim {
